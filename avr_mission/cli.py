@@ -1,0 +1,132 @@
+"""The ``avr-mission`` command line: a thin layer over the stage functions.
+
+Every command loads its inputs, calls one stage, and prints a summary. Errors derived from
+:class:`AvrMissionError` become one line on stderr and exit code 2 (``--debug`` shows the
+traceback); anything else is a bug and exits 1.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from avr_mission import __version__
+from avr_mission.errors import AvrMissionError
+
+app = typer.Typer(
+    name="avr-mission",
+    help="Plan, fly and close the loop on drone photo missions for 3D reconstruction "
+    "(adaptive viewing rectangles, PX4 through MAVSDK).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=False)
+err_console = Console(stderr=True)
+
+_DEBUG = {"on": False}
+
+# Modules that add their commands to the app (each has ``register(app)``).
+COMMAND_MODULES = (
+    "avr_mission.export.commands",
+    "avr_mission.flight.commands",
+    "avr_mission.sim.commands",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"avr-mission {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks and debug logs.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show info logs.")] = False,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    _DEBUG["on"] = debug
+    level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
+    from rich.logging import RichHandler
+
+    logging.basicConfig(level=level, format="%(message)s", datefmt="[%X]",
+                        handlers=[RichHandler(console=err_console, show_path=debug)])
+
+
+@app.command()
+def plan(
+    mesh: Annotated[Path, typer.Argument(help="Proxy mesh (PLY, OBJ, STL, GLB) in local ENU "
+                                               "metres, z up.")],
+    config: Annotated[Path | None, typer.Option("--config", "-c",
+                                                help="Mission config TOML (missions/*.toml).")]
+    = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/plan"),
+    distance_m: Annotated[float | None, typer.Option("--distance", help="Override planning."
+                                                     "distance_m (d, metres).")] = None,
+    budget: Annotated[int | None, typer.Option("--budget", help="Override planning.view_budget "
+                                               "(B).")] = None,
+    no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
+) -> None:
+    """Plan views and a tour on a proxy mesh; write plan.json, quality.ply, plan.png and the
+    mission files (.plan, .waypoints, .kml)."""
+    from avr_mission import config as cfgmod
+    from avr_mission.planner import plan_to_dir, print_summary
+
+    cfg = cfgmod.load_config(config)
+    changes: dict[str, object] = {}
+    if distance_m is not None:
+        changes["distance_m"] = distance_m
+        changes["gsd_cm"] = None
+    if budget is not None:
+        changes["view_budget"] = budget
+    if changes:
+        cfg = cfgmod.replace(cfg, "planning", **changes)
+    result = plan_to_dir(mesh, cfg, out, plot=not no_plot)
+    print_summary(result, console)
+
+
+def _register_commands() -> None:
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(app)
+
+
+_register_commands()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except AvrMissionError as exc:
+        if _DEBUG["on"]:
+            raise
+        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        return 2
+    except typer.Exit as exc:
+        return int(exc.exit_code or 0)
+    except typer.Abort:
+        err_console.print("aborted")
+        return 130
+    except KeyboardInterrupt:
+        err_console.print("interrupted")
+        return 130
+    except Exception as exc:  # click usage errors come here in non-standalone mode
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            return exc.exit_code
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""Atomic output: write to a temporary file beside the target, then rename.
+
+A failure at any point leaves either the old file or no file, never half of one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+from avr_mission.errors import AvrMissionError
+
+
+class OutputError(AvrMissionError):
+    """An output path cannot be written."""
+
+
+def _check_parent(path: Path) -> None:
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{parent}: cannot create output folder ({exc.strerror}); "
+                          "choose a writable --out") from exc
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"{parent}: output folder is not writable; choose a writable --out")
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8") -> Iterator[IO]:
+    """Open a temporary file next to ``path``; on success rename it over ``path``."""
+    target = Path(path)
+    _check_parent(target)
+    binary = "b" in mode
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, mode, encoding=None if binary else encoding) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically and return the path."""
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
+    return Path(path)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically and return the path."""
+    with atomic_open(path, "wb", encoding=None) as handle:
+        handle.write(data)
+    return Path(path)
+
+
+class StagedDir:
+    """Stage several outputs in a hidden temp folder and move them into ``out`` together.
+
+    Use as a context manager: files are written under :attr:`path`; on a clean exit every file
+    is renamed into ``out``; on an exception nothing is moved and the stage is removed.
+    """
+
+    def __init__(self, out: str | Path) -> None:
+        self.out = Path(out)
+        _check_parent(self.out / "x")
+        self.path = Path(tempfile.mkdtemp(prefix=".stage-", dir=self.out))
+
+    def __enter__(self) -> StagedDir:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        try:
+            if exc_type is None:
+                for item in sorted(self.path.iterdir()):
+                    os.replace(item, self.out / item.name)
+        finally:
+            shutil.rmtree(self.path, ignore_errors=True)
