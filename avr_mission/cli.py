@@ -8,6 +8,7 @@ traceback); anything else is a bug and exits 1.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
 import sys
 from pathlib import Path
@@ -95,6 +96,8 @@ def plan(
 
 def _register_commands() -> None:
     for name in COMMAND_MODULES:
+        if importlib.util.find_spec(name) is None:  # module still being written
+            continue
         importlib.import_module(name).register(app)
 
 
