@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The whole test suite: lint (ruff), format check, type check (mypy), then pytest (all tests,
+# the slow end-to-end flights included). Pass extra pytest arguments, e.g. -m "not slow".
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash tools/bootstrap.sh
+export MAVLINK20=1 MPLBACKEND=Agg
+echo "== ruff"
+.venv/bin/ruff check avr_mission tests tools
+.venv/bin/ruff format --check avr_mission tests tools
+echo "== mypy"
+.venv/bin/mypy avr_mission
+echo "== pytest"
+.venv/bin/python -m pytest "$@"
