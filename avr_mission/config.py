@@ -177,6 +177,15 @@ class MissionConfig:
     """Share of the flight-time budget kept in reserve when splitting."""
     max_items: int = 65535
     """Largest mission item count accepted (MAVLink's uint16 seq)."""
+    climb_speed_m_s: float = 3.0
+    """Vertical climb speed in m/s for the flight-time estimate (PX4 MPC_Z_VEL_MAX_UP), also
+    used for the take-off climb."""
+    descent_speed_m_s: float = 1.0
+    """Vertical descent speed in m/s for the flight-time estimate (PX4 MPC_Z_VEL_MAX_DN), also
+    used for the landing at the end of return to launch."""
+    accel_m_s2: float = 2.0
+    """Horizontal acceleration in m/s^2 for the flight-time estimate: every waypoint is
+    flown as a stop (accelerate, cruise, brake)."""
 
 
 @dataclass(frozen=True)

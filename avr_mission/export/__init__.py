@@ -1,0 +1,168 @@
+"""Mission files from a plan: QGroundControl ``.plan``, WPL 110 ``.waypoints`` and KML.
+
+:func:`write_missions` is the export stage: it turns the plan's tour into the item layout of
+``docs/ARCHITECTURE.md``, splits it when it exceeds the flight-time budget, validates every
+mission (:mod:`avr_mission.export.validate`) and only then writes the files, all together.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from avr_mission.config import Config
+from avr_mission.errors import MissionValidationError
+from avr_mission.export.items import BuiltMission, tour_stops
+from avr_mission.export.kml import write_kml
+from avr_mission.export.qgc import write_plan
+from avr_mission.export.split import build_missions
+from avr_mission.export.validate import PathCheck, validate_mission, validate_plan_file
+from avr_mission.export.wpl import write_wpl
+from avr_mission.fileio import StagedDir
+from avr_mission.geo import LocalFrame, Origin
+from avr_mission.model import Plan
+
+__all__ = ["gimbal_drops", "mission_names", "plan_sha256", "prepare_missions",
+           "validate_plan_file", "write_missions"]
+
+log = logging.getLogger(__name__)
+
+SUFFIXES = (".plan", ".waypoints", ".kml")
+_OUR_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml)$")
+
+
+def plan_sha256(plan: Plan) -> str:
+    """SHA-256 of ``plan.json`` as :meth:`Plan.write` writes this plan."""
+    text = json.dumps(plan.to_json_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def mission_names(count: int) -> list[str]:
+    """File stems: ``mission`` for one mission, ``mission_1`` .. ``mission_n`` for more."""
+    return ["mission"] if count == 1 else [f"mission_{k}" for k in range(1, count + 1)]
+
+
+def gimbal_drops(plan: Plan, cfg: Config) -> list[dict[str, object]]:
+    """Views the gimbal cannot point at: ``{"id", "position_enu_m", "reason"}`` each."""
+    return tour_stops(plan, cfg)[1]
+
+
+def _check_site(plan: Plan, cfg: Config) -> LocalFrame:
+    origin = Origin.from_json(plan.origin)
+    site = Origin.from_site(cfg.site)
+    if (abs(origin.latitude_deg - site.latitude_deg) > 1e-9
+            or abs(origin.longitude_deg - site.longitude_deg) > 1e-9
+            or abs(origin.height_ellipsoid_m - site.height_ellipsoid_m) > 1e-3):
+        raise MissionValidationError(
+            f"plan origin ({origin.latitude_deg}, {origin.longitude_deg}, "
+            f"{origin.height_ellipsoid_m} m) differs from the config's site origin "
+            f"({site.latitude_deg}, {site.longitude_deg}, {site.height_ellipsoid_m} m) in "
+            f"{cfg.source}; export with the config the plan was made with")
+    off = float(np.linalg.norm(np.subtract(plan.home_enu_m, cfg.site.home_enu_m)))
+    if off > 1e-3:
+        raise MissionValidationError(
+            f"plan home {plan.home_enu_m} differs from site.home_enu_m {cfg.site.home_enu_m} "
+            f"in {cfg.source} by {off:.2f} m; export with the config the plan was made with")
+    return LocalFrame(origin)
+
+
+def prepare_missions(plan: Plan, cfg: Config, path_check: PathCheck | None = None
+                     ) -> tuple[list[BuiltMission], LocalFrame]:
+    """Build, split and validate the missions of a plan without writing anything.
+
+    Raises
+    ------
+    MissionValidationError
+        Naming the mission, item, waypoint and rule of every failed check.
+    """
+    frame = _check_site(plan, cfg)
+    stops, dropped = tour_stops(plan, cfg)
+    for d in dropped:
+        log.warning("view %s dropped from the mission: %s", d["id"], d["reason"])
+    if not any(s.view_id is not None for s in stops):
+        raise MissionValidationError("the plan has no view the gimbal can take; check "
+                                     "gimbal.pitch_min_deg / pitch_max_deg")
+    missions = build_missions(stops, cfg, frame, plan.home_enu_m, path_check)
+    names = mission_names(len(missions))
+    for m, name in zip(missions, names, strict=True):
+        m.dropped_views = dropped
+        validate_mission(m, cfg, frame, name=f"{name}.plan", path_check=path_check)
+    return missions, frame
+
+
+def _fence_lat_lon(cfg: Config, frame: LocalFrame) -> list[tuple[float, float]] | None:
+    site = cfg.site
+    if site.geofence_latlon_deg:
+        return [(float(a), float(b)) for a, b in site.geofence_latlon_deg]
+    if site.geofence_enu_m:
+        en = np.asarray(site.geofence_enu_m, dtype=np.float64)
+        g = frame.enu_to_geodetic(np.column_stack([en, np.zeros(len(en))]))
+        return [(float(a), float(b)) for a, b in g[:, :2]]
+    return None
+
+
+def write_missions(plan: Plan, cfg: Config, out_dir: str | Path,
+                   path_check: PathCheck | None = None) -> list[Path]:
+    """Validate the plan's missions, then write ``.plan``, ``.waypoints`` and ``.kml`` files.
+
+    One mission gives ``mission.plan``, ``mission.waypoints``, ``mission.kml``; a tour split
+    for the flight-time budget gives ``mission_1.*`` .. ``mission_n.*``. All files appear
+    together (staged, then renamed); mission files of an earlier export in ``out_dir`` that
+    this one does not replace are removed, so no stale mission is left next to the new ones.
+
+    Parameters
+    ----------
+    path_check : optional ``(enu (n, 3) float) -> [(waypoint index, rule), ...]``
+        Clearance check of the flown path on the proxy (the planner passes
+        ``safety.check_path``).
+
+    Returns
+    -------
+    list of Path
+        The written files, mission by mission (.plan, .waypoints, .kml).
+
+    Raises
+    ------
+    MissionValidationError
+        A check failed; nothing is written.
+    """
+    out = Path(out_dir)
+    missions, frame = prepare_missions(plan, cfg, path_check)
+    sha = plan_sha256(plan)
+    fence = _fence_lat_lon(cfg, frame)
+    names = mission_names(len(missions))
+    written: list[Path] = []
+    with StagedDir(out) as stage:
+        for m, name in zip(missions, names, strict=True):
+            write_plan(stage.path / f"{name}.plan", m,
+                       cruise_speed_m_s=cfg.planning.cruise_speed_m_s,
+                       geofence_lat_lon_deg=fence, plan_sha256=sha)
+            write_wpl(stage.path / f"{name}.waypoints", m.items, m.home_lat_lon_amsl)
+            title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"
+            write_kml(stage.path / f"{name}.kml", m, frame, title)
+            written += [out / f"{name}{suffix}" for suffix in SUFFIXES]
+    keep = {p.name for p in written}
+    for old in sorted(out.iterdir()):
+        if _OUR_FILE.match(old.name) and old.name not in keep and old.is_file():
+            log.info("removing stale %s from an earlier export", old)
+            old.unlink()
+    total = sum(m.estimated_flight_time_s for m in missions)
+    log.info("wrote %d mission(s), %d photos, estimated %.0f s in all", len(missions),
+             sum(len(m.photo_view_ids) for m in missions), total)
+    return written
