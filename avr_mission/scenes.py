@@ -17,6 +17,7 @@ watertight (the ground is an open sheet), just like a real proxy.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -44,16 +45,16 @@ class SceneError(AvrMissionError):
 # --------------------------------------------------------------------------- primitives
 
 
-def _plane_grid(origin: FloatArray, eu: FloatArray, ev: FloatArray, lu: float, lv: float,
-                spacing: float) -> trimesh.Trimesh:
+def _plane_grid(
+    origin: FloatArray, eu: FloatArray, ev: FloatArray, lu: float, lv: float, spacing: float
+) -> trimesh.Trimesh:
     """A planar rectangle ``origin + [0, lu] eu + [0, lv] ev`` as a grid of near-square cells.
 
     Faces are wound so the normal is ``eu x ev``; cell diagonals are at most ``spacing * 1.42``.
     """
     nu = max(1, math.ceil(lu / spacing))
     nv = max(1, math.ceil(lv / spacing))
-    su, sv = np.meshgrid(np.linspace(0.0, lu, nu + 1), np.linspace(0.0, lv, nv + 1),
-                         indexing="ij")
+    su, sv = np.meshgrid(np.linspace(0.0, lu, nu + 1), np.linspace(0.0, lv, nv + 1), indexing="ij")
     verts = origin + su.reshape(-1, 1) * eu + sv.reshape(-1, 1) * ev
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
@@ -62,8 +63,9 @@ def _plane_grid(origin: FloatArray, eu: FloatArray, ev: FloatArray, lu: float, l
     return trimesh.Trimesh(verts, faces, process=False)
 
 
-def grid_box(extents_m: tuple[float, float, float], spacing: float,
-             transform: FloatArray | None = None) -> trimesh.Trimesh:
+def grid_box(
+    extents_m: tuple[float, float, float], spacing: float, transform: FloatArray | None = None
+) -> trimesh.Trimesh:
     """A closed box centred on the origin, each side an even grid of cells ``spacing`` wide.
 
     Parameters
@@ -80,13 +82,13 @@ def grid_box(extents_m: tuple[float, float, float], spacing: float,
     x, y, z = np.eye(3)
     sides = [
         _plane_grid(lo, y, x, ey, ex, spacing),  # bottom, normal -z
-        _plane_grid(lo + [0, 0, ez], x, y, ex, ey, spacing),  # top, +z
+        _plane_grid(lo + np.array([0, 0, ez]), x, y, ex, ey, spacing),  # top, +z
         _plane_grid(lo, x, z, ex, ez, spacing),  # south, -y
-        _plane_grid(lo + [0, ey, 0], z, x, ez, ex, spacing),  # north, +y
+        _plane_grid(lo + np.array([0, ey, 0]), z, x, ez, ex, spacing),  # north, +y
         _plane_grid(lo, z, y, ez, ey, spacing),  # west, -x
-        _plane_grid(lo + [ex, 0, 0], y, z, ey, ez, spacing),  # east, +x
+        _plane_grid(lo + np.array([ex, 0, 0]), y, z, ey, ez, spacing),  # east, +x
     ]
-    box = trimesh.util.concatenate(sides)
+    box = _concat(sides)
     box.merge_vertices()
     if transform is not None:
         box.apply_transform(transform)
@@ -96,15 +98,16 @@ def grid_box(extents_m: tuple[float, float, float], spacing: float,
 def _resample_polyline(points: FloatArray, spacing: float) -> FloatArray:
     """Insert points so no segment of the (n, 2) polyline is longer than ``spacing``."""
     out = [points[:1]]
-    for p, q in zip(points[:-1], points[1:], strict=True):
+    for p, q in itertools.pairwise(points):
         n = max(1, math.ceil(float(np.linalg.norm(q - p)) / spacing))
         t = np.linspace(0.0, 1.0, n + 1)[1:, None]
         out.append(p + t * (q - p))
     return np.concatenate(out)
 
 
-def revolved(profile_rz: FloatArray, spacing: float,
-             transform: FloatArray | None = None) -> trimesh.Trimesh:
+def revolved(
+    profile_rz: FloatArray, spacing: float, transform: FloatArray | None = None
+) -> trimesh.Trimesh:
     """A closed surface of revolution about z from a (radius, z) profile.
 
     The profile runs counter-clockwise from a point on the axis to a point on the axis, so the
@@ -119,8 +122,9 @@ def revolved(profile_rz: FloatArray, spacing: float,
     return mesh
 
 
-def _pose(xyz: tuple[float, float, float], yaw_rad: float = 0.0,
-          axis_to_x: bool = False) -> FloatArray:
+def _pose(
+    xyz: tuple[float, float, float], yaw_rad: float = 0.0, axis_to_x: bool = False
+) -> FloatArray:
     """(4, 4) transform: optionally turn local z onto x, then yaw about z, then translate."""
     m = np.eye(4)
     if axis_to_x:
@@ -130,14 +134,36 @@ def _pose(xyz: tuple[float, float, float], yaw_rad: float = 0.0,
     return m
 
 
-def heightfield(half_x_m: float, half_y_m: float, spacing: float,
-                height: HeightFn) -> trimesh.Trimesh:
+def heightfield(
+    half_x_m: float, half_y_m: float, spacing: float, height: HeightFn
+) -> trimesh.Trimesh:
     """An open terrain sheet over ``[-half_x, half_x] x [-half_y, half_y]``, normals up."""
-    sheet = _plane_grid(np.array([-half_x_m, -half_y_m, 0.0]), np.array([1.0, 0.0, 0.0]),
-                        np.array([0.0, 1.0, 0.0]), 2 * half_x_m, 2 * half_y_m, spacing)
+    sheet = _plane_grid(
+        np.array([-half_x_m, -half_y_m, 0.0]),
+        np.array([1.0, 0.0, 0.0]),
+        np.array([0.0, 1.0, 0.0]),
+        2 * half_x_m,
+        2 * half_y_m,
+        spacing,
+    )
     v = sheet.vertices.copy()
     v[:, 2] = height(v[:, 0], v[:, 1])
     return trimesh.Trimesh(v, sheet.faces, process=False)
+
+
+def _concat(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """Concatenate meshes into one :class:`trimesh.Trimesh`."""
+    joined = trimesh.util.concatenate(parts)
+    if not isinstance(joined, trimesh.Trimesh):  # only for an empty list, which we never pass
+        raise TypeError("nothing to concatenate")
+    return joined
+
+
+def _faces_subset(mesh: trimesh.Trimesh, keep: NDArray[np.bool_]) -> trimesh.Trimesh:
+    """The faces of ``mesh`` where ``keep`` is true, as a new mesh (vertices compacted)."""
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    out.remove_unreferenced_vertices()
+    return out
 
 
 def _flat(x: FloatArray, y: FloatArray) -> FloatArray:
@@ -165,12 +191,13 @@ def _fuse(solids: list[trimesh.Trimesh]) -> trimesh.Trimesh:
             near = np.flatnonzero(np.all((probe >= lo) & (probe <= hi), axis=1) & ~hidden)
             if len(near):
                 hidden[near] = other.contains(probe[near])
-        keep.append(solid.submesh([np.flatnonzero(~hidden)], append=True))
-    return trimesh.util.concatenate(keep)
+        keep.append(_faces_subset(solid, ~hidden))
+    return _concat(keep)
 
 
-def _set_on_ground(solids: list[trimesh.Trimesh], ground: trimesh.Trimesh, height: HeightFn,
-                   edge_m: float) -> trimesh.Trimesh:
+def _set_on_ground(
+    solids: list[trimesh.Trimesh], ground: trimesh.Trimesh, height: HeightFn, edge_m: float
+) -> trimesh.Trimesh:
     """Fuse the solids, merge them with the ground sheet and remesh to ``edge_m``.
 
     Removes faces hidden inside another solid, the solids' faces at or below the ground and
@@ -184,11 +211,11 @@ def _set_on_ground(solids: list[trimesh.Trimesh], ground: trimesh.Trimesh, heigh
         near = np.flatnonzero(np.all((gc >= lo) & (gc <= hi), axis=1) & ~inside)
         if len(near):
             inside[near] = part.contains(gc[near])
-    keep_ground = ground.submesh([np.flatnonzero(~inside)], append=True)
+    keep_ground = _faces_subset(ground, ~inside)
     c = solid.triangles_center
     below = c[:, 2] < height(c[:, 0], c[:, 1]) + 1e-3
-    keep_solid = solid.submesh([np.flatnonzero(~below)], append=True)
-    mesh = _remesh(trimesh.util.concatenate([keep_ground, keep_solid]), edge_m)
+    keep_solid = _faces_subset(solid, ~below)
+    mesh = _remesh(_concat([keep_ground, keep_solid]), edge_m)
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.remove_unreferenced_vertices()
     return mesh
@@ -200,8 +227,9 @@ def _remesh(mesh: trimesh.Trimesh, edge_m: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, f, process=True)
 
 
-def split_long_edges(vertices: FloatArray, faces: NDArray[np.int64], max_edge_m: float,
-                     max_iter: int = 40) -> tuple[FloatArray, NDArray[np.int64]]:
+def split_long_edges(
+    vertices: FloatArray, faces: NDArray[np.int64], max_edge_m: float, max_iter: int = 40
+) -> tuple[FloatArray, NDArray[np.int64]]:
     """Split every edge longer than ``max_edge_m`` at its midpoint, repeatedly.
 
     A split decision belongs to the edge, so both faces beside an edge split it the same way
@@ -251,14 +279,14 @@ def split_long_edges(vertices: FloatArray, faces: NDArray[np.int64], max_edge_m:
         diag_a = np.linalg.norm(v[a] - v[mbc], axis=1) <= np.linalg.norm(v[mab] - v[c], axis=1)
         out.append(np.stack([mab, b, mbc], 1))
         out.append(np.where(diag_a[:, None], np.stack([a, mab, mbc], 1), np.stack([a, mab, c], 1)))
-        out.append(np.where(diag_a[:, None], np.stack([a, mbc, c], 1),
-                            np.stack([mab, mbc, c], 1)))
+        out.append(np.where(diag_a[:, None], np.stack([a, mbc, c], 1), np.stack([mab, mbc, c], 1)))
         # three long edges: four similar triangles
         i3 = rows[count == 3]
         a, b, c = f[i3, 0], f[i3, 1], f[i3, 2]
         mab, mbc, mca = mid[i3, 0], mid[i3, 1], mid[i3, 2]
-        out += [np.stack(t, 1) for t in ((a, mab, mca), (mab, b, mbc), (mca, mbc, c),
-                                          (mab, mbc, mca))]
+        out += [
+            np.stack(t, 1) for t in ((a, mab, mca), (mab, b, mbc), (mca, mbc, c), (mab, mbc, mca))
+        ]
         f = np.concatenate(out)
     return v, f
 
@@ -270,8 +298,13 @@ def _clear_of_pad(xy: FloatArray, radius_m: float) -> bool:
 # --------------------------------------------------------------------------- village
 
 
-def _building(rng: np.random.Generator, center_xy: FloatArray, yaw: float,
-              size: tuple[float, float, float], s: float) -> list[trimesh.Trimesh]:
+def _building(
+    rng: np.random.Generator,
+    center_xy: FloatArray,
+    yaw: float,
+    size: tuple[float, float, float],
+    s: float,
+) -> list[trimesh.Trimesh]:
     """A block with an overhanging roof slab and, on one long side, an arcade."""
     w, l, h = size
     o = float(rng.uniform(0.8, 2.0))  # roof overhang
@@ -286,8 +319,11 @@ def _building(rng: np.random.Generator, center_xy: FloatArray, yaw: float,
         n_col = max(2, round(w / 3.0) + 1)
         for x in np.linspace(-w / 2 + 0.4, w / 2 - 0.4, n_col):
             yc = side * (l / 2 + depth - 0.3)
-            col = revolved(np.array([[0, -0.5], [0.25, -0.5], [0.25, z_top], [0, z_top]]),
-                           s, _pose((float(x), yc, 0.0)))
+            col = revolved(
+                np.array([[0, -0.5], [0.25, -0.5], [0.25, z_top], [0, z_top]]),
+                s,
+                _pose((float(x), yc, 0.0)),
+            )
             parts.append(col)
     pose = _pose((float(center_xy[0]), float(center_xy[1]), 0.0), yaw)
     return [p.apply_transform(pose) for p in parts]
@@ -318,8 +354,7 @@ def _village(rng: np.random.Generator, s: float, edge_m: float) -> trimesh.Trime
 # --------------------------------------------------------------------------- plant
 
 
-def _tank(radius: float, height: float, dome_m: float, s: float,
-          xy: FloatArray) -> trimesh.Trimesh:
+def _tank(radius: float, height: float, dome_m: float, s: float, xy: FloatArray) -> trimesh.Trimesh:
     t = np.linspace(0.0, math.pi / 2, max(4, math.ceil(radius * math.pi / 2 / s)))
     arc = np.stack([radius * np.cos(t), height + dome_m * np.sin(t)], 1)
     prof = np.concatenate([[[0.0, -0.5], [radius, -0.5]], arc[:-1], [[0.0, height + dome_m]]])
@@ -342,12 +377,20 @@ def _pipe_rack(s: float, x0: float, y0: float, length: float) -> list[trimesh.Tr
     beam_z = 5.6
     for x in np.arange(x0, x0 + length + 1e-6, 6.0):
         for dy in (-2.6, 2.6):
-            parts.append(grid_box((0.4, 0.4, beam_z + 0.5), s,
-                                  _pose((float(x), y0 + dy, (beam_z + 0.5) / 2 - 0.5))))
+            parts.append(
+                grid_box(
+                    (0.4, 0.4, beam_z + 0.5),
+                    s,
+                    _pose((float(x), y0 + dy, (beam_z + 0.5) / 2 - 0.5)),
+                )
+            )
         parts.append(grid_box((0.4, 5.6, 0.4), s, _pose((float(x), y0, beam_z + 0.2))))
     for dy, r in ((-1.6, 0.35), (0.0, 0.5), (1.6, 0.3)):
-        pipe = revolved(np.array([[0.0, 0.0], [r, 0.0], [r, length + 1.0], [0.0, length + 1.0]]),
-                        s, _pose((x0 - 0.5, y0 + dy, beam_z + 0.4 + r - 0.05), axis_to_x=True))
+        pipe = revolved(
+            np.array([[0.0, 0.0], [r, 0.0], [r, length + 1.0], [0.0, length + 1.0]]),
+            s,
+            _pose((x0 - 0.5, y0 + dy, beam_z + 0.4 + r - 0.05), axis_to_x=True),
+        )
         parts.append(pipe)
     return parts
 
@@ -359,8 +402,15 @@ def _plant(rng: np.random.Generator, s: float, edge_m: float) -> trimesh.Trimesh
     for _ in range(n_tanks):
         r = float(rng.uniform(3.5, 6.5))
         x += r
-        solids.append(_tank(r, float(rng.uniform(6.0, 12.0)), 0.35 * r, s,
-                            np.array([x, 22.0 + rng.uniform(-2.0, 2.0)])))
+        solids.append(
+            _tank(
+                r,
+                float(rng.uniform(6.0, 12.0)),
+                0.35 * r,
+                s,
+                np.array([x, 22.0 + rng.uniform(-2.0, 2.0)]),
+            )
+        )
         x += r + float(rng.uniform(2.5, 5.0))
     solids.append(_column(s, np.array([24.0, -4.0 + rng.uniform(-2, 2)]), rng))
     solids.extend(_pipe_rack(s, -24.0, -18.0, 42.0))
@@ -377,8 +427,10 @@ def _valley(rng: np.random.Generator, depth_m: float, half_width_m: float) -> He
 
     def height(x: FloatArray, y: FloatArray) -> FloatArray:
         base = depth_m * (1.0 - 1.0 / (1.0 + (x / half_width_m) ** 4))
-        wobble = 0.6 * (np.sin(x / 9.0 + phases[0]) * np.sin(y / 11.0 + phases[1])
-                        + 0.5 * np.sin((x + y) / 17.0 + phases[2]))
+        wobble = 0.6 * (
+            np.sin(x / 9.0 + phases[0]) * np.sin(y / 11.0 + phases[1])
+            + 0.5 * np.sin((x + y) / 17.0 + phases[2])
+        )
         return np.asarray(base + wobble * base / depth_m)
 
     return height
@@ -392,8 +444,13 @@ def _bridge(rng: np.random.Generator, s: float, edge_m: float) -> trimesh.Trimes
     half_len = 50.0
     solids = [grid_box((2 * half_len, deck_w, 1.2), s, _pose((0.0, y_deck, deck_top - 0.6)))]
     for side in (-1.0, 1.0):  # parapets
-        solids.append(grid_box((2 * half_len, 0.3, 1.0), s,
-                               _pose((0.0, y_deck + side * (deck_w / 2 - 0.15), deck_top + 0.5))))
+        solids.append(
+            grid_box(
+                (2 * half_len, 0.3, 1.0),
+                s,
+                _pose((0.0, y_deck + side * (deck_w / 2 - 0.15), deck_top + 0.5)),
+            )
+        )
     # arch: a circular arc of short boxes springing from the valley sides
     span = float(rng.uniform(28.0, 34.0))
     spring_z = float(height(np.array([span / 2]), np.array([y_deck]))[0]) - 0.5
@@ -414,8 +471,9 @@ def _bridge(rng: np.random.Generator, s: float, edge_m: float) -> trimesh.Trimes
         z_arch = zc + math.sqrt(max(radius**2 - x**2, 0.0))
         h = deck_top - 1.2 - z_arch + 0.6
         if h > 0.8:
-            solids.append(grid_box((0.6, 3.0, h), s, _pose((float(x), y_deck,
-                                                            z_arch - 0.3 + h / 2))))
+            solids.append(
+                grid_box((0.6, 3.0, h), s, _pose((float(x), y_deck, z_arch - 0.3 + h / 2)))
+            )
     for x in (-span / 2 - 9.0, span / 2 + 9.0):
         z0 = float(height(np.array([x]), np.array([y_deck]))[0]) - 1.0
         h = deck_top - 1.2 - z0 + 0.1
@@ -458,8 +516,9 @@ def build_scene(name: str, seed: int = 0, edge_m: float = 1.0) -> trimesh.Trimes
     return mesh
 
 
-def random_scene(seed: int, n_objects: int = 6, extent_m: float = 40.0,
-                 edge_m: float | None = None) -> trimesh.Trimesh:
+def random_scene(
+    seed: int, n_objects: int = 6, extent_m: float = 40.0, edge_m: float | None = None
+) -> trimesh.Trimesh:
     """A random cluttered site for property tests: boxes, cylinders and overhangs on ground.
 
     Objects may interpenetrate (no booleans, so it builds fast); the ground is a flat sheet of
@@ -477,8 +536,9 @@ def random_scene(seed: int, n_objects: int = 6, extent_m: float = 40.0,
         Largest edge length; default ``extent_m / 20``.
     """
     if n_objects < 1 or not extent_m > 0:
-        raise SceneError(f"random_scene: n_objects = {n_objects} must be >= 1 and extent_m = "
-                         f"{extent_m} > 0")
+        raise SceneError(
+            f"random_scene: n_objects = {n_objects} must be >= 1 and extent_m = {extent_m} > 0"
+        )
     rng = np.random.default_rng(seed)
     edge = extent_m / 20.0 if edge_m is None else edge_m
     s = edge / math.sqrt(2.0)
@@ -490,18 +550,28 @@ def random_scene(seed: int, n_objects: int = 6, extent_m: float = 40.0,
         size = rng.uniform(0.06, 0.2, 3) * extent_m
         yaw = float(rng.uniform(0.0, math.pi))
         if kind == 0:
-            parts.append(grid_box((size[0], size[1], size[2]), s,
-                                  _pose((xy[0], xy[1], size[2] / 2), yaw)))
+            parts.append(
+                grid_box((size[0], size[1], size[2]), s, _pose((xy[0], xy[1], size[2] / 2), yaw))
+            )
         elif kind == 1:
             r, h = size[0] / 2, size[2]
-            parts.append(revolved(np.array([[0, 0], [r, 0], [r, h], [0, h]]), s,
-                                  _pose((xy[0], xy[1], 0.0))))
+            parts.append(
+                revolved(np.array([[0, 0], [r, 0], [r, h], [0, h]]), s, _pose((xy[0], xy[1], 0.0)))
+            )
         else:  # overhang: a slab on two posts
             h = size[2]
-            parts.append(grid_box((size[0] * 1.5, size[1] * 1.5, 0.05 * extent_m), s,
-                                  _pose((xy[0], xy[1], h), yaw)))
+            parts.append(
+                grid_box(
+                    (size[0] * 1.5, size[1] * 1.5, 0.05 * extent_m),
+                    s,
+                    _pose((xy[0], xy[1], h), yaw),
+                )
+            )
             for dx in (-0.5, 0.5):
                 post = _pose((0.0, 0.0, 0.0), yaw)[:3, :3] @ np.array([dx * size[0], 0, 0])
-                parts.append(grid_box((0.3, 0.3, h), s,
-                                      _pose((xy[0] + post[0], xy[1] + post[1], h / 2), yaw)))
-    return _remesh(trimesh.util.concatenate(parts), edge)
+                parts.append(
+                    grid_box(
+                        (0.3, 0.3, h), s, _pose((xy[0] + post[0], xy[1] + post[1], h / 2), yaw)
+                    )
+                )
+    return _remesh(_concat(parts), edge)
