@@ -155,7 +155,7 @@ def test_wpl_round_trip_and_mavwp_loads_same_items(written) -> None:
 
 
 def test_kml_parses_with_fastkml(written) -> None:
-    cfg, plan, paths = written
+    cfg, _, paths = written
     q = read_plan(paths[0])
     line, mode, photos = read_kml(paths[2])
     want_mode = "relativeToGround" if cfg.site.altitude_reference == "relative" else "absolute"
@@ -305,7 +305,7 @@ def test_split_then_single_export_removes_stale_mission_files(tmp_path: Path) ->
 
 
 def test_frame_round_trip_matches_local_frame(written) -> None:
-    cfg, plan, paths = written
+    _, plan, paths = written
     frame = LocalFrame(Origin.from_json(plan.origin))
     q = read_plan(paths[0])
     home = frame.enu_to_latlon_amsl(np.array(plan.home_enu_m))[0]
