@@ -260,11 +260,14 @@ class SceneIndex:
                               ) -> BoolArray:
         """Whether each segment stays at least ``clearance_m`` from the surface everywhere.
 
-        Each segment is sampled at spacing ``s <= tol.clearance_step_fraction * clearance_m``
-        (ends included); it passes when every sample is at least ``clearance_m + s / 2`` from
-        the surface (exact near that threshold), which bounds the distance of every point of
-        the segment from below by ``clearance_m`` (distance is 1-Lipschitz). It also must not be
-        blocked by the surface (:meth:`segments_blocked`). Conservative by at most ``s / 2``.
+        Each segment is sampled at spacing ``s`` (ends included). Distance is 1-Lipschitz, so
+        when every sample is at least ``clearance_m + s / 2`` from the surface (exact near that
+        threshold) so is every point of the segment, and one sample closer than
+        ``clearance_m`` fails it. Segments in between are resampled finer, from
+        ``s = tol.clearance_step_fraction * clearance_m`` down to 1/16 of that; one still
+        undecided at the finest spacing fails, so the check is conservative by at most
+        ``clearance_m * tol.clearance_step_fraction / 32``. A segment blocked by the surface
+        (:meth:`segments_blocked`) fails too.
 
         Parameters
         ----------
@@ -282,31 +285,42 @@ class SceneIndex:
         if clearance_m <= 0:
             raise ValueError(f"clearance_m must be > 0, got {clearance_m}")
         ok = ~self.segments_blocked(a, b)
-        length = np.linalg.norm(b - a, axis=1)
-        step_max = self.tol.clearance_step_fraction * clearance_m
-        n_steps = np.maximum(np.ceil(length / step_max).astype(np.int64), 1)
-        step = length / n_steps
-        need = clearance_m + step / 2.0
         todo = np.flatnonzero(ok)
+        step = self.tol.clearance_step_fraction * clearance_m
+        for level in range(3):
+            if len(todo) == 0:
+                break
+            min_dist = self._sampled_min_distance(a[todo], b[todo], step, clearance_m + step / 2)
+            ok[todo[min_dist < clearance_m]] = False
+            undecided = (min_dist >= clearance_m) & (min_dist < clearance_m + step / 2)
+            if level == 2:
+                ok[todo[undecided]] = False
+            todo = todo[undecided]
+            step /= 4.0
+        return ok
+
+    def _sampled_min_distance(self, a: FloatArray, b: FloatArray, step_max: float,
+                              exact_below_m: float) -> FloatArray:
+        """Smallest sampled distance (exact below ``exact_below_m``) along each segment."""
+        length = np.linalg.norm(b - a, axis=1)
+        n_steps = np.maximum(np.ceil(length / step_max).astype(np.int64), 1)
+        out = np.full(len(a), np.inf)
         start = 0
-        while start < len(todo):
-            counts = n_steps[todo] + 1
-            cum = np.cumsum(counts[start:])
+        while start < len(a):
+            cum = np.cumsum(n_steps[start:] + 1)
             stop = start + max(1, int(np.searchsorted(cum, self.tol.max_segment_points)))
-            seg = todo[start:stop]
+            seg = np.arange(start, stop)
             cnt = n_steps[seg] + 1
             owner = np.repeat(np.arange(len(seg)), cnt)
-            first = np.cumsum(cnt) - cnt
-            k = np.arange(len(owner)) - first[owner]
+            k = np.arange(len(owner)) - (np.cumsum(cnt) - cnt)[owner]
             t = k / n_steps[seg][owner]
             pts = a[seg][owner] + (b[seg] - a[seg])[owner] * t[:, None]
-            thr = need[seg]
-            dist = self.distance_to_surface(pts, exact_below_m=float(thr.max()))
-            bad = np.zeros(len(seg), dtype=bool)
-            np.logical_or.at(bad, owner, dist < thr[owner])
-            ok[seg[bad]] = False
+            dist = self.distance_to_surface(pts, exact_below_m=exact_below_m)
+            local = np.full(len(seg), np.inf)
+            np.minimum.at(local, owner, dist)
+            out[seg] = local
             start = stop
-        return ok
+        return out
 
     def _distance_samples(self) -> _DistanceSamples:
         if self._samples is None:

@@ -1,0 +1,486 @@
+"""Safety of views and of the flown path: clearance, altitude band, geofence, re-routing.
+
+Every view and every straight segment between consecutive waypoints must keep
+``clearance_m`` from the proxy, stay inside the altitude band and the geofence. Unsafe views
+are dropped and reported (never silently kept); a transit that would come too close to the
+proxy is re-routed, first over the obstacles (climb, cross, descend), else through a search
+over a lattice of free-space points (which finds lateral detours and ways out from under
+overhangs). Every new segment is verified with the same checks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from avr_mission.errors import ConfigError, PlanError
+from avr_mission.model import View, Waypoint
+from avr_mission.raycast import SceneIndex
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RoutingTolerances:
+    """Search limits of the re-router."""
+
+    inside_rays: int = 14
+    """Rays cast from a point to decide whether it is inside the proxy."""
+    inside_back_hits: int = 8
+    """A point is inside when at least this many of those rays hit a face from behind."""
+    climb_tries: int = 4
+    """Crossing altitudes tried above the obstacles (each one clearance higher)."""
+    lattice_max_nodes: int = 150_000
+    """Largest free-space lattice searched for a detour."""
+    lattice_margin_m: float = 20.0
+    """The local search box extends this far beyond the two stops (plus the clearance)."""
+    detour_accept_ratio: float = 1.5
+    """A detour no longer than this times the straight leg (plus two clearances) is taken
+    without searching for a shorter one."""
+    connect_neighbours: int = 200
+    """Lattice points tried when connecting a stop to the lattice."""
+
+
+TOLERANCES = RoutingTolerances()
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Where the vehicle may be, in the local ENU frame.
+
+    Attributes
+    ----------
+    clearance_m
+        Minimum distance from any view or flight segment to the proxy, metres.
+    min_alt_m, max_alt_m
+        Allowed ENU z band in metres (home z + planning.min/max_altitude_m).
+    geofence_en
+        (n, 2) float inclusion polygon (east, north) in metres, or None for no fence.
+    """
+
+    clearance_m: float
+    min_alt_m: float
+    max_alt_m: float
+    geofence_en: FloatArray | None = field(default=None, compare=False)
+    _fence: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (self.clearance_m > 0 and math.isfinite(self.clearance_m)):
+            raise ConfigError(f"planning.clearance_m = {self.clearance_m} must be > 0")
+        if not self.min_alt_m < self.max_alt_m:
+            raise ConfigError(f"planning.min_altitude_m (z {self.min_alt_m} m) must be below "
+                              f"planning.max_altitude_m (z {self.max_alt_m} m)")
+        if self.geofence_en is not None:
+            fence = np.asarray(self.geofence_en, dtype=np.float64).reshape(-1, 2)
+            poly = shapely.Polygon(fence) if len(fence) >= 3 else None
+            if poly is None or not poly.is_valid or poly.area <= 0:
+                raise ConfigError("site geofence: the polygon must have at least 3 corners and "
+                                  "must not cross itself; fix site.geofence_enu_m or "
+                                  "site.geofence_latlon_deg")
+            object.__setattr__(self, "geofence_en", fence)
+            object.__setattr__(self, "_fence", poly)
+
+    @property
+    def fence(self) -> shapely.Polygon | None:
+        """The geofence as a shapely polygon (east, north), or None."""
+        return self._fence
+
+
+# --------------------------------------------------------------------------- points
+
+
+def point_violations(index: SceneIndex, points: ArrayLike, limits: SafetyLimits,
+                     tol: RoutingTolerances = TOLERANCES) -> list[list[str]]:
+    """Every safety rule each point breaks, as readable reasons (empty list = safe).
+
+    Parameters
+    ----------
+    points
+        (n, 3) float, ENU metres.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    reasons: list[list[str]] = [[] for _ in range(len(p))]
+    c = limits.clearance_m
+    for i in np.flatnonzero(p[:, 2] < limits.min_alt_m):
+        reasons[i].append(f"below min altitude z {limits.min_alt_m:.1f} m (z {p[i, 2]:.1f} m)")
+    for i in np.flatnonzero(p[:, 2] > limits.max_alt_m):
+        reasons[i].append(f"above max altitude z {limits.max_alt_m:.1f} m (z {p[i, 2]:.1f} m)")
+    if limits.fence is not None:
+        inside = shapely.contains_xy(limits.fence, p[:, 0], p[:, 1])
+        for i in np.flatnonzero(~inside):
+            reasons[i].append("outside geofence")
+    dist = index.distance_to_surface(p, exact_below_m=c)
+    for i in np.flatnonzero(dist < c):
+        reasons[i].append(f"clearance {dist[i]:.2f} m < {c:.2f} m")
+    rest = np.flatnonzero(dist >= c)
+    if len(rest):
+        back = back_hits(index, p[rest], tol.inside_rays)
+        for i, n in zip(rest, back, strict=True):
+            if n >= tol.inside_back_hits:
+                reasons[i].append(f"inside the proxy ({n} of {tol.inside_rays} rays hit the "
+                                  "surface from behind)")
+    return reasons
+
+
+def back_hits(index: SceneIndex, points: FloatArray, n_rays: int = 14) -> NDArray[np.int64]:
+    """How many of ``n_rays`` rays from each point hit a face from behind.
+
+    Directions are the 6 axis directions and the 8 cube diagonals (the first ``n_rays``).
+    A point enclosed by the (consistently wound) proxy hits back faces in every direction.
+    """
+    dirs = np.concatenate([np.eye(3), -np.eye(3),
+                           np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
+                                     for z in (-1, 1)]) / math.sqrt(3.0)])[:n_rays]
+    o = np.repeat(points, len(dirs), axis=0)
+    u = np.tile(dirs, (len(points), 1))
+    face, _ = index.first_hit(o, u)
+    hit = face >= 0
+    back = np.zeros(len(o), dtype=bool)
+    back[hit] = np.einsum("ij,ij->i", index.face_normals[face[hit]], u[hit]) > 0
+    return back.reshape(len(points), len(dirs)).sum(axis=1)
+
+
+def check_views(index: SceneIndex, views: list[View], limits: SafetyLimits
+                ) -> tuple[list[View], list[dict[str, Any]]]:
+    """Split views into safe ones and dropped ones with the reason.
+
+    Returns
+    -------
+    kept : list[View]
+        Views that keep the clearance, the altitude band and the geofence, in input order.
+    dropped : list[dict]
+        {"id", "position_enu_m", "reason"} for every other view; the reason names each rule
+        broken, e.g. "clearance 1.20 m < 2.00 m; above max altitude z 120.0 m (z 131.0 m)".
+    """
+    if not views:
+        return [], []
+    pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
+    reasons = point_violations(index, pos, limits)
+    kept = [v for v, r in zip(views, reasons, strict=True) if not r]
+    dropped = [{"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m],
+                "reason": "; ".join(r)} for v, r in zip(views, reasons, strict=True) if r]
+    if dropped:
+        log.warning("dropped %d of %d views as unsafe", len(dropped), len(views))
+    return kept, dropped
+
+
+# --------------------------------------------------------------------------- segments
+
+
+def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLimits
+                ) -> BoolArray:
+    """Whether each straight segment a -> b keeps every rule (clearance, band, geofence).
+
+    The altitude band is checked at the ends (z is linear along a segment).
+
+    Parameters
+    ----------
+    a, b
+        (n, 3) float, ENU metres.
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+    ok = ((np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m)
+          & (np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m))
+    if limits.fence is not None and len(a):
+        ok &= _segments_in_fence(limits.fence, a, b)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        ok[idx] = index.segments_clearance_ok(a[idx], b[idx], limits.clearance_m)
+    return ok
+
+
+def _segments_in_fence(fence: shapely.Polygon, a: FloatArray, b: FloatArray) -> BoolArray:
+    same = np.all(np.abs(a[:, :2] - b[:, :2]) < 1e-9, axis=1)
+    ok = shapely.contains_xy(fence, a[:, 0], a[:, 1]) & shapely.contains_xy(fence, b[:, 0],
+                                                                             b[:, 1])
+    moving = np.flatnonzero(ok & ~same)
+    if len(moving):
+        lines = shapely.linestrings(np.stack([a[moving, :2], b[moving, :2]], axis=1))
+        ok[moving] = shapely.contains(fence, lines)
+    return ok
+
+
+def check_path(index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimits
+               ) -> list[tuple[int, str]]:
+    """Every rule the flown path breaks, as (waypoint index, rule); empty when safe.
+
+    Checks every waypoint (clearance, inside the proxy, altitude band, geofence) and every
+    straight segment between consecutive waypoints (reported at its first waypoint).
+    """
+    if not waypoints:
+        return []
+    p = np.array([w.position_enu_m for w in waypoints], dtype=np.float64)
+    out: list[tuple[int, str]] = []
+    for i, reasons in enumerate(point_violations(index, p, limits)):
+        out += [(i, f"waypoint {i}: {r}") for r in reasons]
+    if len(p) >= 2:
+        a, b = p[:-1], p[1:]
+        band = ((np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m)
+                & (np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m))
+        fence = (_segments_in_fence(limits.fence, a, b) if limits.fence is not None
+                 else np.ones(len(a), dtype=bool))
+        clear = index.segments_clearance_ok(a, b, limits.clearance_m)
+        for i in range(len(a)):
+            if not band[i]:
+                out.append((i, f"segment {i}->{i + 1}: leaves the altitude band"))
+            if not fence[i]:
+                out.append((i, f"segment {i}->{i + 1}: leaves the geofence"))
+            if not clear[i]:
+                out.append((i, f"segment {i}->{i + 1}: comes closer than "
+                               f"{limits.clearance_m:.2f} m to the proxy"))
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+# --------------------------------------------------------------------------- routing
+
+
+def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
+               tol: RoutingTolerances = TOLERANCES) -> list[Waypoint]:
+    """The stops in order, with transit waypoints inserted wherever a straight leg is unsafe.
+
+    A leg that breaks a rule is re-routed: first over the obstacles along it (climb at the
+    start, cross at a safe altitude, descend at the end), else through a shortest path over a
+    lattice of free-space points (lateral detours, ways out from under overhangs), shortened
+    by dropping every point a straight segment can skip. Every new segment is verified.
+
+    Parameters
+    ----------
+    stops
+        Waypoints to visit in order (views and transits, e.g. home in the air first and last).
+
+    Returns
+    -------
+    list[Waypoint]
+        The stops in their order with their view ids, plus transit waypoints (view_id None).
+
+    Raises
+    ------
+    PlanError
+        When a stop itself is unsafe, or no safe route exists between two stops (naming them).
+    """
+    if not stops:
+        return []
+    p = np.array([w.position_enu_m for w in stops], dtype=np.float64)
+    bad = [(i, r) for i, r in enumerate(point_violations(index, p, limits, tol)) if r]
+    if bad:
+        i, r = bad[0]
+        raise PlanError(f"tour stop {i} ({_describe(stops[i])}) at {_fmt(p[i])} is unsafe: "
+                        f"{'; '.join(r)}; move it (home: site.home_enu_m, "
+                        "mission.takeoff_altitude_m) or relax planning.clearance_m")
+    if len(stops) == 1:
+        return list(stops)
+    leg_ok = segments_ok(index, p[:-1], p[1:], limits)
+    out: list[Waypoint] = [stops[0]]
+    n_rerouted = 0
+    for i in range(len(stops) - 1):
+        if not leg_ok[i]:
+            via = _reroute(index, p[i], p[i + 1], limits, tol)
+            if via is None:
+                raise PlanError(
+                    f"no safe route between tour stop {i} ({_describe(stops[i])}) at "
+                    f"{_fmt(p[i])} and stop {i + 1} ({_describe(stops[i + 1])}) at "
+                    f"{_fmt(p[i + 1])} within the altitude band, geofence and "
+                    f"{limits.clearance_m:.2f} m clearance; raise planning.max_altitude_m, "
+                    "widen the geofence or lower planning.clearance_m")
+            out += [Waypoint(_t3(q)) for q in via]
+            n_rerouted += 1
+        out.append(stops[i + 1])
+    if n_rerouted:
+        log.info("re-routed %d of %d legs, %d transit waypoints added", n_rerouted,
+                 len(stops) - 1, len(out) - len(stops))
+    return out
+
+
+def _reroute(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
+             tol: RoutingTolerances) -> list[FloatArray] | None:
+    """Intermediate points of a safe route a -> b, or None when none was found."""
+    direct = float(np.linalg.norm(b - a))
+    best: list[FloatArray] | None = None
+    best_len = math.inf
+    attempts = [lambda: _climb_route(index, a, b, limits, tol),
+                lambda: _lattice_route(index, a, b, limits, tol, coarse=True),
+                lambda: _lattice_route(index, a, b, limits, tol, coarse=False)]
+    for attempt in attempts:
+        via = attempt()
+        if via is None:
+            continue
+        route = np.array([a, *via, b])
+        if not segments_ok(index, route[:-1], route[1:], limits).all():
+            continue
+        length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
+        if length < best_len:
+            best, best_len = via, length
+        if best_len <= tol.detour_accept_ratio * direct + 2.0 * limits.clearance_m:
+            break
+    return best
+
+
+def _climb_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
+                 tol: RoutingTolerances) -> list[FloatArray] | None:
+    """Climb above a, cross above the obstacles along the leg, descend onto b."""
+    c = limits.clearance_m
+    top = float(index.bounds_m[1, 2]) + 2.0 * c + 1.0
+    z_obs = _highest_surface_along(index, a, b, c, top)
+    z0 = max(a[2], b[2], z_obs + 1.5 * c)
+    for k in range(tol.climb_tries):
+        z = z0 + k * c
+        if z > limits.max_alt_m:
+            break
+        pts = [a, np.array([a[0], a[1], z]), np.array([b[0], b[1], z]), b]
+        pts = [q for j, q in enumerate(pts) if j == 0 or np.linalg.norm(q - pts[j - 1]) > 1e-9]
+        arr = np.array(pts)
+        if segments_ok(index, arr[:-1], arr[1:], limits).all():
+            return [q for q in pts[1:-1]]
+    return None
+
+
+def _highest_surface_along(index: SceneIndex, a: FloatArray, b: FloatArray, c: float,
+                           top: float) -> float:
+    """Highest surface z under a corridor of half-width ``c`` around the leg's ground track."""
+    horiz = b[:2] - a[:2]
+    length = float(np.linalg.norm(horiz))
+    n = max(2, math.ceil(length / (c / 2.0)) + 1)
+    t = np.linspace(0.0, 1.0, n)
+    track = a[:2][None, :] + t[:, None] * horiz[None, :]
+    if length > 1e-9:
+        side = np.array([-horiz[1], horiz[0]]) / length
+        offsets = [-c * side, -0.5 * c * side, 0 * side, 0.5 * c * side, c * side]
+    else:
+        offsets = [np.array(o) * c for o in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))]
+    xy = np.concatenate([track + o for o in offsets])
+    origins = np.column_stack([xy, np.full(len(xy), top)])
+    _, dist = index.first_hit(origins, np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
+    hit = np.isfinite(dist)
+    return float((top - dist[hit]).max()) if hit.any() else -math.inf
+
+
+def _lattice_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
+                   tol: RoutingTolerances, coarse: bool) -> list[FloatArray] | None:
+    """Shortest path over a lattice of safe free-space points, then shortened.
+
+    Lattice points at spacing g are kept when their distance to the proxy is at least
+    c + g sqrt(3) / 2 + c / 8, so each lattice edge (at most g sqrt(3) long) keeps the
+    clearance with the margin the sampled segment check needs; near the geofence, points
+    within g / sqrt(2) of the fence are dropped so each edge stays inside it.
+    """
+    c = limits.clearance_m
+    margin = tol.lattice_margin_m + 2.0 * c
+    lo = np.minimum(a, b) - margin
+    hi = np.maximum(a, b) + margin
+    lo[2] = max(limits.min_alt_m, min(a[2], b[2]) - margin)
+    hi[2] = min(limits.max_alt_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2]))
+    if limits.fence is not None:
+        fx0, fy0, fx1, fy1 = limits.fence.bounds
+        lo[:2] = np.maximum(lo[:2], [fx0, fy0])
+        hi[:2] = np.minimum(hi[:2], [fx1, fy1])
+    size = np.maximum(hi - lo, 1e-6)
+    g = max(c, float(np.prod(size) / tol.lattice_max_nodes) ** (1.0 / 3.0))
+    if not coarse:
+        g = max(c / 2.0, float(np.prod(size) / tol.lattice_max_nodes) ** (1.0 / 3.0))
+        if g >= c:  # the fine lattice would not be finer
+            return None
+    shape = np.maximum(np.floor(size / g).astype(np.int64) + 1, 1)
+    axes = [lo[k] + g * np.arange(shape[k]) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    need = c + g * math.sqrt(3.0) / 2.0 + c / 8.0
+    valid = index.distance_to_surface(grid, exact_below_m=need) >= need
+    if limits.fence is not None:
+        inner = limits.fence.buffer(-g / math.sqrt(2.0))
+        valid &= ~inner.is_empty & shapely.contains_xy(inner, grid[:, 0], grid[:, 1])
+    if valid.sum() < 1:
+        return None
+    ids = np.flatnonzero(valid)
+    n_nodes = len(grid)
+    rows: list[NDArray[np.int64]] = []
+    cols: list[NDArray[np.int64]] = []
+    wts: list[FloatArray] = []
+    ijk = np.stack(np.unravel_index(ids, tuple(shape)), axis=1)
+    for off in _half_neighbourhood():
+        nb = ijk + off
+        inside = np.all((nb >= 0) & (nb < shape), axis=1)
+        lin = np.ravel_multi_index(tuple(nb[inside].T), tuple(shape))
+        both = valid[lin]
+        rows.append(ids[inside][both])
+        cols.append(lin[both])
+        wts.append(np.full(int(both.sum()), g * float(np.linalg.norm(off))))
+    src, dst = n_nodes, n_nodes + 1
+    for end, node in ((a, src), (b, dst)):
+        near = _connect(index, end, grid, ids, limits, tol)
+        if len(near) == 0:
+            return None
+        rows.append(np.full(len(near), node))
+        cols.append(near)
+        wts.append(np.linalg.norm(grid[near] - end, axis=1))
+    r, cc, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+    graph = coo_matrix((np.maximum(w, 1e-9), (r, cc)), shape=(n_nodes + 2, n_nodes + 2)).tocsr()
+    dist, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
+    if not np.isfinite(dist[dst]):
+        return None
+    chain = [dst]
+    while chain[-1] != src:
+        chain.append(int(pred[chain[-1]]))
+    chain.reverse()
+    pts = np.array([a] + [grid[k] for k in chain[1:-1]] + [b])
+    return _shorten(index, pts, limits)
+
+
+def _half_neighbourhood() -> list[NDArray[np.int64]]:
+    """The 13 lattice offsets of a 26-neighbourhood, one of each +- pair."""
+    out = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                off = (dx, dy, dz)
+                if off > (0, 0, 0):
+                    out.append(np.array(off, dtype=np.int64))
+    return out
+
+
+def _connect(index: SceneIndex, end: FloatArray, grid: FloatArray, ids: NDArray[np.int64],
+             limits: SafetyLimits, tol: RoutingTolerances) -> NDArray[np.int64]:
+    """Lattice points (of ``ids``) that a safe straight segment joins to ``end``."""
+    d = np.linalg.norm(grid[ids] - end, axis=1)
+    near = ids[np.argsort(d)[:tol.connect_neighbours]]
+    ok = segments_ok(index, np.repeat(end[None, :], len(near), axis=0), grid[near], limits)
+    return near[ok]
+
+
+def _shorten(index: SceneIndex, pts: FloatArray, limits: SafetyLimits) -> list[FloatArray]:
+    """Drop every intermediate point a safe straight segment can skip (greedy, farthest first).
+
+    Returns the intermediate points kept (without the two ends).
+    """
+    keep = [0]
+    i = 0
+    last = len(pts) - 1
+    while i < last:
+        js = np.arange(i + 1, last + 1)
+        ok = segments_ok(index, np.repeat(pts[i][None, :], len(js), axis=0), pts[js], limits)
+        i = int(js[ok].max()) if ok.any() else i + 1
+        keep.append(i)
+    return [pts[k] for k in keep[1:-1]]
+
+
+def _describe(w: Waypoint) -> str:
+    return f"view {w.view_id}" if w.view_id is not None else "transit"
+
+
+def _fmt(p: FloatArray) -> str:
+    return f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f})"
+
+
+def _t3(p: FloatArray) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
