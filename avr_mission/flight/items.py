@@ -176,13 +176,15 @@ def read_mission(path: str | Path) -> MissionFile:
         except (KeyError, TypeError, ValueError):
             raise MissionFormatError(f"{where}: command and frame must be integers") from None
         vals = tuple(_num(v, f"{where}.params[{j}]") for j, v in enumerate(params))
-        items.append(RawItem(seq=i, frame=frame, command=command, params=vals,  # type: ignore[arg-type]
+        items.append(RawItem(seq=i, frame=frame, command=command,
+                             params=vals,  # type: ignore[arg-type]
                              autocontinue=bool(it.get("autoContinue", True))))
     home = mission.get("plannedHomePosition")
     if (not isinstance(home, list) or len(home) != 3
             or not all(isinstance(v, int | float) for v in home)):
         raise MissionFormatError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt_amsl]")
-    avr = raw.get("avrMission") if isinstance(raw.get("avrMission"), dict) else {}
+    avr_raw = raw.get("avrMission")
+    avr: dict[str, Any] = avr_raw if isinstance(avr_raw, dict) else {}
     view_ids = avr.get("photoViewIds")
     origin_json = avr.get("origin")
     try:
@@ -220,8 +222,8 @@ def planned_photos(items: tuple[RawItem, ...] | list[RawItem],
                 raise MissionValidationError(f"{where}: item {it.seq}: IMAGE_START_CAPTURE before "
                                              "any waypoint; a photo needs a position")
             if it.params[2] != 1:
-                raise MissionValidationError(f"{where}: item {it.seq}: IMAGE_START_CAPTURE asks for "
-                                             f"{it.params[2]:g} images; the executor confirms "
+                raise MissionValidationError(f"{where}: item {it.seq}: IMAGE_START_CAPTURE asks "
+                                             f"for {it.params[2]:g} images; the executor confirms "
                                              "single photos (param3 = 1)")
             k = len(photos)
             vid = view_ids[k] if view_ids is not None and k < len(view_ids) else None
@@ -331,7 +333,7 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
     header, body, tail = _split(items, photos)
     if in_air:
         header = [it for it in header if it.command != NAV_TAKEOFF]
-    owner_of = {}
+    owner_of: dict[int, PlannedPhoto] = {}
     for ph in photos:
         for seq in (ph.gimbal_index, ph.waypoint_index, ph.item_index):
             if seq is not None:
@@ -341,13 +343,13 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
     pre: list[RawItem] = []
     blocks: dict[int, list[RawItem]] = {}
     for it in body:
-        ph = owner_of.get(it.seq)
-        if ph is not None:
-            if ph.index not in blocks:
-                blocks[ph.index] = pre
+        owner = owner_of.get(it.seq)
+        if owner is not None:
+            if owner.index not in blocks:
+                blocks[owner.index] = pre
                 pre = []
-                stops.append((ph, blocks[ph.index]))
-            blocks[ph.index].append(it)
+                stops.append((owner, blocks[owner.index]))
+            blocks[owner.index].append(it)
         elif it.command == NAV_WAYPOINT:
             stops.append((None, [*pre, it]))
             pre = []
@@ -365,10 +367,7 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
     first = min(wanted)
     last = max(wanted)
     pos = {ph.index: i for i, (ph, _) in enumerate(stops) if ph is not None}
-    if reverse:
-        route = list(reversed(stops[pos[first]:]))
-    else:
-        route = stops[: pos[last] + 1]
+    route = list(reversed(stops[pos[first]:])) if reverse else stops[:pos[last] + 1]
     new_items = _renumber(header + [it for ph, blk in route for it in emit(ph, blk)] + tail)
     new_photos = planned_photos(new_items)
     order = sorted(wanted, reverse=reverse)

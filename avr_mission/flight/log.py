@@ -37,6 +37,17 @@ CHUNK_SIZE_BYTES = 32 * 1024
 """Chunk size of the flight log; small, so little is lost when the writer is killed."""
 
 
+def _finite(obj: Any) -> Any:
+    """``obj`` with every NaN or infinity replaced by None (JSON has no NaN)."""
+    if isinstance(obj, float):
+        return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
 
@@ -87,9 +98,12 @@ class FlightLogWriter:
             return
         t = time.time_ns() if t_ns is None else t_ns
         body = {"timestamp": _stamp(t), **payload}
+        try:
+            data = json.dumps(body, allow_nan=False)
+        except ValueError:
+            data = json.dumps(_finite(body), allow_nan=False)
         self._writer.add_message(channel_id=self._channels[topic], log_time=t, publish_time=t,
-                                 data=json.dumps(body, allow_nan=False).encode(),
-                                 sequence=self._sequence)
+                                 data=data.encode(), sequence=self._sequence)
         self._sequence += 1
         self.message_count += 1
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -97,7 +111,7 @@ class FlightLogWriter:
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """Write a metadata record; values that are not strings are stored as JSON."""
-        flat = {k: v if isinstance(v, str) else json.dumps(v, allow_nan=False)
+        flat = {k: v if isinstance(v, str) else json.dumps(_finite(v), allow_nan=False)
                 for k, v in data.items()}
         self._writer.add_metadata(name, flat)
         self.flush()

@@ -1,0 +1,240 @@
+"""Confirmed photos: each CAMERA_IMAGE_CAPTURED matched to its planned view, with its errors.
+
+A capture is matched within the mission leg being flown (the mission, a retake, a resume) to
+the not yet photographed planned photo that is nearest to where it was taken, preferring those
+whose capture item the mission is at (``MISSION_CURRENT``), so a dropped trigger does not shift
+the photos after it. Its position error is measured in the mission's own altitude reference
+(relative to home, or AMSL); its gimbal error is the angle between the planned and the flown
+optical axes. A photo further than the tolerance from its pose counts as missed.
+
+Two kinds of source report photos. PX4 itself (compid 1) puts the commanded gimbal angles into
+the capture's quaternion and applies the yaw relative to the vehicle (``DEPENDENCIES.md``), so
+the camera heading is the vehicle heading at the capture plus that yaw. A MAVLink camera
+(compid 100-105) reports its own earth-frame attitude, as the camera protocol defines ``q``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from avr_mission.flight.items import PlannedPhoto
+from avr_mission.flight.link import camera_matrix_enu, look_enu, matrix_to_quat
+from avr_mission.geo import LocalFrame
+
+WINDOW_BEHIND = 3
+"""A capture may arrive while MISSION_CURRENT is up to this many items past its capture item."""
+WINDOW_AHEAD = 1
+WINDOW_PENALTY_M = 1000.0
+
+
+def quat_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in degrees, aerospace ZYX convention."""
+    roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+    yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return roll, pitch, yaw
+
+
+def axis_angle_deg(yaw_a: float | None, pitch_a: float, yaw_b: float | None,
+                   pitch_b: float) -> float:
+    """Angle between two optical axes; without a planned heading only the pitch counts."""
+    if yaw_a is None or yaw_b is None:
+        return abs(pitch_a - pitch_b)
+    c = float(np.clip(look_enu(yaw_a, pitch_a) @ look_enu(yaw_b, pitch_b), -1.0, 1.0))
+    return math.degrees(math.acos(c))
+
+
+@dataclass
+class Capture:
+    """One confirmed photo, as written to ``/camera/capture``."""
+
+    t_ns: int
+    capture_index: int
+    image_index: int
+    component_id: int
+    time_boot_ms: int | None
+    leg: str
+    planned_photo: int | None
+    """Index of the planned photo in the original mission (None: matched nothing)."""
+    view_id: int | None
+    latitude_deg: float
+    longitude_deg: float
+    alt_amsl_m: float
+    alt_rel_m: float
+    position_enu_m: list[float]
+    camera_orientation_enu: dict[str, float]
+    gimbal_pitch_deg: float
+    gimbal_yaw_deg: float
+    camera_yaw_deg: float | None
+    vehicle_yaw_deg: float | None
+    position_error_m: float | None
+    gimbal_error_deg: float | None
+    status: str
+    """"ok", "off" (further than the tolerance from its pose, or aimed wrong) or "extra"."""
+    image_file: str
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out.pop("t_ns")
+        return out
+
+
+@dataclass
+class Leg:
+    """A mission being flown: its name and its planned photos (``source_index`` = original)."""
+
+    name: str
+    photos: list[PlannedPhoto]
+
+
+class PhotoTracker:
+    """Which planned photos are confirmed, over every leg of a flight (and earlier flights).
+
+    Parameters
+    ----------
+    photos
+        The original mission's planned photos.
+    frame
+        The local frame of the flight log.
+    planned_home_amsl_m
+        Planned home altitude, used until the vehicle reports its home.
+    tolerance_m, gimbal_tolerance_deg
+        A capture further than this from its pose, or aimed further off, is "off".
+    already_taken
+        Original photo indices confirmed by earlier flights (``--resume``).
+    """
+
+    def __init__(self, photos: list[PlannedPhoto], frame: LocalFrame,
+                 planned_home_amsl_m: float, tolerance_m: float,
+                 gimbal_tolerance_deg: float = 2.0,
+                 already_taken: set[int] | None = None) -> None:
+        self.photos = photos
+        self.frame = frame
+        self.home_amsl_m = planned_home_amsl_m
+        self.tolerance_m = tolerance_m
+        self.gimbal_tolerance_deg = gimbal_tolerance_deg
+        self.previously_taken = set(already_taken or ())
+        self.ok: set[int] = set()
+        self.off: set[int] = set()
+        self.captures: list[Capture] = []
+        self.leg = Leg("mission", photos)
+        self._leg_done: set[int] = set()
+        self._seen: set[tuple[int, int]] = set()
+
+    def start_leg(self, leg: Leg) -> None:
+        self.leg = leg
+        self._leg_done = set()
+
+    @property
+    def confirmed(self) -> set[int]:
+        """Original photo indices with a good photo (this flight or earlier ones)."""
+        return self.ok | self.previously_taken
+
+    @property
+    def missing(self) -> list[int]:
+        """Original photo indices still without a good photo, in mission order."""
+        done = self.confirmed
+        return [p.index for p in self.photos if p.index not in done]
+
+    def leg_missing(self) -> list[PlannedPhoto]:
+        """Photos of the current leg without a capture in this leg."""
+        return [p for p in self.leg.photos if p.index not in self._leg_done]
+
+    def is_duplicate(self, component_id: int, image_index: int) -> bool:
+        return (component_id, image_index) in self._seen
+
+    def _planned_enu(self, p: PlannedPhoto) -> np.ndarray:
+        alt = p.alt_m + (self.home_amsl_m if p.alt_reference == "relative" else 0.0)
+        return self.frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, alt])[0]
+
+    def add(self, t_ns: int, component_id: int, fields: dict[str, Any], mission_current: int,
+            heading_deg: float | None, gimbal_fallback: tuple[float, float] | None = None,
+            q_is_earth: bool = False) -> Capture:
+        """Match one CAMERA_IMAGE_CAPTURED (its decoded ``fields``) and record it.
+
+        ``gimbal_fallback`` is (pitch_deg, yaw_deg relative to the nose) from the gimbal stream,
+        used when the message carries no quaternion. ``q_is_earth``: the quaternion is the
+        camera's earth-frame attitude (a camera component), not PX4's commanded gimbal angles.
+        """
+        image_index = int(fields.get("image_index", -1))
+        self._seen.add((component_id, image_index))
+        lat = float(fields["lat"]) / 1e7
+        lon = float(fields["lon"]) / 1e7
+        alt_amsl = float(fields["alt"]) / 1000.0
+        alt_rel = float(fields["relative_alt"]) / 1000.0
+        q = fields.get("q") or [math.nan] * 4
+        if all(isinstance(v, int | float) and math.isfinite(v) for v in q) and any(q):
+            _, g_pitch, g_yaw = quat_to_euler_deg(*[float(v) for v in q])
+        elif gimbal_fallback is not None:
+            g_pitch, g_yaw = gimbal_fallback
+        else:
+            g_pitch, g_yaw = math.nan, math.nan
+        if q_is_earth and not math.isnan(g_yaw):
+            cam_yaw: float | None = g_yaw % 360.0
+            g_yaw = (g_yaw - heading_deg + 180.0) % 360.0 - 180.0 if heading_deg is not None \
+                else math.nan
+        elif heading_deg is None or math.isnan(g_yaw):
+            cam_yaw = None
+        else:
+            cam_yaw = (heading_deg + g_yaw) % 360.0
+        pos_enu = self.frame.latlon_amsl_to_enu([lat, lon, alt_amsl])[0]
+        r = camera_matrix_enu(cam_yaw if cam_yaw is not None else 0.0,
+                              0.0 if math.isnan(g_pitch) else g_pitch)
+        cw, cx, cy, cz = matrix_to_quat(r)
+        best, best_err, best_score = None, math.inf, math.inf
+        dup, dup_err = None, math.inf
+        for p in self.leg.photos:
+            alt = alt_rel + self.home_amsl_m if p.alt_reference == "relative" else alt_amsl
+            flown = self.frame.latlon_amsl_to_enu([lat, lon, alt])[0]
+            err = float(np.linalg.norm(flown - self._planned_enu(p)))
+            if p.index in self._leg_done:
+                if err < dup_err:
+                    dup, dup_err = p, err
+                continue
+            in_window = (mission_current < 0 or
+                         p.item_index - WINDOW_AHEAD <= mission_current
+                         <= p.item_index + WINDOW_BEHIND)
+            score = err + (0.0 if in_window else WINDOW_PENALTY_M)
+            if score < best_score:
+                best, best_err, best_score = p, err, score
+        if dup is not None and dup_err <= self.tolerance_m and best_err > self.tolerance_m:
+            # a second report of a photo this leg already has (another source, a resend)
+            best = None
+        gimbal_err = None
+        status = "extra"
+        source = None
+        view_id = None
+        if best is not None:
+            self._leg_done.add(best.index)
+            source = best.source_index if best.source_index is not None else best.index
+            view_id = best.view_id
+            if best.gimbal_pitch_deg is not None and not math.isnan(g_pitch):
+                gimbal_err = axis_angle_deg(best.camera_yaw_deg, best.gimbal_pitch_deg,
+                                            cam_yaw, g_pitch)
+            good = best_err <= self.tolerance_m and (gimbal_err is None or gimbal_err
+                                                     <= self.gimbal_tolerance_deg)
+            success = int(fields.get("capture_result", 1)) == 1
+            status = "ok" if good and success else "off"
+            if status == "ok":
+                self.ok.add(source)
+                self.off.discard(source)
+            elif source not in self.ok:
+                self.off.add(source)
+        boot = fields.get("time_boot_ms")
+        cap = Capture(
+            t_ns=t_ns, capture_index=len(self.captures), image_index=image_index,
+            component_id=component_id, time_boot_ms=None if boot is None else int(boot),
+            leg=self.leg.name, planned_photo=source, view_id=view_id, latitude_deg=lat,
+            longitude_deg=lon, alt_amsl_m=alt_amsl, alt_rel_m=alt_rel,
+            position_enu_m=[float(v) for v in pos_enu],
+            camera_orientation_enu={"x": cx, "y": cy, "z": cz, "w": cw},
+            gimbal_pitch_deg=g_pitch, gimbal_yaw_deg=g_yaw, camera_yaw_deg=cam_yaw,
+            vehicle_yaw_deg=heading_deg,
+            position_error_m=None if best is None else best_err, gimbal_error_deg=gimbal_err,
+            status=status, image_file=str(fields.get("file_url") or ""))
+        self.captures.append(cap)
+        return cap

@@ -1,0 +1,379 @@
+"""``fly``: one stage, a ``.plan`` in, a flight log (MCAP) out.
+
+Order of work: read and validate the mission (nothing is connected when it fails), open the log
+(an unwritable path fails before anything flies), start the simulated vehicle for
+``sitl="builtin"``, then run the :class:`~avr_mission.flight.executor.Executor`. Missing photos
+that were not re-flown go to ``<log>.retake.plan``; photos left by a return (low battery,
+Ctrl-C, lost link) to ``<log>.remainder.plan``. Both follow the planned route from home.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ctypes
+import dataclasses
+import datetime as dt
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from avr_mission import __version__
+from avr_mission.config import Config, config_to_dict
+from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
+from avr_mission.flight.captures import PhotoTracker
+from avr_mission.flight.executor import Executor, LegPlan
+from avr_mission.flight.items import (
+    MissionFile,
+    PlannedPhoto,
+    check_items,
+    planned_photos,
+    read_mission,
+    route_with_photos,
+    write_mission,
+)
+from avr_mission.flight.log import FlightLogWriter, read_flight_log
+from avr_mission.flight.schemas import METADATA_NAME
+from avr_mission.geo import LocalFrame, Origin
+
+logger = logging.getLogger(__name__)
+
+RESULT_METADATA_NAME = "avr_mission.flight.result"
+SIM_READY_TIMEOUT_S = 30.0
+PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class FlightResult:
+    """What a flight achieved."""
+
+    status: str
+    """"complete" (every planned photo confirmed), "incomplete", "interrupted", "low_battery",
+    "link_lost"."""
+    log_path: Path
+    photos_planned: int
+    photos_confirmed: int
+    """Planned photos with a good photo, this flight and the ones it resumes."""
+    missing_view_ids: list[int | None] = field(default_factory=list)
+    retake_path: Path | None = None
+    remainder_path: Path | None = None
+    retake_rounds: int = 0
+    link_outages_s: list[float] = field(default_factory=list)
+    upload_s: list[float] = field(default_factory=list)
+    duration_s: float = 0.0
+    states: list[str] = field(default_factory=list)
+
+
+def default_log_path(mission_path: str | Path) -> Path:
+    """``<mission folder>/<mission stem>-flight-YYYYmmdd-HHMMSS.mcap``."""
+    p = Path(mission_path)
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return p.with_name(f"{p.stem}-flight-{stamp}.mcap")
+
+
+def taken_in_log(log_path: str | Path, mission: MissionFile) -> set[int]:
+    """Original photo indices confirmed by a flight log (and the logs it resumed).
+
+    Raises
+    ------
+    FlightLogError
+        When the log belongs to another mission file.
+    """
+    log = read_flight_log(log_path)
+    meta = log.metadata.get(METADATA_NAME)
+    if meta is None:
+        raise FlightLogError(f"{log_path}: no avr-mission flight metadata; --resume needs a log "
+                             "written by 'avr-mission fly'")
+    if meta.get("mission_sha256") != mission.sha256:
+        raise FlightLogError(f"{log_path}: flown with another mission (sha256 "
+                             f"{str(meta.get('mission_sha256'))[:12]}..., this one "
+                             f"{mission.sha256[:12]}...); resume with the same .plan")
+    taken = {int(i) for i in meta.get("previously_taken", [])}
+    for _, cap in log.topic("/camera/capture"):
+        if cap.get("status") == "ok" and cap.get("planned_photo") is not None:
+            taken.add(int(cap["planned_photo"]))
+    return taken
+
+
+def _faults_to_specs(faults: Any) -> list[str]:
+    specs: list[str] = []
+    if faults is None:
+        return specs
+    if faults.link_outage is not None:
+        specs.append(f"outage={faults.link_outage[0]}:{faults.link_outage[1]}")
+    if faults.packet_loss:
+        specs.append(f"loss={faults.packet_loss}")
+    if faults.drop_triggers:
+        specs.append("drop=" + ",".join(str(i) for i in faults.drop_triggers))
+    if faults.low_battery_at_s is not None:
+        specs.append(f"low-battery={faults.low_battery_at_s}:{faults.low_battery_percent}")
+    if faults.seed:
+        specs.append(f"seed={faults.seed}")
+    return specs
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:  # pragma: no cover (runs in the child)
+    """Linux: the simulator gets SIGTERM when the executor dies, even by SIGKILL."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def start_builtin_sim(mission: MissionFile, cfg: Config, faults: Any = None
+                      ) -> tuple[subprocess.Popen[str], str]:
+    """Start ``avr-mission sim`` at the mission's planned home on a free port.
+
+    Returns the process and the MAVSDK URL to connect to.
+
+    Raises
+    ------
+    VehicleError
+        When the simulator does not print "sim ready" in time.
+    """
+    port = _free_udp_port()
+    cmd = [sys.executable, "-m", "avr_mission.cli", "sim",
+           "--home", f"{mission.home_lat_deg!r},{mission.home_lon_deg!r},"
+                     f"{mission.home_alt_amsl_m!r}",
+           "--port", str(port), "--speed-factor", repr(cfg.sim.speed_factor)]
+    for spec in _faults_to_specs(faults):
+        cmd += ["--fault", spec]
+    logger.info("starting the simulated vehicle: %s", " ".join(cmd))
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    deadline = time.monotonic() + SIM_READY_TIMEOUT_S
+    if proc.stdout is None:  # pragma: no cover (stdout=PIPE above)
+        raise VehicleError("the simulated vehicle has no output pipe")
+    os.set_blocking(proc.stdout.fileno(), False)
+    buf = ""
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            err = proc.stderr.read() if proc.stderr else ""
+            last = err.strip().splitlines()[-1] if err.strip() else f"exit code {proc.returncode}"
+            raise VehicleError(f"the simulated vehicle did not start ({last})")
+        chunk = proc.stdout.read() or ""
+        buf += chunk
+        if "sim ready" in buf:
+            return proc, f"udpin://127.0.0.1:{port}"
+        time.sleep(0.05)
+    stop_sim(proc)
+    raise VehicleError(f"the simulated vehicle printed no 'sim ready' within "
+                       f"{SIM_READY_TIMEOUT_S:g} s")
+
+
+def stop_sim(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def _validate(mission_path: Path, cfg: Config) -> None:
+    """The exporter's checks (altitude limits, geofence, layout, home) when available."""
+    try:
+        from avr_mission.export.validate import validate_plan_file
+    except ImportError:  # pragma: no cover (the exporter is part of the package)
+        return
+    validate_plan_file(mission_path, cfg)
+
+
+class _Progress:
+    """A rich progress bar for items, photos and the ETA."""
+
+    def __init__(self) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TimeRemainingColumn(),
+                            console=Console(stderr=True), transient=False)
+        self.items = self.bar.add_task("items ", total=None)
+        self.photos = self.bar.add_task("photos", total=None)
+
+    def __call__(self, current: int, total: int, confirmed: int, planned: int) -> None:
+        self.bar.update(self.items, completed=max(current, 0), total=total or None)
+        self.bar.update(self.photos, completed=confirmed, total=planned)
+
+
+def fly(mission_path: str | Path, cfg: Config, log_path: str | Path | None = None,
+        connect_url: str | None = None, sitl: Literal["builtin", "px4"] | None = None,
+        resume_log: str | Path | None = None, faults: Any = None,
+        progress: bool = False) -> FlightResult:
+    """Fly a ``.plan`` and write its flight log.
+
+    Parameters
+    ----------
+    mission_path
+        QGroundControl ``.plan`` in the layout of ``docs/ARCHITECTURE.md``.
+    cfg
+        The mission config the plan was made with (site, limits, flight, sim sections).
+    log_path
+        The ``.mcap`` to write; default :func:`default_log_path`.
+    connect_url
+        MAVSDK URL; default ``cfg.flight.connect_url``. Ignored with ``sitl="builtin"``.
+    sitl
+        "builtin": start the simulated vehicle at the planned home (and stop it at the end);
+        "px4": a PX4 SITL the user started (``sitl/``), on the default URL.
+    resume_log
+        A log of an earlier flight of the same mission: fly only the photos it lacks.
+    faults
+        :class:`avr_mission.sim.faults.Faults` for the builtin simulator (tests).
+    progress
+        Show a rich progress bar on stderr.
+
+    Raises
+    ------
+    MissionFormatError, MissionValidationError
+        The mission cannot be read or breaks a rule (nothing was connected).
+    FlightLogError
+        The log cannot be written, or ``resume_log`` is not a log of this mission.
+    VehicleError
+        The vehicle is unreachable or refused something; it is left disarmed (or returning).
+    """
+    mission_path = Path(mission_path)
+    mission = read_mission(mission_path)
+    photos = planned_photos(mission.items, mission.view_ids, where=str(mission_path))
+    check_items(mission.items, str(mission_path), cfg.mission.max_items)
+    _validate(mission_path, cfg)
+    if not photos:
+        raise MissionValidationError(f"{mission_path}: the mission takes no photos; nothing to "
+                                     "confirm")
+    origin = Origin.from_site(cfg.site)
+    mission = dataclasses.replace(mission, origin=origin)
+    taken = taken_in_log(resume_log, mission) if resume_log is not None else set()
+    log_path = Path(log_path) if log_path is not None else default_log_path(mission_path)
+    if resume_log is not None and log_path.resolve() == Path(resume_log).resolve():
+        raise FlightLogError(f"{log_path}: --log must differ from --resume (the old log is "
+                             "read, a new one is written)")
+    remaining = [p for p in photos if p.index not in taken]
+    writer = FlightLogWriter(log_path)
+    t0 = time.monotonic()
+    try:
+        writer.add_metadata(METADATA_NAME, {
+            "software": f"avr-mission {__version__}", "format": "1",
+            "mission_path": str(mission_path), "mission_sha256": mission.sha256,
+            "origin": origin.to_json(),
+            "planned_home": [mission.home_lat_deg, mission.home_lon_deg,
+                             mission.home_alt_amsl_m],
+            "planned_photos": [p.to_json() for p in photos],
+            "config": config_to_dict(cfg), "config_source": cfg.source,
+            "started_utc": dt.datetime.now(dt.UTC).isoformat(),
+            "sitl": sitl or "", "speed_factor": cfg.sim.speed_factor if sitl == "builtin"
+            else 1.0,
+            "resumed_from": str(resume_log) if resume_log is not None else "",
+            "previously_taken": sorted(taken)})
+        if not remaining:
+            logger.info("every planned photo is already in %s; nothing to fly", resume_log)
+            result = FlightResult("complete", log_path, len(photos), len(photos))
+            writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
+            return result
+        if taken:
+            items, sub = route_with_photos(mission.items, photos, {p.index for p in remaining})
+            first = LegPlan("resume", items, sub)
+        else:
+            first = LegPlan("mission", list(mission.items), photos, from_file=mission_path)
+        result = _run(mission, photos, first, cfg, writer, connect_url, sitl, faults, taken,
+                      progress)
+        result.duration_s = time.monotonic() - t0
+        writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
+        return result
+    finally:
+        writer.close()
+
+
+def _run(mission: MissionFile, photos: list[PlannedPhoto], first: LegPlan, cfg: Config,
+         writer: FlightLogWriter, connect_url: str | None, sitl: str | None, faults: Any,
+         taken: set[int], progress: bool) -> FlightResult:
+    sim_proc = None
+    url = connect_url or cfg.flight.connect_url
+    speed = 1.0
+    if sitl == "builtin":
+        sim_proc, url = start_builtin_sim(mission, cfg, faults)
+        speed = cfg.sim.speed_factor
+    frame = LocalFrame(mission.origin)
+    tracker = PhotoTracker(photos, frame, mission.home_alt_amsl_m,
+                           cfg.flight.capture_tolerance_m, already_taken=taken)
+    bar = _Progress() if progress else None
+    executor = Executor(mission, photos, first, cfg, writer, tracker, url, speed_factor=speed,
+                        progress=bar)
+    try:
+        if bar is not None:
+            bar.bar.start()
+        report = asyncio.run(_with_signals(executor))
+    finally:
+        if bar is not None:
+            bar.bar.stop()
+        if sim_proc is not None:
+            stop_sim(sim_proc)
+    missing = tracker.missing
+    status = report.outcome
+    if status in ("photos_done", "landed"):
+        status = "complete" if not missing else "incomplete"
+    result = FlightResult(status=status, log_path=writer.path, photos_planned=len(photos),
+                          photos_confirmed=len(tracker.confirmed),
+                          missing_view_ids=[photos[i].view_id for i in missing],
+                          retake_rounds=report.retake_rounds,
+                          link_outages_s=report.link_outages,
+                          upload_s=[u[2] for u in report.uploads], states=report.states)
+    if missing:
+        items, sub = route_with_photos(mission.items, photos, set(missing))
+        kind = "retake" if status == "incomplete" else "remainder"
+        out = writer.path.with_suffix(f".{kind}.plan")
+        write_mission(out, mission, items, sub, kind=kind)
+        logger.warning("%d photo(s) missing: wrote %s", len(missing), out)
+        if kind == "retake":
+            result.retake_path = out
+        else:
+            result.remainder_path = out
+    return result
+
+
+async def _with_signals(executor: Executor) -> Any:
+    loop = asyncio.get_running_loop()
+    count = [0]
+
+    def on_signal(signame: str) -> None:
+        count[0] += 1
+        executor.second_interrupt = count[0] > 1
+        executor.interrupt.set()
+        logger.warning("%s: returning to launch (again to stop waiting)", signame)
+
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, on_signal, sig.name)
+            installed.append(sig)
+    try:
+        return await executor.run()
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+
+
+def _result_meta(r: FlightResult) -> dict[str, Any]:
+    return {"status": r.status, "photos_planned": r.photos_planned,
+            "photos_confirmed": r.photos_confirmed, "missing_view_ids": r.missing_view_ids,
+            "retake_path": str(r.retake_path or ""), "remainder_path": str(r.remainder_path or ""),
+            "retake_rounds": r.retake_rounds, "link_outages_s": r.link_outages_s,
+            "duration_s": r.duration_s, "states": r.states}
