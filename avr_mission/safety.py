@@ -284,10 +284,11 @@ def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
         return list(stops)
     leg_ok = segments_ok(index, p[:-1], p[1:], limits)
     out: list[Waypoint] = [stops[0]]
+    router = _Router(index, limits, tol)
     n_rerouted = 0
     for i in range(len(stops) - 1):
         if not leg_ok[i]:
-            via = _reroute(index, p[i], p[i + 1], limits, tol)
+            via = router.reroute(p[i], p[i + 1])
             if via is None:
                 raise PlanError(
                     f"no safe route between tour stop {i} ({_describe(stops[i])}) at "
@@ -302,30 +303,6 @@ def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
         log.info("re-routed %d of %d legs, %d transit waypoints added", n_rerouted,
                  len(stops) - 1, len(out) - len(stops))
     return out
-
-
-def _reroute(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
-             tol: RoutingTolerances) -> list[FloatArray] | None:
-    """Intermediate points of a safe route a -> b, or None when none was found."""
-    direct = float(np.linalg.norm(b - a))
-    best: list[FloatArray] | None = None
-    best_len = math.inf
-    attempts = [lambda: _climb_route(index, a, b, limits, tol),
-                lambda: _lattice_route(index, a, b, limits, tol, coarse=True),
-                lambda: _lattice_route(index, a, b, limits, tol, coarse=False)]
-    for attempt in attempts:
-        via = attempt()
-        if via is None:
-            continue
-        route = np.array([a, *via, b])
-        if not segments_ok(index, route[:-1], route[1:], limits).all():
-            continue
-        length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
-        if length < best_len:
-            best, best_len = via, length
-        if best_len <= tol.detour_accept_ratio * direct + 2.0 * limits.clearance_m:
-            break
-    return best
 
 
 def _climb_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
@@ -367,74 +344,142 @@ def _highest_surface_along(index: SceneIndex, a: FloatArray, b: FloatArray, c: f
     return float((top - dist[hit]).max()) if hit.any() else -math.inf
 
 
-def _lattice_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
-                   tol: RoutingTolerances, coarse: bool) -> list[FloatArray] | None:
-    """Shortest path over a lattice of safe free-space points, then shortened.
+class _Lattice:
+    """A lattice of safe free-space points in a box, with its 26-neighbour graph.
 
     Lattice points at spacing g are kept when their distance to the proxy is at least
     c + g sqrt(3) / 2 + c / 8, so each lattice edge (at most g sqrt(3) long) keeps the
     clearance with the margin the sampled segment check needs; near the geofence, points
     within g / sqrt(2) of the fence are dropped so each edge stays inside it.
     """
+
+    def __init__(self, index: SceneIndex, lo: FloatArray, hi: FloatArray, g: float,
+                 limits: SafetyLimits) -> None:
+        c = limits.clearance_m
+        self.g = g
+        size = np.maximum(hi - lo, 1e-6)
+        self.shape = np.maximum(np.floor(size / g).astype(np.int64) + 1, 1)
+        axes = [lo[k] + g * np.arange(self.shape[k]) for k in range(3)]
+        self.points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        need = c + g * math.sqrt(3.0) / 2.0 + c / 8.0
+        valid = index.distance_to_surface(self.points, exact_below_m=need) >= need
+        if limits.fence is not None:
+            inner = limits.fence.buffer(-g / math.sqrt(2.0))
+            valid &= (not inner.is_empty) & shapely.contains_xy(inner, self.points[:, 0],
+                                                                self.points[:, 1])
+        self.ids = np.flatnonzero(valid)
+        rows: list[NDArray[np.int64]] = []
+        cols: list[NDArray[np.int64]] = []
+        wts: list[FloatArray] = []
+        ijk = np.stack(np.unravel_index(self.ids, tuple(self.shape)), axis=1)
+        for off in _half_neighbourhood():
+            nb = ijk + off
+            inside = np.all((nb >= 0) & (nb < self.shape), axis=1)
+            lin = np.ravel_multi_index(tuple(nb[inside].T), tuple(self.shape))
+            both = valid[lin]
+            rows.append(self.ids[inside][both])
+            cols.append(lin[both])
+            wts.append(np.full(int(both.sum()), g * float(np.linalg.norm(off))))
+        self.rows, self.cols, self.wts = (np.concatenate(rows), np.concatenate(cols),
+                                          np.concatenate(wts))
+        log.debug("lattice %s at %.2f m: %d of %d points free", self.shape.tolist(), g,
+                  len(self.ids), len(self.points))
+
+    def route(self, index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
+              tol: RoutingTolerances) -> list[FloatArray] | None:
+        """Shortest lattice path a -> b (ends joined by safe segments), then shortened."""
+        if len(self.ids) == 0:
+            return None
+        n_nodes = len(self.points)
+        src, dst = n_nodes, n_nodes + 1
+        rows, cols, wts = [self.rows], [self.cols], [self.wts]
+        for end, node in ((a, src), (b, dst)):
+            near = _connect(index, end, self.points, self.ids, limits, tol)
+            if len(near) == 0:
+                return None
+            rows.append(np.full(len(near), node))
+            cols.append(near)
+            wts.append(np.linalg.norm(self.points[near] - end, axis=1))
+        r, cc, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+        graph = coo_matrix((np.maximum(w, 1e-9), (r, cc)),
+                           shape=(n_nodes + 2, n_nodes + 2)).tocsr()
+        dist, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
+        if not np.isfinite(dist[dst]):
+            return None
+        chain = [dst]
+        while chain[-1] != src:
+            chain.append(int(pred[chain[-1]]))
+        chain.reverse()
+        pts = np.array([a] + [self.points[k] for k in chain[1:-1]] + [b])
+        return _shorten(index, pts, limits)
+
+
+def _lattice_box(index: SceneIndex, a: FloatArray | None, b: FloatArray | None,
+                 limits: SafetyLimits, tol: RoutingTolerances) -> tuple[FloatArray, FloatArray]:
+    """Search box: around two stops, or (a, b None) around the whole proxy; inside the band."""
     c = limits.clearance_m
     margin = tol.lattice_margin_m + 2.0 * c
-    lo = np.minimum(a, b) - margin
-    hi = np.maximum(a, b) + margin
-    lo[2] = max(limits.min_alt_m, min(a[2], b[2]) - margin)
+    if a is None or b is None:
+        lo, hi = index.bounds_m[0] - margin, index.bounds_m[1] + margin
+    else:
+        lo, hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
+    lo, hi = lo.copy(), hi.copy()
+    lo[2] = max(limits.min_alt_m, lo[2])
     hi[2] = min(limits.max_alt_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2]))
     if limits.fence is not None:
         fx0, fy0, fx1, fy1 = limits.fence.bounds
         lo[:2] = np.maximum(lo[:2], [fx0, fy0])
         hi[:2] = np.minimum(hi[:2], [fx1, fy1])
-    size = np.maximum(hi - lo, 1e-6)
-    g = max(c, float(np.prod(size) / tol.lattice_max_nodes) ** (1.0 / 3.0))
-    if not coarse:
-        g = max(c / 2.0, float(np.prod(size) / tol.lattice_max_nodes) ** (1.0 / 3.0))
-        if g >= c:  # the fine lattice would not be finer
+    return lo, hi
+
+
+class _Router:
+    """Re-routes unsafe legs; the site-wide lattice is built once, on first need."""
+
+    def __init__(self, index: SceneIndex, limits: SafetyLimits, tol: RoutingTolerances) -> None:
+        self.index, self.limits, self.tol = index, limits, tol
+        self._site: _Lattice | None = None
+
+    def _site_lattice(self) -> _Lattice:
+        if self._site is None:
+            lo, hi = _lattice_box(self.index, None, None, self.limits, self.tol)
+            volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
+            g = max(self.limits.clearance_m, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
+            self._site = _Lattice(self.index, lo, hi, g, self.limits)
+        return self._site
+
+    def _local_route(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
+        """A finer lattice around the two stops (narrow passages the site lattice misses)."""
+        lo, hi = _lattice_box(self.index, a, b, self.limits, self.tol)
+        volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
+        g = max(self.limits.clearance_m / 2.0, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
+        if g >= self._site_lattice().g:
             return None
-    shape = np.maximum(np.floor(size / g).astype(np.int64) + 1, 1)
-    axes = [lo[k] + g * np.arange(shape[k]) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    need = c + g * math.sqrt(3.0) / 2.0 + c / 8.0
-    valid = index.distance_to_surface(grid, exact_below_m=need) >= need
-    if limits.fence is not None:
-        inner = limits.fence.buffer(-g / math.sqrt(2.0))
-        valid &= ~inner.is_empty & shapely.contains_xy(inner, grid[:, 0], grid[:, 1])
-    if valid.sum() < 1:
-        return None
-    ids = np.flatnonzero(valid)
-    n_nodes = len(grid)
-    rows: list[NDArray[np.int64]] = []
-    cols: list[NDArray[np.int64]] = []
-    wts: list[FloatArray] = []
-    ijk = np.stack(np.unravel_index(ids, tuple(shape)), axis=1)
-    for off in _half_neighbourhood():
-        nb = ijk + off
-        inside = np.all((nb >= 0) & (nb < shape), axis=1)
-        lin = np.ravel_multi_index(tuple(nb[inside].T), tuple(shape))
-        both = valid[lin]
-        rows.append(ids[inside][both])
-        cols.append(lin[both])
-        wts.append(np.full(int(both.sum()), g * float(np.linalg.norm(off))))
-    src, dst = n_nodes, n_nodes + 1
-    for end, node in ((a, src), (b, dst)):
-        near = _connect(index, end, grid, ids, limits, tol)
-        if len(near) == 0:
-            return None
-        rows.append(np.full(len(near), node))
-        cols.append(near)
-        wts.append(np.linalg.norm(grid[near] - end, axis=1))
-    r, cc, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-    graph = coo_matrix((np.maximum(w, 1e-9), (r, cc)), shape=(n_nodes + 2, n_nodes + 2)).tocsr()
-    dist, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
-    if not np.isfinite(dist[dst]):
-        return None
-    chain = [dst]
-    while chain[-1] != src:
-        chain.append(int(pred[chain[-1]]))
-    chain.reverse()
-    pts = np.array([a] + [grid[k] for k in chain[1:-1]] + [b])
-    return _shorten(index, pts, limits)
+        return _Lattice(self.index, lo, hi, g, self.limits).route(self.index, a, b,
+                                                                   self.limits, self.tol)
+
+    def reroute(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
+        """Intermediate points of a safe route a -> b (the shortest found), or None."""
+        index, limits, tol = self.index, self.limits, self.tol
+        direct = float(np.linalg.norm(b - a))
+        best: list[FloatArray] | None = None
+        best_len = math.inf
+        attempts = [lambda: _climb_route(index, a, b, limits, tol),
+                    lambda: self._site_lattice().route(index, a, b, limits, tol),
+                    lambda: self._local_route(a, b)]
+        for attempt in attempts:
+            via = attempt()
+            if via is None:
+                continue
+            route = np.array([a, *via, b])
+            if not segments_ok(index, route[:-1], route[1:], limits).all():
+                continue
+            length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum())
+            if length < best_len:
+                best, best_len = via, length
+            if best_len <= tol.detour_accept_ratio * direct + 2.0 * limits.clearance_m:
+                break
+        return best
 
 
 def _half_neighbourhood() -> list[NDArray[np.int64]]:
