@@ -1,0 +1,195 @@
+"""Multicopter kinematics for the simulated vehicle: a point mass under PX4-like limits.
+
+Positions are ENU metres relative to home (x east, y north, z up); yaw is degrees clockwise
+from north. The position controller turns a :class:`Setpoint` into a velocity demand with a
+braking profile, tracks it under acceleration limits, and yaws under a rate limit. Wind pushes
+the vehicle until the controller's wind estimate catches up, the battery drains with time
+and air speed, and the estimator's position error (what GPS noise does to PX4's EKF) is a
+seeded first-order Gauss-Markov process: the vehicle flies its *estimated* position to the
+setpoint, so its true position is off by that error.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+from avr_mission.config import SimConfig
+
+GRAVITY_M_S2 = 9.80665
+_POSITION_GAIN_1_S = 1.8
+"""Proportional gain from position error to velocity demand near the setpoint."""
+_VELOCITY_TAU_S = 0.25
+"""Time constant of velocity tracking before the acceleration limit."""
+_WIND_ESTIMATE_TAU_S = 2.0
+"""How fast the controller learns the wind (integrator time constant)."""
+_DRAG_1_S = 0.12
+"""Linear drag: tilt needed to hold an air speed, as acceleration per m/s."""
+_NOISE_TAU_S = 5.0
+"""Correlation time of the estimator position error."""
+
+
+@dataclass
+class Setpoint:
+    """Where the position controller should take the vehicle."""
+
+    pos_enu_m: tuple[float, float, float]
+    """Target position, ENU metres from home (of the *estimated* position)."""
+    speed_m_s: float
+    """Horizontal cruise speed towards it, m/s."""
+    arrive_speed_m_s: float = 0.0
+    """Horizontal speed allowed on arrival (0 = stop there; > 0 = fly through)."""
+    yaw_deg: float | None = None
+    """Heading to hold, degrees clockwise from north; None = face along the track while moving
+    (PX4's MPC_YAW_MODE 0) and keep the heading otherwise."""
+    climb_m_s: float = 3.0
+    """Largest upward speed, m/s."""
+    descend_m_s: float = 1.5
+    """Largest downward speed, m/s."""
+
+
+def wrap_180(angle_deg: float) -> float:
+    """Wrap an angle to [-180, 180) degrees."""
+    return (angle_deg + 180.0) % 360.0 - 180.0
+
+
+class Multicopter:
+    """State and one-step integration of the simulated quadrotor.
+
+    Parameters
+    ----------
+    cfg
+        Limits, wind, noise and battery of the simulation.
+    """
+
+    def __init__(self, cfg: SimConfig) -> None:
+        self.cfg = cfg
+        self.pos_enu_m = [0.0, 0.0, 0.0]
+        """True position, ENU metres from home."""
+        self.vel_enu_m_s = [0.0, 0.0, 0.0]
+        """True ground velocity, ENU m/s."""
+        self.accel_enu_m_s2 = [0.0, 0.0, 0.0]
+        """Last commanded acceleration, ENU m/s^2 (sets the tilt)."""
+        self.yaw_deg = 0.0
+        """Heading, degrees clockwise from north, in [0, 360)."""
+        self.yaw_rate_deg_s = 0.0
+        self.roll_deg = 0.0
+        self.pitch_deg = 0.0
+        """Body pitch, negative = nose down."""
+        self.on_ground = True
+        self.battery_fraction = 1.0
+        """Remaining charge, 0..1."""
+        self._wind_est = [0.0, 0.0]
+        self._est_error_m = [0.0, 0.0, 0.0]
+        self._rng = random.Random(cfg.seed)
+
+    # ------------------------------------------------------------------ estimates
+    @property
+    def est_pos_enu_m(self) -> tuple[float, float, float]:
+        """Estimated position (true + estimator error), ENU metres: what PX4 reports."""
+        p, e = self.pos_enu_m, self._est_error_m
+        return (p[0] + e[0], p[1] + e[1], p[2] + e[2])
+
+    @property
+    def ground_speed_m_s(self) -> float:
+        return math.hypot(self.vel_enu_m_s[0], self.vel_enu_m_s[1])
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, dt_s: float, sp: Setpoint | None, armed: bool) -> None:
+        """Advance by ``dt_s`` simulated seconds towards ``sp`` (None = stay / idle)."""
+        self._step_noise(dt_s)
+        est = self.est_pos_enu_m
+        if not armed or sp is None or (self.on_ground and sp.pos_enu_m[2] - est[2] <= 0.05):
+            self._rest(dt_s, armed)
+            return
+        self.on_ground = False
+        ex, ey, ez = (sp.pos_enu_m[0] - est[0], sp.pos_enu_m[1] - est[1],
+                      sp.pos_enu_m[2] - est[2])
+        cfg = self.cfg
+        brake = 0.7 * cfg.max_accel_m_s2
+        dist_h = math.hypot(ex, ey)
+        speed_h = min(sp.speed_m_s, cfg.max_speed_m_s)
+        v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s ** 2 + 2.0 * brake * dist_h))
+        if sp.arrive_speed_m_s <= 0.0:
+            v_h = min(v_h, _POSITION_GAIN_1_S * dist_h)
+        vdx, vdy = (ex / dist_h * v_h, ey / dist_h * v_h) if dist_h > 1e-9 else (0.0, 0.0)
+        v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
+        vdz = min(v_z_mag, sp.climb_m_s, cfg.max_climb_m_s) if ez > 0 else \
+            -min(v_z_mag, sp.descend_m_s, cfg.max_climb_m_s)
+        # Track the demand in the air frame (the controller subtracts its wind estimate).
+        wind_e, wind_n = cfg.wind_m_s
+        air = [self.vel_enu_m_s[0] - wind_e, self.vel_enu_m_s[1] - wind_n, self.vel_enu_m_s[2]]
+        air_cmd = [vdx - self._wind_est[0], vdy - self._wind_est[1], vdz]
+        acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, air, strict=True)]
+        acc_h = math.hypot(acc[0], acc[1])
+        if acc_h > cfg.max_accel_m_s2:
+            acc[0] *= cfg.max_accel_m_s2 / acc_h
+            acc[1] *= cfg.max_accel_m_s2 / acc_h
+        acc[2] = max(-cfg.max_accel_m_s2, min(cfg.max_accel_m_s2, acc[2]))
+        air = [a + da * dt_s for a, da in zip(air, acc, strict=True)]
+        self.vel_enu_m_s = [air[0] + wind_e, air[1] + wind_n, air[2]]
+        self.accel_enu_m_s2 = acc
+        for i in range(3):
+            self.pos_enu_m[i] += self.vel_enu_m_s[i] * dt_s
+        for i, w in enumerate((wind_e, wind_n)):
+            self._wind_est[i] += (w - self._wind_est[i]) * min(1.0, dt_s / _WIND_ESTIMATE_TAU_S)
+        if self.pos_enu_m[2] <= 0.0 and self.vel_enu_m_s[2] <= 0.0:
+            self.pos_enu_m[2] = 0.0
+            self.on_ground = True
+            self.vel_enu_m_s = [0.0, 0.0, 0.0]
+        self._step_yaw(dt_s, sp, math.hypot(vdx, vdy), (vdx, vdy))
+        self._set_tilt(acc, air)
+        self._drain(dt_s, in_air=not self.on_ground, air_speed_m_s=math.hypot(air[0], air[1]))
+
+    def _rest(self, dt_s: float, armed: bool) -> None:
+        """On the ground (or idle): no motion; an armed vehicle still draws idle power."""
+        if self.pos_enu_m[2] <= 0.05:
+            self.pos_enu_m[2] = 0.0
+            self.on_ground = True
+        self.vel_enu_m_s = [0.0, 0.0, 0.0]
+        self.accel_enu_m_s2 = [0.0, 0.0, 0.0]
+        self.yaw_rate_deg_s = 0.0
+        self.roll_deg = self.pitch_deg = 0.0
+        if armed:
+            self._drain(dt_s, in_air=False, air_speed_m_s=0.0)
+
+    def _step_yaw(self, dt_s: float, sp: Setpoint, track_speed_m_s: float,
+                  track: tuple[float, float]) -> None:
+        target = sp.yaw_deg
+        if target is None and track_speed_m_s > 1.0:
+            target = math.degrees(math.atan2(track[0], track[1]))
+        if target is None:
+            self.yaw_rate_deg_s = 0.0
+            return
+        err = wrap_180(target - self.yaw_deg)
+        max_step = self.cfg.max_yaw_rate_deg_s * dt_s
+        step = max(-max_step, min(max_step, err))
+        self.yaw_deg = (self.yaw_deg + step) % 360.0
+        self.yaw_rate_deg_s = step / dt_s if dt_s > 0 else 0.0
+
+    def _set_tilt(self, acc: list[float], air: list[float]) -> None:
+        """Roll and pitch that produce the horizontal acceleration plus drag compensation."""
+        yaw = math.radians(self.yaw_deg)
+        fx = acc[0] + _DRAG_1_S * air[0]
+        fy = acc[1] + _DRAG_1_S * air[1]
+        forward = fx * math.sin(yaw) + fy * math.cos(yaw)
+        right = fx * math.cos(yaw) - fy * math.sin(yaw)
+        self.pitch_deg = -math.degrees(math.atan2(forward, GRAVITY_M_S2))
+        self.roll_deg = math.degrees(math.atan2(right, GRAVITY_M_S2))
+
+    def _drain(self, dt_s: float, in_air: bool, air_speed_m_s: float) -> None:
+        load = 0.05
+        if in_air:
+            load = 1.0 + 0.3 * (air_speed_m_s / max(self.cfg.max_speed_m_s, 1e-6)) ** 2
+        self.battery_fraction = max(0.0, self.battery_fraction
+                                    - load * dt_s / self.cfg.battery_capacity_s)
+
+    def _step_noise(self, dt_s: float) -> None:
+        sigma = self.cfg.gps_noise_m
+        if sigma <= 0.0:
+            return
+        a = dt_s / _NOISE_TAU_S
+        k = sigma * math.sqrt(2.0 * a)
+        for i in range(3):
+            self._est_error_m[i] += -self._est_error_m[i] * a + k * self._rng.gauss(0.0, 1.0)

@@ -1,0 +1,114 @@
+"""Fault injection for the simulated vehicle: link outage, packet loss, lost triggers, battery.
+
+All times are simulated seconds since the vehicle started (``time_boot_ms / 1000``).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+
+from avr_mission.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults the simulated vehicle injects; the default injects none."""
+
+    link_outage: tuple[float, float] | None = None
+    """(start_s, duration_s) in sim time: nothing is sent or received in that window, while the
+    vehicle keeps flying its mission as PX4 does."""
+    packet_loss: float = 0.0
+    """Fraction (0..1) of datagrams dropped at random in each direction (seeded)."""
+    drop_triggers: tuple[int, ...] = ()
+    """Photo indices (counting from 0 since boot, as ``image_index``) whose capture is silently
+    lost: no CAMERA_TRIGGER, no CAMERA_IMAGE_CAPTURED, as PX4 can lose a trigger."""
+    low_battery_at_s: float | None = None
+    """At this sim time the battery drops to ``low_battery_percent``."""
+    low_battery_percent: float = 10.0
+    """Remaining charge in percent after the ``low_battery_at_s`` drop (PX4 warns below 15 %)."""
+    seed: int = 0
+    """Seed of the packet-loss draws."""
+
+    def __post_init__(self) -> None:
+        if self.link_outage is not None:
+            start_s, duration_s = self.link_outage
+            if start_s < 0 or duration_s <= 0:
+                raise ConfigError(f"fault link_outage = {self.link_outage}: needs start_s >= 0 "
+                                  "and duration_s > 0")
+        if not 0.0 <= self.packet_loss < 1.0:
+            raise ConfigError(f"fault packet_loss = {self.packet_loss}: must be in [0, 1)")
+        if any(i < 0 for i in self.drop_triggers):
+            raise ConfigError(f"fault drop_triggers = {self.drop_triggers}: photo indices "
+                              "count from 0")
+        if self.low_battery_at_s is not None and self.low_battery_at_s < 0:
+            raise ConfigError(f"fault low_battery_at_s = {self.low_battery_at_s}: must be >= 0")
+        if not 0.0 <= self.low_battery_percent <= 100.0:
+            raise ConfigError(f"fault low_battery_percent = {self.low_battery_percent}: must be "
+                              "in [0, 100]")
+
+    def in_outage(self, t_s: float) -> bool:
+        """True while the link is down at sim time ``t_s``."""
+        if self.link_outage is None:
+            return False
+        start_s, duration_s = self.link_outage
+        return start_s <= t_s < start_s + duration_s
+
+
+class LinkGate:
+    """Decides, datagram by datagram, whether the link carries it (outage and seeded loss)."""
+
+    def __init__(self, faults: Faults) -> None:
+        self.faults = faults
+        self._rng = random.Random(faults.seed)
+        self.dropped = 0
+        """Datagrams dropped so far (both directions)."""
+
+    def passes(self, t_s: float) -> bool:
+        """Whether one datagram at sim time ``t_s`` gets through."""
+        if self.faults.in_outage(t_s) or (
+                self.faults.packet_loss > 0.0 and self._rng.random() < self.faults.packet_loss):
+            self.dropped += 1
+            return False
+        return True
+
+
+FAULT_HELP = ("outage=START_S:DURATION_S, loss=FRACTION, drop=I[,J...], "
+              "low-battery=AT_S[:PERCENT], seed=N (sim seconds)")
+
+
+def parse_faults(specs: list[str] | tuple[str, ...]) -> Faults:
+    """Build :class:`Faults` from CLI specs such as ``["outage=60:20", "drop=3,7"]``.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown fault name or a value that does not parse.
+    """
+    kwargs: dict[str, object] = {}
+    for spec in specs:
+        name, sep, value = spec.partition("=")
+        name = name.strip().lower()
+        try:
+            if not sep:
+                raise ValueError("missing '='")
+            if name == "outage":
+                start, duration = value.split(":")
+                kwargs["link_outage"] = (float(start), float(duration))
+            elif name == "loss":
+                kwargs["packet_loss"] = float(value)
+            elif name == "drop":
+                kwargs["drop_triggers"] = tuple(int(v) for v in value.split(",") if v.strip())
+            elif name == "low-battery":
+                at, _, percent = value.partition(":")
+                kwargs["low_battery_at_s"] = float(at)
+                if percent:
+                    kwargs["low_battery_percent"] = float(percent)
+            elif name == "seed":
+                kwargs["seed"] = int(value)
+            else:
+                raise ConfigError(f"--fault {spec!r}: unknown fault {name!r}; use {FAULT_HELP}")
+        except ValueError as exc:
+            raise ConfigError(f"--fault {spec!r}: cannot parse ({exc}); use {FAULT_HELP}") \
+                from None
+    return Faults(**kwargs)  # type: ignore[arg-type]
