@@ -30,7 +30,7 @@ from avr_mission.export.kml import read_kml
 from avr_mission.export.qgc import read_plan
 from avr_mission.export.wpl import read_wpl
 from avr_mission.geo import LocalFrame, Origin
-from avr_mission.model import View
+from avr_mission.model import Plan, View
 from tests.test_export_fixtures import make_config, ring_plan
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -175,13 +175,16 @@ def test_kml_parses_with_fastkml(written) -> None:
         assert f"view {want.view_id}" in ph.name
 
 
-def test_plan_sha256_is_the_sha_of_plan_json(tmp_path: Path) -> None:
-    import hashlib
-
+def test_plan_sha256_identifies_the_plan_json(tmp_path: Path) -> None:
     cfg = make_config()
     plan = ring_plan(cfg)
-    p = plan.write(tmp_path / "plan.json")
-    assert plan_sha256(plan) == hashlib.sha256(p.read_bytes()).hexdigest()
+    sha = plan_sha256(plan)
+    back = Plan.read(plan.write(tmp_path / "plan.json"))
+    assert plan_sha256(back) == sha
+    back.timings_s = {"plan": 1.5}  # filled in after the export: not part of the identity
+    assert plan_sha256(back) == sha
+    back.waypoints = back.waypoints[:-2] + back.waypoints[-1:]
+    assert plan_sha256(back) != sha
 
 
 def _heartbeat_autopilot(conn, stop: threading.Event) -> None:

@@ -38,8 +38,16 @@ _OUR_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml)$")
 
 
 def plan_sha256(plan: Plan) -> str:
-    """SHA-256 of ``plan.json`` as :meth:`Plan.write` writes this plan."""
-    text = json.dumps(plan.to_json_dict(), indent=1, allow_nan=False, default=_jsonable) + "\n"
+    """Content hash of a plan: SHA-256 of its plan.json document with sorted keys, compact
+    separators and without ``timings_s`` (which the planner fills in after exporting).
+
+    Recompute it from a file with ``plan_sha256(Plan.read(path))`` to tell whether a mission
+    belongs to that plan.json.
+    """
+    doc = plan.to_json_dict()
+    doc.pop("timings_s", None)
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False,
+                      default=_jsonable)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
