@@ -215,6 +215,9 @@ def _set_on_ground(
     c = solid.triangles_center
     below = c[:, 2] < height(c[:, 0], c[:, 1]) + 1e-3
     keep_solid = _faces_subset(solid, ~below)
+    v = keep_solid.vertices.copy()  # buried footings end on the ground surface
+    v[:, 2] = np.maximum(v[:, 2], height(v[:, 0], v[:, 1]))
+    keep_solid = trimesh.Trimesh(v, keep_solid.faces, process=False)
     mesh = _remesh(_concat([keep_ground, keep_solid]), edge_m)
     mesh.update_faces(mesh.nondegenerate_faces())
     mesh.remove_unreferenced_vertices()
