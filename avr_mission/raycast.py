@@ -52,6 +52,8 @@ class RayTolerances:
     more candidates within reach fall back to a ball query)."""
     clearance_step_fraction: float = 0.25
     """Segment sample spacing for clearance checks, as a fraction of the clearance."""
+    clearance_levels: int = 5
+    """Sampling levels of the segment clearance check (each one 4 times finer)."""
     max_segment_points: int = 2_000_000
     """Segment samples per batch in :meth:`SceneIndex.segments_clearance_ok`."""
 
@@ -263,11 +265,11 @@ class SceneIndex:
         Each segment is sampled at spacing ``s`` (ends included). Distance is 1-Lipschitz, so
         when every sample is at least ``clearance_m + s / 2`` from the surface (exact near that
         threshold) so is every point of the segment, and one sample closer than
-        ``clearance_m`` fails it. Segments in between are resampled finer, from
-        ``s = tol.clearance_step_fraction * clearance_m`` down to 1/16 of that; one still
-        undecided at the finest spacing fails, so the check is conservative by at most
-        ``clearance_m * tol.clearance_step_fraction / 32``. A segment blocked by the surface
-        (:meth:`segments_blocked`) fails too.
+        ``clearance_m`` fails it. Segments in between are resampled 4 times finer, from
+        ``s = tol.clearance_step_fraction * clearance_m`` over ``tol.clearance_levels``
+        levels; one still undecided at the finest spacing fails, so the check is conservative
+        by at most half the finest spacing (about ``clearance_m / 2048`` by default). A
+        segment blocked by the surface (:meth:`segments_blocked`) fails too.
 
         Parameters
         ----------
@@ -287,13 +289,14 @@ class SceneIndex:
         ok = ~self.segments_blocked(a, b)
         todo = np.flatnonzero(ok)
         step = self.tol.clearance_step_fraction * clearance_m
-        for level in range(3):
+        levels = self.tol.clearance_levels
+        for level in range(levels):
             if len(todo) == 0:
                 break
             min_dist = self._sampled_min_distance(a[todo], b[todo], step, clearance_m + step / 2)
             ok[todo[min_dist < clearance_m]] = False
             undecided = (min_dist >= clearance_m) & (min_dist < clearance_m + step / 2)
-            if level == 2:
+            if level == levels - 1:
                 ok[todo[undecided]] = False
             todo = todo[undecided]
             step /= 4.0

@@ -284,7 +284,7 @@ def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
         return list(stops)
     leg_ok = segments_ok(index, p[:-1], p[1:], limits)
     out: list[Waypoint] = [stops[0]]
-    router = _Router(index, limits, tol)
+    router = _Router(index, p, limits, tol)
     n_rerouted = 0
     for i in range(len(stops) - 1):
         if not leg_ok[i]:
@@ -414,35 +414,38 @@ class _Lattice:
         return _shorten(index, pts, limits)
 
 
-def _lattice_box(index: SceneIndex, a: FloatArray | None, b: FloatArray | None,
+def _lattice_box(index: SceneIndex, points: FloatArray, whole_site: bool,
                  limits: SafetyLimits, tol: RoutingTolerances) -> tuple[FloatArray, FloatArray]:
-    """Search box: around two stops, or (a, b None) around the whole proxy; inside the band."""
+    """Search box around ``points`` (and the whole proxy and fenced area if ``whole_site``),
+    within the altitude band."""
     c = limits.clearance_m
     margin = tol.lattice_margin_m + 2.0 * c
-    if a is None or b is None:
-        lo, hi = index.bounds_m[0] - margin, index.bounds_m[1] + margin
-    else:
-        lo, hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
-    lo, hi = lo.copy(), hi.copy()
+    if whole_site:
+        points = np.concatenate([points, index.bounds_m])
+    lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
     lo[2] = max(limits.min_alt_m, lo[2])
     hi[2] = min(limits.max_alt_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2]))
     if limits.fence is not None:
         fx0, fy0, fx1, fy1 = limits.fence.bounds
-        lo[:2] = np.maximum(lo[:2], [fx0, fy0])
-        hi[:2] = np.minimum(hi[:2], [fx1, fy1])
+        if whole_site:  # the whole fenced area: a detour may have to go around its shape
+            lo[:2], hi[:2] = (fx0, fy0), (fx1, fy1)
+        else:
+            lo[:2] = np.maximum(lo[:2], [fx0, fy0])
+            hi[:2] = np.minimum(hi[:2], [fx1, fy1])
     return lo, hi
 
 
 class _Router:
     """Re-routes unsafe legs; the site-wide lattice is built once, on first need."""
 
-    def __init__(self, index: SceneIndex, limits: SafetyLimits, tol: RoutingTolerances) -> None:
-        self.index, self.limits, self.tol = index, limits, tol
+    def __init__(self, index: SceneIndex, stops: FloatArray, limits: SafetyLimits,
+                 tol: RoutingTolerances) -> None:
+        self.index, self.stops, self.limits, self.tol = index, stops, limits, tol
         self._site: _Lattice | None = None
 
     def _site_lattice(self) -> _Lattice:
         if self._site is None:
-            lo, hi = _lattice_box(self.index, None, None, self.limits, self.tol)
+            lo, hi = _lattice_box(self.index, self.stops, True, self.limits, self.tol)
             volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
             g = max(self.limits.clearance_m, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
             self._site = _Lattice(self.index, lo, hi, g, self.limits)
@@ -450,7 +453,7 @@ class _Router:
 
     def _local_route(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
         """A finer lattice around the two stops (narrow passages the site lattice misses)."""
-        lo, hi = _lattice_box(self.index, a, b, self.limits, self.tol)
+        lo, hi = _lattice_box(self.index, np.array([a, b]), False, self.limits, self.tol)
         volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
         g = max(self.limits.clearance_m / 2.0, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
         if g >= self._site_lattice().g:
