@@ -39,6 +39,8 @@ from avr_mission.model import Plan, TourReport, View, Waypoint
 log = logging.getLogger(__name__)
 
 FAR_EDGE_MIN_DEPRESSION_DEG = 5.0
+MIN_LINE_M = 1e-3
+"""A line shorter than this (touching a corner) gets one photo."""
 
 
 def flying_height_m(cfg: Config) -> float:
@@ -73,8 +75,9 @@ def default_line_angle_deg(area: shapely.Polygon) -> float:
     return float(math.degrees(math.atan2(de, dn)) % 180.0)
 
 
-def _pass_lines(area: shapely.Geometry, angle_deg: float, line_spacing_m: float,
-                photo_spacing_m: float) -> list[NDArray[np.float64]]:
+def _pass_lines(
+    area: shapely.Geometry, angle_deg: float, line_spacing_m: float, photo_spacing_m: float
+) -> list[NDArray[np.float64]]:
     """Footprint centres (east, north) of each line of one pass, (k, 2) float each, lines in
     order across and points in +u order; the ends sit on the area's edge."""
     th = math.radians(angle_deg)
@@ -96,7 +99,7 @@ def _pass_lines(area: shapely.Geometry, angle_deg: float, line_spacing_m: float,
             continue
         along = np.asarray(shapely.get_coordinates(cut)) @ u_dir
         lo, hi = float(along.min()), float(along.max())
-        n = 1 if hi - lo < 1e-9 else math.ceil((hi - lo) / photo_spacing_m - 1e-9) + 1
+        n = 1 if hi - lo < MIN_LINE_M else math.ceil((hi - lo) / photo_spacing_m - 1e-9) + 1
         t = np.array([0.5 * (lo + hi)]) if n == 1 else np.linspace(lo, hi, n)
         lines.append(v_dir * off + t[:, None] * u_dir)
     return lines
@@ -106,8 +109,13 @@ Line = tuple[NDArray[np.float64], NDArray[np.float64]]
 """Photo positions (k, 2) in flight order and the unit flight direction (2,)."""
 
 
-def _serpentine(lines: list[NDArray[np.float64]], u_dir: NDArray[np.float64],
-                start_en: NDArray[np.float64], center_m: float, lead_m: float) -> list[Line]:
+def _serpentine(
+    lines: list[NDArray[np.float64]],
+    u_dir: NDArray[np.float64],
+    start_en: NDArray[np.float64],
+    center_m: float,
+    lead_m: float,
+) -> list[Line]:
     """Order and direct the lines as a zig-zag whose first lead-in is nearest ``start_en``.
 
     A camera pitched forward sees ``center_m`` ahead of the vehicle, so the vehicle flies
@@ -178,9 +186,15 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
         lead = ln[0] - photo_spacing * d
         wps.append(Waypoint((float(lead[0]), float(lead[1]), height)))
         heading = math.atan2(d[0], d[1])
-        look = (0.0, 0.0, -1.0) if sv.pitch_deg <= -90.0 else (
-            math.sin(heading) * math.cos(pitch), math.cos(heading) * math.cos(pitch),
-            math.sin(pitch))
+        look = (
+            (0.0, 0.0, -1.0)
+            if sv.pitch_deg <= -90.0
+            else (
+                math.sin(heading) * math.cos(pitch),
+                math.cos(heading) * math.cos(pitch),
+                math.sin(pitch),
+            )
+        )
         line_length += float(np.linalg.norm(ln[-1] - ln[0]))
         for e, n in ln:
             vid = len(views)
@@ -189,22 +203,49 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
     wps.append(Waypoint(home_t))
     path = np.array([w.position_enu_m for w in wps])
     length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-    tour = TourReport(length_m=length, lower_bound_m=line_length, paper_length_m=length,
-                      bound_factor=1.0, mst_weight_m=0.0, area_bound_m=0.0)
+    tour = TourReport(
+        length_m=length,
+        lower_bound_m=line_length,
+        paper_length_m=length,
+        bound_factor=1.0,
+        mst_weight_m=0.0,
+        area_bound_m=0.0,
+    )
     gsd_cm = 100.0 * cfg.camera.gsd_m(height / math.sin(-pitch))
     params: dict[str, Any] = config_to_dict(cfg)
     params["survey_resolved"] = {
-        "flying_height_m": height, "altitude_above_home_m": height - float(home[2]),
-        "gsd_cm": gsd_cm, "line_spacing_m": line_spacing, "photo_spacing_m": photo_spacing,
-        "footprint_near_m": near, "footprint_far_m": far, "footprint_width_m": width,
-        "line_angle_deg": angle % 360.0, "lines": len(runs), "passes": len(angles),
-        "area_m2": float(area.area)}
-    log.info("survey: %d lines, %d photos at %.1f m (GSD %.2f cm), spacing %.1f m x %.1f m",
-             len(runs), len(views), height, gsd_cm, line_spacing, photo_spacing)
-    return Plan(rectangles=[], views=views, waypoints=wps, tour=tour,
-                origin=Origin.from_site(cfg.site).to_json(),
-                home_enu_m=home_t, params=params,
-                software=f"avr-mission {__version__}")
+        "flying_height_m": height,
+        "altitude_above_home_m": height - float(home[2]),
+        "gsd_cm": gsd_cm,
+        "line_spacing_m": line_spacing,
+        "photo_spacing_m": photo_spacing,
+        "footprint_near_m": near,
+        "footprint_far_m": far,
+        "footprint_width_m": width,
+        "line_angle_deg": angle % 360.0,
+        "lines": len(runs),
+        "passes": len(angles),
+        "area_m2": float(area.area),
+    }
+    log.info(
+        "survey: %d lines, %d photos at %.1f m (GSD %.2f cm), spacing %.1f m x %.1f m",
+        len(runs),
+        len(views),
+        height,
+        gsd_cm,
+        line_spacing,
+        photo_spacing,
+    )
+    return Plan(
+        rectangles=[],
+        views=views,
+        waypoints=wps,
+        tour=tour,
+        origin=Origin.from_site(cfg.site).to_json(),
+        home_enu_m=home_t,
+        params=params,
+        software=f"avr-mission {__version__}",
+    )
 
 
 # ------------------------------------------------------------------------- inputs
@@ -286,8 +327,9 @@ def mesh_footprint(mesh_path: str | Path) -> tuple[NDArray[np.float64], float]:
     return np.asarray(hull.exterior.coords)[:-1], float(verts[:, 2].max())
 
 
-def footprint_clearance_check(footprint_en: NDArray[np.float64], top_z_m: float,
-                              clearance_m: float):
+def footprint_clearance_check(
+    footprint_en: NDArray[np.float64], top_z_m: float, clearance_m: float
+):
     """A path check: every point of every leg over the (buffered) footprint must fly at least
     ``clearance_m`` above the proxy's top. Legs are sampled every 0.5 m."""
     zone = shapely.Polygon(footprint_en).buffer(clearance_m)
@@ -301,15 +343,21 @@ def footprint_clearance_check(footprint_en: NDArray[np.float64], top_z_m: float,
             seg = a + np.linspace(0.0, 1.0, n)[:, None] * (enu[k] - a)
             low = shapely.covers(zone, shapely.points(seg[:, :2])) & (seg[:, 2] < floor - 1e-6)
             if low.any():
-                out.append((k, f"flies at {seg[low, 2].min():.1f} m over the proxy, whose top "
-                               f"is {top_z_m:.1f} m: below clearance_m {clearance_m}"))
+                out.append(
+                    (
+                        k,
+                        f"flies at {seg[low, 2].min():.1f} m over the proxy, whose top "
+                        f"is {top_z_m:.1f} m: below clearance_m {clearance_m}",
+                    )
+                )
         return out
 
     return check
 
 
-def survey_to_dir(area_path: str | Path | None, mesh_path: str | Path | None, cfg: Config,
-                  out_dir: str | Path) -> list[Path]:
+def survey_to_dir(
+    area_path: str | Path | None, mesh_path: str | Path | None, cfg: Config, out_dir: str | Path
+) -> list[Path]:
     """The survey stage: ``survey.json`` and its mission files in ``out_dir``.
 
     The area is the polygon file when given, else the proxy mesh's footprint. With a mesh the
@@ -329,7 +377,8 @@ def survey_to_dir(area_path: str | Path | None, mesh_path: str | Path | None, cf
                 f"survey flies at {height:.1f} m but the proxy {mesh_path} reaches "
                 f"{top:.1f} m; with planning.clearance_m {cfg.planning.clearance_m} raise "
                 f"survey.altitude_m to at least "
-                f"{top + cfg.planning.clearance_m - cfg.site.home_enu_m[2]:.1f}")
+                f"{top + cfg.planning.clearance_m - cfg.site.home_enu_m[2]:.1f}"
+            )
     area = read_area_en(area_path, frame) if area_path is not None else foot
     plan = plan_survey(area, cfg)
     if mesh_path is not None:

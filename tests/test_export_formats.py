@@ -36,10 +36,17 @@ from tests.test_export_fixtures import make_config, ring_plan
 os.environ.setdefault("MAVLINK20", "1")
 
 SITES = {
-    "relative": {"altitude_reference": "relative", "home_enu_m": [5.0, -3.0, 1.5],
-                 "geoid_separation_m": 47.3},
-    "amsl": {"altitude_reference": "amsl", "home_enu_m": [-4.0, 2.0, 0.5],
-             "geoid_separation_m": 47.3, "origin_height_datum": "ellipsoid"},
+    "relative": {
+        "altitude_reference": "relative",
+        "home_enu_m": [5.0, -3.0, 1.5],
+        "geoid_separation_m": 47.3,
+    },
+    "amsl": {
+        "altitude_reference": "amsl",
+        "home_enu_m": [-4.0, 2.0, 0.5],
+        "geoid_separation_m": 47.3,
+        "origin_height_datum": "ellipsoid",
+    },
 }
 
 
@@ -68,28 +75,39 @@ def test_item_layout_follows_architecture(written) -> None:
     q = read_plan(paths[0])
     cmds = [it.command for it in q.items]
     nav = FRAME_GLOBAL_RELATIVE_ALT if cfg.site.altitude_reference == "relative" else FRAME_GLOBAL
-    assert cmds[:3] == [MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_CHANGE_SPEED,
-                        MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE]
+    assert cmds[:3] == [
+        MAV_CMD_NAV_TAKEOFF,
+        MAV_CMD_DO_CHANGE_SPEED,
+        MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+    ]
     assert q.items[0].frame == nav and q.items[0].params[6] == pytest.approx(
-        cfg.mission.takeoff_altitude_m if nav == FRAME_GLOBAL_RELATIVE_ALT
-        else q.home_lat_lon_amsl[2] + cfg.mission.takeoff_altitude_m, abs=1e-6)
+        cfg.mission.takeoff_altitude_m
+        if nav == FRAME_GLOBAL_RELATIVE_ALT
+        else q.home_lat_lon_amsl[2] + cfg.mission.takeoff_altitude_m,
+        abs=1e-6,
+    )
     assert q.items[2].params[:2] == (-2.0, -2.0)
-    assert cmds[-3:] == [MAV_CMD_NAV_DELAY, MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
-                         MAV_CMD_NAV_RETURN_TO_LAUNCH]
+    assert cmds[-3:] == [
+        MAV_CMD_NAV_DELAY,
+        MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+        MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    ]
     assert q.items[-3].params[0] == cfg.mission.rtl_delay_s
     assert q.items[-2].params[:2] == (-3.0, -3.0)
     captures = [i for i, c in enumerate(cmds) if c == MAV_CMD_IMAGE_START_CAPTURE]
     assert len(captures) == len(plan.views)
     for i in captures:
         assert cmds[i - 1] == MAV_CMD_NAV_WAYPOINT and cmds[i - 2] == (
-            MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+            MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
+        )
         wp, gimbal, cap = q.items[i - 1], q.items[i - 2], q.items[i]
         assert wp.frame == nav and wp.params[0] >= cfg.mission.hold_s
         assert wp.params[1] == cfg.mission.acceptance_radius_m and math.isfinite(wp.params[3])
         assert gimbal.params[1] == 0.0 and gimbal.params[4] == 12.0
         assert cap.params[:4] == (0.0, 0.0, 1.0, 0.0)
-    transits = [it for it in q.items if it.command == MAV_CMD_NAV_WAYPOINT
-                and math.isnan(it.params[3])]
+    transits = [
+        it for it in q.items if it.command == MAV_CMD_NAV_WAYPOINT and math.isnan(it.params[3])
+    ]
     assert len(transits) == sum(w.view_id is None for w in plan.waypoints[1:-1]) + 1
     meta = doc["avrMission"]
     assert meta["photoViewIds"] == plan.photo_order
@@ -114,8 +132,11 @@ def test_plan_round_trip_photo_poses_within_1cm_and_0_1deg(written) -> None:
         assert got.yaw_deg == pytest.approx(want.yaw_deg, abs=0.1)
         assert got.gimbal_pitch_deg == pytest.approx(want.gimbal_pitch_deg, abs=0.1)
         assert got.gimbal_yaw_deg == 0.0
-        h = (got.alt_m + home_h if got.alt_reference == "relative"
-             else got.alt_m + frame.origin.geoid_separation_m)
+        h = (
+            got.alt_m + home_h
+            if got.alt_reference == "relative"
+            else got.alt_m + frame.origin.geoid_separation_m
+        )
         enu = frame.geodetic_to_enu([[got.latitude_deg, got.longitude_deg, h]])[0]
         v = views[got.view_id]
         assert np.linalg.norm(enu - v.position_enu_m) < 0.01
@@ -168,7 +189,8 @@ def test_kml_parses_with_fastkml(written) -> None:
     for ph, want in zip(photos, q.photos, strict=True):
         assert ph.altitude_mode == want_mode
         assert (ph.longitude_deg, ph.latitude_deg) == pytest.approx(
-            (want.longitude_deg, want.latitude_deg), abs=1e-9)
+            (want.longitude_deg, want.latitude_deg), abs=1e-9
+        )
         assert ph.alt_m == pytest.approx(want.alt_m, abs=1e-3)
         assert ph.heading_deg == pytest.approx(want.yaw_deg, abs=1e-6)
         assert ph.tilt_deg == pytest.approx(90.0 + want.gimbal_pitch_deg, abs=1e-6)
@@ -191,8 +213,9 @@ def _heartbeat_autopilot(conn, stop: threading.Event) -> None:
     from pymavlink import mavutil
 
     while not stop.is_set():
-        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR,
-                                mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3)
+        conn.mav.heartbeat_send(
+            mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3
+        )
         conn.recv_match(blocking=True, timeout=0.1)
 
 
@@ -201,8 +224,7 @@ async def _mavsdk_import(path: Path):
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1,
-                                      source_component=1)
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
     port = conn.port.getsockname()[1]
     stop = threading.Event()
     thread = threading.Thread(target=_heartbeat_autopilot, args=(conn, stop), daemon=True)
@@ -221,8 +243,7 @@ async def _mavsdk_import(path: Path):
 
 
 def test_mavsdk_imports_plan_with_our_items(tmp_path: Path) -> None:
-    cfg = make_config(site={"geofence_enu_m": [[-60, -60], [160, -60], [160, 160],
-                                               [-60, 160]]})
+    cfg = make_config(site={"geofence_enu_m": [[-60, -60], [160, -60], [160, 160], [-60, 160]]})
     plan = ring_plan(cfg, n_views=8)
     paths = write_missions(plan, cfg, tmp_path)
     q = read_plan(paths[0])
@@ -232,8 +253,11 @@ def test_mavsdk_imports_plan_with_our_items(tmp_path: Path) -> None:
     assert len(data.geofence_items) == 4 and len(data.rally_items) == 0
     for k, (m, ours) in enumerate(zip(got, q.items, strict=True)):
         assert (m.seq, m.command, m.frame, m.autocontinue) == (k, ours.command, ours.frame, 1)
-        for a, b in zip((m.param1, m.param2, m.param3, m.param4, m.z),
-                        (*ours.params[:4], ours.params[6]), strict=True):
+        for a, b in zip(
+            (m.param1, m.param2, m.param3, m.param4, m.z),
+            (*ours.params[:4], ours.params[6]),
+            strict=True,
+        ):
             assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, abs=1e-4)
         if ours.is_position:
             assert m.x == round(ours.params[4] * 1e7) and m.y == round(ours.params[5] * 1e7)
@@ -243,8 +267,9 @@ def test_mavsdk_imports_plan_with_our_items(tmp_path: Path) -> None:
 
 def test_views_outside_gimbal_limits_are_dropped_with_a_reason(tmp_path: Path) -> None:
     cfg = make_config(gimbal={"pitch_min_deg": -85.0, "pitch_max_deg": 20.0})
-    up = View(100, 0, (10.0, 40.0, 6.0), (0.0, math.cos(math.radians(40)),
-                                           math.sin(math.radians(40))))
+    up = View(
+        100, 0, (10.0, 40.0, 6.0), (0.0, math.cos(math.radians(40)), math.sin(math.radians(40)))
+    )
     plan = ring_plan(cfg, n_views=6, extra_views=[up])
     paths = write_missions(plan, cfg, tmp_path)
     q = read_plan(paths[0])
@@ -257,8 +282,13 @@ def test_views_outside_gimbal_limits_are_dropped_with_a_reason(tmp_path: Path) -
     # the dropped views' positions are still flown (as transits) so the path is unchanged
     _, frame = prepare_missions(plan, cfg)
     home_h = q.home_lat_lon_amsl[2] + frame.origin.geoid_separation_m
-    flown = frame.geodetic_to_enu([[it.params[4], it.params[5], it.params[6] + home_h]
-                                   for it in q.items if it.command == MAV_CMD_NAV_WAYPOINT])
+    flown = frame.geodetic_to_enu(
+        [
+            [it.params[4], it.params[5], it.params[6] + home_h]
+            for it in q.items
+            if it.command == MAV_CMD_NAV_WAYPOINT
+        ]
+    )
     for vid in dropped:
         pos = plan.view_by_id()[vid].position_enu_m
         assert np.linalg.norm(flown - pos, axis=1).min() < 0.01
@@ -270,8 +300,12 @@ def test_nadir_view_heads_along_the_leg_flown_into_it(tmp_path: Path) -> None:
     missions, _ = prepare_missions(plan, cfg)
     nadir = plan.view_by_id()[5]
     prev = plan.waypoints[[w.view_id for w in plan.waypoints].index(5) - 1].position_enu_m
-    want = math.degrees(math.atan2(nadir.position_enu_m[0] - prev[0],
-                                   nadir.position_enu_m[1] - prev[1])) % 360.0
+    want = (
+        math.degrees(
+            math.atan2(nadir.position_enu_m[0] - prev[0], nadir.position_enu_m[1] - prev[1])
+        )
+        % 360.0
+    )
     pose = next(p for p in missions[0].photos if p.view_id == 5)
     assert pose.gimbal_pitch_deg == -90.0
     assert pose.yaw_deg == pytest.approx(want, abs=1e-6)
@@ -283,14 +317,22 @@ def test_hold_covers_gimbal_slew_left_after_a_short_leg(tmp_path: Path) -> None:
     level = View(1, 0, (20.0, 20.5, 15.0), (0.0, 1.0, 0.0))
     plan = ring_plan(cfg, n_views=0, extra_views=[down, level])
     plan.views = [down, level]
-    plan.waypoints = [plan.waypoints[0], *[w for w in plan.waypoints
-                                           if w.view_id in (0, 1)], plan.waypoints[-1]]
-    plan.waypoints[1:3] = [type(plan.waypoints[0])(down.position_enu_m, 0),
-                           type(plan.waypoints[0])(level.position_enu_m, 1)]
+    plan.waypoints = [
+        plan.waypoints[0],
+        *[w for w in plan.waypoints if w.view_id in (0, 1)],
+        plan.waypoints[-1],
+    ]
+    plan.waypoints[1:3] = [
+        type(plan.waypoints[0])(down.position_enu_m, 0),
+        type(plan.waypoints[0])(level.position_enu_m, 1),
+    ]
     missions, _ = prepare_missions(plan, cfg)
     items = missions[0].items
-    holds = [it.params[0] for it in items if it.command == MAV_CMD_NAV_WAYPOINT
-             and math.isfinite(it.params[3])]
+    holds = [
+        it.params[0]
+        for it in items
+        if it.command == MAV_CMD_NAV_WAYPOINT and math.isfinite(it.params[3])
+    ]
     # 90 deg at 10 deg/s = 9 s; the 0.5 m leg takes ~1 s, so ~8 s more than hold_s
     assert holds[1] > 7.5 and holds[1] < 9.6
     assert holds[1] == pytest.approx(round(holds[1], 1))

@@ -30,7 +30,8 @@ def tower_check(enu: np.ndarray) -> list[tuple[int, str]]:
         s = np.linspace(0.0, 1.0, 400)[:, None]
         pts = enu[k - 1] + s * (enu[k] - enu[k - 1])
         hit = (np.linalg.norm(pts[:, :2] - TOWER_EN, axis=1) < TOWER_RADIUS_M) & (
-            pts[:, 2] < TOWER_TOP_M)
+            pts[:, 2] < TOWER_TOP_M
+        )
         if hit.any():
             out.append((k, "leg passes through the tower"))
     return out
@@ -65,7 +66,8 @@ def test_split_missions_cover_the_photos_in_order_each_within_budget(tmp_path: P
         assert q.items[0].command == MAV_CMD_NAV_TAKEOFF
         last_wp = [it for it in q.items if it.command == MAV_CMD_NAV_WAYPOINT][-1]
         assert (last_wp.params[4], last_wp.params[5]) == pytest.approx(
-            q.home_lat_lon_amsl[:2], abs=1e-9)
+            q.home_lat_lon_amsl[:2], abs=1e-9
+        )
         assert q.photos, "no empty mission"
         photos += q.photo_view_ids
     assert photos == plan.photo_order
@@ -101,9 +103,14 @@ def test_blocked_straight_legs_go_over_the_top(tmp_path: Path) -> None:
     paths = write_missions(plan, cfg, tmp_path, path_check=tower_check)  # validated with it
     missions, _ = prepare_missions(plan, cfg, path_check=tower_check)
     assert len(missions) >= 2
-    over = [m for m in missions[1:] if np.any(np.isclose(m.path_enu_m[1:3, 2], 24.0)
-                                              & (np.linalg.norm(m.path_enu_m[1:3, :2], axis=1)
-                                                 < 1e-6))]
+    over = [
+        m
+        for m in missions[1:]
+        if np.any(
+            np.isclose(m.path_enu_m[1:3, 2], 24.0)
+            & (np.linalg.norm(m.path_enu_m[1:3, :2], axis=1) < 1e-6)
+        )
+    ]
     assert over, "a later mission must climb over the tower on its way out"
     for m in missions:
         assert tower_check(m.path_enu_m) == []

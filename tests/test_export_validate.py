@@ -32,7 +32,6 @@ def _move_view(plan, view_id: int, z: float) -> None:
             plan.waypoints[i] = Waypoint((p[0], p[1], z), view_id)
 
 
-
 def test_altitude_above_max_names_item_waypoint_and_rule(tmp_path: Path) -> None:
     cfg = make_config()
     plan = ring_plan(cfg, n_views=8)
@@ -42,8 +41,11 @@ def test_altitude_above_max_names_item_waypoint_and_rule(tmp_path: Path) -> None
     assert v.rule == "altitude"
     # view 3 is the 4th photo: take-off, speed, gimbal, then 3 items per view -> item 13
     assert (v.item_index, v.waypoint_index) == (13, 4)
-    assert re.search(r"mission\.plan item 13 \(waypoint 4\): altitude 130\.0 m above "
-                     r"max_altitude_m 120\.0", str(err))
+    assert re.search(
+        r"mission\.plan item 13 \(waypoint 4\): altitude 130\.0 m above "
+        r"max_altitude_m 120\.0",
+        str(err),
+    )
 
 
 def test_altitude_below_min(tmp_path: Path) -> None:
@@ -69,15 +71,28 @@ def test_leg_leaving_a_concave_geofence(tmp_path: Path) -> None:
     from avr_mission.model import View
 
     # a U-shaped fence: both ends of a leg inside, the leg crosses the notch
-    fence = [[-30, -30], [110, -30], [110, 110], [70, 110], [70, 40], [45, 40], [45, 110],
-             [-30, 110]]
+    fence = [
+        [-30, -30],
+        [110, -30],
+        [110, 110],
+        [70, 110],
+        [70, 40],
+        [45, 40],
+        [45, 110],
+        [-30, 110],
+    ]
     cfg = make_config(site={"geofence_enu_m": fence})
     plan = ring_plan(cfg, n_views=0)
     view = View(0, 0, (100.0, 20.0, 12.0), (0.0, 1.0, 0.0))
     home = plan.waypoints[0]
     plan.views = [view]
-    plan.waypoints = [home, Waypoint((30.0, 80.0, 12.0)), Waypoint((90.0, 80.0, 12.0)),
-                      Waypoint(view.position_enu_m, 0), home]
+    plan.waypoints = [
+        home,
+        Waypoint((30.0, 80.0, 12.0)),
+        Waypoint((90.0, 80.0, 12.0)),
+        Waypoint(view.position_enu_m, 0),
+        home,
+    ]
     err = _fails(plan, cfg, tmp_path / "out")
     assert [v.rule for v in err.violations] == ["geofence"]
     assert "item 4 (waypoint 2): the leg from waypoint 1 to 2 leaves the geofence" in str(err)
@@ -90,8 +105,9 @@ def test_clearance_from_path_check(tmp_path: Path) -> None:
 
     def path_check(enu: np.ndarray) -> list[tuple[int, str]]:
         inside = np.all((enu >= box_lo) & (enu <= box_hi), axis=1)
-        return [(int(i), "1.2 m from the proxy, below clearance_m 2.0")
-                for i in np.flatnonzero(inside)]
+        return [
+            (int(i), "1.2 m from the proxy, below clearance_m 2.0") for i in np.flatnonzero(inside)
+        ]
 
     err = _fails(plan, cfg, tmp_path / "out", path_check=path_check)
     assert {v.rule for v in err.violations} == {"clearance"}
@@ -134,11 +150,14 @@ def _edit_plan(path: Path, edit) -> Path:
     return out
 
 
-@pytest.mark.parametrize(("lat", "lon", "expect"), [
-    (95.0, 8.5, "is not a valid latitude, longitude"),
-    (0.0, 0.0, "position is 0/0"),
-    (None, 8.5, "is not a finite number"),
-])
+@pytest.mark.parametrize(
+    ("lat", "lon", "expect"),
+    [
+        (95.0, 8.5, "is not a valid latitude, longitude"),
+        (0.0, 0.0, "position is 0/0"),
+        (None, 8.5, "is not a finite number"),
+    ],
+)
 def test_invalid_coordinates(tmp_path: Path, lat, lon, expect: str) -> None:
     cfg = make_config()
     paths = write_missions(ring_plan(cfg, n_views=6), cfg, tmp_path)

@@ -25,9 +25,9 @@ origins = st.builds(
     geoid_separation_m=st.floats(-100.0, 100.0),
 )
 enu_points = st.lists(
-    st.tuples(st.floats(-5000.0, 5000.0), st.floats(-5000.0, 5000.0),
-              st.floats(-200.0, 1000.0)),
-    min_size=1, max_size=20,
+    st.tuples(st.floats(-5000.0, 5000.0), st.floats(-5000.0, 5000.0), st.floats(-200.0, 1000.0)),
+    min_size=1,
+    max_size=20,
 )
 
 
@@ -35,22 +35,31 @@ def ecef(lat_deg: np.ndarray, lon_deg: np.ndarray, h_m: np.ndarray) -> np.ndarra
     """Geodetic -> ECEF by the closed formula, independent of pyproj."""
     lat, lon = np.radians(lat_deg), np.radians(lon_deg)
     n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * np.sin(lat) ** 2)
-    return np.column_stack([(n + h_m) * np.cos(lat) * np.cos(lon),
-                            (n + h_m) * np.cos(lat) * np.sin(lon),
-                            (n * (1.0 - WGS84_E2) + h_m) * np.sin(lat)])
+    return np.column_stack(
+        [
+            (n + h_m) * np.cos(lat) * np.cos(lon),
+            (n + h_m) * np.cos(lat) * np.sin(lon),
+            (n * (1.0 - WGS84_E2) + h_m) * np.sin(lat),
+        ]
+    )
 
 
 def reference_enu(origin: Origin, lat_lon_h: np.ndarray) -> np.ndarray:
     """Textbook ECEF -> ENU rotation about the origin."""
-    o = ecef(np.array([origin.latitude_deg]), np.array([origin.longitude_deg]),
-             np.array([origin.height_ellipsoid_m]))[0]
+    o = ecef(
+        np.array([origin.latitude_deg]),
+        np.array([origin.longitude_deg]),
+        np.array([origin.height_ellipsoid_m]),
+    )[0]
     p = ecef(lat_lon_h[:, 0], lat_lon_h[:, 1], lat_lon_h[:, 2]) - o
     lat, lon = math.radians(origin.latitude_deg), math.radians(origin.longitude_deg)
-    r = np.array([[-math.sin(lon), math.cos(lon), 0.0],
-                  [-math.sin(lat) * math.cos(lon), -math.sin(lat) * math.sin(lon),
-                   math.cos(lat)],
-                  [math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon),
-                   math.sin(lat)]])
+    r = np.array(
+        [
+            [-math.sin(lon), math.cos(lon), 0.0],
+            [-math.sin(lat) * math.cos(lon), -math.sin(lat) * math.sin(lon), math.cos(lat)],
+            [math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon), math.sin(lat)],
+        ]
+    )
     return p @ r.T
 
 
@@ -117,19 +126,33 @@ def test_axes_point_up_and_north(origin: Origin, up: float, north: float) -> Non
 
 
 def test_origin_from_site_datums_and_json_round_trip() -> None:
-    amsl = SiteConfig(origin_latitude_deg=45.0, origin_longitude_deg=-73.0,
-                      origin_height_m=30.0, origin_height_datum="amsl", geoid_separation_m=-32.5)
-    ell = SiteConfig(origin_latitude_deg=45.0, origin_longitude_deg=-73.0,
-                     origin_height_m=-2.5, origin_height_datum="ellipsoid",
-                     geoid_separation_m=-32.5)
+    amsl = SiteConfig(
+        origin_latitude_deg=45.0,
+        origin_longitude_deg=-73.0,
+        origin_height_m=30.0,
+        origin_height_datum="amsl",
+        geoid_separation_m=-32.5,
+    )
+    ell = SiteConfig(
+        origin_latitude_deg=45.0,
+        origin_longitude_deg=-73.0,
+        origin_height_m=-2.5,
+        origin_height_datum="ellipsoid",
+        geoid_separation_m=-32.5,
+    )
     a, e = Origin.from_site(amsl), Origin.from_site(ell)
     assert a.height_ellipsoid_m == pytest.approx(-2.5)
     assert a.height_amsl_m == pytest.approx(30.0)
     assert e == a
     assert Origin.from_json(a.to_json()) == a
     # a plan.json that recorded the AMSL height instead
-    d = {"latitude_deg": 45.0, "longitude_deg": -73.0, "height_m": 30.0, "datum": "amsl",
-         "geoid_separation_m": -32.5}
+    d = {
+        "latitude_deg": 45.0,
+        "longitude_deg": -73.0,
+        "height_m": 30.0,
+        "datum": "amsl",
+        "geoid_separation_m": -32.5,
+    }
     assert Origin.from_json(d) == a
 
 

@@ -28,8 +28,14 @@ from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan
 
-__all__ = ["gimbal_drops", "mission_names", "plan_sha256", "prepare_missions",
-           "validate_plan_file", "write_missions"]
+__all__ = [
+    "gimbal_drops",
+    "mission_names",
+    "plan_sha256",
+    "prepare_missions",
+    "validate_plan_file",
+    "write_missions",
+]
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +52,9 @@ def plan_sha256(plan: Plan) -> str:
     """
     doc = plan.to_json_dict()
     doc.pop("timings_s", None)
-    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False,
-                      default=_jsonable)
+    text = json.dumps(
+        doc, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_jsonable
+    )
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -74,24 +81,29 @@ def gimbal_drops(plan: Plan, cfg: Config) -> list[dict[str, object]]:
 def _check_site(plan: Plan, cfg: Config) -> LocalFrame:
     origin = Origin.from_json(plan.origin)
     site = Origin.from_site(cfg.site)
-    if (abs(origin.latitude_deg - site.latitude_deg) > 1e-9
-            or abs(origin.longitude_deg - site.longitude_deg) > 1e-9
-            or abs(origin.height_ellipsoid_m - site.height_ellipsoid_m) > 1e-3):
+    if (
+        abs(origin.latitude_deg - site.latitude_deg) > 1e-9
+        or abs(origin.longitude_deg - site.longitude_deg) > 1e-9
+        or abs(origin.height_ellipsoid_m - site.height_ellipsoid_m) > 1e-3
+    ):
         raise MissionValidationError(
             f"plan origin ({origin.latitude_deg}, {origin.longitude_deg}, "
             f"{origin.height_ellipsoid_m} m) differs from the config's site origin "
             f"({site.latitude_deg}, {site.longitude_deg}, {site.height_ellipsoid_m} m) in "
-            f"{cfg.source}; export with the config the plan was made with")
+            f"{cfg.source}; export with the config the plan was made with"
+        )
     off = float(np.linalg.norm(np.subtract(plan.home_enu_m, cfg.site.home_enu_m)))
     if off > 1e-3:
         raise MissionValidationError(
             f"plan home {plan.home_enu_m} differs from site.home_enu_m {cfg.site.home_enu_m} "
-            f"in {cfg.source} by {off:.2f} m; export with the config the plan was made with")
+            f"in {cfg.source} by {off:.2f} m; export with the config the plan was made with"
+        )
     return LocalFrame(origin)
 
 
-def prepare_missions(plan: Plan, cfg: Config, path_check: PathCheck | None = None
-                     ) -> tuple[list[BuiltMission], LocalFrame]:
+def prepare_missions(
+    plan: Plan, cfg: Config, path_check: PathCheck | None = None
+) -> tuple[list[BuiltMission], LocalFrame]:
     """Build, split and validate the missions of a plan without writing anything.
 
     Raises
@@ -104,8 +116,9 @@ def prepare_missions(plan: Plan, cfg: Config, path_check: PathCheck | None = Non
     for d in dropped:
         log.warning("view %s dropped from the mission: %s", d["id"], d["reason"])
     if not any(s.view_id is not None for s in stops):
-        raise MissionValidationError("the plan has no view the gimbal can take; check "
-                                     "gimbal.pitch_min_deg / pitch_max_deg")
+        raise MissionValidationError(
+            "the plan has no view the gimbal can take; check gimbal.pitch_min_deg / pitch_max_deg"
+        )
     missions = build_missions(stops, cfg, frame, plan.home_enu_m, path_check)
     names = mission_names(len(missions))
     for m, name in zip(missions, names, strict=True):
@@ -125,8 +138,9 @@ def _fence_lat_lon(cfg: Config, frame: LocalFrame) -> list[tuple[float, float]] 
     return None
 
 
-def write_missions(plan: Plan, cfg: Config, out_dir: str | Path,
-                   path_check: PathCheck | None = None) -> list[Path]:
+def write_missions(
+    plan: Plan, cfg: Config, out_dir: str | Path, path_check: PathCheck | None = None
+) -> list[Path]:
     """Validate the plan's missions, then write ``.plan``, ``.waypoints`` and ``.kml`` files.
 
     One mission gives ``mission.plan``, ``mission.waypoints``, ``mission.kml``; a tour split
@@ -158,9 +172,13 @@ def write_missions(plan: Plan, cfg: Config, out_dir: str | Path,
     written: list[Path] = []
     with StagedDir(out) as stage:
         for m, name in zip(missions, names, strict=True):
-            write_plan(stage.path / f"{name}.plan", m,
-                       cruise_speed_m_s=cfg.planning.cruise_speed_m_s,
-                       geofence_lat_lon_deg=fence, plan_sha256=sha)
+            write_plan(
+                stage.path / f"{name}.plan",
+                m,
+                cruise_speed_m_s=cfg.planning.cruise_speed_m_s,
+                geofence_lat_lon_deg=fence,
+                plan_sha256=sha,
+            )
             write_wpl(stage.path / f"{name}.waypoints", m.items, m.home_lat_lon_amsl)
             title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"
             write_kml(stage.path / f"{name}.kml", m, frame, title)
@@ -171,6 +189,10 @@ def write_missions(plan: Plan, cfg: Config, out_dir: str | Path,
             log.info("removing stale %s from an earlier export", old)
             old.unlink()
     total = sum(m.estimated_flight_time_s for m in missions)
-    log.info("wrote %d mission(s), %d photos, estimated %.0f s in all", len(missions),
-             sum(len(m.photo_view_ids) for m in missions), total)
+    log.info(
+        "wrote %d mission(s), %d photos, estimated %.0f s in all",
+        len(missions),
+        sum(len(m.photo_view_ids) for m in missions),
+        total,
+    )
     return written

@@ -67,19 +67,35 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def survey(
-        area: Annotated[Path | None, typer.Argument(
-            help="Survey polygon: GeoJSON or KML in WGS84 lon/lat (omit with --mesh).")] = None,
-        mesh: Annotated[Path | None, typer.Option(
-            "--mesh", help="Proxy mesh: its footprint is the area (unless AREA is given) and "
-                           "the survey must clear its top by planning.clearance_m.")] = None,
-        config: Annotated[Path | None, typer.Option(
-            "--config", "-c", help="Mission config TOML (missions/*.toml).")] = None,
-        out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
-        = Path("out/survey"),
-        altitude_m: Annotated[float | None, typer.Option(
-            "--altitude", help="Override survey.altitude_m (metres above home).")] = None,
-        cross_hatch: Annotated[bool | None, typer.Option(
-            "--cross-hatch/--no-cross-hatch", help="Override survey.cross_hatch.")] = None,
+        area: Annotated[
+            Path | None,
+            typer.Argument(
+                help="Survey polygon: GeoJSON or KML in WGS84 lon/lat (omit with --mesh)."
+            ),
+        ] = None,
+        mesh: Annotated[
+            Path | None,
+            typer.Option(
+                "--mesh",
+                help="Proxy mesh: its footprint is the area (unless AREA is given) and "
+                "the survey must clear its top by planning.clearance_m.",
+            ),
+        ] = None,
+        config: Annotated[
+            Path | None,
+            typer.Option("--config", "-c", help="Mission config TOML (missions/*.toml)."),
+        ] = None,
+        out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path(
+            "out/survey"
+        ),
+        altitude_m: Annotated[
+            float | None,
+            typer.Option("--altitude", help="Override survey.altitude_m (metres above home)."),
+        ] = None,
+        cross_hatch: Annotated[
+            bool | None,
+            typer.Option("--cross-hatch/--no-cross-hatch", help="Override survey.cross_hatch."),
+        ] = None,
     ) -> None:
         """Plan the first visit, a lawnmower survey; write survey.json and the mission files
         (.plan, .waypoints, .kml)."""
@@ -101,14 +117,22 @@ def register(app: typer.Typer) -> None:
     @app.command("export")
     def export_cmd(
         plan_json: Annotated[Path, typer.Argument(help="plan.json (or survey.json) to export.")],
-        config: Annotated[Path | None, typer.Option(
-            "--config", "-c", help="Mission config TOML the plan was made with.")] = None,
-        out: Annotated[Path | None, typer.Option(
-            "--out", "-o", help="Output folder; default beside the plan.")] = None,
-        mesh: Annotated[Path | None, typer.Option(
-            "--mesh", help="Proxy mesh the plan was made on: checks clearance of every leg "
-                           "(recommended; without it only altitude, geofence, items and "
-                           "time are checked).")] = None,
+        config: Annotated[
+            Path | None,
+            typer.Option("--config", "-c", help="Mission config TOML the plan was made with."),
+        ] = None,
+        out: Annotated[
+            Path | None, typer.Option("--out", "-o", help="Output folder; default beside the plan.")
+        ] = None,
+        mesh: Annotated[
+            Path | None,
+            typer.Option(
+                "--mesh",
+                help="Proxy mesh the plan was made on: checks clearance of every leg "
+                "(recommended; without it only altitude, geofence, items and "
+                "time are checked).",
+            ),
+        ] = None,
     ) -> None:
         """Re-write the mission files of a plan (validated first; nothing written on
         failure)."""
@@ -122,8 +146,9 @@ def register(app: typer.Typer) -> None:
         check = proxy_path_check(mesh, cfg) if mesh is not None else None
         if check is None:
             console.print("[yellow]no --mesh: clearance to the proxy is not checked[/]")
-        files = write_missions(plan, cfg, out if out is not None else plan_json.parent,
-                               path_check=check)
+        files = write_missions(
+            plan, cfg, out if out is not None else plan_json.parent, path_check=check
+        )
         _print(console, "export", files)
 
 

@@ -136,8 +136,11 @@ class BuiltMission:
 
 def home_air_enu(home_enu_m: Sequence[float], cfg: Config) -> tuple[float, float, float]:
     """The take-off point: home raised by ``mission.takeoff_altitude_m``."""
-    return (float(home_enu_m[0]), float(home_enu_m[1]),
-            float(home_enu_m[2]) + cfg.mission.takeoff_altitude_m)
+    return (
+        float(home_enu_m[0]),
+        float(home_enu_m[1]),
+        float(home_enu_m[2]) + cfg.mission.takeoff_altitude_m,
+    )
 
 
 def _bearing_deg(a: Sequence[float], b: Sequence[float]) -> float | None:
@@ -185,19 +188,24 @@ def tour_stops(plan: Plan, cfg: Config) -> tuple[list[Stop], list[dict[str, obje
             continue
         view = views.get(w.view_id)
         if view is None:
-            raise MissionFormatError(f"plan waypoint {i}: view id {w.view_id} is not among "
-                                     "the plan's views; re-run avr-mission plan")
+            raise MissionFormatError(
+                f"plan waypoint {i}: view id {w.view_id} is not among "
+                "the plan's views; re-run avr-mission plan"
+            )
         pitch = view.pitch_deg
         reason = ""
         if pitch > gim.pitch_max_deg + PITCH_LIMIT_TOLERANCE_DEG:
-            reason = (f"needs gimbal pitch {pitch:.1f} deg above gimbal.pitch_max_deg "
-                      f"{gim.pitch_max_deg}")
+            reason = (
+                f"needs gimbal pitch {pitch:.1f} deg above gimbal.pitch_max_deg {gim.pitch_max_deg}"
+            )
         elif pitch < gim.pitch_min_deg - PITCH_LIMIT_TOLERANCE_DEG:
-            reason = (f"needs gimbal pitch {pitch:.1f} deg below gimbal.pitch_min_deg "
-                      f"{gim.pitch_min_deg}")
+            reason = (
+                f"needs gimbal pitch {pitch:.1f} deg below gimbal.pitch_min_deg {gim.pitch_min_deg}"
+            )
         if reason:
-            dropped.append({"id": view.id, "position_enu_m": list(w.position_enu_m),
-                            "reason": reason})
+            dropped.append(
+                {"id": view.id, "position_enu_m": list(w.position_enu_m), "reason": reason}
+            )
             stops.append(Stop(w.position_enu_m))
             continue
         e, n, _ = view.look_enu
@@ -213,9 +221,12 @@ def tour_stops(plan: Plan, cfg: Config) -> tuple[list[Stop], list[dict[str, obje
     return stops, dropped
 
 
-def altitudes_m(frame: LocalFrame, enu_m: NDArray[np.float64],
-                home_enu_m: Sequence[float], alt_reference: AltReference
-                ) -> tuple[NDArray[np.float64], tuple[float, float, float]]:
+def altitudes_m(
+    frame: LocalFrame,
+    enu_m: NDArray[np.float64],
+    home_enu_m: Sequence[float],
+    alt_reference: AltReference,
+) -> tuple[NDArray[np.float64], tuple[float, float, float]]:
     """Latitude, longitude and mission altitude of ENU points, and home.
 
     Parameters
@@ -236,8 +247,9 @@ def altitudes_m(frame: LocalFrame, enu_m: NDArray[np.float64],
     return out, (float(h[0]), float(h[1]), float(h[2] - n_sep))
 
 
-def photo_holds_s(path_enu_m: NDArray[np.float64], stops: Sequence[Stop],
-                  cfg: Config) -> NDArray[np.float64]:
+def photo_holds_s(
+    path_enu_m: NDArray[np.float64], stops: Sequence[Stop], cfg: Config
+) -> NDArray[np.float64]:
     """Hold time at every stop: ``mission.hold_s`` plus what the gimbal still needs.
 
     The pitch command goes out when the previous position is reached, so the gimbal slews
@@ -261,9 +273,13 @@ def photo_holds_s(path_enu_m: NDArray[np.float64], stops: Sequence[Stop],
     return holds
 
 
-def build_mission(stops: Sequence[Stop], cfg: Config, frame: LocalFrame,
-                  home_enu_m: Sequence[float], alt_reference: AltReference | None = None
-                  ) -> BuiltMission:
+def build_mission(
+    stops: Sequence[Stop],
+    cfg: Config,
+    frame: LocalFrame,
+    home_enu_m: Sequence[float],
+    alt_reference: AltReference | None = None,
+) -> BuiltMission:
     """Lay out the items of one mission flying ``stops`` (which should end above home).
 
     Layout (docs/ARCHITECTURE.md): NAV_TAKEOFF, DO_CHANGE_SPEED, gimbal CONFIGURE (take
@@ -282,12 +298,19 @@ def build_mission(stops: Sequence[Stop], cfg: Config, frame: LocalFrame,
     holds = photo_holds_s(path, stops, cfg)
 
     items: list[MissionItem] = [
-        MissionItem(MAV_CMD_NAV_TAKEOFF, nav_frame,
-                    (0.0, 0.0, 0.0, nan, lla[0, 0], lla[0, 1], lla[0, 2])),
-        MissionItem(MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION,
-                    (1.0, cfg.planning.cruise_speed_m_s, -1.0, 0.0, 0.0, 0.0, 0.0)),
-        MissionItem(MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, FRAME_MISSION,
-                    (-2.0, -2.0, -1.0, -1.0, 0.0, 0.0, dev)),
+        MissionItem(
+            MAV_CMD_NAV_TAKEOFF, nav_frame, (0.0, 0.0, 0.0, nan, lla[0, 0], lla[0, 1], lla[0, 2])
+        ),
+        MissionItem(
+            MAV_CMD_DO_CHANGE_SPEED,
+            FRAME_MISSION,
+            (1.0, cfg.planning.cruise_speed_m_s, -1.0, 0.0, 0.0, 0.0, 0.0),
+        ),
+        MissionItem(
+            MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+            FRAME_MISSION,
+            (-2.0, -2.0, -1.0, -1.0, 0.0, 0.0, dev),
+        ),
     ]
     path_item_index = [0]
     photo_ids: list[int] = []
@@ -296,30 +319,58 @@ def build_mission(stops: Sequence[Stop], cfg: Config, frame: LocalFrame,
         lat, lon, alt = (float(v) for v in lla[i + 1])
         if s.view_id is None:
             path_item_index.append(len(items))
-            items.append(MissionItem(MAV_CMD_NAV_WAYPOINT, nav_frame,
-                                     (0.0, mis.acceptance_radius_m, 0.0, nan, lat, lon, alt)))
+            items.append(
+                MissionItem(
+                    MAV_CMD_NAV_WAYPOINT,
+                    nav_frame,
+                    (0.0, mis.acceptance_radius_m, 0.0, nan, lat, lon, alt),
+                )
+            )
             continue
-        items.append(MissionItem(MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION,
-                                 (s.pitch_deg, 0.0, nan, nan,
-                                  float(GIMBAL_FLAGS_ROLL_PITCH_LOCK), 0.0, dev)))
+        items.append(
+            MissionItem(
+                MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+                FRAME_MISSION,
+                (s.pitch_deg, 0.0, nan, nan, float(GIMBAL_FLAGS_ROLL_PITCH_LOCK), 0.0, dev),
+            )
+        )
         path_item_index.append(len(items))
-        items.append(MissionItem(MAV_CMD_NAV_WAYPOINT, nav_frame,
-                                 (float(holds[i]), mis.acceptance_radius_m, 0.0, s.yaw_deg,
-                                  lat, lon, alt)))
-        photos.append(PhotoPose(lat, lon, alt, ref, s.yaw_deg, s.pitch_deg, 0.0, s.view_id,
-                                len(items)))
+        items.append(
+            MissionItem(
+                MAV_CMD_NAV_WAYPOINT,
+                nav_frame,
+                (float(holds[i]), mis.acceptance_radius_m, 0.0, s.yaw_deg, lat, lon, alt),
+            )
+        )
+        photos.append(
+            PhotoPose(lat, lon, alt, ref, s.yaw_deg, s.pitch_deg, 0.0, s.view_id, len(items))
+        )
         photo_ids.append(s.view_id)
-        items.append(MissionItem(MAV_CMD_IMAGE_START_CAPTURE, FRAME_MISSION,
-                                 (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)))
+        items.append(
+            MissionItem(
+                MAV_CMD_IMAGE_START_CAPTURE, FRAME_MISSION, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+            )
+        )
     items += [
-        MissionItem(MAV_CMD_NAV_DELAY, FRAME_MISSION,
-                    (mis.rtl_delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0)),
-        MissionItem(MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, FRAME_MISSION,
-                    (-3.0, -3.0, -1.0, -1.0, 0.0, 0.0, dev)),
+        MissionItem(
+            MAV_CMD_NAV_DELAY, FRAME_MISSION, (mis.rtl_delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0)
+        ),
+        MissionItem(
+            MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+            FRAME_MISSION,
+            (-3.0, -3.0, -1.0, -1.0, 0.0, 0.0, dev),
+        ),
         MissionItem(MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION, (0.0,) * 7),
     ]
     all_holds = np.concatenate([[0.0], holds])
     t = flight_time_s(path, all_holds, cfg, home_enu_m)
-    return BuiltMission(items=items, home_lat_lon_amsl=home, path_enu_m=path,
-                        path_item_index=path_item_index, photo_view_ids=photo_ids,
-                        photos=photos, estimated_flight_time_s=t, alt_reference=ref)
+    return BuiltMission(
+        items=items,
+        home_lat_lon_amsl=home,
+        path_enu_m=path,
+        path_item_index=path_item_index,
+        photo_view_ids=photo_ids,
+        photos=photos,
+        estimated_flight_time_s=t,
+        alt_reference=ref,
+    )

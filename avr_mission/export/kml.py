@@ -55,14 +55,24 @@ def kml_text(mission: BuiltMission, frame: LocalFrame, name: str) -> str:
     line.style.linestyle.color = simplekml.Color.yellow
     for k, ph in enumerate(mission.photos):
         tilt = 90.0 + ph.gimbal_pitch_deg
-        pt = doc.newpoint(name=f"photo {k} (view {ph.view_id})",
-                          coords=[(ph.longitude_deg, ph.latitude_deg, ph.alt_m)])
+        pt = doc.newpoint(
+            name=f"photo {k} (view {ph.view_id})",
+            coords=[(ph.longitude_deg, ph.latitude_deg, ph.alt_m)],
+        )
         pt.altitudemode = mode
-        pt.description = (f"heading {ph.yaw_deg:.1f} deg, gimbal pitch "
-                          f"{ph.gimbal_pitch_deg:.1f} deg, item {ph.item_index}")
-        pt.camera = simplekml.Camera(longitude=ph.longitude_deg, latitude=ph.latitude_deg,
-                                     altitude=ph.alt_m, heading=ph.yaw_deg, tilt=tilt, roll=0.0,
-                                     altitudemode=mode)
+        pt.description = (
+            f"heading {ph.yaw_deg:.1f} deg, gimbal pitch "
+            f"{ph.gimbal_pitch_deg:.1f} deg, item {ph.item_index}"
+        )
+        pt.camera = simplekml.Camera(
+            longitude=ph.longitude_deg,
+            latitude=ph.latitude_deg,
+            altitude=ph.alt_m,
+            heading=ph.yaw_deg,
+            tilt=tilt,
+            roll=0.0,
+            altitudemode=mode,
+        )
         pt.style.iconstyle.heading = ph.yaw_deg
     return str(doc.kml())
 
@@ -100,8 +110,9 @@ def read_kml(path: str | Path) -> tuple[list[tuple[float, float, float]], str, l
             cam: Any = f.view
             vals = [cam.longitude, cam.latitude, cam.altitude, cam.heading, cam.tilt]
             lon, lat, alt, heading, tilt = (math.nan if v is None else float(v) for v in vals)
-            photos.append(KmlPhoto(getattr(f, "name", "") or "", lon, lat, alt, heading, tilt,
-                                   mode))
+            photos.append(
+                KmlPhoto(getattr(f, "name", "") or "", lon, lat, alt, heading, tilt, mode)
+            )
     if not line:
         raise MissionFormatError(f"{p}: no LineString flight path in the KML")
     return line, line_mode, photos

@@ -63,9 +63,13 @@ def _json_float(v: float) -> float | None:
     return None if math.isnan(v) else float(v)
 
 
-def plan_to_dict(mission: BuiltMission, *, cruise_speed_m_s: float,
-                 geofence_lat_lon_deg: list[tuple[float, float]] | None,
-                 plan_sha256: str) -> dict[str, Any]:
+def plan_to_dict(
+    mission: BuiltMission,
+    *,
+    cruise_speed_m_s: float,
+    geofence_lat_lon_deg: list[tuple[float, float]] | None,
+    plan_sha256: str,
+) -> dict[str, Any]:
     """The ``.plan`` JSON document of a mission."""
     relative = mission.alt_reference == "relative"
     items = []
@@ -85,8 +89,13 @@ def plan_to_dict(mission: BuiltMission, *, cruise_speed_m_s: float,
         items.append(d)
     fence = []
     if geofence_lat_lon_deg:
-        fence.append({"inclusion": True, "version": 1,
-                      "polygon": [[float(lat), float(lon)] for lat, lon in geofence_lat_lon_deg]})
+        fence.append(
+            {
+                "inclusion": True,
+                "version": 1,
+                "polygon": [[float(lat), float(lon)] for lat, lon in geofence_lat_lon_deg],
+            }
+        )
     return {
         "fileType": "Plan",
         "version": 1,
@@ -116,12 +125,21 @@ def plan_to_dict(mission: BuiltMission, *, cruise_speed_m_s: float,
     }
 
 
-def write_plan(path: str | Path, mission: BuiltMission, *, cruise_speed_m_s: float,
-               geofence_lat_lon_deg: list[tuple[float, float]] | None,
-               plan_sha256: str) -> Path:
+def write_plan(
+    path: str | Path,
+    mission: BuiltMission,
+    *,
+    cruise_speed_m_s: float,
+    geofence_lat_lon_deg: list[tuple[float, float]] | None,
+    plan_sha256: str,
+) -> Path:
     """Write a ``.plan`` file atomically."""
-    doc = plan_to_dict(mission, cruise_speed_m_s=cruise_speed_m_s,
-                       geofence_lat_lon_deg=geofence_lat_lon_deg, plan_sha256=plan_sha256)
+    doc = plan_to_dict(
+        mission,
+        cruise_speed_m_s=cruise_speed_m_s,
+        geofence_lat_lon_deg=geofence_lat_lon_deg,
+        plan_sha256=plan_sha256,
+    )
     return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
 
 
@@ -154,9 +172,19 @@ def photo_poses(items: list[MissionItem], view_ids: list[Any] | None) -> list[Ph
             k = len(photos)
             vid = view_ids[k] if view_ids is not None and k < len(view_ids) else None
             ref: AltReference = "amsl" if wp.frame in AMSL_FRAMES else "relative"
-            photos.append(PhotoPose(wp.params[4], wp.params[5], wp.params[6], ref,
-                                    wp.params[3], pitch, gyaw,
-                                    int(vid) if vid is not None else None, i))
+            photos.append(
+                PhotoPose(
+                    wp.params[4],
+                    wp.params[5],
+                    wp.params[6],
+                    ref,
+                    wp.params[3],
+                    pitch,
+                    gyaw,
+                    int(vid) if vid is not None else None,
+                    i,
+                )
+            )
     return photos
 
 
@@ -176,8 +204,9 @@ def read_plan(path: str | Path) -> QgcMission:
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise MissionFormatError(f"{p}: not a readable QGroundControl .plan ({exc})") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan" or doc.get("version") != 1:
-        raise MissionFormatError(f"{p}: not a QGroundControl .plan (fileType 'Plan', "
-                                 "version 1 expected)")
+        raise MissionFormatError(
+            f"{p}: not a QGroundControl .plan (fileType 'Plan', version 1 expected)"
+        )
     mission = doc.get("mission")
     if not isinstance(mission, dict) or mission.get("version") != 2:
         raise MissionFormatError(f"{p}: 'mission' (version 2) missing")
@@ -193,10 +222,14 @@ def read_plan(path: str | Path) -> QgcMission:
         if not isinstance(params, list) or len(params) != 7:
             raise MissionFormatError(f"{where}: 'params' must be a list of 7 numbers")
         vals = tuple(_num(v, f"{where} params[{k}]") for k, v in enumerate(params))
-        items.append(MissionItem(_int(d.get("command"), f"{where} command"),
-                                 _int(d.get("frame"), f"{where} frame"),
-                                 (vals[0], vals[1], vals[2], vals[3], vals[4], vals[5], vals[6]),
-                                 bool(d.get("autoContinue", True))))
+        items.append(
+            MissionItem(
+                _int(d.get("command"), f"{where} command"),
+                _int(d.get("frame"), f"{where} frame"),
+                (vals[0], vals[1], vals[2], vals[3], vals[4], vals[5], vals[6]),
+                bool(d.get("autoContinue", True)),
+            )
+        )
     home_raw = mission.get("plannedHomePosition")
     if not isinstance(home_raw, list) or len(home_raw) != 3:
         raise MissionFormatError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt]")
@@ -211,10 +244,16 @@ def read_plan(path: str | Path) -> QgcMission:
             fences.append([(float(a), float(b)) for a, b in poly.get("polygon", [])])
     photos = photo_poses(items, ids)
     if ids is not None and len(ids) != len(photos):
-        raise MissionFormatError(f"{p}: avrMission.photoViewIds lists {len(ids)} views but "
-                                 f"the mission takes {len(photos)} photos; re-export it")
-    return QgcMission(path=p, items=items, photos=photos,
-                      home_lat_lon_amsl=(home[0], home[1], home[2]),
-                      geofence_lat_lon_deg=fences, meta=dict(meta),
-                      cruise_speed_m_s=_num(mission.get("cruiseSpeed"), f"{p}: cruiseSpeed"))
-
+        raise MissionFormatError(
+            f"{p}: avrMission.photoViewIds lists {len(ids)} views but "
+            f"the mission takes {len(photos)} photos; re-export it"
+        )
+    return QgcMission(
+        path=p,
+        items=items,
+        photos=photos,
+        home_lat_lon_amsl=(home[0], home[1], home[2]),
+        geofence_lat_lon_deg=fences,
+        meta=dict(meta),
+        cruise_speed_m_s=_num(mission.get("cruiseSpeed"), f"{p}: cruiseSpeed"),
+    )

@@ -61,14 +61,22 @@ class _Legs:
                 via = [(hx, hy, self.top_z), (sx, sy, self.top_z)]
                 if not outbound:
                     via.reverse()
-                log.info("straight leg %s %s is blocked; going over the top at z = %.1f m",
-                         "to" if outbound else "from", stop, self.top_z)
+                log.info(
+                    "straight leg %s %s is blocked; going over the top at z = %.1f m",
+                    "to" if outbound else "from",
+                    stop,
+                    self.top_z,
+                )
             self._cache[key] = via
         return self._cache[key]
 
 
-def split_stops(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float],
-                path_check: PathCheck | None = None) -> list[list[Stop]]:
+def split_stops(
+    stops: Sequence[Stop],
+    cfg: Config,
+    home_enu_m: Sequence[float],
+    path_check: PathCheck | None = None,
+) -> list[list[Stop]]:
     """Cut the tour's stops into missions; each list ends with the take-off point.
 
     Raises
@@ -83,25 +91,29 @@ def split_stops(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float],
     if not photos or _estimate(whole, cfg, home_enu_m) <= usable:
         return [whole]
     pos = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
-    top_z = min(float(pos[:, 2].max()),
-                float(home_enu_m[2]) + cfg.planning.max_altitude_m)
+    top_z = min(float(pos[:, 2].max()), float(home_enu_m[2]) + cfg.planning.max_altitude_m)
     legs = _Legs(home_air, top_z, path_check)
     leg_in = leg_times_s(pos, cfg)  # leg_in[i]: into stop i
     cum = np.concatenate([[0.0], np.cumsum(leg_in[1:])])  # cum[i]: stop 0 -> stop i
     hold_bound = _hold_bounds(stops, cfg, leg_in)
     hold_cum = np.concatenate([[0.0], np.cumsum([hold_bound[i] for i in photos])])
-    fixed = cfg.mission.takeoff_altitude_m / cfg.mission.climb_speed_m_s \
-        + cfg.mission.rtl_delay_s + cfg.mission.takeoff_altitude_m / cfg.mission.descent_speed_m_s
+    fixed = (
+        cfg.mission.takeoff_altitude_m / cfg.mission.climb_speed_m_s
+        + cfg.mission.rtl_delay_s
+        + cfg.mission.takeoff_altitude_m / cfg.mission.descent_speed_m_s
+    )
 
     def bound(a: int, b: int) -> float:
         """Upper bound of the time of a mission over photos a..b (indices into ``photos``)."""
         first, last = photos[a], photos[b]
         out = _approach(a, first)
         back = _return(b, last)
-        t_out = float(leg_times_s(np.array([home_air, *out, stops[first].position_enu_m]),
-                                  cfg).sum())
-        t_back = float(leg_times_s(np.array([stops[last].position_enu_m, *back, home_air]),
-                                   cfg).sum())
+        t_out = float(
+            leg_times_s(np.array([home_air, *out, stops[first].position_enu_m]), cfg).sum()
+        )
+        t_back = float(
+            leg_times_s(np.array([stops[last].position_enu_m, *back, home_air]), cfg).sum()
+        )
         holds = float(hold_cum[b + 1] - hold_cum[a + 1])  # photos a+1..b as in the tour
         holds += cfg.mission.hold_s + abs(stops[first].pitch_deg) / cfg.gimbal.slew_rate_deg_s
         holds += 0.1
@@ -114,7 +126,7 @@ def split_stops(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float],
 
     def _return(b: int, last: int) -> list[Point]:
         if b == len(photos) - 1:
-            return [s.position_enu_m for s in stops[last + 1:]]
+            return [s.position_enu_m for s in stops[last + 1 :]]
         return legs.via(stops[last].position_enu_m, False)
 
     missions: list[list[Stop]] = []
@@ -125,23 +137,29 @@ def split_stops(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float],
             raise MissionValidationError(
                 f"view {s.view_id} at {tuple(round(c, 1) for c in s.position_enu_m)} alone "
                 f"needs {bound(a, a):.0f} s from home and back, more than the usable "
-                f"{usable:.0f} s of mission.flight_time_budget_s; raise the budget")
+                f"{usable:.0f} s of mission.flight_time_budget_s; raise the budget"
+            )
         b = a
         while b + 1 < len(photos) and bound(a, b + 1) <= usable:
             b += 1
         first, last = photos[a], photos[b]
-        head = [s for s in stops[:first]] if a == 0 else \
-            [Stop(p) for p in legs.via(stops[first].position_enu_m, True)]
-        tail = [s for s in stops[last + 1:]] if b == len(photos) - 1 else \
-            [Stop(p) for p in legs.via(stops[last].position_enu_m, False)]
-        missions.append([*head, *stops[first:last + 1], *tail, Stop(home_air)])
+        head = (
+            [s for s in stops[:first]]
+            if a == 0
+            else [Stop(p) for p in legs.via(stops[first].position_enu_m, True)]
+        )
+        tail = (
+            [s for s in stops[last + 1 :]]
+            if b == len(photos) - 1
+            else [Stop(p) for p in legs.via(stops[last].position_enu_m, False)]
+        )
+        missions.append([*head, *stops[first : last + 1], *tail, Stop(home_air)])
         a = b + 1
     log.info("tour split into %d missions to fit %.0f s each", len(missions), usable)
     return missions
 
 
-def _hold_bounds(stops: Sequence[Stop], cfg: Config,
-                 leg_in_s: NDArray[np.float64]) -> list[float]:
+def _hold_bounds(stops: Sequence[Stop], cfg: Config, leg_in_s: NDArray[np.float64]) -> list[float]:
     """Per stop, an upper bound of its hold within the tour (see photo_holds_s; + rounding)."""
     out = [0.0] * len(stops)
     prev = 0.0
@@ -162,16 +180,26 @@ def _estimate(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float]) -
     return flight_time_s(path, holds, cfg, home_enu_m)
 
 
-def build_missions(stops: Sequence[Stop], cfg: Config, frame: LocalFrame,
-                   home_enu_m: Sequence[float], path_check: PathCheck | None = None
-                   ) -> list[BuiltMission]:
+def build_missions(
+    stops: Sequence[Stop],
+    cfg: Config,
+    frame: LocalFrame,
+    home_enu_m: Sequence[float],
+    path_check: PathCheck | None = None,
+) -> list[BuiltMission]:
     """Split the tour for the budget and build every mission, numbered 1..n."""
     runs = split_stops(stops, cfg, home_enu_m, path_check)
     built = [build_mission(run, cfg, frame, home_enu_m) for run in runs]
     for k, m in enumerate(built, start=1):
         m.index, m.count = k, len(built)
-        log.info("mission %d/%d: %d photos, %d items, estimated %.0f s", k, len(built),
-                 len(m.photo_view_ids), len(m.items), m.estimated_flight_time_s)
+        log.info(
+            "mission %d/%d: %d photos, %d items, estimated %.0f s",
+            k,
+            len(built),
+            len(m.photo_view_ids),
+            len(m.items),
+            m.estimated_flight_time_s,
+        )
     if any(math.isnan(m.estimated_flight_time_s) for m in built):
         raise MissionValidationError("flight time could not be estimated; check the plan")
     return built

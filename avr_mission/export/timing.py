@@ -26,8 +26,9 @@ def _speeds(cfg: Config) -> tuple[float, float, float, float]:
     return cfg.planning.cruise_speed_m_s, m.accel_m_s2, m.climb_speed_m_s, m.descent_speed_m_s
 
 
-def horizontal_time_s(distance_m: ArrayLike, speed_m_s: float,
-                      accel_m_s2: float) -> NDArray[np.float64]:
+def horizontal_time_s(
+    distance_m: ArrayLike, speed_m_s: float, accel_m_s2: float
+) -> NDArray[np.float64]:
     """Stop-to-stop time over horizontal distances, (n,) float seconds."""
     d = np.asarray(distance_m, dtype=np.float64)
     full = d / speed_m_s + speed_m_s / accel_m_s2
@@ -54,13 +55,15 @@ def leg_times_s(path_enu_m: ArrayLike, cfg: Config) -> NDArray[np.float64]:
     t_h = horizontal_time_s(np.hypot(delta[:, 0], delta[:, 1]), v, a)
     dz = delta[:, 2]
     t_v = np.where(dz >= 0.0, dz / up, -dz / down)
-    t: NDArray[np.float64] = np.where(np.hypot(delta[:, 0], delta[:, 1]) > 0.0,
-                                      np.maximum(t_h, t_v), t_v)
+    t: NDArray[np.float64] = np.where(
+        np.hypot(delta[:, 0], delta[:, 1]) > 0.0, np.maximum(t_h, t_v), t_v
+    )
     return t
 
 
-def flight_time_s(path_enu_m: ArrayLike, holds_s: ArrayLike, cfg: Config,
-                  home_enu_m: Sequence[float]) -> float:
+def flight_time_s(
+    path_enu_m: ArrayLike, holds_s: ArrayLike, cfg: Config, home_enu_m: Sequence[float]
+) -> float:
     """Estimated flight time of a mission in seconds, from take-off to landing.
 
     Parameters
@@ -80,5 +83,4 @@ def flight_time_s(path_enu_m: ArrayLike, holds_s: ArrayLike, cfg: Config,
     back_m = float(np.hypot(*(p[-1, :2] - home[:2])))
     back = float(horizontal_time_s(back_m, v, a)) if back_m > 0 else 0.0
     landing = max(0.0, p[-1, 2] - home[2]) / down
-    return (takeoff + legs + float(np.sum(holds_s)) + cfg.mission.rtl_delay_s + back
-            + landing)
+    return takeoff + legs + float(np.sum(holds_s)) + cfg.mission.rtl_delay_s + back + landing

@@ -94,8 +94,9 @@ class FlownPath:
     """(n,) float, ellipsoidal height above home (what a relative altitude means)."""
 
 
-def flown_path(items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float],
-               frame: LocalFrame) -> tuple[FlownPath, list[Violation]]:
+def flown_path(
+    items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float], frame: LocalFrame
+) -> tuple[FlownPath, list[Violation]]:
     """Convert the position items to ENU; positions with invalid coordinates are reported."""
     n_sep = frame.origin.geoid_separation_m
     home_h = float(home_lat_lon_amsl[2]) + n_sep
@@ -109,11 +110,20 @@ def flown_path(items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float],
         lat, lon, alt = it.params[4], it.params[5], it.params[6]
         wp = len(idx)
         if not all(math.isfinite(v) for v in (lat, lon, alt)):
-            bad.append(Violation("coordinates", f"latitude/longitude/altitude ({lat}, {lon}, "
-                                 f"{alt}) is not a finite number", i, wp))
+            bad.append(
+                Violation(
+                    "coordinates",
+                    f"latitude/longitude/altitude ({lat}, {lon}, {alt}) is not a finite number",
+                    i,
+                    wp,
+                )
+            )
         elif not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            bad.append(Violation("coordinates", f"({lat}, {lon}) is not a valid latitude, "
-                                 "longitude", i, wp))
+            bad.append(
+                Violation(
+                    "coordinates", f"({lat}, {lon}) is not a valid latitude, longitude", i, wp
+                )
+            )
         elif abs(lat) < 1e-7 and abs(lon) < 1e-7:
             bad.append(Violation("coordinates", "position is 0/0 (unset coordinates)", i, wp))
         else:
@@ -138,31 +148,59 @@ def _layout(items: Sequence[MissionItem], n_view_ids: int | None) -> list[Violat
     if not items:
         return [Violation("layout", "the mission has no items")]
     if items[0].command != MAV_CMD_NAV_TAKEOFF:
-        out.append(Violation("layout", f"first item is command {items[0].command}, not "
-                             "NAV_TAKEOFF (22)", 0))
+        out.append(
+            Violation(
+                "layout", f"first item is command {items[0].command}, not NAV_TAKEOFF (22)", 0
+            )
+        )
     if items[-1].command != MAV_CMD_NAV_RETURN_TO_LAUNCH:
-        out.append(Violation("layout", f"last item is command {items[-1].command}, not "
-                             "NAV_RETURN_TO_LAUNCH (20)", len(items) - 1))
+        out.append(
+            Violation(
+                "layout",
+                f"last item is command {items[-1].command}, not NAV_RETURN_TO_LAUNCH (20)",
+                len(items) - 1,
+            )
+        )
     in_control = False
     for i, it in enumerate(items):
         if it.command == MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
             in_control = it.params[0] == -2.0
         elif it.command == MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW and not in_control:
-            out.append(Violation("layout", "gimbal pitch/yaw before the mission takes gimbal "
-                                 "control (DO_GIMBAL_MANAGER_CONFIGURE -2); PX4 ignores it", i))
-        if (it.command == MAV_CMD_NAV_RETURN_TO_LAUNCH and i > 0
-                and items[i - 1].command == MAV_CMD_IMAGE_START_CAPTURE):
-            out.append(Violation("layout", "photo directly before return to launch (PX4 drops "
-                                 "it); add a NAV_DELAY", i - 1))
+            out.append(
+                Violation(
+                    "layout",
+                    "gimbal pitch/yaw before the mission takes gimbal "
+                    "control (DO_GIMBAL_MANAGER_CONFIGURE -2); PX4 ignores it",
+                    i,
+                )
+            )
+        if (
+            it.command == MAV_CMD_NAV_RETURN_TO_LAUNCH
+            and i > 0
+            and items[i - 1].command == MAV_CMD_IMAGE_START_CAPTURE
+        ):
+            out.append(
+                Violation(
+                    "layout",
+                    "photo directly before return to launch (PX4 drops it); add a NAV_DELAY",
+                    i - 1,
+                )
+            )
     n_photos = sum(it.command == MAV_CMD_IMAGE_START_CAPTURE for it in items)
     if n_view_ids is not None and n_view_ids != n_photos:
         out.append(Violation("layout", f"{n_photos} photos but {n_view_ids} view ids"))
     return out
 
 
-def check_items(items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float],
-                cfg: Config, frame: LocalFrame, *, path_check: PathCheck | None = None,
-                n_view_ids: int | None = None) -> tuple[list[Violation], float]:
+def check_items(
+    items: Sequence[MissionItem],
+    home_lat_lon_amsl: Sequence[float],
+    cfg: Config,
+    frame: LocalFrame,
+    *,
+    path_check: PathCheck | None = None,
+    n_view_ids: int | None = None,
+) -> tuple[list[Violation], float]:
     """Every rule on a mission's items; returns the violations and the estimated flight time.
 
     Parameters
@@ -173,26 +211,49 @@ def check_items(items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float]
     pl, mis = cfg.planning, cfg.mission
     out = _layout(items, n_view_ids)
     lat0, lon0, amsl0 = (float(v) for v in home_lat_lon_amsl)
-    if not (math.isfinite(lat0) and math.isfinite(lon0) and math.isfinite(amsl0)
-            and -90 <= lat0 <= 90 and -180 <= lon0 <= 180):
-        out.append(Violation("coordinates", f"home ({lat0}, {lon0}, {amsl0}) is not a valid "
-                             "position"))
+    if not (
+        math.isfinite(lat0)
+        and math.isfinite(lon0)
+        and math.isfinite(amsl0)
+        and -90 <= lat0 <= 90
+        and -180 <= lon0 <= 180
+    ):
+        out.append(
+            Violation("coordinates", f"home ({lat0}, {lon0}, {amsl0}) is not a valid position")
+        )
         return out, math.nan
     path, bad = flown_path(items, home_lat_lon_amsl, frame)
     out += bad
     if len(items) > mis.max_items:
-        out.append(Violation("item_count", f"{len(items)} items exceed mission.max_items "
-                             f"{mis.max_items}; lower planning.view_budget or split"))
+        out.append(
+            Violation(
+                "item_count",
+                f"{len(items)} items exceed mission.max_items "
+                f"{mis.max_items}; lower planning.view_budget or split",
+            )
+        )
     ok = np.all(np.isfinite(path.enu_m), axis=1)
     for k in np.flatnonzero(ok):
         alt = float(path.alt_above_home_m[k])
         i, wp = path.item_index[k], int(k)
         if alt > pl.max_altitude_m + 1e-6:
-            out.append(Violation("altitude", f"altitude {alt:.1f} m above max_altitude_m "
-                                 f"{pl.max_altitude_m}", i, wp))
+            out.append(
+                Violation(
+                    "altitude",
+                    f"altitude {alt:.1f} m above max_altitude_m {pl.max_altitude_m}",
+                    i,
+                    wp,
+                )
+            )
         elif alt < pl.min_altitude_m - 1e-6:
-            out.append(Violation("altitude", f"altitude {alt:.1f} m below min_altitude_m "
-                                 f"{pl.min_altitude_m}", i, wp))
+            out.append(
+                Violation(
+                    "altitude",
+                    f"altitude {alt:.1f} m below min_altitude_m {pl.min_altitude_m}",
+                    i,
+                    wp,
+                )
+            )
     home_enu = frame.latlon_amsl_to_enu([[lat0, lon0, amsl0]])[0]
     fence = geofence_enu(cfg.site, frame)
     if fence is not None:
@@ -211,16 +272,25 @@ def check_items(items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float]
         t = flight_time_s(path.enu_m, path.hold_s, cfg, home_enu)
         usable = mis.flight_time_budget_s * (1.0 - mis.battery_reserve_fraction)
         if t > usable + 1e-6:
-            out.append(Violation("flight_time", f"estimated flight time {t:.0f} s exceeds "
-                                 f"{usable:.0f} s (mission.flight_time_budget_s "
-                                 f"{mis.flight_time_budget_s} less battery_reserve_fraction "
-                                 f"{mis.battery_reserve_fraction}); split the mission or raise "
-                                 "the budget"))
+            out.append(
+                Violation(
+                    "flight_time",
+                    f"estimated flight time {t:.0f} s exceeds "
+                    f"{usable:.0f} s (mission.flight_time_budget_s "
+                    f"{mis.flight_time_budget_s} less battery_reserve_fraction "
+                    f"{mis.battery_reserve_fraction}); split the mission or raise "
+                    "the budget",
+                )
+            )
     return out, t
 
 
-def _geofence(fence: NDArray[np.float64], path: FlownPath, ok: NDArray[np.bool_],
-              home_enu: NDArray[np.float64]) -> list[Violation]:
+def _geofence(
+    fence: NDArray[np.float64],
+    path: FlownPath,
+    ok: NDArray[np.bool_],
+    home_enu: NDArray[np.float64],
+) -> list[Violation]:
     poly = shapely.Polygon(fence)
     zone = poly.buffer(GEOFENCE_TOLERANCE_M)
     out: list[Violation] = []
@@ -230,29 +300,54 @@ def _geofence(fence: NDArray[np.float64], path: FlownPath, ok: NDArray[np.bool_]
     inside = shapely.covers(zone, pts)
     for k in np.flatnonzero(ok & ~inside):
         dist = float(poly.exterior.distance(pts[k]))
-        out.append(Violation("geofence", f"outside the geofence ({dist:.1f} m beyond its "
-                             "edge)", path.item_index[k], int(k)))
+        out.append(
+            Violation(
+                "geofence",
+                f"outside the geofence ({dist:.1f} m beyond its edge)",
+                path.item_index[k],
+                int(k),
+            )
+        )
     if len(path.enu_m) >= 2:
         legs = shapely.linestrings(np.stack([path.enu_m[:-1, :2], path.enu_m[1:, :2]], axis=1))
         leg_ok = ok[:-1] & ok[1:] & inside[:-1] & inside[1:]
         crossing = leg_ok & ~shapely.covers(zone, legs)
         for k in np.flatnonzero(crossing):
-            out.append(Violation("geofence", f"the leg from waypoint {k} to {k + 1} leaves the "
-                                 "geofence", path.item_index[k + 1], int(k + 1)))
+            out.append(
+                Violation(
+                    "geofence",
+                    f"the leg from waypoint {k} to {k + 1} leaves the geofence",
+                    path.item_index[k + 1],
+                    int(k + 1),
+                )
+            )
     return out
 
 
-def validate_mission(mission: BuiltMission, cfg: Config, frame: LocalFrame, *,
-                     name: str = "mission.plan", path_check: PathCheck | None = None) -> None:
+def validate_mission(
+    mission: BuiltMission,
+    cfg: Config,
+    frame: LocalFrame,
+    *,
+    name: str = "mission.plan",
+    path_check: PathCheck | None = None,
+) -> None:
     """Raise :class:`MissionChecksFailed` when a built mission breaks any rule."""
-    violations, _ = check_items(mission.items, mission.home_lat_lon_amsl, cfg, frame,
-                                path_check=path_check, n_view_ids=len(mission.photo_view_ids))
+    violations, _ = check_items(
+        mission.items,
+        mission.home_lat_lon_amsl,
+        cfg,
+        frame,
+        path_check=path_check,
+        n_view_ids=len(mission.photo_view_ids),
+    )
     if violations:
         raise MissionChecksFailed(name, violations)
 
 
-def validate_plan_file(path: str | Path, cfg: Config,
-                       path_check: PathCheck | None = None) -> QgcMission:
+def validate_plan_file(
+    path: str | Path, cfg: Config, path_check: PathCheck | None = None
+) -> QgcMission:
     """Re-check a ``.plan`` file before upload; return it read when every rule holds.
 
     The site origin, home, limits and geofence come from ``cfg``; the .plan's home must be
@@ -268,19 +363,34 @@ def validate_plan_file(path: str | Path, cfg: Config,
     qgc = read_plan(path)
     frame = LocalFrame(Origin.from_site(cfg.site))
     ids = qgc.meta.get("photoViewIds")
-    violations, t = check_items(qgc.items, qgc.home_lat_lon_amsl, cfg, frame,
-                                path_check=path_check,
-                                n_view_ids=len(ids) if isinstance(ids, list) else None)
+    violations, t = check_items(
+        qgc.items,
+        qgc.home_lat_lon_amsl,
+        cfg,
+        frame,
+        path_check=path_check,
+        n_view_ids=len(ids) if isinstance(ids, list) else None,
+    )
     home_cfg = frame.enu_to_latlon_amsl(np.asarray(cfg.site.home_enu_m, dtype=np.float64))[0]
     if all(math.isfinite(v) for v in qgc.home_lat_lon_amsl):
         home_file = frame.latlon_amsl_to_enu([qgc.home_lat_lon_amsl])[0]
         off = float(np.linalg.norm(home_file - np.asarray(cfg.site.home_enu_m)))
         if off > HOME_TOLERANCE_M:
-            violations.append(Violation("home", f"plannedHomePosition is {off:.1f} m from the "
-                                        f"config's home ({home_cfg[0]:.7f}, {home_cfg[1]:.7f}); "
-                                        "re-export with this config"))
+            violations.append(
+                Violation(
+                    "home",
+                    f"plannedHomePosition is {off:.1f} m from the "
+                    f"config's home ({home_cfg[0]:.7f}, {home_cfg[1]:.7f}); "
+                    "re-export with this config",
+                )
+            )
     if violations:
         raise MissionChecksFailed(Path(path).name, violations)
-    log.info("%s: %d items, %d photos, estimated %.0f s: all checks passed", path,
-             len(qgc.items), len(qgc.photos), t)
+    log.info(
+        "%s: %d items, %d photos, estimated %.0f s: all checks passed",
+        path,
+        len(qgc.items),
+        len(qgc.photos),
+        t,
+    )
     return qgc

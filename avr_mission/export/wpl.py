@@ -27,20 +27,31 @@ def _fmt(v: float, digits: int) -> str:
 def wpl_text(items: list[MissionItem], home_lat_lon_amsl: tuple[float, float, float]) -> str:
     """The WPL 110 text of a mission: home line, then one line per item."""
     lat, lon, alt = home_lat_lon_amsl
-    rows = [HEADER,
-            f"0\t1\t{FRAME_GLOBAL}\t{MAV_CMD_NAV_WAYPOINT}\t0\t0\t0\t0\t{_fmt(lat, 10)}\t"
-            f"{_fmt(lon, 10)}\t{_fmt(alt, 4)}\t1"]
+    rows = [
+        HEADER,
+        f"0\t1\t{FRAME_GLOBAL}\t{MAV_CMD_NAV_WAYPOINT}\t0\t0\t0\t0\t{_fmt(lat, 10)}\t"
+        f"{_fmt(lon, 10)}\t{_fmt(alt, 4)}\t1",
+    ]
     for seq, it in enumerate(items, start=1):
         p = it.params
-        cells = [str(seq), "0", str(it.frame), str(it.command),
-                 *(_fmt(v, 7) for v in p[:4]),
-                 _fmt(p[4], 10), _fmt(p[5], 10), _fmt(p[6], 4), "1" if it.autocontinue else "0"]
+        cells = [
+            str(seq),
+            "0",
+            str(it.frame),
+            str(it.command),
+            *(_fmt(v, 7) for v in p[:4]),
+            _fmt(p[4], 10),
+            _fmt(p[5], 10),
+            _fmt(p[6], 4),
+            "1" if it.autocontinue else "0",
+        ]
         rows.append("\t".join(cells))
     return "\n".join(rows) + "\n"
 
 
-def write_wpl(path: str | Path, items: list[MissionItem],
-              home_lat_lon_amsl: tuple[float, float, float]) -> Path:
+def write_wpl(
+    path: str | Path, items: list[MissionItem], home_lat_lon_amsl: tuple[float, float, float]
+) -> Path:
     """Write a ``.waypoints`` file atomically."""
     return atomic_write_text(path, wpl_text(items, home_lat_lon_amsl))
 
@@ -70,13 +81,16 @@ def read_wpl(path: str | Path) -> tuple[tuple[float, float, float], list[Mission
         if len(cells) != 12:
             raise MissionFormatError(f"{p}: line {n}: expected 12 values, got {len(cells)}")
         try:
-            rows.append((int(cells[2]), int(cells[3]), tuple(float(c) for c in cells[4:11]),
-                         int(cells[11])))
+            rows.append(
+                (int(cells[2]), int(cells[3]), tuple(float(c) for c in cells[4:11]), int(cells[11]))
+            )
         except ValueError as exc:
             raise MissionFormatError(f"{p}: line {n}: {exc}") from None
     if not rows:
         raise MissionFormatError(f"{p}: no home line")
     home = rows[0][2]
-    items = [MissionItem(cmd, frame, (v[0], v[1], v[2], v[3], v[4], v[5], v[6]), bool(ac))
-             for frame, cmd, v, ac in rows[1:]]
+    items = [
+        MissionItem(cmd, frame, (v[0], v[1], v[2], v[3], v[4], v[5], v[6]), bool(ac))
+        for frame, cmd, v, ac in rows[1:]
+    ]
     return (home[4], home[5], home[6]), items
