@@ -104,7 +104,7 @@ def test_single_view_tour_goes_there_and_back():
 
 def test_improvement_is_real_on_a_large_scene():
     rects, views = _random_rects(5, 120, 8.0, 8.0)
-    order, report = tour.plan_tour(views, rects, (0.0, 0.0, 0.0), 8.0, 8.0)
+    _, report = tour.plan_tour(views, rects, (0.0, 0.0, 0.0), 8.0, 8.0)
     assert len(views) > tour.LKH_MAX_NODES  # the local search alone, without LKH
     assert report.improved_by in ("2-opt", "or-opt")
     assert report.length_m < 0.95 * report.paper_length_m
