@@ -30,8 +30,13 @@ SETTLED_WEIGHT = 1e-3
 """Weight of faces that already meet |kappa| >= t and Q >= Q* (scaled by 1 / (1 + kappa)):
 small, so views are added for them only once no view helps a low-quality face."""
 
-QUALITY_KEYS = ("share_seen", "share_kappa_ge_t", "share_theta_in_range", "share_q_ge_qstar",
-                "share_all")
+QUALITY_KEYS = (
+    "share_seen",
+    "share_kappa_ge_t",
+    "share_theta_in_range",
+    "share_q_ge_qstar",
+    "share_all",
+)
 
 
 def grid_coordinates(views: list[View], rects: list[Rectangle], r: float) -> IntArray:
@@ -49,8 +54,9 @@ def grid_coordinates(views: list[View], rects: list[Rectangle], r: float) -> Int
         sel = np.flatnonzero(rect_ids == rid)
         rect = by_id.get(int(rid))
         if rect is None:
-            log.warning("views %s refer to rectangle %d, which is not in the plan",
-                        sel[:5].tolist(), rid)
+            log.warning(
+                "views %s refer to rectangle %d, which is not in the plan", sel[:5].tolist(), rid
+            )
             continue
         rel = pos[sel] - np.asarray(rect.center_enu_m)
         uv[sel] = np.column_stack([rel @ np.asarray(rect.axis_u), rel @ np.asarray(rect.axis_v)])
@@ -75,10 +81,20 @@ def coarse_subgrid(coords: IntArray, budget: int) -> tuple[IntArray, int]:
         stride *= 2
 
 
-def thin_views(index: SceneIndex, views: list[View], rects: list[Rectangle],
-               camera: CameraConfig, d: float, eps_d: float, r: float, t: int, q_star: float,
-               theta_min_deg: float, theta_max_deg: float, budget: int
-               ) -> tuple[list[View], dict[str, Any]]:
+def thin_views(
+    index: SceneIndex,
+    views: list[View],
+    rects: list[Rectangle],
+    camera: CameraConfig,
+    d: float,
+    eps_d: float,
+    r: float,
+    t: int,
+    q_star: float,
+    theta_min_deg: float,
+    theta_max_deg: float,
+    budget: int,
+) -> tuple[list[View], dict[str, Any]]:
     """At most ``budget`` views, chosen coarse to fine, and what thinning cost in quality.
 
     Parameters
@@ -115,46 +131,79 @@ def thin_views(index: SceneIndex, views: list[View], rects: list[Rectangle],
     """
     n = len(views)
     if budget < t:
-        raise PlanError(f"planning.view_budget = {budget} is smaller than "
-                        f"planning.min_views_per_face = {t}: no face can be covered; raise "
-                        f"view_budget (the viewing grid has {n} views)")
-    report: dict[str, Any] = {"thinned": False, "budget": budget, "views_before": n,
-                              "views_after": n, "coarse_stride": 1, "coarse_views": n,
-                              "added_views": 0, "quality_before": None, "quality_after": None,
-                              "cost": {k: 0.0 for k in QUALITY_KEYS}}
+        raise PlanError(
+            f"planning.view_budget = {budget} is smaller than "
+            f"planning.min_views_per_face = {t}: no face can be covered; raise "
+            f"view_budget (the viewing grid has {n} views)"
+        )
+    report: dict[str, Any] = {
+        "thinned": False,
+        "budget": budget,
+        "views_before": n,
+        "views_after": n,
+        "coarse_stride": 1,
+        "coarse_views": n,
+        "added_views": 0,
+        "quality_before": None,
+        "quality_after": None,
+        "cost": {k: 0.0 for k in QUALITY_KEYS},
+    }
     if n <= budget:
         return list(views), report
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
     look = np.array([v.look_enu for v in views], dtype=np.float64)
     vis = visibility(index, pos, look, camera, d, eps_d).tocsr()
     areas = index.face_areas
-    before = quality_report(face_quality(vis, index, pos), areas, t, q_star, theta_min_deg,
-                            theta_max_deg)
+    before = quality_report(
+        face_quality(vis, index, pos), areas, t, q_star, theta_min_deg, theta_max_deg
+    )
     coarse, stride = coarse_subgrid(grid_coordinates(views, rects, r), budget)
     selected = np.zeros(n, dtype=bool)
     selected[coarse] = True
     _add_views(vis, index, pos, selected, budget, t, q_star)
     kept_idx = np.flatnonzero(selected)
-    after = quality_report(face_quality(vis[:, kept_idx], index, pos[kept_idx]), areas, t,
-                           q_star, theta_min_deg, theta_max_deg)
+    after = quality_report(
+        face_quality(vis[:, kept_idx], index, pos[kept_idx]),
+        areas,
+        t,
+        q_star,
+        theta_min_deg,
+        theta_max_deg,
+    )
     if after["share_kappa_ge_t"] <= 0.0:
-        raise PlanError(f"planning.view_budget = {budget} keeps {len(kept_idx)} of {n} views and "
-                        f"then no face is seen by t = {t} views; raise view_budget (towards "
-                        f"{n}) or lower planning.min_views_per_face")
-    report.update({
-        "thinned": True, "views_after": len(kept_idx), "coarse_stride": stride,
-        "coarse_views": len(coarse), "added_views": len(kept_idx) - len(coarse),
-        "quality_before": before, "quality_after": after,
-        "cost": {k: float(before[k] - after[k]) for k in QUALITY_KEYS},
-    })
-    log.info("thinned %d views to %d (coarse stride %d: %d, added %d); share_all %.3f -> %.3f",
-             n, len(kept_idx), stride, len(coarse), len(kept_idx) - len(coarse),
-             before["share_all"], after["share_all"])
+        raise PlanError(
+            f"planning.view_budget = {budget} keeps {len(kept_idx)} of {n} views and "
+            f"then no face is seen by t = {t} views; raise view_budget (towards "
+            f"{n}) or lower planning.min_views_per_face"
+        )
+    report.update(
+        {
+            "thinned": True,
+            "views_after": len(kept_idx),
+            "coarse_stride": stride,
+            "coarse_views": len(coarse),
+            "added_views": len(kept_idx) - len(coarse),
+            "quality_before": before,
+            "quality_after": after,
+            "cost": {k: float(before[k] - after[k]) for k in QUALITY_KEYS},
+        }
+    )
+    log.info(
+        "thinned %d views to %d (coarse stride %d: %d, added %d); share_all %.3f -> %.3f",
+        n,
+        len(kept_idx),
+        stride,
+        len(coarse),
+        len(kept_idx) - len(coarse),
+        before["share_all"],
+        after["share_all"],
+    )
     return [views[i] for i in kept_idx], report
 
 
-def _face_weights(kappa: IntArray, quality: FloatArray, areas: FloatArray, t: int,
-                  q_star: float) -> FloatArray:
+def _face_weights(
+    kappa: IntArray, quality: FloatArray, areas: FloatArray, t: int, q_star: float
+) -> FloatArray:
     """How much one more view of each face is worth: low-quality faces first.
 
     area * ([kappa < t] / t + max(0, 1 - Q / Q*)) + a settled term for the other faces.
@@ -164,8 +213,15 @@ def _face_weights(kappa: IntArray, quality: FloatArray, areas: FloatArray, t: in
     return areas * (short + q_gap + SETTLED_WEIGHT / (1.0 + kappa))
 
 
-def _add_views(vis: sp.csr_matrix, index: SceneIndex, pos: FloatArray,
-               selected: NDArray[np.bool_], budget: int, t: int, q_star: float) -> None:
+def _add_views(
+    vis: sp.csr_matrix,
+    index: SceneIndex,
+    pos: FloatArray,
+    selected: NDArray[np.bool_],
+    budget: int,
+    t: int,
+    q_star: float,
+) -> None:
     """Greedily add views to ``selected`` (in place) until ``budget`` views are selected."""
     areas = index.face_areas
     centers = index.face_centers
@@ -181,7 +237,7 @@ def _add_views(vis: sp.csr_matrix, index: SceneIndex, pos: FloatArray,
         if not gains[j] > 0:
             break  # no view left that sees any face
         selected[j] = True
-        faces = cols.indices[cols.indptr[j]:cols.indptr[j + 1]]
+        faces = cols.indices[cols.indptr[j] : cols.indptr[j + 1]]
         sel_idx = np.flatnonzero(selected)
         sub = quality_of_faces(vis[faces][:, sel_idx], centers[faces], pos[sel_idx])
         kappa[faces], quality[faces] = sub.kappa, sub.quality

@@ -77,28 +77,39 @@ def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Tri
         raise MeshError(f"{p}: is not a file; give the path of a PLY, OBJ, STL or GLB mesh")
     suffix = p.suffix.lower()
     if suffix not in SUPPORTED_SUFFIXES:
-        raise MeshError(f"{p}: unknown mesh format '{p.suffix}'; export the proxy as PLY, OBJ, "
-                        "STL or GLB")
+        raise MeshError(
+            f"{p}: unknown mesh format '{p.suffix}'; export the proxy as PLY, OBJ, STL or GLB"
+        )
     try:
         loaded = trimesh.load(str(p), file_type=suffix[1:], process=False)
     except Exception as exc:  # trimesh raises many types for corrupt files
-        raise MeshError(f"{p}: cannot read the {suffix[1:].upper()} file ({type(exc).__name__}: "
-                        f"{_first_line(exc)}); re-export it as a triangle mesh") from None
+        raise MeshError(
+            f"{p}: cannot read the {suffix[1:].upper()} file ({type(exc).__name__}: "
+            f"{_first_line(exc)}); re-export it as a triangle mesh"
+        ) from None
     vertices, faces = _flatten(loaded)
     if len(faces) == 0:
-        raise MeshError(f"{p}: no triangles could be read (empty mesh, point cloud or not a valid "
-                        f"{suffix[1:].upper()} file); export the proxy as a triangle mesh")
+        raise MeshError(
+            f"{p}: no triangles could be read (empty mesh, point cloud or not a valid "
+            f"{suffix[1:].upper()} file); export the proxy as a triangle mesh"
+        )
     bad = ~np.isfinite(vertices).all(axis=1)
     if bad.any():
-        raise MeshError(f"{p}: {int(bad.sum())} vertices have NaN or infinite coordinates; "
-                        "repair or re-export the mesh")
+        raise MeshError(
+            f"{p}: {int(bad.sum())} vertices have NaN or infinite coordinates; "
+            "repair or re-export the mesh"
+        )
     mesh = clean_mesh(vertices, faces, str(p), tol)
     _check_units(mesh, str(p), tol)
     return mesh
 
 
-def clean_mesh(vertices: NDArray[np.float64], faces: NDArray[np.int64], name: str,
-               tol: MeshTolerances = TOLERANCES) -> trimesh.Trimesh:
+def clean_mesh(
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    name: str,
+    tol: MeshTolerances = TOLERANCES,
+) -> trimesh.Trimesh:
     """Merge vertices and drop degenerate and duplicate faces.
 
     Parameters
@@ -118,14 +129,19 @@ def clean_mesh(vertices: NDArray[np.float64], faces: NDArray[np.int64], name: st
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise MeshError(f"{name}: faces refer to vertices that do not exist; re-export the mesh")
-    mesh = trimesh.Trimesh(vertices=np.asarray(vertices, dtype=np.float64), faces=faces,
-                           process=False, validate=False)
+    mesh = trimesh.Trimesh(
+        vertices=np.asarray(vertices, dtype=np.float64), faces=faces, process=False, validate=False
+    )
     digits = max(0, int(-math.floor(math.log10(tol.merge_distance_m))))
     mesh.merge_vertices(digits_vertex=digits)
     f = mesh.faces
     area = mesh.area_faces
-    degenerate = ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-                  | ~(area >= tol.degenerate_area_m2))
+    degenerate = (
+        (f[:, 0] == f[:, 1])
+        | (f[:, 1] == f[:, 2])
+        | (f[:, 0] == f[:, 2])
+        | ~(area >= tol.degenerate_area_m2)
+    )
     keep = ~degenerate
     unique = np.zeros(len(f), dtype=bool)
     if keep.any():
@@ -135,11 +151,18 @@ def clean_mesh(vertices: NDArray[np.float64], faces: NDArray[np.int64], name: st
     n_degenerate = int(degenerate.sum())
     n_duplicate = int(keep.sum() - unique.sum())
     if not unique.any():
-        raise MeshError(f"{name}: all {len(f)} faces are degenerate (zero area); the mesh has "
-                        "no surface, re-export it")
+        raise MeshError(
+            f"{name}: all {len(f)} faces are degenerate (zero area); the mesh has "
+            "no surface, re-export it"
+        )
     if n_degenerate or n_duplicate:
-        log.warning("%s: dropped %d degenerate and %d duplicate faces of %d", name,
-                    n_degenerate, n_duplicate, len(f))
+        log.warning(
+            "%s: dropped %d degenerate and %d duplicate faces of %d",
+            name,
+            n_degenerate,
+            n_duplicate,
+            len(f),
+        )
     mesh.update_faces(unique)
     mesh.remove_unreferenced_vertices()
     return mesh
@@ -148,18 +171,25 @@ def clean_mesh(vertices: NDArray[np.float64], faces: NDArray[np.int64], name: st
 def _check_units(mesh: trimesh.Trimesh, name: str, tol: MeshTolerances) -> None:
     extent = float(np.max(mesh.extents))
     if extent > tol.max_extent_m:
-        raise MeshError(f"{name}: largest extent {extent:,.0f} m looks like millimetres; scale "
-                        "the mesh by 0.001 (metres, ENU, z up)")
+        raise MeshError(
+            f"{name}: largest extent {extent:,.0f} m looks like millimetres; scale "
+            "the mesh by 0.001 (metres, ENU, z up)"
+        )
     if extent < tol.min_extent_m:
-        raise MeshError(f"{name}: largest extent {extent:.3g} m looks like kilometres; scale "
-                        "the mesh by 1000 (metres, ENU, z up)")
+        raise MeshError(
+            f"{name}: largest extent {extent:.3g} m looks like kilometres; scale "
+            "the mesh by 1000 (metres, ENU, z up)"
+        )
 
 
 def _flatten(loaded: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Vertices and faces of whatever trimesh loaded, scenes flattened with node transforms."""
     if isinstance(loaded, trimesh.Scene):
-        parts = [g for g in loaded.dump(concatenate=False)
-                 if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        parts = [
+            g
+            for g in loaded.dump(concatenate=False)
+            if isinstance(g, trimesh.Trimesh) and len(g.faces)
+        ]
     elif isinstance(loaded, trimesh.Trimesh):
         parts = [loaded] if len(loaded.faces) else []
     else:  # point clouds, paths
@@ -168,8 +198,9 @@ def _flatten(loaded: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     offsets = np.cumsum([0] + [len(g.vertices) for g in parts[:-1]])
     vertices = np.concatenate([np.asarray(g.vertices, dtype=np.float64) for g in parts])
-    faces = np.concatenate([np.asarray(g.faces, dtype=np.int64) + o
-                            for g, o in zip(parts, offsets, strict=True)])
+    faces = np.concatenate(
+        [np.asarray(g.faces, dtype=np.int64) + o for g, o in zip(parts, offsets, strict=True)]
+    )
     return vertices, faces
 
 
@@ -181,8 +212,9 @@ def _first_line(exc: BaseException) -> str:
 # --------------------------------------------------------------------------- remeshing
 
 
-def prepare_proxy(mesh: trimesh.Trimesh, max_edge_m: float,
-                  tol: MeshTolerances = TOLERANCES) -> trimesh.Trimesh:
+def prepare_proxy(
+    mesh: trimesh.Trimesh, max_edge_m: float, tol: MeshTolerances = TOLERANCES
+) -> trimesh.Trimesh:
     """A fine, even triangulation of ``mesh`` with no edge longer than ``max_edge_m``.
 
     Every edge longer than ``max_edge_m`` is split at its midpoint, and the split is shared by
@@ -205,8 +237,10 @@ def prepare_proxy(mesh: trimesh.Trimesh, max_edge_m: float,
         A new mesh; ``mesh`` is not modified.
     """
     if not (max_edge_m > 0 and math.isfinite(max_edge_m)):
-        raise MeshError(f"remesh edge length {max_edge_m!r} m must be a positive number; set "
-                        "planning.remesh_edge_m > 0")
+        raise MeshError(
+            f"remesh edge length {max_edge_m!r} m must be a positive number; set "
+            "planning.remesh_edge_m > 0"
+        )
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     for _ in range(tol.max_subdivision_rounds):
@@ -214,16 +248,18 @@ def prepare_proxy(mesh: trimesh.Trimesh, max_edge_m: float,
         if not split:
             break
     else:
-        raise MeshError(f"remeshing to {max_edge_m} m edges did not finish in "
-                        f"{tol.max_subdivision_rounds} rounds; raise planning.remesh_edge_m")
+        raise MeshError(
+            f"remeshing to {max_edge_m} m edges did not finish in "
+            f"{tol.max_subdivision_rounds} rounds; raise planning.remesh_edge_m"
+        )
     out = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    log.info("remeshed %d faces to %d (edges <= %.3g m)", len(mesh.faces), len(faces),
-             max_edge_m)
+    log.info("remeshed %d faces to %d (edges <= %.3g m)", len(mesh.faces), len(faces), max_edge_m)
     return out
 
 
-def _split_long_edges(vertices: NDArray[np.float64], faces: NDArray[np.int64], max_edge_m: float
-                      ) -> tuple[NDArray[np.float64], NDArray[np.int64], bool]:
+def _split_long_edges(
+    vertices: NDArray[np.float64], faces: NDArray[np.int64], max_edge_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.int64], bool]:
     """One round of conforming midpoint splits of every edge longer than ``max_edge_m``."""
     # face edge k runs from corner k to corner (k + 1) % 3
     a = faces
@@ -248,8 +284,10 @@ def _split_long_edges(vertices: NDArray[np.float64], faces: NDArray[np.int64], m
     if len(sel):
         k = np.argmax(long[sel], axis=1)
         f, m = _rotate(faces[sel], mid[sel], k)
-        pieces += [np.column_stack([f[:, 0], m[:, 0], f[:, 2]]),
-                   np.column_stack([m[:, 0], f[:, 1], f[:, 2]])]
+        pieces += [
+            np.column_stack([f[:, 0], m[:, 0], f[:, 2]]),
+            np.column_stack([m[:, 0], f[:, 1], f[:, 2]]),
+        ]
     # two long edges: the corner between them is cut off, the rest is a quad split in two
     sel = np.flatnonzero(n_split == 2)
     if len(sel):
@@ -262,24 +300,29 @@ def _split_long_edges(vertices: NDArray[np.float64], faces: NDArray[np.int64], m
         d1 = np.linalg.norm(vertices[v0] - vertices[m12], axis=1)
         d2 = np.linalg.norm(vertices[m01] - vertices[v2], axis=1)
         use1 = d1 <= d2
-        t1 = np.where(use1[:, None], np.column_stack([v0, m01, m12]),
-                      np.column_stack([v0, m01, v2]))
-        t2 = np.where(use1[:, None], np.column_stack([v0, m12, v2]),
-                      np.column_stack([m01, m12, v2]))
+        t1 = np.where(
+            use1[:, None], np.column_stack([v0, m01, m12]), np.column_stack([v0, m01, v2])
+        )
+        t2 = np.where(
+            use1[:, None], np.column_stack([v0, m12, v2]), np.column_stack([m01, m12, v2])
+        )
         pieces += [t1, t2]
     # three long edges: four similar triangles
     sel = np.flatnonzero(n_split == 3)
     if len(sel):
         f, m = faces[sel], mid[sel]
-        pieces += [np.column_stack([f[:, 0], m[:, 0], m[:, 2]]),
-                   np.column_stack([m[:, 0], f[:, 1], m[:, 1]]),
-                   np.column_stack([m[:, 2], m[:, 1], f[:, 2]]),
-                   np.column_stack([m[:, 0], m[:, 1], m[:, 2]])]
+        pieces += [
+            np.column_stack([f[:, 0], m[:, 0], m[:, 2]]),
+            np.column_stack([m[:, 0], f[:, 1], m[:, 1]]),
+            np.column_stack([m[:, 2], m[:, 1], f[:, 2]]),
+            np.column_stack([m[:, 0], m[:, 1], m[:, 2]]),
+        ]
     return vertices, np.concatenate(pieces), True
 
 
-def _rotate(faces: NDArray[np.int64], mid: NDArray[np.int64], k: NDArray[np.int64]
-            ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _rotate(
+    faces: NDArray[np.int64], mid: NDArray[np.int64], k: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Cyclically rotate each face (and its edge midpoints) so that corner/edge k becomes 0."""
     idx = (k[:, None] + np.arange(3)[None, :]) % 3
     rows = np.arange(len(faces))[:, None]

@@ -105,10 +105,16 @@ def camera_axes(looks: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
     return look, right, up
 
 
-def visibility(index: SceneIndex, positions: ArrayLike, looks: ArrayLike,
-               camera: CameraConfig, d: float, eps_d: float,
-               stats: VisibilityStats | None = None,
-               tol: QualityTolerances = TOLERANCES) -> sp.csr_matrix:
+def visibility(
+    index: SceneIndex,
+    positions: ArrayLike,
+    looks: ArrayLike,
+    camera: CameraConfig,
+    d: float,
+    eps_d: float,
+    stats: VisibilityStats | None = None,
+    tol: QualityTolerances = TOLERANCES,
+) -> sp.csr_matrix:
     """Vis(f, s) for every face and view.
 
     Candidates are culled cheaply first (a k-d tree ball query of radius d + eps_d around each
@@ -136,8 +142,11 @@ def visibility(index: SceneIndex, positions: ArrayLike, looks: ArrayLike,
         True where face f is visible from view s.
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    look, right, up = camera_axes(np.asarray(looks, dtype=np.float64).reshape(-1, 3)) \
-        if len(pos) else (np.zeros((0, 3)),) * 3
+    look, right, up = (
+        camera_axes(np.asarray(looks, dtype=np.float64).reshape(-1, 3))
+        if len(pos)
+        else (np.zeros((0, 3)),) * 3
+    )
     n_faces, n_views = len(index.face_centers), len(pos)
     st = stats if stats is not None else VisibilityStats()
     st.views, st.faces = n_views, n_faces
@@ -151,9 +160,23 @@ def visibility(index: SceneIndex, positions: ArrayLike, looks: ArrayLike,
     for start in range(0, n_views, tol.views_per_batch):
         vs = np.arange(start, min(start + tol.views_per_batch, n_views))
         lists = tree.query_ball_point(pos[vs], d + eps_d, workers=-1, return_sorted=False)
-        parts = [_cull_view(int(j), np.asarray(cand, dtype=np.int64), pos, look, right, up,
-                            centers, normals, d, eps_d, tan_h, tan_v)
-                 for j, cand in zip(vs, lists, strict=True)]
+        parts = [
+            _cull_view(
+                int(j),
+                np.asarray(cand, dtype=np.int64),
+                pos,
+                look,
+                right,
+                up,
+                centers,
+                normals,
+                d,
+                eps_d,
+                tan_h,
+                tan_v,
+            )
+            for j, cand in zip(vs, lists, strict=True)
+        ]
         st.pairs_tested += sum(len(cand) for cand in lists)
         face = np.concatenate([p[0] for p in parts])
         v = np.concatenate([p[1] for p in parts])
@@ -168,14 +191,30 @@ def visibility(index: SceneIndex, positions: ArrayLike, looks: ArrayLike,
     st.visible_pairs = len(r)
     vis = sp.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(n_faces, n_views))
     vis.sort_indices()
-    log.debug("visibility: %d views, %d pairs tested, %d rays, %d visible", n_views,
-              st.pairs_tested, st.rays_cast, st.visible_pairs)
+    log.debug(
+        "visibility: %d views, %d pairs tested, %d rays, %d visible",
+        n_views,
+        st.pairs_tested,
+        st.rays_cast,
+        st.visible_pairs,
+    )
     return vis
 
 
-def _cull_view(j: int, cand: IntArray, pos: FloatArray, look: FloatArray, right: FloatArray,
-               up: FloatArray, centers: FloatArray, normals: FloatArray, d: float, eps_d: float,
-               tan_h: float, tan_v: float) -> tuple[IntArray, FloatArray, FloatArray]:
+def _cull_view(
+    j: int,
+    cand: IntArray,
+    pos: FloatArray,
+    look: FloatArray,
+    right: FloatArray,
+    up: FloatArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    d: float,
+    eps_d: float,
+    tan_h: float,
+    tan_v: float,
+) -> tuple[IntArray, FloatArray, FloatArray]:
     """Frustum, distance-band and facing tests of one view's candidate faces.
 
     Returns the surviving faces, their vectors s -> C(f) (k, 3) and distances (k,).
@@ -183,8 +222,9 @@ def _cull_view(j: int, cand: IntArray, pos: FloatArray, look: FloatArray, right:
     v = np.take(centers, cand, axis=0) - pos[j]
     cam = v @ np.stack([right[j], up[j], look[j]]).T  # camera coordinates x, y, z
     z = cam[:, 2]
-    sel = np.flatnonzero((z > 0) & (np.abs(cam[:, 0]) <= tan_h * z)
-                         & (np.abs(cam[:, 1]) <= tan_v * z))
+    sel = np.flatnonzero(
+        (z > 0) & (np.abs(cam[:, 0]) <= tan_h * z) & (np.abs(cam[:, 1]) <= tan_v * z)
+    )
     cand, v, cam = cand[sel], np.take(v, sel, axis=0), np.take(cam, sel, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", cam, cam))
     facing = np.einsum("ij,ij->i", v, np.take(normals, cand, axis=0)) < 0
@@ -192,8 +232,9 @@ def _cull_view(j: int, cand: IntArray, pos: FloatArray, look: FloatArray, right:
     return cand[sel], np.take(v, sel, axis=0), dist[sel]
 
 
-def face_quality(vis: sp.csr_matrix, index: SceneIndex, positions: ArrayLike,
-                 tol: QualityTolerances = TOLERANCES) -> FaceQuality:
+def face_quality(
+    vis: sp.csr_matrix, index: SceneIndex, positions: ArrayLike, tol: QualityTolerances = TOLERANCES
+) -> FaceQuality:
     """kappa, Theta and Q of every face from a visibility matrix.
 
     Faces are grouped by view count k and each group is evaluated as a (faces, k, k) block of
@@ -208,12 +249,20 @@ def face_quality(vis: sp.csr_matrix, index: SceneIndex, positions: ArrayLike,
     positions
         (m, 3) float, the view positions the columns of ``vis`` refer to, ENU metres.
     """
-    return quality_of_faces(sp.csr_matrix(vis), index.face_centers,
-                            np.asarray(positions, dtype=np.float64).reshape(-1, 3), tol)
+    return quality_of_faces(
+        sp.csr_matrix(vis),
+        index.face_centers,
+        np.asarray(positions, dtype=np.float64).reshape(-1, 3),
+        tol,
+    )
 
 
-def quality_of_faces(vis: sp.csr_matrix, centers: FloatArray, positions: FloatArray,
-                     tol: QualityTolerances = TOLERANCES) -> FaceQuality:
+def quality_of_faces(
+    vis: sp.csr_matrix,
+    centers: FloatArray,
+    positions: FloatArray,
+    tol: QualityTolerances = TOLERANCES,
+) -> FaceQuality:
     """:func:`face_quality` for any set of faces: row i of ``vis`` belongs to ``centers[i]``.
 
     Parameters
@@ -237,7 +286,7 @@ def quality_of_faces(vis: sp.csr_matrix, centers: FloatArray, positions: FloatAr
         group = np.flatnonzero(kappa == k)
         per_batch = max(1, tol.pair_elements_per_batch // (k * k))
         for s in range(0, len(group), per_batch):
-            faces = group[s:s + per_batch]
+            faces = group[s : s + per_batch]
             views = vis.indices[vis.indptr[faces][:, None] + np.arange(k)[None, :]]
             ray = centers[faces][:, None, :] - positions[views]  # (nf, k, 3), s -> C(f)
             length = np.linalg.norm(ray, axis=2)
@@ -257,8 +306,14 @@ def quality_of_faces(vis: sp.csr_matrix, centers: FloatArray, positions: FloatAr
     return FaceQuality(kappa=kappa, theta_deg=theta, quality=qual, best_pair=pair)
 
 
-def quality_report(fq: FaceQuality, face_areas: ArrayLike, t: int, q_star: float,
-                   theta_min_deg: float, theta_max_deg: float) -> dict[str, float | int]:
+def quality_report(
+    fq: FaceQuality,
+    face_areas: ArrayLike,
+    t: int,
+    q_star: float,
+    theta_min_deg: float,
+    theta_max_deg: float,
+) -> dict[str, float | int]:
     """Area-weighted coverage and quality shares.
 
     Returns

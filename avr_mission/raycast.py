@@ -83,8 +83,10 @@ class SceneIndex:
         self._faces = np.asarray(mesh.faces, dtype=np.int64)
         self._triangles = vertices[self._faces]
         self.face_centers: FloatArray = self._triangles.mean(axis=1)
-        cross = np.cross(self._triangles[:, 1] - self._triangles[:, 0],
-                         self._triangles[:, 2] - self._triangles[:, 0])
+        cross = np.cross(
+            self._triangles[:, 1] - self._triangles[:, 0],
+            self._triangles[:, 2] - self._triangles[:, 0],
+        )
         norm = np.linalg.norm(cross, axis=1)
         self.face_areas: FloatArray = norm / 2.0
         self.face_normals: FloatArray = cross / np.where(norm > 0, norm, 1.0)[:, None]
@@ -92,9 +94,11 @@ class SceneIndex:
         self.bounds_m: FloatArray = np.array([lo, hi])
         self._shift = (lo + hi) / 2.0
         self._scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(scene=self._scene,
-                     vertices=(vertices - self._shift).astype(np.float32),
-                     indices=self._faces.astype(np.int32))
+        TriangleMesh(
+            scene=self._scene,
+            vertices=(vertices - self._shift).astype(np.float32),
+            indices=self._faces.astype(np.int32),
+        )
         edges = np.linalg.norm(self._triangles - np.roll(self._triangles, -1, axis=1), axis=2)
         self.median_edge_m = float(np.median(edges))
         """Median edge length of the proxy in metres."""
@@ -135,8 +139,7 @@ class SceneIndex:
             dist[s] = np.where(hit, np.asarray(res["tfar"], dtype=np.float64), np.inf)
         return face, dist
 
-    def rays_blocked(self, origins: ArrayLike, dirs: ArrayLike, max_dist_m: ArrayLike
-                     ) -> BoolArray:
+    def rays_blocked(self, origins: ArrayLike, dirs: ArrayLike, max_dist_m: ArrayLike) -> BoolArray:
         """Whether each ray hits the surface before ``max_dist_m`` (Embree occlusion query).
 
         Parameters
@@ -185,8 +188,9 @@ class SceneIndex:
         start = a + unit * gap
         return self.rays_blocked(start, unit, length - 2.0 * gap)
 
-    def _rays(self, origins: ArrayLike, dirs: ArrayLike
-              ) -> tuple[NDArray[np.float32], NDArray[np.float32], BoolArray]:
+    def _rays(
+        self, origins: ArrayLike, dirs: ArrayLike
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], BoolArray]:
         o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
         if o.shape != d.shape:
@@ -203,12 +207,12 @@ class SceneIndex:
     def face_center_tree(self) -> cKDTree:
         """A k-d tree over :attr:`face_centers` (built on first use)."""
         if self._center_tree is None:
-            self._center_tree = cKDTree(self.face_centers, balanced_tree=False,
-                                        compact_nodes=False)
+            self._center_tree = cKDTree(self.face_centers, balanced_tree=False, compact_nodes=False)
         return self._center_tree
 
-    def distance_to_surface(self, points: ArrayLike, exact_below_m: float | None = None
-                            ) -> FloatArray:
+    def distance_to_surface(
+        self, points: ArrayLike, exact_below_m: float | None = None
+    ) -> FloatArray:
         """Distance from each point to the proxy surface, never over-estimated.
 
         The k-d tree distance to the nearest surface sample, minus :attr:`sample_error_m`, is
@@ -258,8 +262,7 @@ class SceneIndex:
         dk, _ = ds.tree.query(p, workers=-1)
         return self._exact_distance(p, dk + ds.error_m)
 
-    def segments_clearance_ok(self, a: ArrayLike, b: ArrayLike, clearance_m: float
-                              ) -> BoolArray:
+    def segments_clearance_ok(self, a: ArrayLike, b: ArrayLike, clearance_m: float) -> BoolArray:
         """Whether each segment stays at least ``clearance_m`` from the surface everywhere.
 
         Each segment is sampled at spacing ``s`` (ends included). Distance is 1-Lipschitz, so
@@ -302,8 +305,9 @@ class SceneIndex:
             step /= 4.0
         return ok
 
-    def _sampled_min_distance(self, a: FloatArray, b: FloatArray, step_max: float,
-                              exact_below_m: float) -> FloatArray:
+    def _sampled_min_distance(
+        self, a: FloatArray, b: FloatArray, step_max: float, exact_below_m: float
+    ) -> FloatArray:
         """Smallest sampled distance (exact below ``exact_below_m``) along each segment."""
         length = np.linalg.norm(b - a, axis=1)
         n_steps = np.maximum(np.ceil(length / step_max).astype(np.int64), 1)
@@ -331,8 +335,7 @@ class SceneIndex:
             self.sample_error_m = self._samples.error_m
         return self._samples
 
-    def _exact_distance(self, p: FloatArray, radius: FloatArray
-                        ) -> tuple[FloatArray, IntArray]:
+    def _exact_distance(self, p: FloatArray, radius: FloatArray) -> tuple[FloatArray, IntArray]:
         """Exact distance and nearest face over faces owning samples within ``radius``.
 
         The closest surface point q of p lies on some face f whose own samples cover it
@@ -408,8 +411,7 @@ def _build_distance_samples(index: SceneIndex, tol: RayTolerances) -> _DistanceS
 
     h = max(tol.sample_error_fraction * index.median_edge_m, 1e-6)
     n_sub = subdivisions(h)
-    while int(_grid_points_without_corners(n_sub).sum()) + len(vertices) > \
-            tol.max_distance_samples:
+    while int(_grid_points_without_corners(n_sub).sum()) + len(vertices) > tol.max_distance_samples:
         h *= 1.5
         n_sub = subdivisions(h)
     flat = faces.ravel()
@@ -425,12 +427,15 @@ def _build_distance_samples(index: SceneIndex, tol: RayTolerances) -> _DistanceS
     owner_ptr = np.concatenate([[0], np.cumsum(counts)])
     owner_ptr = np.concatenate([owner_ptr, owner_ptr[-1] + np.arange(1, n_extra + 1)])
     pts = np.concatenate(samples)
-    log.debug("distance samples: %d (%d vertices), covering radius %.3g m", len(pts),
-              len(vertices), h)
-    return _DistanceSamples(tree=cKDTree(pts, balanced_tree=False, compact_nodes=False),
-                            owner_ptr=owner_ptr.astype(np.int64),
-                            owner_faces=np.concatenate(owner_faces).astype(np.int64),
-                            error_m=h)
+    log.debug(
+        "distance samples: %d (%d vertices), covering radius %.3g m", len(pts), len(vertices), h
+    )
+    return _DistanceSamples(
+        tree=cKDTree(pts, balanced_tree=False, compact_nodes=False),
+        owner_ptr=owner_ptr.astype(np.int64),
+        owner_faces=np.concatenate(owner_faces).astype(np.int64),
+        error_m=h,
+    )
 
 
 def _batches(n: int, size: int) -> list[slice]:

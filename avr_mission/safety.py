@@ -79,15 +79,19 @@ class SafetyLimits:
         if not (self.clearance_m > 0 and math.isfinite(self.clearance_m)):
             raise ConfigError(f"planning.clearance_m = {self.clearance_m} must be > 0")
         if not self.min_alt_m < self.max_alt_m:
-            raise ConfigError(f"planning.min_altitude_m (z {self.min_alt_m} m) must be below "
-                              f"planning.max_altitude_m (z {self.max_alt_m} m)")
+            raise ConfigError(
+                f"planning.min_altitude_m (z {self.min_alt_m} m) must be below "
+                f"planning.max_altitude_m (z {self.max_alt_m} m)"
+            )
         if self.geofence_en is not None:
             fence = np.asarray(self.geofence_en, dtype=np.float64).reshape(-1, 2)
             poly = shapely.Polygon(fence) if len(fence) >= 3 else None
             if poly is None or not poly.is_valid or poly.area <= 0:
-                raise ConfigError("site geofence: the polygon must have at least 3 corners and "
-                                  "must not cross itself; fix site.geofence_enu_m or "
-                                  "site.geofence_latlon_deg")
+                raise ConfigError(
+                    "site geofence: the polygon must have at least 3 corners and "
+                    "must not cross itself; fix site.geofence_enu_m or "
+                    "site.geofence_latlon_deg"
+                )
             object.__setattr__(self, "geofence_en", fence)
             object.__setattr__(self, "_fence", poly)
 
@@ -100,8 +104,9 @@ class SafetyLimits:
 # --------------------------------------------------------------------------- points
 
 
-def point_violations(index: SceneIndex, points: ArrayLike, limits: SafetyLimits,
-                     tol: RoutingTolerances = TOLERANCES) -> list[list[str]]:
+def point_violations(
+    index: SceneIndex, points: ArrayLike, limits: SafetyLimits, tol: RoutingTolerances = TOLERANCES
+) -> list[list[str]]:
     """Every safety rule each point breaks, as readable reasons (empty list = safe).
 
     Parameters
@@ -128,8 +133,9 @@ def point_violations(index: SceneIndex, points: ArrayLike, limits: SafetyLimits,
         back = back_hits(index, p[rest], tol.inside_rays)
         for i, n in zip(rest, back, strict=True):
             if n >= tol.inside_back_hits:
-                reasons[i].append(f"inside the proxy ({n} of {tol.inside_rays} rays hit the "
-                                  "surface from behind)")
+                reasons[i].append(
+                    f"inside the proxy ({n} of {tol.inside_rays} rays hit the surface from behind)"
+                )
     return reasons
 
 
@@ -139,9 +145,14 @@ def back_hits(index: SceneIndex, points: FloatArray, n_rays: int = 14) -> NDArra
     Directions are the 6 axis directions and the 8 cube diagonals (the first ``n_rays``).
     A point enclosed by the (consistently wound) proxy hits back faces in every direction.
     """
-    dirs = np.concatenate([np.eye(3), -np.eye(3),
-                           np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1)
-                                     for z in (-1, 1)]) / math.sqrt(3.0)])[:n_rays]
+    dirs = np.concatenate(
+        [
+            np.eye(3),
+            -np.eye(3),
+            np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            / math.sqrt(3.0),
+        ]
+    )[:n_rays]
     o = np.repeat(points, len(dirs), axis=0)
     u = np.tile(dirs, (len(points), 1))
     face, _ = index.first_hit(o, u)
@@ -151,8 +162,9 @@ def back_hits(index: SceneIndex, points: FloatArray, n_rays: int = 14) -> NDArra
     return back.reshape(len(points), len(dirs)).sum(axis=1)
 
 
-def check_views(index: SceneIndex, views: list[View], limits: SafetyLimits
-                ) -> tuple[list[View], list[dict[str, Any]]]:
+def check_views(
+    index: SceneIndex, views: list[View], limits: SafetyLimits
+) -> tuple[list[View], list[dict[str, Any]]]:
     """Split views into safe ones and dropped ones with the reason.
 
     Returns
@@ -168,8 +180,11 @@ def check_views(index: SceneIndex, views: list[View], limits: SafetyLimits
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
     reasons = point_violations(index, pos, limits)
     kept = [v for v, r in zip(views, reasons, strict=True) if not r]
-    dropped = [{"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m],
-                "reason": "; ".join(r)} for v, r in zip(views, reasons, strict=True) if r]
+    dropped = [
+        {"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m], "reason": "; ".join(r)}
+        for v, r in zip(views, reasons, strict=True)
+        if r
+    ]
     if dropped:
         log.warning("dropped %d of %d views as unsafe", len(dropped), len(views))
     return kept, dropped
@@ -178,8 +193,7 @@ def check_views(index: SceneIndex, views: list[View], limits: SafetyLimits
 # --------------------------------------------------------------------------- segments
 
 
-def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLimits
-                ) -> BoolArray:
+def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLimits) -> BoolArray:
     """Whether each straight segment a -> b keeps every rule (clearance, band, geofence).
 
     The altitude band is checked at the ends (z is linear along a segment).
@@ -191,8 +205,9 @@ def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLim
     """
     a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-    ok = ((np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m)
-          & (np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m))
+    ok = (np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m) & (
+        np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m
+    )
     if limits.fence is not None and len(a):
         ok &= _segments_in_fence(limits.fence, a, b)
     idx = np.flatnonzero(ok)
@@ -203,8 +218,7 @@ def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLim
 
 def _segments_in_fence(fence: shapely.Polygon, a: FloatArray, b: FloatArray) -> BoolArray:
     same = np.all(np.abs(a[:, :2] - b[:, :2]) < 1e-9, axis=1)
-    ok = shapely.contains_xy(fence, a[:, 0], a[:, 1]) & shapely.contains_xy(fence, b[:, 0],
-                                                                             b[:, 1])
+    ok = shapely.contains_xy(fence, a[:, 0], a[:, 1]) & shapely.contains_xy(fence, b[:, 0], b[:, 1])
     moving = np.flatnonzero(ok & ~same)
     if len(moving):
         lines = shapely.linestrings(np.stack([a[moving, :2], b[moving, :2]], axis=1))
@@ -212,8 +226,9 @@ def _segments_in_fence(fence: shapely.Polygon, a: FloatArray, b: FloatArray) -> 
     return ok
 
 
-def check_path(index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimits
-               ) -> list[tuple[int, str]]:
+def check_path(
+    index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimits
+) -> list[tuple[int, str]]:
     """Every rule the flown path breaks, as (waypoint index, rule); empty when safe.
 
     Checks every waypoint (clearance, inside the proxy, altitude band, geofence) and every
@@ -227,10 +242,14 @@ def check_path(index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimit
         out += [(i, f"waypoint {i}: {r}") for r in reasons]
     if len(p) >= 2:
         a, b = p[:-1], p[1:]
-        band = ((np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m)
-                & (np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m))
-        fence = (_segments_in_fence(limits.fence, a, b) if limits.fence is not None
-                 else np.ones(len(a), dtype=bool))
+        band = (np.minimum(a[:, 2], b[:, 2]) >= limits.min_alt_m) & (
+            np.maximum(a[:, 2], b[:, 2]) <= limits.max_alt_m
+        )
+        fence = (
+            _segments_in_fence(limits.fence, a, b)
+            if limits.fence is not None
+            else np.ones(len(a), dtype=bool)
+        )
         clear = index.segments_clearance_ok(a, b, limits.clearance_m)
         for i in range(len(a)):
             if not band[i]:
@@ -238,8 +257,13 @@ def check_path(index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimit
             if not fence[i]:
                 out.append((i, f"segment {i}->{i + 1}: leaves the geofence"))
             if not clear[i]:
-                out.append((i, f"segment {i}->{i + 1}: comes closer than "
-                               f"{limits.clearance_m:.2f} m to the proxy"))
+                out.append(
+                    (
+                        i,
+                        f"segment {i}->{i + 1}: comes closer than "
+                        f"{limits.clearance_m:.2f} m to the proxy",
+                    )
+                )
     out.sort(key=lambda x: x[0])
     return out
 
@@ -247,8 +271,12 @@ def check_path(index: SceneIndex, waypoints: list[Waypoint], limits: SafetyLimit
 # --------------------------------------------------------------------------- routing
 
 
-def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
-               tol: RoutingTolerances = TOLERANCES) -> list[Waypoint]:
+def route_tour(
+    index: SceneIndex,
+    stops: list[Waypoint],
+    limits: SafetyLimits,
+    tol: RoutingTolerances = TOLERANCES,
+) -> list[Waypoint]:
     """The stops in order, with transit waypoints inserted wherever a straight leg is unsafe.
 
     A leg that breaks a rule is re-routed: first over the obstacles along it (climb at the
@@ -277,9 +305,11 @@ def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
     bad = [(i, r) for i, r in enumerate(point_violations(index, p, limits, tol)) if r]
     if bad:
         i, r = bad[0]
-        raise PlanError(f"tour stop {i} ({_describe(stops[i])}) at {_fmt(p[i])} is unsafe: "
-                        f"{'; '.join(r)}; move it (home: site.home_enu_m, "
-                        "mission.takeoff_altitude_m) or relax planning.clearance_m")
+        raise PlanError(
+            f"tour stop {i} ({_describe(stops[i])}) at {_fmt(p[i])} is unsafe: "
+            f"{'; '.join(r)}; move it (home: site.home_enu_m, "
+            "mission.takeoff_altitude_m) or relax planning.clearance_m"
+        )
     if len(stops) == 1:
         return list(stops)
     leg_ok = segments_ok(index, p[:-1], p[1:], limits)
@@ -295,18 +325,24 @@ def route_tour(index: SceneIndex, stops: list[Waypoint], limits: SafetyLimits,
                     f"{_fmt(p[i])} and stop {i + 1} ({_describe(stops[i + 1])}) at "
                     f"{_fmt(p[i + 1])} within the altitude band, geofence and "
                     f"{limits.clearance_m:.2f} m clearance; raise planning.max_altitude_m, "
-                    "widen the geofence or lower planning.clearance_m")
+                    "widen the geofence or lower planning.clearance_m"
+                )
             out += [Waypoint(_t3(q)) for q in via]
             n_rerouted += 1
         out.append(stops[i + 1])
     if n_rerouted:
-        log.info("re-routed %d of %d legs, %d transit waypoints added", n_rerouted,
-                 len(stops) - 1, len(out) - len(stops))
+        log.info(
+            "re-routed %d of %d legs, %d transit waypoints added",
+            n_rerouted,
+            len(stops) - 1,
+            len(out) - len(stops),
+        )
     return out
 
 
-def _climb_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
-                 tol: RoutingTolerances) -> list[FloatArray] | None:
+def _climb_route(
+    index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+) -> list[FloatArray] | None:
     """Climb above a, cross above the obstacles along the leg, descend onto b."""
     c = limits.clearance_m
     top = float(index.bounds_m[1, 2]) + 2.0 * c + 1.0
@@ -324,8 +360,9 @@ def _climb_route(index: SceneIndex, a: FloatArray, b: FloatArray, limits: Safety
     return None
 
 
-def _highest_surface_along(index: SceneIndex, a: FloatArray, b: FloatArray, c: float,
-                           top: float) -> float:
+def _highest_surface_along(
+    index: SceneIndex, a: FloatArray, b: FloatArray, c: float, top: float
+) -> float:
     """Highest surface z under a corridor of half-width ``c`` around the leg's ground track."""
     horiz = b[:2] - a[:2]
     length = float(np.linalg.norm(horiz))
@@ -353,8 +390,9 @@ class _Lattice:
     within g / sqrt(2) of the fence are dropped so each edge stays inside it.
     """
 
-    def __init__(self, index: SceneIndex, lo: FloatArray, hi: FloatArray, g: float,
-                 limits: SafetyLimits) -> None:
+    def __init__(
+        self, index: SceneIndex, lo: FloatArray, hi: FloatArray, g: float, limits: SafetyLimits
+    ) -> None:
         c = limits.clearance_m
         self.g = g
         size = np.maximum(hi - lo, 1e-6)
@@ -365,8 +403,9 @@ class _Lattice:
         valid = index.distance_to_surface(self.points, exact_below_m=need) >= need
         if limits.fence is not None:
             inner = limits.fence.buffer(-g / math.sqrt(2.0))
-            valid &= (not inner.is_empty) & shapely.contains_xy(inner, self.points[:, 0],
-                                                                self.points[:, 1])
+            valid &= (not inner.is_empty) & shapely.contains_xy(
+                inner, self.points[:, 0], self.points[:, 1]
+            )
         self.ids = np.flatnonzero(valid)
         rows: list[NDArray[np.int64]] = []
         cols: list[NDArray[np.int64]] = []
@@ -380,13 +419,27 @@ class _Lattice:
             rows.append(self.ids[inside][both])
             cols.append(lin[both])
             wts.append(np.full(int(both.sum()), g * float(np.linalg.norm(off))))
-        self.rows, self.cols, self.wts = (np.concatenate(rows), np.concatenate(cols),
-                                          np.concatenate(wts))
-        log.debug("lattice %s at %.2f m: %d of %d points free", self.shape.tolist(), g,
-                  len(self.ids), len(self.points))
+        self.rows, self.cols, self.wts = (
+            np.concatenate(rows),
+            np.concatenate(cols),
+            np.concatenate(wts),
+        )
+        log.debug(
+            "lattice %s at %.2f m: %d of %d points free",
+            self.shape.tolist(),
+            g,
+            len(self.ids),
+            len(self.points),
+        )
 
-    def route(self, index: SceneIndex, a: FloatArray, b: FloatArray, limits: SafetyLimits,
-              tol: RoutingTolerances) -> list[FloatArray] | None:
+    def route(
+        self,
+        index: SceneIndex,
+        a: FloatArray,
+        b: FloatArray,
+        limits: SafetyLimits,
+        tol: RoutingTolerances,
+    ) -> list[FloatArray] | None:
         """Shortest lattice path a -> b (ends joined by safe segments), then shortened."""
         if len(self.ids) == 0:
             return None
@@ -401,8 +454,7 @@ class _Lattice:
             cols.append(near)
             wts.append(np.linalg.norm(self.points[near] - end, axis=1))
         r, cc, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
-        graph = coo_matrix((np.maximum(w, 1e-9), (r, cc)),
-                           shape=(n_nodes + 2, n_nodes + 2)).tocsr()
+        graph = coo_matrix((np.maximum(w, 1e-9), (r, cc)), shape=(n_nodes + 2, n_nodes + 2)).tocsr()
         dist, pred = dijkstra(graph, directed=False, indices=src, return_predecessors=True)
         if not np.isfinite(dist[dst]):
             return None
@@ -414,8 +466,13 @@ class _Lattice:
         return _shorten(index, pts, limits)
 
 
-def _lattice_box(index: SceneIndex, points: FloatArray, whole_site: bool,
-                 limits: SafetyLimits, tol: RoutingTolerances) -> tuple[FloatArray, FloatArray]:
+def _lattice_box(
+    index: SceneIndex,
+    points: FloatArray,
+    whole_site: bool,
+    limits: SafetyLimits,
+    tol: RoutingTolerances,
+) -> tuple[FloatArray, FloatArray]:
     """Search box around ``points`` (and the whole proxy and fenced area if ``whole_site``),
     within the altitude band."""
     c = limits.clearance_m
@@ -438,8 +495,9 @@ def _lattice_box(index: SceneIndex, points: FloatArray, whole_site: bool,
 class _Router:
     """Re-routes unsafe legs; the site-wide lattice is built once, on first need."""
 
-    def __init__(self, index: SceneIndex, stops: FloatArray, limits: SafetyLimits,
-                 tol: RoutingTolerances) -> None:
+    def __init__(
+        self, index: SceneIndex, stops: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+    ) -> None:
         self.index, self.stops, self.limits, self.tol = index, stops, limits, tol
         self._site: _Lattice | None = None
 
@@ -458,8 +516,9 @@ class _Router:
         g = max(self.limits.clearance_m / 2.0, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
         if g >= self._site_lattice().g:
             return None
-        return _Lattice(self.index, lo, hi, g, self.limits).route(self.index, a, b,
-                                                                   self.limits, self.tol)
+        return _Lattice(self.index, lo, hi, g, self.limits).route(
+            self.index, a, b, self.limits, self.tol
+        )
 
     def reroute(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
         """Intermediate points of a safe route a -> b (the shortest found), or None."""
@@ -467,9 +526,11 @@ class _Router:
         direct = float(np.linalg.norm(b - a))
         best: list[FloatArray] | None = None
         best_len = math.inf
-        attempts = [lambda: _climb_route(index, a, b, limits, tol),
-                    lambda: self._site_lattice().route(index, a, b, limits, tol),
-                    lambda: self._local_route(a, b)]
+        attempts = [
+            lambda: _climb_route(index, a, b, limits, tol),
+            lambda: self._site_lattice().route(index, a, b, limits, tol),
+            lambda: self._local_route(a, b),
+        ]
         for attempt in attempts:
             via = attempt()
             if via is None:
@@ -497,11 +558,17 @@ def _half_neighbourhood() -> list[NDArray[np.int64]]:
     return out
 
 
-def _connect(index: SceneIndex, end: FloatArray, grid: FloatArray, ids: NDArray[np.int64],
-             limits: SafetyLimits, tol: RoutingTolerances) -> NDArray[np.int64]:
+def _connect(
+    index: SceneIndex,
+    end: FloatArray,
+    grid: FloatArray,
+    ids: NDArray[np.int64],
+    limits: SafetyLimits,
+    tol: RoutingTolerances,
+) -> NDArray[np.int64]:
     """Lattice points (of ``ids``) that a safe straight segment joins to ``end``."""
     d = np.linalg.norm(grid[ids] - end, axis=1)
-    near = ids[np.argsort(d)[:tol.connect_neighbours]]
+    near = ids[np.argsort(d)[: tol.connect_neighbours]]
     ok = segments_ok(index, np.repeat(end[None, :], len(near), axis=0), grid[near], limits)
     return near[ok]
 

@@ -19,11 +19,16 @@ SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
 
 
 def _ascii_ply(v: np.ndarray, f: np.ndarray) -> str:
-    head = (f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y"
-            f"\nproperty float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
-            "end_header\n")
-    return (head + "".join(f"{a} {b} {c}\n" for a, b, c in v)
-            + "".join(f"3 {a} {b} {c}\n" for a, b, c in f))
+    head = (
+        f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y"
+        f"\nproperty float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
+        "end_header\n"
+    )
+    return (
+        head
+        + "".join(f"{a} {b} {c}\n" for a, b, c in v)
+        + "".join(f"3 {a} {b} {c}\n" for a, b, c in f)
+    )
 
 
 @pytest.mark.parametrize("suffix", ["ply", "obj", "stl", "glb"])
@@ -40,8 +45,10 @@ def test_every_format_round_trips_geometry(suffix: str, tmp_path: Path) -> None:
 
 def test_glb_scene_is_flattened_with_node_transforms(tmp_path: Path) -> None:
     scene = trimesh.Scene()
-    scene.add_geometry(trimesh.creation.box((2, 2, 2)),
-                       transform=trimesh.transformations.translation_matrix([10, 0, 0]))
+    scene.add_geometry(
+        trimesh.creation.box((2, 2, 2)),
+        transform=trimesh.transformations.translation_matrix([10, 0, 0]),
+    )
     scene.add_geometry(trimesh.creation.box((2, 2, 2)))
     path = tmp_path / "two.glb"
     scene.export(path)
@@ -85,13 +92,16 @@ def test_bad_inputs_raise_one_line_mesh_errors(tmp_path: Path) -> None:
         "missing": (tmp_path / "nope.ply", "not found"),
         "format": (_write(tmp_path, "mesh.xyz", "1 2 3\n"), "unknown mesh format"),
         "garbage": (_write(tmp_path, "garbage.stl", b"\x00\x01 not a mesh"), "no triangles"),
-        "empty": (_write(tmp_path, "empty.ply", _ascii_ply(np.zeros((0, 3)),
-                                                          np.zeros((0, 3), int))),
-                  "no triangles"),
+        "empty": (
+            _write(tmp_path, "empty.ply", _ascii_ply(np.zeros((0, 3)), np.zeros((0, 3), int))),
+            "no triangles",
+        ),
         "nan": (_write(tmp_path, "nan.ply", _ascii_ply(nan_v, box.faces)), "NaN or infinite"),
         "inf": (_write(tmp_path, "inf.ply", _ascii_ply(inf_v, box.faces)), "NaN or infinite"),
-        "degenerate": (_write(tmp_path, "flat.ply", _ascii_ply(flat, np.array([[0, 1, 2]]))),
-                       "degenerate"),
+        "degenerate": (
+            _write(tmp_path, "flat.ply", _ascii_ply(flat, np.array([[0, 1, 2]]))),
+            "degenerate",
+        ),
         "mm": (tmp_path / "mm.stl", "looks like millimetres; scale the mesh by 0.001"),
         "km": (tmp_path / "km.ply", "looks like kilometres"),
     }
@@ -105,7 +115,8 @@ def test_bad_inputs_raise_one_line_mesh_errors(tmp_path: Path) -> None:
 
 
 def test_degenerate_and_duplicate_faces_are_dropped_with_counts(
-        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     box = trimesh.creation.box((10, 10, 10))
     v = np.vstack([box.vertices, [[0, 0, 50], [1, 0, 50], [2, 0, 50]]])
     f = np.vstack([box.faces, box.faces[:2][:, ::-1], [[8, 9, 10], [0, 0, 1]]])

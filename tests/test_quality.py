@@ -50,13 +50,19 @@ def _reference_vis(index: SceneIndex, pos: np.ndarray, look: np.ndarray) -> np.n
         v = c - pos[j]
         dist = np.linalg.norm(v, axis=1)
         z = v @ lk[j]
-        ok = ((np.abs(dist - D) <= EPS) & (z > 0) & (np.abs(v @ rt[j]) <= tan_h * z)
-              & (np.abs(v @ up[j]) <= tan_v * z) & (np.einsum("ij,ij->i", v, n) < 0))
+        ok = (
+            (np.abs(dist - D) <= EPS)
+            & (z > 0)
+            & (np.abs(v @ rt[j]) <= tan_h * z)
+            & (np.abs(v @ up[j]) <= tan_v * z)
+            & (np.einsum("ij,ij->i", v, n) < 0)
+        )
         cand = np.flatnonzero(ok)
         if len(cand) == 0:
             continue
-        locs, ray_idx, _ = ray.intersects_location(np.repeat(pos[j][None], len(cand), 0),
-                                                   v[cand] / dist[cand, None])
+        locs, ray_idx, _ = ray.intersects_location(
+            np.repeat(pos[j][None], len(cand), 0), v[cand] / dist[cand, None]
+        )
         hit_d = np.linalg.norm(locs - pos[j], axis=1)
         blocked = np.zeros(len(cand), dtype=bool)
         blocked[ray_idx[hit_d < dist[cand][ray_idx] - gap]] = True
@@ -161,10 +167,12 @@ def test_face_quality_matches_the_definition(index: SceneIndex) -> None:
 
 
 def test_quality_report_is_area_weighted() -> None:
-    fq = quality.FaceQuality(kappa=np.array([0, 1, 3, 4]),
-                             theta_deg=np.array([0.0, 0.0, 10.0, 30.0]),
-                             quality=np.array([0.0, 0.0, 0.02, 0.01]),
-                             best_pair=np.full((4, 2), -1))
+    fq = quality.FaceQuality(
+        kappa=np.array([0, 1, 3, 4]),
+        theta_deg=np.array([0.0, 0.0, 10.0, 30.0]),
+        quality=np.array([0.0, 0.0, 0.02, 0.01]),
+        best_pair=np.full((4, 2), -1),
+    )
     area = np.array([1.0, 2.0, 3.0, 4.0])
     rep = quality.quality_report(fq, area, 3, 0.015, 5.0, 20.0)
     assert rep["share_seen"] == pytest.approx(0.9)

@@ -94,8 +94,9 @@ def test_segment_clearance_against_analytic_distance(box_index: SceneIndex) -> N
     ok = box_index.segments_clearance_ok(a, b, 2.0)
     assert ok.tolist() == [False, False, False, True, True, True, True]
     # a segment through the cube and one ending inside it
-    through = box_index.segments_clearance_ok([[-20, 0, 5], [-20, 0, 5]],
-                                              [[20, 0, 5], [0, 0, 5]], 2.0)
+    through = box_index.segments_clearance_ok(
+        [[-20, 0, 5], [-20, 0, 5]], [[20, 0, 5], [0, 0, 5]], 2.0
+    )
     assert not through.any()
 
 

@@ -48,11 +48,24 @@ def _assert_really_safe(index: SceneIndex, wps: list[Waypoint], lim: safety.Safe
 
 
 def test_check_views_drops_each_unsafe_view_with_its_reason(index: SceneIndex) -> None:
-    lim = safety.SafetyLimits(C, 1.0, 40.0, geofence_en=np.array([[-40, -40], [40, -40],
-                                                                  [40, 40], [-40, 40]]))
-    views = [View(i, 0, p, (1.0, 0.0, 0.0)) for i, p in enumerate([
-        (-8.0, 0, 5), (0, 0, 5), (-6.0, 0, 5), (-20, 0, 50), (15, 0, 3.2), (-8, 0, 0.5),
-        (60, 0, 5), (15, 0, 1.8)])]
+    lim = safety.SafetyLimits(
+        C, 1.0, 40.0, geofence_en=np.array([[-40, -40], [40, -40], [40, 40], [-40, 40]])
+    )
+    views = [
+        View(i, 0, p, (1.0, 0.0, 0.0))
+        for i, p in enumerate(
+            [
+                (-8.0, 0, 5),
+                (0, 0, 5),
+                (-6.0, 0, 5),
+                (-20, 0, 50),
+                (15, 0, 3.2),
+                (-8, 0, 0.5),
+                (60, 0, 5),
+                (15, 0, 1.8),
+            ]
+        )
+    ]
     kept, dropped = safety.check_views(index, views, lim)
     assert [v.id for v in kept] == [0, 7]
     reasons = {d["id"]: d["reason"] for d in dropped}
@@ -66,13 +79,20 @@ def test_check_views_drops_each_unsafe_view_with_its_reason(index: SceneIndex) -
     assert (_true_min_distance(index, np.array([v.position_enu_m for v in kept])) >= C).all()
 
 
-STOPS = [Waypoint((-10, 0, 5)), Waypoint((0, -8, 5), 1), Waypoint((15, 0, 1.8), 2),
-         Waypoint((15, 0, 8), 3), Waypoint((0, 8, 5), 4), Waypoint((-10, 0, 5))]
+STOPS = [
+    Waypoint((-10, 0, 5)),
+    Waypoint((0, -8, 5), 1),
+    Waypoint((15, 0, 1.8), 2),
+    Waypoint((15, 0, 8), 3),
+    Waypoint((0, 8, 5), 4),
+    Waypoint((-10, 0, 5)),
+]
 
 
 @pytest.mark.parametrize("max_alt", [40.0, 11.0])
-def test_route_tour_keeps_order_and_makes_every_segment_safe(index: SceneIndex,
-                                                             max_alt: float) -> None:
+def test_route_tour_keeps_order_and_makes_every_segment_safe(
+    index: SceneIndex, max_alt: float
+) -> None:
     lim = safety.SafetyLimits(C, 1.0, max_alt)
     assert safety.check_path(index, STOPS, lim), "the straight tour is unsafe"
     route = safety.route_tour(index, STOPS, lim)
@@ -109,8 +129,13 @@ def test_route_tour_rejects_an_unsafe_stop(index: SceneIndex) -> None:
 def test_check_path_names_waypoint_and_rule(index: SceneIndex) -> None:
     fence = np.array([[-30, -30], [30, -30], [30, 30], [-30, 30]])
     lim = safety.SafetyLimits(C, 1.0, 40.0, geofence_en=fence)
-    wps = [Waypoint((-10, 0, 5)), Waypoint((10, 0, 12)), Waypoint((10, 0, 45)),
-           Waypoint((40, 0, 12)), Waypoint((-10, 20, 12))]
+    wps = [
+        Waypoint((-10, 0, 5)),
+        Waypoint((10, 0, 12)),
+        Waypoint((10, 0, 45)),
+        Waypoint((40, 0, 12)),
+        Waypoint((-10, 20, 12)),
+    ]
     issues = safety.check_path(index, wps, lim)
     assert (0, "segment 0->1: comes closer than 2.00 m to the proxy") in issues
     assert (2, "waypoint 2: above max altitude z 40.0 m (z 45.0 m)") in issues
@@ -121,8 +146,9 @@ def test_check_path_names_waypoint_and_rule(index: SceneIndex) -> None:
 
 
 def test_non_convex_geofence_segment_check(index: SceneIndex) -> None:
-    u_shape = np.array([[-40, -40], [40, -40], [40, 40], [30, 40], [30, -30], [-30, -30],
-                        [-30, 40], [-40, 40]])
+    u_shape = np.array(
+        [[-40, -40], [40, -40], [40, 40], [30, 40], [30, -30], [-30, -30], [-30, 40], [-40, 40]]
+    )
     lim = safety.SafetyLimits(C, 1.0, 40.0, geofence_en=u_shape)
     wps = [Waypoint((-35, 35, 20)), Waypoint((35, 35, 20))]
     assert safety.check_path(index, wps, lim) == [(0, "segment 0->1: leaves the geofence")]
@@ -136,5 +162,4 @@ def test_limits_validation() -> None:
     with pytest.raises(ConfigError, match="min_altitude_m"):
         safety.SafetyLimits(1.0, 10.0, 10.0)
     with pytest.raises(ConfigError, match="geofence"):
-        safety.SafetyLimits(1.0, 1.0, 10.0, geofence_en=np.array([[0, 0], [1, 1], [0, 1],
-                                                                   [1, 0]]))
+        safety.SafetyLimits(1.0, 1.0, 10.0, geofence_en=np.array([[0, 0], [1, 1], [0, 1], [1, 0]]))
