@@ -1,0 +1,221 @@
+"""The simulated vehicle on the wire: heartbeat, start-up, commands, parameters, gimbal, flights.
+
+A pymavlink ground station talks to it over real UDP on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import development as mavlink
+
+from avr_mission.config import SimConfig
+from avr_mission.errors import VehicleError
+from avr_mission.sim import SimVehicle
+from avr_mission.sim.params import decode_value
+from tests.test_sim_support import (
+    HOME,
+    VIEWS,
+    Gcs,
+    arm_and_start,
+    dist,
+    layout_mission,
+    make_vehicle,
+)
+
+pytestmark = pytest.mark.timeout(90)
+M = mavlink
+
+
+def autopilot_ready(m: mavlink.MAVLink_message) -> bool:
+    return m.get_srcComponent() == 1 and m.system_status == M.MAV_STATE_STANDBY
+
+
+@pytest.fixture()
+def gcs() -> Iterator[Gcs]:
+    g = Gcs()
+    yield g
+    g.close()
+
+
+def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
+    with make_vehicle(gcs.port, speed=10, ekf_ready_s=10.0) as sim:
+        hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)
+        assert hb is not None
+        assert (hb.type, hb.autopilot, hb.mavlink_version) == (M.MAV_TYPE_QUADROTOR,
+                                                              M.MAV_AUTOPILOT_PX4, 3)
+        assert (hb.custom_mode, hb.base_mode) == (0x03040000, 29)  # AUTO.LOITER, disarmed
+        assert hb.system_status == M.MAV_STATE_UNINIT
+        assert gcs.wait("GLOBAL_POSITION_INT", timeout_s=0.3) is None  # EKF not ready yet
+        ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+        ready = gcs.wait("HEARTBEAT", autopilot_ready, timeout_s=3.0)
+        assert ready is not None and sim.health_ok
+        status = gcs.wait("SYS_STATUS")
+        assert status is not None and status.onboard_control_sensors_health & 0x10000020
+        home = gcs.wait("HOME_POSITION", timeout_s=3.0)
+        assert home is not None and (home.latitude, home.longitude) == (
+            round(HOME[0] * 1e7), round(HOME[1] * 1e7))
+        assert home.altitude == round(HOME[2] * 1000)
+        cam = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 100)
+        assert cam is not None and cam.type == M.MAV_TYPE_CAMERA
+
+
+def test_requests_are_answered_like_px4(gcs):
+    with make_vehicle(gcs.port):
+        assert gcs.wait("HEARTBEAT") is not None
+        ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        version = next(m for _, m in gcs.received if m.get_type() == "AUTOPILOT_VERSION")
+        assert version.capabilities == 59647
+        ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_CAMERA_INFORMATION)
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED  # compid 1 is no camera
+        ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_CAMERA_INFORMATION,
+                          target_comp=100)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        info = next(m for _, m in gcs.received if m.get_type() == "CAMERA_INFORMATION")
+        assert (info.resolution_h, info.resolution_v) == (4000, 3000)
+        assert info.get_srcComponent() == 100
+        ack = gcs.command(M.MAV_CMD_REQUEST_CAMERA_SETTINGS, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED
+        ack = gcs.command(31000, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED
+        gcs.send(M.MAVLink_ping_message(123456, 7, 0, 0))
+        pong = gcs.wait("PING", lambda m: m.target_system == 245)
+        assert pong is not None and (pong.time_usec, pong.seq) == (123456, 7)
+
+
+def test_parameters_read_and_set_bytewise(gcs):
+    with make_vehicle(gcs.port) as sim:
+        assert gcs.wait("HEARTBEAT") is not None
+        gcs.send(M.MAVLink_param_request_read_message(1, 1, b"TRIG_INTERFACE", -1))
+        pv = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "TRIG_INTERFACE")
+        assert pv is not None and pv.param_type == M.MAV_PARAM_TYPE_INT32
+        assert decode_value(pv.param_value, pv.param_type) == 3
+        gcs.send(M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0,
+                                             M.MAV_PARAM_TYPE_REAL32))
+        pv = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+        assert pv is not None and pv.param_value == 5.0
+        assert sim.params["MIS_TAKEOFF_ALT"] == 5.0
+        gcs.send(M.MAVLink_param_request_list_message(1, 1))
+        gcs.pump(0.5)
+        names = {m.param_id for _, m in gcs.received if m.get_type() == "PARAM_VALUE"}
+        assert {"RTL_RETURN_ALT", "MNT_MODE_IN", "NAV_ACC_RAD"} <= names
+
+
+def test_gimbal_obeys_only_the_controller(gcs):
+    with make_vehicle(gcs.port) as sim:
+        assert gcs.wait("HEARTBEAT") is not None
+        ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 0, float("nan"),
+                          float("nan"), 12, 0, 0)
+        assert ack is not None and ack.result == M.MAV_RESULT_DENIED
+        ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -2, -2, -1, -1, 0, 0, 0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 20, float("nan"),
+                          float("nan"), 12, 0, 0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert sim.wait_for(lambda s: abs(s.gimbal_pitch_deg + 60) < 0.01, timeout_s=3)
+        status = gcs.wait("GIMBAL_MANAGER_STATUS", lambda m: m.primary_control_sysid == 245)
+        assert status is not None and status.primary_control_compid == 190
+        mount = gcs.wait("MOUNT_ORIENTATION", lambda m: abs(m.pitch + 60) < 0.01)
+        assert mount is not None and mount.yaw == pytest.approx(20.0)
+
+
+def test_takeoff_land_and_auto_disarm(gcs):
+    with make_vehicle(gcs.port, speed=20) as sim:
+        assert gcs.wait("HEARTBEAT", autopilot_ready)
+        gcs.send(M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0,
+                                             M.MAV_PARAM_TYPE_REAL32))
+        assert gcs.wait("PARAM_VALUE") is not None
+        ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        ack = gcs.command(M.MAV_CMD_NAV_TAKEOFF)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert sim.wait_for(lambda s: s.mode == "HOLD" and s.landed_state == 2, timeout_s=10)
+        assert sim.position_enu_m[2] == pytest.approx(5.0, abs=0.8)
+        ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED  # in air
+        ack = gcs.command(M.MAV_CMD_NAV_LAND)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert sim.wait_for(lambda s: not s.armed, timeout_s=15)
+        texts = [t for _, _, t in sim.statustexts]
+        assert texts.index("Landing detected") < texts.index("Disarmed by landing")
+        assert sim.mode == "HOLD" and sim.position_enu_m[2] == pytest.approx(0.0, abs=0.05)
+
+
+def test_preflight_auto_disarm_when_armed_and_idle(gcs):
+    with make_vehicle(gcs.port, speed=20) as sim:
+        assert gcs.wait("HEARTBEAT", autopilot_ready)
+        ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        hb = gcs.wait("HEARTBEAT", lambda m: m.base_mode == 157)
+        assert hb is not None and hb.system_status == M.MAV_STATE_ACTIVE
+        assert sim.wait_for(lambda s: not s.armed, timeout_s=5)  # COM_DISARM_PRFLT 10 s sim
+        assert "Disarmed by auto preflight disarming" in [t for _, _, t in sim.statustexts]
+
+
+def test_mission_flight_reports_progress_captures_and_returns(gcs):
+    """The ARCHITECTURE layout flown end to end with an ideal trigger (no latency)."""
+    with make_vehicle(gcs.port, speed=25, trigger_latency_s=0.0) as sim:
+        assert gcs.wait("HEARTBEAT", autopilot_ready)
+        items = layout_mission(VIEWS, transit=[(20.0, 8.0, 11.0)])
+        assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
+        arm_and_start(gcs)
+        assert gcs.pump_until(lambda: not sim.armed and sim.landed_state == 1, timeout_s=40)
+        msgs = [m for _, m in gcs.received]
+        reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
+        # MISSION_ITEM_REACHED names the last DO item after each NAV item (PX4).
+        nav = [i for i, it in enumerate(items) if it.command in (16, 20, 22, 93)]
+        expected = {max(j for j in range(i, len(items))
+                        if all(items[k].command not in (16, 20, 22, 93)
+                               for k in range(i + 1, j + 1))) for i in nav}
+        assert set(reached) == expected
+        current = [m.seq for m in msgs if m.get_type() == "MISSION_CURRENT"]
+        assert current == sorted(current) and current[-1] == len(items) - 1
+        captured = [m for m in msgs if m.get_type() == "CAMERA_IMAGE_CAPTURED"]
+        triggers = [m for m in msgs if m.get_type() == "CAMERA_TRIGGER"]
+        autopilot = [m for m in captured if m.get_srcComponent() == 1]
+        camera = [m for m in captured if m.get_srcComponent() == 100]
+        assert [m.image_index for m in autopilot] == [0, 1, 2] == [m.seq for m in triggers]
+        assert [m.image_index for m in camera] == [0, 1, 2]
+        assert all(m.capture_result == 1 for m in captured)
+        assert [t.time_usec for t in triggers] == [m.time_boot_ms * 1000 for m in autopilot]
+        forwarded = [m for m in msgs if m.get_type() == "COMMAND_LONG"
+                     and m.command == M.MAV_CMD_IMAGE_START_CAPTURE]
+        assert [(m.target_system, m.target_component) for m in forwarded] == [(1, 100)] * 3
+        for cap, view in zip(sim.captures, VIEWS, strict=True):
+            assert dist(cap.pose.pos_enu_m, view.enu_m) < 1.0
+            assert abs(cap.pose.gimbal_pitch_deg - view.pitch_deg) < 2.0
+        texts = [t for _, _, t in sim.statustexts]
+        order = [texts.index(t) for t in ("Mission finished, loitering",
+                                          "RTL: land at destination", "Landing detected",
+                                          "Disarmed by landing")
+                 if t in texts]
+        assert order == sorted(order) and len(order) >= 3
+        assert any(t.startswith("RTL: start return at") for t in texts)
+        assert texts[-1] == "Disarmed by landing"
+        assert dist(sim.position_enu_m, (0.0, 0.0, 0.0)) < 2.5
+
+
+def test_stop_leaves_no_thread_and_the_port_can_be_reused(gcs):
+    sim = make_vehicle(gcs.port).start()
+    port = sim.port
+    sim.stop()
+    assert not any(t.name == f"sim-vehicle-{port}" for t in threading.enumerate())
+    again = SimVehicle(SimConfig(), *HOME, target_port=gcs.port, bind_port=port)
+    again.stop()
+
+
+def test_bad_construction_raises_vehicle_error(gcs):
+    with pytest.raises(VehicleError, match="home"):
+        SimVehicle(SimConfig(), 123.0, 8.0, 400.0)
+    with pytest.raises(VehicleError, match="no parameter"):
+        SimVehicle(SimConfig(), *HOME, params={"NOT_A_PARAM": 1.0})
+    sim = make_vehicle(gcs.port)
+    try:
+        with pytest.raises(VehicleError, match="cannot bind"):
+            SimVehicle(SimConfig(), *HOME, bind_port=sim.port)
+    finally:
+        sim.stop()
