@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from sklearn.cluster import KMeans, MiniBatchKMeans
+from sklearn.cluster import KMeans
 
 from avr_mission.errors import PlanError
 from avr_mission.model import Rectangle
@@ -50,8 +50,8 @@ PATCH_SIDE_IN_D = 2.0
 """Automatic k aims at one cluster per square patch of side PATCH_SIDE_IN_D * d."""
 MAX_AUTO_CLUSTERS = 400
 """Upper clamp of the automatic cluster count (k-means time grows with k)."""
-MINIBATCH_ABOVE_FACES = 100_000
-"""Above this many faces k-means runs as MiniBatchKMeans."""
+SUBSAMPLE_ABOVE_FACES = 100_000
+"""Above this many faces k-means is fitted on this many faces drawn at random (seeded)."""
 COHERENT_COS = math.cos(math.radians(40.0))
 """A face agrees with its cluster when its normal is within 40 degrees of the mean normal
 (a wall and a roof, 45 degrees each from their mean, do not)."""
@@ -81,6 +81,9 @@ def cluster_faces(
 ) -> IntArray:
     """k-means on face centres, weighted by face area.
 
+    Above :data:`SUBSAMPLE_ABOVE_FACES` faces the centres are fitted on a seeded random
+    subsample of that size and every face then gets its nearest centre.
+
     Parameters
     ----------
     face_centers : (F, 3) float, ENU metres
@@ -103,18 +106,16 @@ def cluster_faces(
     k = min(k, n)
     if k == 1:
         return np.zeros(n, dtype=np.int64)
-    if n > MINIBATCH_ABOVE_FACES:
-        model: KMeans | MiniBatchKMeans = MiniBatchKMeans(
-            n_clusters=k,
-            random_state=seed,
-            n_init=1,
-            batch_size=8192,
-            max_iter=50,
-            max_no_improvement=5,
-        )
+    model = KMeans(n_clusters=k, random_state=seed, n_init=1, max_iter=100)
+    if n > SUBSAMPLE_ABOVE_FACES:
+        # fit on a seeded subsample, then give every face its nearest centre: 1.1 M faces in
+        # ~2 s on 2 cores, where MiniBatchKMeans took 6-10 s for the same clusters
+        rng = np.random.default_rng(seed)
+        sub = np.sort(rng.choice(n, SUBSAMPLE_ABOVE_FACES, replace=False))
+        model.fit(centers[sub], sample_weight=areas[sub])
+        labels = model.predict(centers)
     else:
-        model = KMeans(n_clusters=k, random_state=seed, n_init=1, max_iter=100)
-    labels = model.fit_predict(centers, sample_weight=areas)
+        labels = model.fit_predict(centers, sample_weight=areas)
     _, compact = np.unique(labels, return_inverse=True)
     return compact.astype(np.int64)
 

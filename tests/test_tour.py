@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -121,3 +123,24 @@ def test_unknown_rectangle_and_empty_views_raise():
 def test_path_length():
     assert tour.path_length(np.zeros((0, 3))) == 0.0
     assert tour.path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 12]])) == pytest.approx(17.0)
+
+
+@pytest.mark.parametrize("name", ["gz_gas_station", "gz_truss_bridge"])
+def test_whole_chain_on_real_proxies(name):
+    path = Path(__file__).resolve().parents[2] / "shared" / "scenes" / name / "scene.ply"
+    if not path.exists():
+        pytest.skip(f"{path} is not on this machine")
+    mesh = trimesh.load(path, force="mesh")
+    v, f = scenes.split_long_edges(mesh.vertices, mesh.faces, 0.5)  # coarse: remesh first
+    mesh = trimesh.Trimesh(v, f)
+    d = 6.0
+    c, n, a = mesh.triangles_center, mesh.face_normals, mesh.area_faces
+    lab0 = avr.cluster_faces(c, a, avr.auto_cluster_count(mesh.area, d))
+    rects, lab = avr.build_rectangles(c, n, a, lab0, d, d)
+    views = grid.build_views(rects, lab, c, n, a, CameraConfig(), d, (math.sqrt(2) - 1) / 2 * d, d)
+    home = (0.0, 0.0, 0.0)
+    order, report = tour.plan_tour(views, rects, home, d, d)
+    assert len(views) >= 20
+    assert any(r.normal[2] < -0.5 for r in rects)  # canopy / deck undersides
+    _check(views, rects, home, d, d, order, report)
+    assert report.improved_by != ""
