@@ -188,7 +188,14 @@ def make_vehicle(gcs_port: int, speed: float = 20.0, faults: Faults | None = Non
                       faults=faults, **kwargs)  # type: ignore[arg-type]
 
 
+def autopilot_ready(m: mavlink.MAVLink_message) -> bool:
+    """A HEARTBEAT of the autopilot in STANDBY: estimator ready, armable."""
+    return m.get_srcComponent() == 1 and m.system_status == mavlink.MAV_STATE_STANDBY
+
+
 def arm_and_start(gcs: Gcs) -> None:
+    """Wait until armable, arm, switch to AUTO.MISSION (what MAVSDK's start_mission does)."""
+    assert gcs.wait("HEARTBEAT", autopilot_ready) is not None
     ack = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
     ack = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4)

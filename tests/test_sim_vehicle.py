@@ -20,6 +20,7 @@ from tests.test_sim_support import (
     VIEWS,
     Gcs,
     arm_and_start,
+    autopilot_ready,
     dist,
     layout_mission,
     make_vehicle,
@@ -27,10 +28,6 @@ from tests.test_sim_support import (
 
 pytestmark = pytest.mark.timeout(90)
 M = mavlink
-
-
-def autopilot_ready(m: mavlink.MAVLink_message) -> bool:
-    return m.get_srcComponent() == 1 and m.system_status == M.MAV_STATE_STANDBY
 
 
 @pytest.fixture()
