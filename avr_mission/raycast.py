@@ -99,6 +99,8 @@ class SceneIndex:
             vertices=(vertices - self._shift).astype(np.float32),
             indices=self._faces.astype(np.int32),
         )
+        # Embree builds its BVH on the first query: do it now, so later queries are fast
+        self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32))
         edges = np.linalg.norm(self._triangles - np.roll(self._triangles, -1, axis=1), axis=2)
         self.median_edge_m = float(np.median(edges))
         """Median edge length of the proxy in metres."""
