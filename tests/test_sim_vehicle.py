@@ -216,3 +216,28 @@ def test_bad_construction_raises_vehicle_error(gcs):
             SimVehicle(SimConfig(), *HOME, bind_port=sim.port)
     finally:
         sim.stop()
+
+
+@pytest.mark.parametrize("settle_delay_s", [0.0, 0.5])
+def test_px4_trigger_latency_and_the_do_items_after_a_photo(gcs, settle_delay_s):
+    """PX4 fires the trigger 0.08-0.25 s after the photo item, but runs the DO items after it
+    at once: with the next view's gimbal command right behind the photo item, the photo gets
+    the next command's angle (CAMERA_IMAGE_CAPTURED.q) and a gimbal already slewing. A short
+    NAV_DELAY after each photo item lets the trigger fire first."""
+    with make_vehicle(gcs.port, speed=25, trigger_latency_s=0.15) as sim:
+        items = layout_mission(VIEWS, settle_delay_s=settle_delay_s)
+        assert gcs.wait("HEARTBEAT") is not None
+        assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
+        arm_and_start(gcs)
+        assert gcs.pump_until(lambda: not sim.armed and sim.landed_state == 1, timeout_s=40)
+        caps = sim.captures
+        assert len(caps) == len(VIEWS)
+        commanded = [c.pose.commanded_pitch_deg for c in caps]
+        if settle_delay_s == 0.0:
+            assert commanded[:2] == [VIEWS[1].pitch_deg, VIEWS[2].pitch_deg]
+            assert abs(caps[0].pose.gimbal_pitch_deg - VIEWS[0].pitch_deg) > 5.0
+        else:
+            assert commanded == [v.pitch_deg for v in VIEWS]
+            for cap, view in zip(caps, VIEWS, strict=True):
+                assert abs(cap.pose.gimbal_pitch_deg - view.pitch_deg) < 2.0
+                assert dist(cap.pose.pos_enu_m, view.enu_m) < 1.0

@@ -1,0 +1,91 @@
+"""Multicopter kinematics of the simulator: limits hold, setpoints are reached, noise is seeded."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from avr_mission.config import SimConfig
+from avr_mission.sim.dynamics import Multicopter, Setpoint
+from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
+
+DT = 0.02
+
+
+def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ...]]:
+    trace = []
+    for _ in range(int(seconds / DT)):
+        prev_v = list(body.vel_enu_m_s)
+        prev_yaw = body.yaw_deg
+        body.step(DT, sp, armed=True)
+        acc_h = math.hypot(body.vel_enu_m_s[0] - prev_v[0], body.vel_enu_m_s[1] - prev_v[1]) / DT
+        dyaw = abs((body.yaw_deg - prev_yaw + 180) % 360 - 180) / DT
+        trace.append((body.ground_speed_m_s, body.vel_enu_m_s[2], acc_h, dyaw))
+    return trace
+
+
+@settings(max_examples=15, deadline=None)
+@given(x=st.floats(-60, 60), y=st.floats(-60, 60), z=st.floats(2, 30),
+       speed=st.floats(1, 15), yaw=st.floats(0, 359))
+def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
+    cfg = SimConfig()
+    body = Multicopter(cfg)
+    sp = Setpoint((x, y, z), speed, yaw_deg=yaw, climb_m_s=3.0, descend_m_s=1.5)
+    trace = fly(body, sp, math.dist((0, 0, 0), (x, y, z)) / min(speed, 1.5) + 15.0)
+    assert max(t[0] for t in trace) <= min(speed, cfg.max_speed_m_s) + 1e-6
+    assert max(t[1] for t in trace) <= cfg.max_climb_m_s + 1e-6
+    assert max(t[2] for t in trace) <= cfg.max_accel_m_s2 + 1e-6
+    assert max(t[3] for t in trace) <= cfg.max_yaw_rate_deg_s + 1e-6
+    assert math.dist(body.pos_enu_m, (x, y, z)) < 0.05
+    assert abs((body.yaw_deg - yaw + 180) % 360 - 180) < 0.01
+
+
+def test_wind_is_rejected_after_a_transient():
+    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0)))
+    sp = Setpoint((0.0, 0.0, 10.0), 5.0)
+    fly(body, sp, 5.0)
+    assert math.dist(body.pos_enu_m, (0.0, 0.0, 10.0)) > 0.15  # the wind pushed it away
+    fly(body, sp, 30.0)
+    assert math.dist(body.pos_enu_m, (0.0, 0.0, 10.0)) < 0.05
+    assert abs(body.roll_deg) + abs(body.pitch_deg) > 1.0  # leaning into the wind
+
+
+def test_battery_drains_in_flight_and_idles_on_the_ground():
+    cfg = SimConfig(battery_capacity_s=100.0)
+    body = Multicopter(cfg)
+    for _ in range(50):
+        body.step(DT, None, armed=True)
+    assert body.battery_fraction > 0.999
+    fly(body, Setpoint((0.0, 0.0, 5.0), 5.0), 10.0)
+    assert 0.88 < body.battery_fraction < 0.92
+
+
+def test_estimator_error_has_the_configured_size_and_is_seeded():
+    def run(seed: int) -> tuple[float, list[float]]:
+        body = Multicopter(SimConfig(gps_noise_m=0.5, seed=seed))
+        errs = []
+        for _ in range(20000):
+            body.step(DT, None, armed=False)
+            errs.append(body.est_pos_enu_m[0] - body.pos_enu_m[0])
+        return math.sqrt(sum(e * e for e in errs) / len(errs)), errs[-5:]
+
+    rms, tail = run(1)
+    assert 0.3 < rms < 0.7
+    assert run(1)[1] == tail and run(2)[1] != tail
+
+
+def test_gimbal_slews_at_its_rate_and_reports_the_commanded_angles():
+    g = Gimbal(slew_deg_s=90.0)
+    g.configure(-2, -2, (1, 1))
+    assert g.pitch_yaw(-90.0, 30.0, 12, (1, 1))
+    g.step(0.5)
+    assert (g.pitch_deg, g.yaw_deg) == (-45.0, 30.0)
+    g.step(0.5)
+    assert g.pitch_deg == -90.0
+    w, x, y, z = euler_to_quaternion(0.0, -45.0, 0.0)
+    assert (round(w, 4), round(y, 4)) == (0.9239, -0.3827)  # PX4's recorded q for -45
+    g.configure(-3, -3, (9, 9))  # someone else cannot release it
+    assert g.primary == (1, 1)
+    assert not g.pitch_yaw(0.0, 0.0, 12, (245, 190))
