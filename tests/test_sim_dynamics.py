@@ -15,7 +15,7 @@ DT = 0.02
 
 
 def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ...]]:
-    trace = []
+    trace: list[tuple[float, ...]] = []
     for _ in range(int(seconds / DT)):
         prev_v = list(body.vel_enu_m_s)
         prev_yaw = body.yaw_deg
@@ -84,7 +84,7 @@ def test_gimbal_slews_at_its_rate_and_reports_the_commanded_angles():
     assert (g.pitch_deg, g.yaw_deg) == (-45.0, 30.0)
     g.step(0.5)
     assert g.pitch_deg == -90.0
-    w, x, y, z = euler_to_quaternion(0.0, -45.0, 0.0)
+    w, _, y, _ = euler_to_quaternion(0.0, -45.0, 0.0)
     assert (round(w, 4), round(y, 4)) == (0.9239, -0.3827)  # PX4's recorded q for -45
     g.configure(-3, -3, (9, 9))  # someone else cannot release it
     assert g.primary == (1, 1)

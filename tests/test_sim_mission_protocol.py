@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from functools import partial
 
 import numpy as np
 import pytest
@@ -23,6 +24,10 @@ def link() -> Iterator[tuple[Gcs, object]]:
     gcs.close()
 
 
+def seq_is(m: mavlink.MAVLink_message, seq: int) -> bool:
+    return bool(m.seq == seq)
+
+
 def download(gcs: Gcs) -> list[mavlink.MAVLink_message]:
     gcs.send(mavlink.MAVLink_mission_request_list_message(1, 1, 0))
     count = gcs.wait("MISSION_COUNT")
@@ -30,7 +35,7 @@ def download(gcs: Gcs) -> list[mavlink.MAVLink_message]:
     items = []
     for seq in range(count.count):
         gcs.send(mavlink.MAVLink_mission_request_int_message(1, 1, seq, 0))
-        item = gcs.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s)
+        item = gcs.wait("MISSION_ITEM_INT", partial(seq_is, seq=seq))
         assert item is not None, f"no item {seq}"
         items.append(item)
     gcs.send(mavlink.MAVLink_mission_ack_message(1, 1, 0, 0))

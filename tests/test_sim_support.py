@@ -102,7 +102,7 @@ class Gcs:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, _ = self.sock.recvfrom(65535)
             except TimeoutError:
                 continue
             for m in self.parser.parse_buffer(data) or []:
