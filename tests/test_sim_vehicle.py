@@ -17,8 +17,12 @@ from avr_mission.sim import SimVehicle
 from avr_mission.sim.params import decode_value
 from tests.test_sim_support import (
     HOME,
+    NAN,
     VIEWS,
     Gcs,
+    MissionItemSpec,
+    View,
+    angle_diff_deg,
     arm_and_start,
     autopilot_ready,
     dist,
@@ -241,3 +245,34 @@ def test_px4_trigger_latency_and_the_do_items_after_a_photo(gcs, settle_delay_s)
             for cap, view in zip(caps, VIEWS, strict=True):
                 assert abs(cap.pose.gimbal_pitch_deg - view.pitch_deg) < 2.0
                 assert dist(cap.pose.pos_enu_m, view.enu_m) < 1.0
+
+
+def test_amsl_frames_yaw_along_track_and_hold_at_mission_end(gcs):
+    """Frame 0 (AMSL) items, a NaN-yaw waypoint flown facing along the track, no RTL item:
+    PX4 switches itself to Hold when the mission is done; gimbal items without a prior
+    CONFIGURE are ignored."""
+    with make_vehicle(gcs.port, speed=25, trigger_latency_s=0.0) as sim:
+        items = layout_mission(VIEWS[:1])
+        wp = next(it for it in items if it.command == 16)
+        east = layout_mission([View((40.0, 0.0, 10.0), 0.0, 0.0)])[4]
+        amsl = [MissionItemSpec(0, 22, 0, 0, 0, NAN, wp.x, wp.y, HOME[2] + 8.0),
+                MissionItemSpec(2, 1000, -70.0, 0.0, NAN, NAN, 12),  # no CONFIGURE first
+                MissionItemSpec(0, 16, 0, 1.0, 0, NAN, east.x, east.y, HOME[2] + 8.0),
+                MissionItemSpec(2, 2000, 0, 0, 1, 0, 0, 0, NAN),
+                MissionItemSpec(2, 93, 1.0, -1, -1, -1)]
+        assert gcs.wait("HEARTBEAT") is not None
+        assert gcs.upload(amsl) == M.MAV_MISSION_ACCEPTED
+        assert [it.frame for it in sim.mission_items][:3] == [5, 2, 5]
+        arm_and_start(gcs)
+        assert gcs.pump_until(lambda: "Mission finished, loitering" in
+                              [t for _, _, t in sim.statustexts], timeout_s=30)
+        assert gcs.pump_until(lambda: sim.mode == "HOLD", timeout_s=2)
+        assert sim.armed and sim.landed_state == 2
+        (cap,) = sim.captures
+        assert dist(cap.pose.pos_enu_m, (40.0, 0.0, 8.0)) < 1.0  # AMSL 8 m above home
+        assert angle_diff_deg(cap.pose.vehicle_yaw_deg, 90.0) < 3.0  # faced east, the track
+        assert cap.pose.gimbal_pitch_deg == 0.0 and sim.gimbal.ignored_commands == 1
+        ack = gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert gcs.pump_until(lambda: not sim.armed, timeout_s=30)
+        assert dist(sim.position_enu_m, (0.0, 0.0, 0.0)) < 2.5
