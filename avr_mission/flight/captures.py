@@ -29,6 +29,8 @@ WINDOW_BEHIND = 3
 """A capture may arrive while MISSION_CURRENT is up to this many items past its capture item."""
 WINDOW_AHEAD = 1
 WINDOW_PENALTY_M = 1000.0
+GIMBAL_TOLERANCE_DEG = 2.0
+"""A photo aimed further than this from its planned optical axis counts as missed."""
 
 
 def quat_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -110,7 +112,7 @@ class PhotoTracker:
 
     def __init__(self, photos: list[PlannedPhoto], frame: LocalFrame,
                  planned_home_amsl_m: float, tolerance_m: float,
-                 gimbal_tolerance_deg: float = 2.0,
+                 gimbal_tolerance_deg: float = GIMBAL_TOLERANCE_DEG,
                  already_taken: set[int] | None = None) -> None:
         self.photos = photos
         self.frame = frame
@@ -140,9 +142,15 @@ class PhotoTracker:
         done = self.confirmed
         return [p.index for p in self.photos if p.index not in done]
 
-    def leg_missing(self) -> list[PlannedPhoto]:
-        """Photos of the current leg without a capture in this leg."""
+    def leg_pending(self) -> list[PlannedPhoto]:
+        """Photos of the current leg without any capture in this leg yet."""
         return [p for p in self.leg.photos if p.index not in self._leg_done]
+
+    def leg_missing(self) -> list[PlannedPhoto]:
+        """Photos of the current leg without a good photo (none, or only off ones)."""
+        done = self.confirmed
+        return [p for p in self.leg.photos
+                if (p.source_index if p.source_index is not None else p.index) not in done]
 
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
@@ -201,9 +209,10 @@ class PhotoTracker:
             score = err + (0.0 if in_window else WINDOW_PENALTY_M)
             if score < best_score:
                 best, best_err, best_score = p, err, score
+        duplicate_of = None
         if dup is not None and dup_err <= self.tolerance_m and best_err > self.tolerance_m:
             # a second report of a photo this leg already has (another source, a resend)
-            best = None
+            best, duplicate_of = None, dup
         gimbal_err = None
         status = "extra"
         source = None
@@ -224,6 +233,10 @@ class PhotoTracker:
                 self.off.discard(source)
             elif source not in self.ok:
                 self.off.add(source)
+        elif duplicate_of is not None:
+            source = (duplicate_of.source_index if duplicate_of.source_index is not None
+                      else duplicate_of.index)
+            view_id = duplicate_of.view_id
         boot = fields.get("time_boot_ms")
         cap = Capture(
             t_ns=t_ns, capture_index=len(self.captures), image_index=image_index,
@@ -234,7 +247,8 @@ class PhotoTracker:
             camera_orientation_enu={"x": cx, "y": cy, "z": cz, "w": cw},
             gimbal_pitch_deg=g_pitch, gimbal_yaw_deg=g_yaw, camera_yaw_deg=cam_yaw,
             vehicle_yaw_deg=heading_deg,
-            position_error_m=None if best is None else best_err, gimbal_error_deg=gimbal_err,
+            position_error_m=best_err if best is not None else (
+                dup_err if duplicate_of is not None else None), gimbal_error_deg=gimbal_err,
             status=status, image_file=str(fields.get("file_url") or ""))
         self.captures.append(cap)
         return cap

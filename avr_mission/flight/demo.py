@@ -47,8 +47,13 @@ def grid_views_enu(n_views: int, spacing_m: float, alt_m: float) -> np.ndarray:
 def grid_mission_items(home_lat_deg: float, home_lon_deg: float, home_alt_amsl_m: float,
                        n_views: int, spacing_m: float = 10.0, alt_m: float = 10.0,
                        speed_m_s: float = 5.0, hold_s: float = 1.0, transits: bool = False,
-                       rtl_delay_s: float = 1.0) -> list[RawItem]:
-    """The items of a grid mission (relative altitudes), in the architecture's layout."""
+                       rtl_delay_s: float = 1.0, settle_s: float = 0.0) -> list[RawItem]:
+    """The items of a grid mission (relative altitudes), in the architecture's layout.
+
+    ``settle_s`` > 0 adds a NAV_DELAY after every capture (not in the architecture's layout):
+    PX4 fires the trigger about 0.2 s after the capture item, by which time the vehicle is
+    already turning and the gimbal slewing towards the next view.
+    """
     frame = LocalFrame(Origin(home_lat_deg, home_lon_deg, home_alt_amsl_m))
     views = grid_views_enu(n_views, spacing_m, alt_m)
     geo = frame.enu_to_geodetic(views)
@@ -69,6 +74,8 @@ def grid_mission_items(home_lat_deg: float, home_lon_deg: float, home_alt_amsl_m
                       (pitch_deg, 0.0, NAN, NAN, 12, 0, 0)))
         items.append((NAV_WAYPOINT, 3, (hold_s, 0.5, 0, yaw_deg, g[0], g[1], float(p[2]))))
         items.append((IMAGE_START_CAPTURE, FRAME_MISSION, (0, 0, 1, 0, 0, 0, NAN)))
+        if settle_s > 0 and k < n_views - 1:
+            items.append((NAV_DELAY, FRAME_MISSION, (settle_s, -1, -1, -1, 0, 0, 0)))
         prev = p
     items.append((NAV_DELAY, FRAME_MISSION, (rtl_delay_s, -1, -1, -1, 0, 0, 0)))
     items.append((DO_GIMBAL_MANAGER_CONFIGURE, FRAME_MISSION, (-3, -3, -1, -1, 0, 0, 0)))

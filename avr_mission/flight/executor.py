@@ -56,8 +56,15 @@ HOME_MISMATCH_LIMIT_M = 50.0
 """The vehicle's home may be at most this far (horizontally) from the planned home."""
 RETAKE_START_LIMIT_M = 5.0
 """A retake is flown in the air only when the vehicle holds this close to the last view."""
+RETAKE_SETTLE_S = 1.0
+"""NAV_DELAY after every retaken photo (seconds of vehicle time): the vehicle and gimbal stay
+at the view until PX4's deferred trigger has fired."""
 COMMAND_TIMEOUT_S = 10.0
+HOLD_RTL_S = 30.0
+"""Vehicle seconds hovering in Hold after the mission before the executor commands RTL."""
 FLUSH_INTERVAL_S = 0.5
+CAMERA_COMPIDS = (100, 105)
+"""MAVLink camera components (MAV_COMP_ID_CAMERA .. CAMERA6): their q is earth-frame."""
 
 
 class State(enum.Enum):
@@ -186,7 +193,7 @@ class Executor:
         self._link: Link | None = None
         self._link_down_since: float | None = None
         self._rtl_when_link_returns = False
-        self._capture_waiters = 0
+        self._paused = False
 
     # ------------------------------------------------------------ helpers
 
@@ -233,9 +240,12 @@ class Executor:
         if self.tracker.is_duplicate(component_id, int(fields.get("image_index", -1))):
             return
         g = self.vs.gimbal_at(time.time_ns())
+        boot = fields.get("time_boot_ms")
+        heading = self.vs.heading_at(int(boot) if isinstance(boot, int | float) else None)
         cap = self.tracker.add(time.time_ns(), component_id, fields, self.vs.mission_current,
-                               self.vs.heading_deg,
-                               None if g is None else (g.pitch_deg, g.yaw_deg))
+                               heading, None if g is None else (g.pitch_deg, g.yaw_deg),
+                               q_is_earth=CAMERA_COMPIDS[0] <= component_id
+                               <= CAMERA_COMPIDS[1])
         self.log.write("/camera/capture", cap.to_json(), cap.t_ns)
         err = "-" if cap.position_error_m is None else f"{cap.position_error_m:.2f} m"
         logger.info("photo %d (image %d) -> view %s, %s, %s", cap.capture_index,
@@ -381,8 +391,10 @@ class Executor:
     async def _fly_legs(self, link: Link) -> None:
         self._goto(State.MISSION, f"{len(self._leg.photos)} photos")
         outcome = await self._follow(link)
-        if outcome is Outcome.PHOTOS_DONE and self.tracker.leg_missing():
-            outcome = await self._maybe_retake(link)
+        if outcome is Outcome.PHOTOS_DONE:
+            if self.tracker.leg_missing():
+                outcome = await self._maybe_retake(link)
+            await self._leave_leg(link)
         if outcome in (Outcome.INTERRUPTED, Outcome.LOW_BATTERY, Outcome.LINK_LOST):
             await self._return(link, outcome.value)
         self.report.outcome = outcome.value
@@ -401,7 +413,7 @@ class Executor:
         budget = self._scaled(estimate_duration_s(leg.items, self.frame)) * 3.0 + 120.0
         deadline = time.monotonic() + budget
         end_seen: float | None = None
-        paused = False
+        self._paused = paused = False
         was_in_air = False
         vs = self.vs
         while True:
@@ -415,7 +427,8 @@ class Executor:
                 return Outcome.INTERRUPTED
             if not vs.link_up:
                 if self._link_down_since is None:
-                    self._link_down_since = now
+                    # the link went down when its last telemetry arrived
+                    self._link_down_since = min(now, vs.position_mono or now)
                     self.log.write("/link/state", {"connected": False,
                                                    "reason": "no telemetry / heartbeat",
                                                    "down_for_s": None})
@@ -455,28 +468,28 @@ class Executor:
                 continue
             missing = self.tracker.leg_missing()
             if not missing:
-                if paused:
-                    await self._resume_mission(link)
                 return Outcome.PHOTOS_DONE
             if (self.cfg.flight.retake and not paused and vs.mission_current < rtl_item
                     and vs.flight_mode == "MISSION"):
-                paused = True
+                self._paused = paused = True
+                ids = [p.view_id for p in missing]
                 try:
                     await self._bounded("pause", COMMAND_TIMEOUT_S,
                                         link.mission_raw.pause_mission())
-                    self._goto(State.PAUSE, f"{len(missing)} photo(s) not confirmed yet")
+                    self._goto(State.PAUSE, f"views {ids} not confirmed yet")
                 except (MavsdkError, VehicleError) as exc:
                     self._event("warning", f"could not pause for a retake ({exc})")
+                continue
             if end_seen is None:
                 end_seen = now
-            if now - end_seen >= CAPTURE_GRACE_S:
+            if not self.tracker.leg_pending() or now - end_seen >= CAPTURE_GRACE_S:
                 return Outcome.PHOTOS_DONE
 
     async def _resume_mission(self, link: Link) -> None:
         try:
             await self._bounded("mission continue", COMMAND_TIMEOUT_S,
                                 link.mission_raw.start_mission())
-            self._goto(State.MISSION, "every photo confirmed, continuing")
+            self._goto(State.MISSION, "continuing the mission to its return")
         except (MavsdkError, VehicleError) as exc:
             await self._return(link, f"could not continue the mission ({exc})")
 
@@ -485,6 +498,10 @@ class Executor:
         missing = self.tracker.leg_missing()
         ids = [p.view_id for p in missing]
         vs = self.vs
+        if self._paused:
+            with contextlib.suppress(VehicleError):
+                await self._wait_for("hold", COMMAND_TIMEOUT_S,
+                                     lambda: vs.flight_mode == "HOLD", "")
         pos = vs.position
         can = (self.cfg.flight.retake and self.report.retake_rounds == 0
                and vs.flight_mode == "HOLD" and bool(vs.in_air) and pos is not None)
@@ -503,13 +520,12 @@ class Executor:
         if not can:
             self._event("warning", f"photos of views {ids} missing; they go to the retake "
                                    "mission file")
-            if vs.flight_mode == "HOLD":
-                await self._resume_mission(link)
             return Outcome.PHOTOS_DONE
         self.report.retake_rounds += 1
         wanted = {p.index for p in missing}
         items, photos = route_with_photos(tuple(self._leg.items), self._leg.photos, wanted,
-                                          in_air=True, reverse=True)
+                                          in_air=True, reverse=True,
+                                          settle_s=RETAKE_SETTLE_S)
         leg = LegPlan(f"retake-{self.report.retake_rounds}", items, photos)
         self._event("command", f"retake of views {ids}: {len(items)} items back along the route")
         try:
@@ -520,13 +536,19 @@ class Executor:
             await self._return(link, f"retake upload/start failed ({exc})")
             return Outcome.PHOTOS_DONE
         self._goto(State.RETAKE, f"{len(photos)} photo(s)")
-        outcome = await self._follow(link)
-        if outcome is Outcome.PHOTOS_DONE and self.tracker.leg_missing():
-            await self._resume_or_return(link)
-        return outcome
+        self._paused = False
+        return await self._follow(link)
 
-    async def _resume_or_return(self, link: Link) -> None:
-        if self.vs.flight_mode == "HOLD":
+    async def _leave_leg(self, link: Link) -> None:
+        """Let the uploaded mission go on to its own return, if the executor paused it."""
+        if not self._paused:
+            return
+        self._paused = False
+        vs = self.vs
+        with contextlib.suppress(VehicleError):
+            await self._wait_for("hold", COMMAND_TIMEOUT_S, lambda: vs.flight_mode == "HOLD",
+                                 "")
+        if vs.flight_mode == "HOLD" and vs.in_air:
             await self._resume_mission(link)
 
     async def _return(self, link: Link, why: str) -> None:
@@ -547,9 +569,17 @@ class Executor:
             self._goto(State.RETURN, "mission finished")
         vs = self.vs
         timeout = self._scaled(900.0) + 120.0
+        hold_since: float | None = None
         try:
             async with asyncio.timeout(timeout):
                 while vs.in_air or vs.armed:
+                    if vs.in_air and vs.flight_mode == "HOLD":
+                        hold_since = hold_since or time.monotonic()
+                        if time.monotonic() - hold_since > self._scaled(HOLD_RTL_S):
+                            hold_since = None
+                            await self._return(link, "hovering in hold after the mission")
+                    else:
+                        hold_since = None
                     if self.second_interrupt:
                         raise VehicleError("stopped waiting for the landing (second interrupt); "
                                            "the vehicle is returning on its own")

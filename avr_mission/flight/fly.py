@@ -40,12 +40,11 @@ from avr_mission.flight.items import (
     write_mission,
 )
 from avr_mission.flight.log import FlightLogWriter, read_flight_log
-from avr_mission.flight.schemas import METADATA_NAME
+from avr_mission.flight.schemas import METADATA_NAME, RESULT_METADATA_NAME
 from avr_mission.geo import LocalFrame, Origin
 
 logger = logging.getLogger(__name__)
 
-RESULT_METADATA_NAME = "avr_mission.flight.result"
 SIM_READY_TIMEOUT_S = 30.0
 PR_SET_PDEATHSIG = 1
 

@@ -305,8 +305,8 @@ def _split(items: tuple[RawItem, ...], photos: list[PlannedPhoto]
 
 
 def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
-                      wanted: set[int], in_air: bool = False, reverse: bool = False
-                      ) -> tuple[list[RawItem], list[PlannedPhoto]]:
+                      wanted: set[int], in_air: bool = False, reverse: bool = False,
+                      settle_s: float = 0.0) -> tuple[list[RawItem], list[PlannedPhoto]]:
     """A mission along the planned route that photographs only the photos in ``wanted``.
 
     Parameters
@@ -321,6 +321,10 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
         Fly the route backwards from its end to the earliest wanted photo (the retake: the
         vehicle is at the end of the route), else forwards from the start to the last wanted
         photo (remainder, resume).
+    settle_s
+        When > 0, every wanted photo without a NAV_DELAY right after its capture gets one of
+        this many seconds: PX4 fires the trigger ~0.2 s after the capture item while already
+        heading for the next item, so without it the photo is taken turning away.
 
     Returns
     -------
@@ -334,10 +338,15 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
     if in_air:
         header = [it for it in header if it.command != NAV_TAKEOFF]
     owner_of: dict[int, PlannedPhoto] = {}
+    settle_of: dict[int, int] = {}
     for ph in photos:
         for seq in (ph.gimbal_index, ph.waypoint_index, ph.item_index):
             if seq is not None:
                 owner_of[seq] = ph
+        nxt = ph.item_index + 1
+        if nxt < len(items) and items[nxt].command == NAV_DELAY and nxt < photos[-1].item_index:
+            owner_of[nxt] = ph  # the settle delay after the capture belongs to the photo
+            settle_of[ph.index] = nxt
     # stops: a transit waypoint, or one view's [gimbal, waypoint, capture]
     stops: list[tuple[PlannedPhoto | None, list[RawItem]]] = []
     pre: list[RawItem] = []
@@ -358,9 +367,16 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
     tail = pre + tail
 
     def emit(ph: PlannedPhoto | None, blk: list[RawItem]) -> list[RawItem]:
-        if ph is None or ph.index in wanted:
+        if ph is None:
             return blk
-        own = {ph.gimbal_index, ph.item_index}
+        if ph.index in wanted:
+            if settle_s <= 0 or ph.index in settle_of:
+                return blk
+            at = next(i for i, it in enumerate(blk) if it.seq == ph.item_index) + 1
+            delay = RawItem(seq=-1, frame=FRAME_MISSION, command=NAV_DELAY,
+                            params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0))
+            return [*blk[:at], delay, *blk[at:]]
+        own = {ph.gimbal_index, ph.item_index, settle_of.get(ph.index)}
         return [_pass_through(it) if it.seq == ph.waypoint_index else it
                 for it in blk if it.seq not in own]
 

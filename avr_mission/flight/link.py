@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +35,7 @@ logger = logging.getLogger(__name__)
 
 POSE_LOG_MAX_HZ = 50.0
 """Poses are logged as they arrive, at most this often (wall clock)."""
+HEADING_HISTORY_LEN = 400
 TELEMETRY_STALE_S = 2.0
 """No position for this long (wall clock) counts as a lost link, like MAVSDK's heartbeat."""
 
@@ -124,6 +126,26 @@ class VehicleState:
     connected: bool = True
     gimbal: list[GimbalSample] = field(default_factory=list)
     status_texts: list[str] = field(default_factory=list)
+    heading_history: deque[tuple[int, float]] = field(
+        default_factory=lambda: deque(maxlen=HEADING_HISTORY_LEN))
+    """(vehicle time_boot_ms, heading_deg) of recent attitude messages."""
+
+    def heading_at(self, time_boot_ms: int | None) -> float | None:
+        """Vehicle heading at the vehicle's ``time_boot_ms`` (interpolated), else the latest.
+
+        A capture's time is the autopilot's; using the attitude at that instant keeps the link
+        latency (large at a high simulation speed factor) out of the camera heading.
+        """
+        h = self.heading_history
+        if time_boot_ms is None or len(h) < 2 or not h[0][0] <= time_boot_ms <= h[-1][0] + 50:
+            return self.heading_deg
+        for (t0, a0), (t1, a1) in zip(list(h)[:-1], list(h)[1:], strict=True):
+            if t0 <= time_boot_ms <= t1:
+                if t1 == t0:
+                    return a1
+                d = (a1 - a0 + 180.0) % 360.0 - 180.0
+                return (a0 + d * (time_boot_ms - t0) / (t1 - t0)) % 360.0
+        return h[-1][1]
 
     def touch(self) -> None:
         self.changed.set()
@@ -244,6 +266,9 @@ class Link:
                 state.q_ned = (q.w, q.x, q.y, q.z)
                 r = quat_to_matrix(q.w, q.x, q.y, q.z)
                 state.heading_deg = math.degrees(math.atan2(r[1, 0], r[0, 0])) % 360.0
+                if q.timestamp_us:
+                    state.heading_history.append((int(q.timestamp_us) // 1000,
+                                                  state.heading_deg))
 
         async def home() -> None:
             async for h in tel.subscribe_home():

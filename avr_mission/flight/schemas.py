@@ -185,3 +185,5 @@ CHANNELS: dict[str, dict[str, Any]] = {
 
 METADATA_NAME = "avr_mission.flight"
 """Name of the MCAP metadata record written at the start of every flight log."""
+RESULT_METADATA_NAME = "avr_mission.flight.result"
+"""Name of the metadata record written when a flight ends (absent after a crash)."""

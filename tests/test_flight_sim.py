@@ -1,0 +1,269 @@
+"""The executor against the simulated PX4 vehicle over real UDP on 127.0.0.1 (no mocks).
+
+Each test flies a small synthetic grid mission at speed factor 20 and checks the outcome
+through the MCAP log (replay), the vehicle's own state and the files written.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
+
+import pytest
+
+from avr_mission.config import Config, config_from_dict
+from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
+from avr_mission.flight import fly, load_timeline, replay, summarize
+from avr_mission.flight.demo import write_grid_mission
+from avr_mission.flight.items import planned_photos, read_mission
+from avr_mission.flight.log import read_flight_log
+from avr_mission.flight.schemas import METADATA_NAME
+from avr_mission.sim.faults import Faults
+from avr_mission.sim.vehicle import SimVehicle
+
+pytestmark = pytest.mark.timeout(180)
+
+HOME = (47.3977419, 8.5455938, 488.0)
+N_VIEWS = 5
+
+
+def _cfg(speed_factor: float = 20.0, **flight: Any) -> Config:
+    return config_from_dict({
+        "site": {"origin_latitude_deg": HOME[0], "origin_longitude_deg": HOME[1],
+                 "origin_height_m": HOME[2]},
+        "sim": {"speed_factor": speed_factor},
+        "flight": {"connect_timeout_s": 10.0, "health_timeout_s": 30.0, **flight}})
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _plan(tmp_path: Path, n_views: int = N_VIEWS, settle_s: float = 0.5) -> Path:
+    # settle_s: a NAV_DELAY after each capture, so PX4's deferred trigger fires before the
+    # vehicle turns and the gimbal slews to the next view (see
+    # test_photos_taken_turning_away_are_caught_and_reflown for the layout without it).
+    return write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=n_views,
+                              settle_s=settle_s, transits=True)
+
+
+class Flight:
+    """A simulated vehicle on a free port and the URL MAVSDK listens on."""
+
+    def __init__(self, cfg: Config, faults: Faults | None = None, **sim_kwargs: Any) -> None:
+        self.port = _free_port()
+        self.url = f"udpin://127.0.0.1:{self.port}"
+        self.sim = SimVehicle(cfg.sim, *HOME, target_port=self.port, faults=faults,
+                              **sim_kwargs)
+
+
+@pytest.fixture
+def sim_factory() -> Iterator[Any]:
+    started: list[SimVehicle] = []
+
+    def make(cfg: Config, faults: Faults | None = None, **kw: Any) -> Flight:
+        f = Flight(cfg, faults, **kw)
+        f.sim.start()
+        started.append(f.sim)
+        return f
+
+    yield make
+    for s in started:
+        s.stop()
+
+
+def _assert_all_photos_within(log: Path, tol_m: float = 1.0, tol_deg: float = 2.0) -> Any:
+    s = summarize(load_timeline(log))
+    assert s.photos_taken == s.photos_planned
+    for p in s.photos:
+        if p.previously_taken and p.captures == 0:
+            continue
+        assert p.captures == 1, p
+        assert p.position_error_m is not None and p.position_error_m <= tol_m, p
+        assert p.gimbal_error_deg is not None and p.gimbal_error_deg <= tol_deg, p
+    assert s.duplicates == 0
+    return s
+
+
+def test_small_mission_end_to_end(tmp_path: Path, sim_factory: Any) -> None:
+    cfg = _cfg()
+    plan = _plan(tmp_path)
+    f = sim_factory(cfg)
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.status == "complete"
+    assert result.photos_confirmed == result.photos_planned == N_VIEWS
+    assert result.retake_path is None and result.remainder_path is None
+    assert not f.sim.armed and f.sim.landed_state == 1  # on the ground, disarmed
+    assert len(f.sim.captures) == N_VIEWS  # the vehicle took each photo exactly once
+
+    s = _assert_all_photos_within(log)
+    assert s.complete_log and s.status == "complete"
+    assert s.pose_rate_hz >= 10.0 and s.max_pose_gap_s < 0.2
+    assert s.distance_m > 50.0
+    fl = read_flight_log(log)
+    meta = fl.metadata[METADATA_NAME]
+    assert meta["mission_sha256"] == read_mission(plan).sha256
+    assert meta["origin"]["latitude_deg"] == HOME[0]
+    assert {"/vehicle/pose", "/vehicle/fix", "/gimbal/attitude", "/camera/capture",
+            "/vehicle/flight_mode", "/vehicle/battery", "/events"} <= set(fl.messages)
+    states = [m["state"] for _, m in fl.topic("/events") if m["kind"] == "state"]
+    assert states[:6] == ["connect", "wait_health", "upload", "arm", "start", "mission"]
+    assert states[-2:] == ["landed", "done"]
+    # the planned views the log records are the ones the file plans
+    planned = planned_photos(read_mission(plan).items, read_mission(plan).view_ids)
+    assert [p["view_id"] for p in meta["planned_photos"]] == [p.view_id for p in planned]
+
+    out = tmp_path / "replay"
+    replay(log, out, plot=True)
+    gj = json.loads((out / "track.geojson").read_text())
+    assert gj["features"][0]["geometry"]["type"] == "LineString"
+    assert len(gj["features"][0]["geometry"]["coordinates"]) == len(fl.topic("/vehicle/fix"))
+    rows = (out / "track.csv").read_text().splitlines()
+    assert len(rows) == 1 + len(fl.topic("/vehicle/pose"))
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    root = ElementTree.parse(out / "track.kml").getroot()
+    coords = root.find(".//k:LineString/k:coordinates", ns)
+    assert coords is not None and len((coords.text or "").split()) == len(fl.topic("/vehicle/fix"))
+    assert len(root.findall(".//k:Point", ns)) == len(fl.topic("/camera/capture"))
+    assert (out / "flight.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["photos_taken"] == N_VIEWS
+
+
+def test_dropped_triggers_are_reflown_before_landing(tmp_path: Path, sim_factory: Any) -> None:
+    cfg = _cfg()
+    plan = _plan(tmp_path)
+    f = sim_factory(cfg, Faults(drop_triggers=(1, N_VIEWS - 1)))
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.status == "complete" and result.retake_rounds == 1
+    assert "retake" in result.states and result.retake_path is None
+    tl = load_timeline(log)
+    by_leg = {(c["planned_photo"], c["leg"]) for c in tl.captures if c["status"] == "ok"}
+    assert (1, "retake-1") in by_leg and (N_VIEWS - 1, "retake-1") in by_leg
+    assert (0, "mission") in by_leg
+    _assert_all_photos_within(log)
+    assert not f.sim.armed
+
+
+def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path,
+                                                         sim_factory: Any) -> None:
+    # The architecture's layout (no delay after a capture, the next view's gimbal item right
+    # after it): PX4 triggers ~0.15 s after the capture item, while the vehicle already turns
+    # towards the next view, so those photos are aimed several degrees off.
+    cfg = _cfg()
+    plan = write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=4)
+    f = sim_factory(cfg)
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    tl = load_timeline(log)
+    first = [c for c in tl.captures if c["leg"] == "mission" and c["status"] != "extra"]
+    assert len(first) == 4 and any(c["status"] == "off" for c in first)
+    for c in first:
+        if c["status"] == "off":
+            assert c["gimbal_error_deg"] > 2.0
+    assert result.retake_rounds == 1
+    assert result.status == "complete", result
+    retaken = {c["planned_photo"] for c in tl.captures if c["leg"] == "retake-1"
+               and c["status"] == "ok"}
+    assert retaken == {c["planned_photo"] for c in first if c["status"] == "off"}
+    s = summarize(tl)
+    assert s.photos_taken == 4
+    assert all(p.gimbal_error_deg is not None and p.gimbal_error_deg <= 2.0 for p in s.photos)
+
+
+def test_link_outage_mid_mission_keeps_flying(tmp_path: Path, sim_factory: Any) -> None:
+    # speed 5: the 15 s outage lasts 3 s of wall clock, longer than the telemetry timeout
+    cfg = _cfg(speed_factor=5.0)
+    plan = _plan(tmp_path, n_views=6)
+    f = sim_factory(cfg, Faults(link_outage=(30.0, 15.0)))
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert len(result.link_outages_s) == 1 and result.link_outages_s[0] > 1.0
+    assert result.status == "complete"
+    tl = load_timeline(log)
+    assert [up for _, up in tl.link] == [False, True]
+    # no RTL was commanded for the outage: it stayed below flight.link_loss_timeout_s
+    assert not any(k == "command" and "return to launch" in t for _, k, t in tl.events)
+    s = _assert_all_photos_within(log)
+    assert s.link_outages == 1 and s.max_pose_gap_s < 0.2  # outside the outage
+
+
+def test_long_link_outage_returns_and_writes_the_remainder(tmp_path: Path,
+                                                           sim_factory: Any) -> None:
+    cfg = _cfg(speed_factor=5.0, link_loss_timeout_s=1.0)
+    plan = _plan(tmp_path, n_views=8)
+    f = sim_factory(cfg, Faults(link_outage=(30.0, 15.0)))
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.status == "link_lost"
+    assert "return" in result.states
+    tl = load_timeline(log)
+    assert any(k == "command" and t == "return to launch" for _, k, t in tl.events)
+    assert result.remainder_path is not None
+    rest = read_mission(result.remainder_path)
+    assert set(rest.view_ids or ()) == set(result.missing_view_ids)
+    assert not f.sim.armed
+
+
+def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factory: Any) -> None:
+    cfg = _cfg()
+    plan = _plan(tmp_path, n_views=8)
+    f = sim_factory(cfg, Faults(low_battery_at_s=40.0, low_battery_percent=10.0))
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.status == "low_battery"
+    assert 0 < result.photos_confirmed < 8
+    assert result.remainder_path is not None
+    rest = read_mission(result.remainder_path)
+    taken = {c["view_id"] for c in load_timeline(log).captures if c["status"] == "ok"}
+    assert set(rest.view_ids or ()) == {100 + k for k in range(8)} - taken
+    assert not f.sim.armed and f.sim.landed_state == 1
+
+
+def test_unreachable_vehicle_is_a_vehicle_error(tmp_path: Path) -> None:
+    cfg = _cfg(connect_timeout_s=1.0)
+    with pytest.raises(VehicleError, match="no autopilot heartbeat"):
+        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url=f"udpin://127.0.0.1:"
+                                                                   f"{_free_port()}")
+    assert read_flight_log(tmp_path / "f.mcap").complete
+
+
+def test_refused_upload_leaves_the_vehicle_disarmed(tmp_path: Path, sim_factory: Any) -> None:
+    cfg = _cfg()
+    f = sim_factory(cfg, max_mission_items=5)
+    with pytest.raises(VehicleError, match="refused the mission upload"):
+        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url=f.url)
+    assert not f.sim.armed
+
+
+def test_vehicle_without_position_is_never_armed(tmp_path: Path, sim_factory: Any) -> None:
+    cfg = _cfg(health_timeout_s=1.0)
+    f = sim_factory(cfg, ekf_ready_s=1e6)
+    with pytest.raises(VehicleError, match="global position and home did not happen"):
+        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url=f.url)
+    assert not f.sim.armed
+
+
+def test_unwritable_log_fails_before_connecting(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(FlightLogError, match="pass a writable --log"):
+        fly(_plan(tmp_path), _cfg(), blocker / "f.mcap", connect_url="udpin://127.0.0.1:9")
+
+
+def test_mission_failing_validation_fails_before_connecting(tmp_path: Path) -> None:
+    cfg = config_from_dict({
+        "site": {"origin_latitude_deg": HOME[0], "origin_longitude_deg": HOME[1],
+                 "origin_height_m": HOME[2]},
+        "planning": {"max_altitude_m": 9.0, "min_altitude_m": 1.0, "clearance_m": 1.0}})
+    with pytest.raises(MissionValidationError):
+        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url="udpin://127.0.0.1:9")
+    assert not (tmp_path / "f.mcap").exists()
