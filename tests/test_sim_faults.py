@@ -7,10 +7,22 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from avr_mission.errors import ConfigError
 from avr_mission.sim.faults import Faults, LinkGate, parse_faults
-from tests.test_sim_support import VIEWS, Gcs, arm_and_start, layout_mission, make_vehicle
+from tests.test_sim_support import (
+    VIEWS,
+    Gcs,
+    View,
+    arm_and_start,
+    layout_mission,
+    make_vehicle,
+)
 
 pytestmark = pytest.mark.timeout(90)
 M = mavlink
+
+
+FAR_VIEWS = [View((40.0, 0.0, 10.0), -45.0, 0.0), View((40.0, 40.0, 12.0), -90.0, 90.0),
+             View((0.0, 40.0, 10.0), -30.0, 180.0)]
+"""Legs long enough that the mission is still flying when the outage ends."""
 
 
 def flown(gcs: Gcs, sim, timeout_s: float = 40.0) -> bool:
@@ -20,27 +32,29 @@ def flown(gcs: Gcs, sim, timeout_s: float = 40.0) -> bool:
 def test_link_outage_silences_both_ways_while_the_mission_goes_on():
     gcs = Gcs()
     try:
-        with make_vehicle(gcs.port, speed=20, trigger_latency_s=0.0,
-                          faults=Faults(link_outage=(8.0, 10.0))) as sim:
+        # The outage starts 25 sim s (2.5 wall s) after boot: time enough to upload and arm.
+        with make_vehicle(gcs.port, speed=10, trigger_latency_s=0.0,
+                          faults=Faults(link_outage=(25.0, 10.0))) as sim:
             assert gcs.wait("HEARTBEAT") is not None
-            assert gcs.upload(layout_mission(VIEWS)) == M.MAV_MISSION_ACCEPTED
+            assert gcs.upload(layout_mission(FAR_VIEWS)) == M.MAV_MISSION_ACCEPTED
             arm_and_start(gcs)
-            assert gcs.pump_until(lambda: sim.t_s > 8.3, timeout_s=5)
+            assert sim.t_s < 25.0, "the machine was too slow to arm before the outage"
+            assert gcs.pump_until(lambda: sim.t_s > 25.3, timeout_s=5)
             seq_before, pos_before = sim.current_seq, sim.position_enu_m
             start = sim.t_s
             gcs.pump(0.2)
             t0 = len(gcs.received)
             gcs.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0,
                                                     0, 0, 0, 0, 0, 0, 0))
-            assert gcs.pump_until(lambda: sim.t_s > 17.0, timeout_s=5)
+            assert gcs.pump_until(lambda: sim.t_s > 33.5, timeout_s=5)  # outage ends at 35
             during = [m for _, m in gcs.received[t0:]]
-            assert sim.t_s - start > 8.0
+            assert sim.t_s - start > 7.0
             assert during == []  # nothing came through
             assert sim.mode == "MISSION"  # the RTL sent during the outage never arrived
             assert sim.current_seq > seq_before and sim.position_enu_m != pos_before
             assert gcs.wait("HEARTBEAT", timeout_s=2.0) is not None  # back after the outage
             assert flown(gcs, sim)
-            assert len(sim.captures) == len(VIEWS)
+            assert len(sim.captures) == len(FAR_VIEWS)
             assert sim.link.gate.dropped > 0
     finally:
         gcs.close()
