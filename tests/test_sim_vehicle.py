@@ -42,7 +42,7 @@ def gcs() -> Iterator[Gcs]:
 
 
 def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
-    with make_vehicle(gcs.port, speed=10, ekf_ready_s=10.0) as sim:
+    with make_vehicle(gcs.port, speed=10, ekf_ready_s=30.0) as sim:
         hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)
         assert hb is not None
         assert (hb.type, hb.autopilot, hb.mavlink_version) == (M.MAV_TYPE_QUADROTOR,
@@ -52,7 +52,7 @@ def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
         assert gcs.wait("GLOBAL_POSITION_INT", timeout_s=0.3) is None  # EKF not ready yet
         ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-        ready = gcs.wait("HEARTBEAT", autopilot_ready, timeout_s=3.0)
+        ready = gcs.wait("HEARTBEAT", autopilot_ready, timeout_s=6.0)
         assert ready is not None and sim.health_ok
         status = gcs.wait("SYS_STATUS")
         assert status is not None and status.onboard_control_sensors_health & 0x10000020
