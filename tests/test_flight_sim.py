@@ -32,11 +32,17 @@ N_VIEWS = 5
 
 
 def _cfg(speed_factor: float = 20.0, **flight: Any) -> Config:
-    return config_from_dict({
-        "site": {"origin_latitude_deg": HOME[0], "origin_longitude_deg": HOME[1],
-                 "origin_height_m": HOME[2]},
-        "sim": {"speed_factor": speed_factor},
-        "flight": {"connect_timeout_s": 10.0, "health_timeout_s": 30.0, **flight}})
+    return config_from_dict(
+        {
+            "site": {
+                "origin_latitude_deg": HOME[0],
+                "origin_longitude_deg": HOME[1],
+                "origin_height_m": HOME[2],
+            },
+            "sim": {"speed_factor": speed_factor},
+            "flight": {"connect_timeout_s": 10.0, "health_timeout_s": 30.0, **flight},
+        }
+    )
 
 
 def _free_port() -> int:
@@ -49,8 +55,9 @@ def _plan(tmp_path: Path, n_views: int = N_VIEWS, settle_s: float = 0.5) -> Path
     # settle_s: a NAV_DELAY after each capture, so PX4's deferred trigger fires before the
     # vehicle turns and the gimbal slews to the next view (see
     # test_photos_taken_turning_away_are_caught_and_reflown for the layout without it).
-    return write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=n_views,
-                              settle_s=settle_s, transits=True)
+    return write_grid_mission(
+        tmp_path / "grid.plan", *HOME, n_views=n_views, settle_s=settle_s, transits=True
+    )
 
 
 class Flight:
@@ -59,8 +66,7 @@ class Flight:
     def __init__(self, cfg: Config, faults: Faults | None = None, **sim_kwargs: Any) -> None:
         self.port = _free_port()
         self.url = f"udpin://127.0.0.1:{self.port}"
-        self.sim = SimVehicle(cfg.sim, *HOME, target_port=self.port, faults=faults,
-                              **sim_kwargs)
+        self.sim = SimVehicle(cfg.sim, *HOME, target_port=self.port, faults=faults, **sim_kwargs)
 
 
 @pytest.fixture
@@ -111,8 +117,15 @@ def test_small_mission_end_to_end(tmp_path: Path, sim_factory: Any) -> None:
     meta = fl.metadata[METADATA_NAME]
     assert meta["mission_sha256"] == read_mission(plan).sha256
     assert meta["origin"]["latitude_deg"] == HOME[0]
-    assert {"/vehicle/pose", "/vehicle/fix", "/gimbal/attitude", "/camera/capture",
-            "/vehicle/flight_mode", "/vehicle/battery", "/events"} <= set(fl.messages)
+    assert {
+        "/vehicle/pose",
+        "/vehicle/fix",
+        "/gimbal/attitude",
+        "/camera/capture",
+        "/vehicle/flight_mode",
+        "/vehicle/battery",
+        "/events",
+    } <= set(fl.messages)
     states = [m["state"] for _, m in fl.topic("/events") if m["kind"] == "state"]
     assert states[:6] == ["connect", "wait_health", "upload", "arm", "start", "mission"]
     assert states[-2:] == ["landed", "done"]
@@ -153,8 +166,7 @@ def test_dropped_triggers_are_reflown_before_landing(tmp_path: Path, sim_factory
     assert not f.sim.armed
 
 
-def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path,
-                                                         sim_factory: Any) -> None:
+def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_factory: Any) -> None:
     # The architecture's layout (no delay after a capture, the next view's gimbal item right
     # after it): PX4 triggers ~0.15 s after the capture item, while the vehicle already turns
     # towards the next view, so those photos are aimed several degrees off.
@@ -171,8 +183,9 @@ def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path,
             assert c["gimbal_error_deg"] > 2.0
     assert result.retake_rounds == 1
     assert result.status == "complete", result
-    retaken = {c["planned_photo"] for c in tl.captures if c["leg"] == "retake-1"
-               and c["status"] == "ok"}
+    retaken = {
+        c["planned_photo"] for c in tl.captures if c["leg"] == "retake-1" and c["status"] == "ok"
+    }
     assert retaken == {c["planned_photo"] for c in first if c["status"] == "off"}
     s = summarize(tl)
     assert s.photos_taken == 4
@@ -196,8 +209,9 @@ def test_link_outage_mid_mission_keeps_flying(tmp_path: Path, sim_factory: Any) 
     assert s.link_outages == 1 and s.max_pose_gap_s < 0.2  # outside the outage
 
 
-def test_long_link_outage_returns_and_writes_the_remainder(tmp_path: Path,
-                                                           sim_factory: Any) -> None:
+def test_long_link_outage_returns_and_writes_the_remainder(
+    tmp_path: Path, sim_factory: Any
+) -> None:
     cfg = _cfg(speed_factor=5.0, link_loss_timeout_s=1.0)
     plan = _plan(tmp_path, n_views=8)
     f = sim_factory(cfg, Faults(link_outage=(30.0, 15.0)))
@@ -231,8 +245,12 @@ def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factor
 def test_unreachable_vehicle_is_a_vehicle_error(tmp_path: Path) -> None:
     cfg = _cfg(connect_timeout_s=1.0)
     with pytest.raises(VehicleError, match="no autopilot heartbeat"):
-        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url=f"udpin://127.0.0.1:"
-                                                                   f"{_free_port()}")
+        fly(
+            _plan(tmp_path),
+            cfg,
+            tmp_path / "f.mcap",
+            connect_url=f"udpin://127.0.0.1:{_free_port()}",
+        )
     assert read_flight_log(tmp_path / "f.mcap").complete
 
 
@@ -260,10 +278,16 @@ def test_unwritable_log_fails_before_connecting(tmp_path: Path) -> None:
 
 
 def test_mission_failing_validation_fails_before_connecting(tmp_path: Path) -> None:
-    cfg = config_from_dict({
-        "site": {"origin_latitude_deg": HOME[0], "origin_longitude_deg": HOME[1],
-                 "origin_height_m": HOME[2]},
-        "planning": {"max_altitude_m": 9.0, "min_altitude_m": 1.0, "clearance_m": 1.0}})
+    cfg = config_from_dict(
+        {
+            "site": {
+                "origin_latitude_deg": HOME[0],
+                "origin_longitude_deg": HOME[1],
+                "origin_height_m": HOME[2],
+            },
+            "planning": {"max_altitude_m": 9.0, "min_altitude_m": 1.0, "clearance_m": 1.0},
+        }
+    )
     with pytest.raises(MissionValidationError):
         fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url="udpin://127.0.0.1:9")
     assert not (tmp_path / "f.mcap").exists()

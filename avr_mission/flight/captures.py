@@ -41,8 +41,9 @@ def quat_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, fl
     return roll, pitch, yaw
 
 
-def axis_angle_deg(yaw_a: float | None, pitch_a: float, yaw_b: float | None,
-                   pitch_b: float) -> float:
+def axis_angle_deg(
+    yaw_a: float | None, pitch_a: float, yaw_b: float | None, pitch_b: float
+) -> float:
     """Angle between two optical axes; without a planned heading only the pitch counts."""
     if yaw_a is None or yaw_b is None:
         return abs(pitch_a - pitch_b)
@@ -110,10 +111,15 @@ class PhotoTracker:
         Original photo indices confirmed by earlier flights (``--resume``).
     """
 
-    def __init__(self, photos: list[PlannedPhoto], frame: LocalFrame,
-                 planned_home_amsl_m: float, tolerance_m: float,
-                 gimbal_tolerance_deg: float = GIMBAL_TOLERANCE_DEG,
-                 already_taken: set[int] | None = None) -> None:
+    def __init__(
+        self,
+        photos: list[PlannedPhoto],
+        frame: LocalFrame,
+        planned_home_amsl_m: float,
+        tolerance_m: float,
+        gimbal_tolerance_deg: float = GIMBAL_TOLERANCE_DEG,
+        already_taken: set[int] | None = None,
+    ) -> None:
         self.photos = photos
         self.frame = frame
         self.home_amsl_m = planned_home_amsl_m
@@ -149,8 +155,11 @@ class PhotoTracker:
     def leg_missing(self) -> list[PlannedPhoto]:
         """Photos of the current leg without a good photo (none, or only off ones)."""
         done = self.confirmed
-        return [p for p in self.leg.photos
-                if (p.source_index if p.source_index is not None else p.index) not in done]
+        return [
+            p
+            for p in self.leg.photos
+            if (p.source_index if p.source_index is not None else p.index) not in done
+        ]
 
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
@@ -159,9 +168,16 @@ class PhotoTracker:
         alt = p.alt_m + (self.home_amsl_m if p.alt_reference == "relative" else 0.0)
         return self.frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, alt])[0]
 
-    def add(self, t_ns: int, component_id: int, fields: dict[str, Any], mission_current: int,
-            heading_deg: float | None, gimbal_fallback: tuple[float, float] | None = None,
-            q_is_earth: bool = False) -> Capture:
+    def add(
+        self,
+        t_ns: int,
+        component_id: int,
+        fields: dict[str, Any],
+        mission_current: int,
+        heading_deg: float | None,
+        gimbal_fallback: tuple[float, float] | None = None,
+        q_is_earth: bool = False,
+    ) -> Capture:
         """Match one CAMERA_IMAGE_CAPTURED (its decoded ``fields``) and record it.
 
         ``gimbal_fallback`` is (pitch_deg, yaw_deg relative to the nose) from the gimbal stream,
@@ -183,15 +199,19 @@ class PhotoTracker:
             g_pitch, g_yaw = math.nan, math.nan
         if q_is_earth and not math.isnan(g_yaw):
             cam_yaw: float | None = g_yaw % 360.0
-            g_yaw = (g_yaw - heading_deg + 180.0) % 360.0 - 180.0 if heading_deg is not None \
+            g_yaw = (
+                (g_yaw - heading_deg + 180.0) % 360.0 - 180.0
+                if heading_deg is not None
                 else math.nan
+            )
         elif heading_deg is None or math.isnan(g_yaw):
             cam_yaw = None
         else:
             cam_yaw = (heading_deg + g_yaw) % 360.0
         pos_enu = self.frame.latlon_amsl_to_enu([lat, lon, alt_amsl])[0]
-        r = camera_matrix_enu(cam_yaw if cam_yaw is not None else 0.0,
-                              0.0 if math.isnan(g_pitch) else g_pitch)
+        r = camera_matrix_enu(
+            cam_yaw if cam_yaw is not None else 0.0, 0.0 if math.isnan(g_pitch) else g_pitch
+        )
         cw, cx, cy, cz = matrix_to_quat(r)
         best, best_err, best_score = None, math.inf, math.inf
         dup, dup_err = None, math.inf
@@ -203,9 +223,10 @@ class PhotoTracker:
                 if err < dup_err:
                     dup, dup_err = p, err
                 continue
-            in_window = (mission_current < 0 or
-                         p.item_index - WINDOW_AHEAD <= mission_current
-                         <= p.item_index + WINDOW_BEHIND)
+            in_window = (
+                mission_current < 0
+                or p.item_index - WINDOW_AHEAD <= mission_current <= p.item_index + WINDOW_BEHIND
+            )
             score = err + (0.0 if in_window else WINDOW_PENALTY_M)
             if score < best_score:
                 best, best_err, best_score = p, err, score
@@ -222,10 +243,12 @@ class PhotoTracker:
             source = best.source_index if best.source_index is not None else best.index
             view_id = best.view_id
             if best.gimbal_pitch_deg is not None and not math.isnan(g_pitch):
-                gimbal_err = axis_angle_deg(best.camera_yaw_deg, best.gimbal_pitch_deg,
-                                            cam_yaw, g_pitch)
-            good = best_err <= self.tolerance_m and (gimbal_err is None or gimbal_err
-                                                     <= self.gimbal_tolerance_deg)
+                gimbal_err = axis_angle_deg(
+                    best.camera_yaw_deg, best.gimbal_pitch_deg, cam_yaw, g_pitch
+                )
+            good = best_err <= self.tolerance_m and (
+                gimbal_err is None or gimbal_err <= self.gimbal_tolerance_deg
+            )
             success = int(fields.get("capture_result", 1)) == 1
             status = "ok" if good and success else "off"
             if status == "ok":
@@ -234,21 +257,38 @@ class PhotoTracker:
             elif source not in self.ok:
                 self.off.add(source)
         elif duplicate_of is not None:
-            source = (duplicate_of.source_index if duplicate_of.source_index is not None
-                      else duplicate_of.index)
+            source = (
+                duplicate_of.source_index
+                if duplicate_of.source_index is not None
+                else duplicate_of.index
+            )
             view_id = duplicate_of.view_id
         boot = fields.get("time_boot_ms")
         cap = Capture(
-            t_ns=t_ns, capture_index=len(self.captures), image_index=image_index,
-            component_id=component_id, time_boot_ms=None if boot is None else int(boot),
-            leg=self.leg.name, planned_photo=source, view_id=view_id, latitude_deg=lat,
-            longitude_deg=lon, alt_amsl_m=alt_amsl, alt_rel_m=alt_rel,
+            t_ns=t_ns,
+            capture_index=len(self.captures),
+            image_index=image_index,
+            component_id=component_id,
+            time_boot_ms=None if boot is None else int(boot),
+            leg=self.leg.name,
+            planned_photo=source,
+            view_id=view_id,
+            latitude_deg=lat,
+            longitude_deg=lon,
+            alt_amsl_m=alt_amsl,
+            alt_rel_m=alt_rel,
             position_enu_m=[float(v) for v in pos_enu],
             camera_orientation_enu={"x": cx, "y": cy, "z": cz, "w": cw},
-            gimbal_pitch_deg=g_pitch, gimbal_yaw_deg=g_yaw, camera_yaw_deg=cam_yaw,
+            gimbal_pitch_deg=g_pitch,
+            gimbal_yaw_deg=g_yaw,
+            camera_yaw_deg=cam_yaw,
             vehicle_yaw_deg=heading_deg,
-            position_error_m=best_err if best is not None else (
-                dup_err if duplicate_of is not None else None), gimbal_error_deg=gimbal_err,
-            status=status, image_file=str(fields.get("file_url") or ""))
+            position_error_m=best_err
+            if best is not None
+            else (dup_err if duplicate_of is not None else None),
+            gimbal_error_deg=gimbal_err,
+            status=status,
+            image_file=str(fields.get("file_url") or ""),
+        )
         self.captures.append(cap)
         return cap

@@ -14,25 +14,47 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def fly(
         mission: Annotated[Path, typer.Argument(help="QGroundControl .plan to fly.")],
-        sitl: Annotated[str | None, typer.Option(
-            "--sitl", is_flag=False, flag_value="builtin",
-            help="Fly a simulated vehicle: 'builtin' (default when given alone) starts ours "
-                 "at the planned home; 'px4' connects to a PX4 SITL you started (sitl/).")]
-        = None,
-        connect: Annotated[str | None, typer.Option(
-            "--connect", help="MAVSDK URL (default flight.connect_url, "
-                              "udpin://0.0.0.0:14540; serial:///dev/ttyACM0:921600).")] = None,
-        log: Annotated[Path | None, typer.Option(
-            "--log", help="Flight log to write (.mcap); default beside the mission.")] = None,
-        config: Annotated[Path | None, typer.Option(
-            "--config", "-c", help="Mission config TOML the plan was made with.")] = None,
-        resume: Annotated[Path | None, typer.Option(
-            "--resume", help="Flight log of an earlier flight of this mission: fly only the "
-                             "photos it lacks.")] = None,
-        speed_factor: Annotated[float | None, typer.Option(
-            "--speed-factor", help="Override sim.speed_factor (builtin simulator).")] = None,
-        progress: Annotated[bool, typer.Option("--progress/--no-progress",
-                                               help="Show the progress bar.")] = True,
+        sitl: Annotated[
+            str | None,
+            typer.Option(
+                "--sitl",
+                is_flag=False,
+                flag_value="builtin",
+                help="Fly a simulated vehicle: 'builtin' (default when given alone) starts ours "
+                "at the planned home; 'px4' connects to a PX4 SITL you started (sitl/).",
+            ),
+        ] = None,
+        connect: Annotated[
+            str | None,
+            typer.Option(
+                "--connect",
+                help="MAVSDK URL (default flight.connect_url, "
+                "udpin://0.0.0.0:14540; serial:///dev/ttyACM0:921600).",
+            ),
+        ] = None,
+        log: Annotated[
+            Path | None,
+            typer.Option("--log", help="Flight log to write (.mcap); default beside the mission."),
+        ] = None,
+        config: Annotated[
+            Path | None,
+            typer.Option("--config", "-c", help="Mission config TOML the plan was made with."),
+        ] = None,
+        resume: Annotated[
+            Path | None,
+            typer.Option(
+                "--resume",
+                help="Flight log of an earlier flight of this mission: fly only the "
+                "photos it lacks.",
+            ),
+        ] = None,
+        speed_factor: Annotated[
+            float | None,
+            typer.Option("--speed-factor", help="Override sim.speed_factor (builtin simulator)."),
+        ] = None,
+        progress: Annotated[
+            bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")
+        ] = True,
     ) -> None:
         """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP."""
         from avr_mission.cli import console
@@ -45,13 +67,23 @@ def register(app: typer.Typer) -> None:
         cfg = load_config(config)
         if speed_factor is not None:
             cfg = replace(cfg, "sim", speed_factor=speed_factor)
-        result = fly_stage(mission, cfg, log_path=log, connect_url=connect,
-                           sitl=sitl,  # type: ignore[arg-type]
-                           resume_log=resume, progress=progress)
-        console.print(f"flight {result.status}: {result.photos_confirmed} of "
-                      f"{result.photos_planned} photos confirmed; log {result.log_path}")
-        for label, path in (("retake mission", result.retake_path),
-                            ("remainder mission", result.remainder_path)):
+        result = fly_stage(
+            mission,
+            cfg,
+            log_path=log,
+            connect_url=connect,
+            sitl=sitl,  # type: ignore[arg-type]
+            resume_log=resume,
+            progress=progress,
+        )
+        console.print(
+            f"flight {result.status}: {result.photos_confirmed} of "
+            f"{result.photos_planned} photos confirmed; log {result.log_path}"
+        )
+        for label, path in (
+            ("retake mission", result.retake_path),
+            ("remainder mission", result.remainder_path),
+        ):
             if path is not None:
                 console.print(f"{label}: {path}")
         if result.status == "interrupted":
@@ -60,11 +92,13 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def replay(
         log: Annotated[Path, typer.Argument(help="Flight log (.mcap) written by fly.")],
-        out: Annotated[Path | None, typer.Option(
-            "--out", "-o", help="Output folder (default <log stem>-replay beside the log).")]
-        = None,
-        plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Write flight.png.")]
-        = True,
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                "--out", "-o", help="Output folder (default <log stem>-replay beside the log)."
+            ),
+        ] = None,
+        plot: Annotated[bool, typer.Option("--plot/--no-plot", help="Write flight.png.")] = True,
     ) -> None:
         """Summarise a flight log against its plan; export the track (GeoJSON, KML, CSV)."""
         from avr_mission.cli import console
@@ -74,8 +108,10 @@ def register(app: typer.Typer) -> None:
         s = replay_stage(log, out_dir, plot=plot)
         err = "-" if s.max_position_error_m is None else f"{s.max_position_error_m:.2f} m"
         gim = "-" if s.max_gimbal_error_deg is None else f"{s.max_gimbal_error_deg:.2f} deg"
-        console.print(f"{log}: {'complete' if s.complete_log else 'truncated'} log, "
-                      f"{s.duration_s:.1f} s, {s.distance_m:.0f} m flown, photos "
-                      f"{s.photos_taken}/{s.photos_planned} ({s.duplicates} duplicates), max "
-                      f"error {err}, gimbal {gim}, poses {s.pose_rate_hz:.1f} Hz (max gap "
-                      f"{s.max_pose_gap_s:.2f} s); wrote {out_dir}")
+        console.print(
+            f"{log}: {'complete' if s.complete_log else 'truncated'} log, "
+            f"{s.duration_s:.1f} s, {s.distance_m:.0f} m flown, photos "
+            f"{s.photos_taken}/{s.photos_planned} ({s.duplicates} duplicates), max "
+            f"error {err}, gimbal {gim}, poses {s.pose_rate_hz:.1f} Hz (max gap "
+            f"{s.max_pose_gap_s:.2f} s); wrote {out_dir}"
+        )

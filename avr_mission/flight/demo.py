@@ -44,10 +44,19 @@ def grid_views_enu(n_views: int, spacing_m: float, alt_m: float) -> np.ndarray:
     return np.asarray(out, dtype=np.float64)
 
 
-def grid_mission_items(home_lat_deg: float, home_lon_deg: float, home_alt_amsl_m: float,
-                       n_views: int, spacing_m: float = 10.0, alt_m: float = 10.0,
-                       speed_m_s: float = 5.0, hold_s: float = 1.0, transits: bool = False,
-                       rtl_delay_s: float = 1.0, settle_s: float = 0.0) -> list[RawItem]:
+def grid_mission_items(
+    home_lat_deg: float,
+    home_lon_deg: float,
+    home_alt_amsl_m: float,
+    n_views: int,
+    spacing_m: float = 10.0,
+    alt_m: float = 10.0,
+    speed_m_s: float = 5.0,
+    hold_s: float = 1.0,
+    transits: bool = False,
+    rtl_delay_s: float = 1.0,
+    settle_s: float = 0.0,
+) -> list[RawItem]:
     """The items of a grid mission (relative altitudes), in the architecture's layout.
 
     ``settle_s`` > 0 adds a NAV_DELAY after every capture (not in the architecture's layout):
@@ -70,8 +79,9 @@ def grid_mission_items(home_lat_deg: float, home_lon_deg: float, home_alt_amsl_m
             items.append((NAV_WAYPOINT, 3, (0, 1.0, 0, NAN, mg[0], mg[1], float(mid[2]))))
         yaw_deg = (90.0 * k) % 360.0
         pitch_deg = -90.0 + 15.0 * (k % 5)
-        items.append((DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION,
-                      (pitch_deg, 0.0, NAN, NAN, 12, 0, 0)))
+        items.append(
+            (DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION, (pitch_deg, 0.0, NAN, NAN, 12, 0, 0))
+        )
         items.append((NAV_WAYPOINT, 3, (hold_s, 0.5, 0, yaw_deg, g[0], g[1], float(p[2]))))
         items.append((IMAGE_START_CAPTURE, FRAME_MISSION, (0, 0, 1, 0, 0, 0, NAN)))
         if settle_s > 0 and k < n_views - 1:
@@ -80,16 +90,22 @@ def grid_mission_items(home_lat_deg: float, home_lon_deg: float, home_alt_amsl_m
     items.append((NAV_DELAY, FRAME_MISSION, (rtl_delay_s, -1, -1, -1, 0, 0, 0)))
     items.append((DO_GIMBAL_MANAGER_CONFIGURE, FRAME_MISSION, (-3, -3, -1, -1, 0, 0, 0)))
     items.append((NAV_RETURN_TO_LAUNCH, FRAME_MISSION, (0, 0, 0, 0, 0, 0, 0)))
-    return [RawItem(seq=i, frame=f, command=c, params=tuple(float(v) for v in prm))  # type: ignore[arg-type]
-            for i, (c, f, prm) in enumerate(items)]
+    return [
+        RawItem(seq=i, frame=f, command=c, params=tuple(float(v) for v in prm))  # type: ignore[arg-type]
+        for i, (c, f, prm) in enumerate(items)
+    ]
 
 
-def write_grid_mission(path: str | Path, home_lat_deg: float = 47.3977419,
-                       home_lon_deg: float = 8.5455938, home_alt_amsl_m: float = 488.0,
-                       n_views: int = 6, **kwargs: float | bool) -> Path:
+def write_grid_mission(
+    path: str | Path,
+    home_lat_deg: float = 47.3977419,
+    home_lon_deg: float = 8.5455938,
+    home_alt_amsl_m: float = 488.0,
+    n_views: int = 6,
+    **kwargs: float | bool,
+) -> Path:
     """Write a grid mission as a QGroundControl ``.plan`` (see :func:`grid_mission_items`)."""
-    items = grid_mission_items(home_lat_deg, home_lon_deg, home_alt_amsl_m, n_views,
-                               **kwargs)  # type: ignore[arg-type]
+    items = grid_mission_items(home_lat_deg, home_lon_deg, home_alt_amsl_m, n_views, **kwargs)  # type: ignore[arg-type]
     plan = {
         "fileType": "Plan",
         "version": 1,

@@ -17,34 +17,35 @@ import asyncio
 import contextlib
 import enum
 import logging
-import math
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 from mavsdk.asyncio import MavsdkError
-from mavsdk.plugins.mission_raw import MissionItem as MavMissionItem
 
 from avr_mission.config import Config
-from avr_mission.errors import AvrMissionError, MissionValidationError, VehicleError
+from avr_mission.errors import MissionValidationError, VehicleError
 from avr_mission.flight.captures import Leg, PhotoTracker
 from avr_mission.flight.items import (
-    DO_CHANGE_SPEED,
-    GLOBAL_FRAMES,
     NAV_RETURN_TO_LAUNCH,
-    NAV_TAKEOFF,
-    NAV_WAYPOINT,
     MissionFile,
     PlannedPhoto,
-    RawItem,
     planned_photos,
     route_with_photos,
 )
 from avr_mission.flight.link import Link, VehicleState
 from avr_mission.flight.log import FlightLogWriter
+from avr_mission.flight.mavitems import (
+    ExecutorReport,
+    LegPlan,
+    estimate_duration_s,
+    first_error,
+    from_mavsdk,
+    result_name,
+    same_items,
+    to_mavsdk,
+)
 from avr_mission.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -93,87 +94,21 @@ class Outcome(enum.Enum):
     LINK_LOST = "link_lost"
 
 
-@dataclass
-class LegPlan:
-    """A mission to upload: its items and photos (``source_index`` = original photo)."""
-
-    name: str
-    items: list[RawItem]
-    photos: list[PlannedPhoto]
-    from_file: Path | None = None
-    """Upload through MAVSDK's QGroundControl importer from this file."""
-
-
-@dataclass
-class ExecutorReport:
-    """What the state machine did (the caller turns it into a FlightResult)."""
-
-    outcome: str = "failed"
-    states: list[str] = field(default_factory=list)
-    retake_rounds: int = 0
-    link_outages: list[float] = field(default_factory=list)
-    """Length of every link outage, seconds (wall clock)."""
-    uploads: list[tuple[str, int, float]] = field(default_factory=list)
-    """(leg, item count, upload seconds)."""
-
-
-def to_mavsdk(items: list[RawItem]) -> list[MavMissionItem]:
-    """MissionRaw items (MISSION_ITEM_INT: degE7 in global frames)."""
-    out = []
-    for it in items:
-        p = it.params
-        if it.frame in GLOBAL_FRAMES:
-            x, y = round(p[4] * 1e7), round(p[5] * 1e7)
-        else:
-            x = 0 if math.isnan(p[4]) else int(p[4])
-            y = 0 if math.isnan(p[5]) else int(p[5])
-        out.append(MavMissionItem(seq=it.seq, frame=it.frame, command=it.command,
-                                  current=1 if it.seq == 0 else 0,
-                                  autocontinue=1 if it.autocontinue else 0, param1=p[0],
-                                  param2=p[1], param3=p[2], param4=p[3], x=x, y=y, z=p[6],
-                                  mission_type=0))
-    return out
-
-
-def from_mavsdk(items: list[MavMissionItem]) -> list[RawItem]:
-    """Our :class:`RawItem` from MissionRaw items (degE7 back to degrees)."""
-    out = []
-    for i, m in enumerate(items):
-        if m.frame in GLOBAL_FRAMES:
-            x, y = m.x / 1e7, m.y / 1e7
-        else:
-            x, y = float(m.x), float(m.y)
-        out.append(RawItem(seq=i, frame=m.frame, command=m.command,
-                           params=(m.param1, m.param2, m.param3, m.param4, x, y, m.z),
-                           autocontinue=bool(m.autocontinue)))
-    return out
-
-
-def estimate_duration_s(items: list[RawItem], home_frame: LocalFrame) -> float:
-    """Rough flight time of a mission in seconds (path at cruise speed, holds, climbs)."""
-    speed = 5.0
-    total = 0.0
-    prev: np.ndarray | None = None
-    for it in items:
-        if it.command == DO_CHANGE_SPEED and it.params[1] > 0:
-            speed = it.params[1]
-        if it.command in (NAV_WAYPOINT, NAV_TAKEOFF) and it.frame in GLOBAL_FRAMES:
-            p = home_frame.latlon_amsl_to_enu([it.params[4], it.params[5], it.params[6]])[0]
-            if prev is not None:
-                total += float(np.linalg.norm(p - prev)) / speed
-            else:
-                total += it.params[6] / 1.5
-            prev = p
-            total += max(0.0, it.params[0]) if it.command == NAV_WAYPOINT else 0.0
-    return total + 60.0
-
-
 class Executor:
     """Flies one mission (plus retakes) over one MAVSDK link; see the module docstring."""
 
-    def __init__(self, mission: MissionFile, photos: list[PlannedPhoto], first_leg: LegPlan,
-                 cfg: Config, log: FlightLogWriter, tracker: PhotoTracker, connect_url: str,
-                 speed_factor: float = 1.0, progress: Any = None) -> None:
+    def __init__(
+        self,
+        mission: MissionFile,
+        photos: list[PlannedPhoto],
+        first_leg: LegPlan,
+        cfg: Config,
+        log: FlightLogWriter,
+        tracker: PhotoTracker,
+        connect_url: str,
+        speed_factor: float = 1.0,
+        progress: Any = None,
+    ) -> None:
         self.mission = mission
         self.photos = photos
         self.first_leg = first_leg
@@ -216,11 +151,14 @@ class Executor:
             async with asyncio.timeout(timeout_s):
                 return await coro
         except TimeoutError:
-            raise VehicleError(f"{what}: no answer within {timeout_s:g} s; check the link "
-                               f"({self.url}) and the vehicle's status texts") from None
+            raise VehicleError(
+                f"{what}: no answer within {timeout_s:g} s; check the link "
+                f"({self.url}) and the vehicle's status texts"
+            ) from None
 
-    async def _wait_for(self, what: str, timeout_s: float, cond: Callable[[], bool],
-                        hint: str) -> None:
+    async def _wait_for(
+        self, what: str, timeout_s: float, cond: Callable[[], bool], hint: str
+    ) -> None:
         """Wait until ``cond()`` holds, re-checked on every telemetry update."""
         try:
             async with asyncio.timeout(timeout_s):
@@ -242,14 +180,25 @@ class Executor:
         g = self.vs.gimbal_at(time.time_ns())
         boot = fields.get("time_boot_ms")
         heading = self.vs.heading_at(int(boot) if isinstance(boot, int | float) else None)
-        cap = self.tracker.add(time.time_ns(), component_id, fields, self.vs.mission_current,
-                               heading, None if g is None else (g.pitch_deg, g.yaw_deg),
-                               q_is_earth=CAMERA_COMPIDS[0] <= component_id
-                               <= CAMERA_COMPIDS[1])
+        cap = self.tracker.add(
+            time.time_ns(),
+            component_id,
+            fields,
+            self.vs.mission_current,
+            heading,
+            None if g is None else (g.pitch_deg, g.yaw_deg),
+            q_is_earth=CAMERA_COMPIDS[0] <= component_id <= CAMERA_COMPIDS[1],
+        )
         self.log.write("/camera/capture", cap.to_json(), cap.t_ns)
         err = "-" if cap.position_error_m is None else f"{cap.position_error_m:.2f} m"
-        logger.info("photo %d (image %d) -> view %s, %s, %s", cap.capture_index,
-                    cap.image_index, cap.view_id, err, cap.status)
+        logger.info(
+            "photo %d (image %d) -> view %s, %s, %s",
+            cap.capture_index,
+            cap.image_index,
+            cap.view_id,
+            err,
+            cap.status,
+        )
         self.vs.touch()
 
     # ------------------------------------------------------------ the machine
@@ -261,8 +210,10 @@ class Executor:
         self._link = link
         try:
             async with asyncio.TaskGroup() as tg:
-                tasks = [tg.create_task(c) for c in
-                         link.stream_coroutines(self.vs, self.log, self.on_capture)]
+                tasks = [
+                    tg.create_task(c)
+                    for c in link.stream_coroutines(self.vs, self.log, self.on_capture)
+                ]
                 tasks.append(tg.create_task(self._flusher()))
                 try:
                     await self._fly(link)
@@ -270,7 +221,7 @@ class Executor:
                     for t in tasks:
                         t.cancel()
         except BaseExceptionGroup as group:
-            raise _first_error(group) from None
+            raise first_error(group) from None
         finally:
             link.close()
         return self.report
@@ -285,28 +236,43 @@ class Executor:
         try:
             self._goto(State.WAIT_HEALTH)
             await self._wait_for(
-                "global position and home", fcfg.health_timeout_s,
-                lambda: (self.vs.global_ok and self.vs.home_ok and self.vs.home is not None
-                         and self.vs.position is not None),
-                "wait for a GPS fix and home, check the estimator" + self._status_hint())
+                "global position and home",
+                fcfg.health_timeout_s,
+                lambda: (
+                    self.vs.global_ok
+                    and self.vs.home_ok
+                    and self.vs.home is not None
+                    and self.vs.position is not None
+                ),
+                "wait for a GPS fix and home, check the estimator" + self._status_hint(),
+            )
             self._check_ready()
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)
             try:
                 await self._bounded("arm", COMMAND_TIMEOUT_S, link.action.arm())
             except MavsdkError as exc:
-                raise VehicleError(f"arming denied ({_result(exc)}); check the pre-arm checks"
-                                   f"{self._status_hint()}") from None
-            await self._wait_for("arming", COMMAND_TIMEOUT_S, lambda: bool(self.vs.armed),
-                                 "the vehicle accepted arming but never reported armed")
+                raise VehicleError(
+                    f"arming denied ({result_name(exc)}); check the pre-arm checks"
+                    + self._status_hint()
+                ) from None
+            await self._wait_for(
+                "arming",
+                COMMAND_TIMEOUT_S,
+                lambda: bool(self.vs.armed),
+                "the vehicle accepted arming but never reported armed",
+            )
             self._goto(State.START)
             try:
-                await self._bounded("mission start", COMMAND_TIMEOUT_S,
-                                    link.mission_raw.start_mission())
+                await self._bounded(
+                    "mission start", COMMAND_TIMEOUT_S, link.mission_raw.start_mission()
+                )
             except MavsdkError as exc:
                 await self._disarm_if_on_ground(link)
-                raise VehicleError(f"vehicle refused to start the mission ({_result(exc)})"
-                                   f"{self._status_hint()}") from None
+                raise VehicleError(
+                    f"vehicle refused to start the mission ({result_name(exc)})"
+                    + self._status_hint()
+                ) from None
         except BaseException:
             await self._disarm_if_on_ground(link)
             self._goto(State.FAILED)
@@ -322,54 +288,72 @@ class Executor:
     def _check_ready(self) -> None:
         vs = self.vs
         if vs.armed or vs.in_air:
-            raise VehicleError("the vehicle is already armed or in the air; land and disarm it "
-                               "before flying a mission (the executor never takes over a "
-                               "flying vehicle)")
+            raise VehicleError(
+                "the vehicle is already armed or in the air; land and disarm it "
+                "before flying a mission (the executor never takes over a "
+                "flying vehicle)"
+            )
         if vs.home is None:  # pragma: no cover (the health wait requires it)
             raise VehicleError("the vehicle reports no home position")
         home_enu = self.frame.latlon_amsl_to_enu([vs.home[0], vs.home[1], vs.home[2]])[0]
-        planned = self.frame.latlon_amsl_to_enu([self.mission.home_lat_deg,
-                                                 self.mission.home_lon_deg,
-                                                 self.mission.home_alt_amsl_m])[0]
+        planned = self.frame.latlon_amsl_to_enu(
+            [self.mission.home_lat_deg, self.mission.home_lon_deg, self.mission.home_alt_amsl_m]
+        )[0]
         dist = float(np.hypot(*(home_enu - planned)[:2]))
         if dist > HOME_MISMATCH_LIMIT_M:
-            raise VehicleError(f"the vehicle's home is {dist:.0f} m from the mission's planned "
-                               f"home ({self.mission.path}); take off from the planned home")
+            raise VehicleError(
+                f"the vehicle's home is {dist:.0f} m from the mission's planned "
+                f"home ({self.mission.path}); take off from the planned home"
+            )
         self.tracker.home_amsl_m = vs.home[2]
         if vs.battery_percent is not None and vs.battery_percent <= (
-                self.cfg.flight.low_battery_percent):
-            raise VehicleError(f"battery at {vs.battery_percent:.0f} %, at or below "
-                               f"flight.low_battery_percent = "
-                               f"{self.cfg.flight.low_battery_percent:g}; charge or swap it")
+            self.cfg.flight.low_battery_percent
+        ):
+            raise VehicleError(
+                f"battery at {vs.battery_percent:.0f} %, at or below "
+                f"flight.low_battery_percent = "
+                f"{self.cfg.flight.low_battery_percent:g}; charge or swap it"
+            )
 
     async def _upload(self, link: Link, leg: LegPlan) -> None:
-        self._goto(State.UPLOAD if leg.name in ("mission", "resume") else State.RETAKE_UPLOAD,
-                   f"{leg.name}: {len(leg.items)} items, {len(leg.photos)} photos")
+        self._goto(
+            State.UPLOAD if leg.name in ("mission", "resume") else State.RETAKE_UPLOAD,
+            f"{leg.name}: {len(leg.items)} items, {len(leg.photos)} photos",
+        )
         if leg.from_file is not None:
             try:
-                imported = await link.mission_raw.import_qgroundcontrol_mission(
-                    str(leg.from_file))
+                imported = await link.mission_raw.import_qgroundcontrol_mission(str(leg.from_file))
             except MavsdkError as exc:
-                raise MissionValidationError(f"{leg.from_file}: MAVSDK cannot import the plan "
-                                             f"({_result(exc)})") from None
+                raise MissionValidationError(
+                    f"{leg.from_file}: MAVSDK cannot import the plan ({result_name(exc)})"
+                ) from None
             mav_items = list(imported.mission_items)
             uploaded = from_mavsdk(mav_items)
-            _same_items(uploaded, leg.items, leg.from_file)
-            photos = planned_photos(uploaded, [p.view_id for p in leg.photos],  # type: ignore[misc]
-                                    where=str(leg.from_file))
-            leg.photos = [p.__class__(**{**p.to_json(), "source_index": o.source_index})
-                          for p, o in zip(photos, leg.photos, strict=True)]
+            same_items(uploaded, leg.items, leg.from_file)
+            photos = planned_photos(
+                uploaded,
+                [p.view_id for p in leg.photos],  # type: ignore[misc]
+                where=str(leg.from_file),
+            )
+            leg.photos = [
+                p.__class__(**{**p.to_json(), "source_index": o.source_index})
+                for p, o in zip(photos, leg.photos, strict=True)
+            ]
         else:
             mav_items = to_mavsdk(leg.items)
         t0 = time.monotonic()
         try:
-            await self._bounded(f"upload of {len(mav_items)} items",
-                                self.cfg.flight.upload_timeout_s,
-                                link.mission_raw.upload_mission(mav_items))
+            await self._bounded(
+                f"upload of {len(mav_items)} items",
+                self.cfg.flight.upload_timeout_s,
+                link.mission_raw.upload_mission(mav_items),
+            )
         except MavsdkError as exc:
-            raise VehicleError(f"the vehicle refused the mission upload ({_result(exc)}); "
-                               f"check the item count and the vehicle's mission "
-                               f"limits{self._status_hint()}") from None
+            raise VehicleError(
+                f"the vehicle refused the mission upload ({result_name(exc)}); "
+                f"check the item count and the vehicle's mission "
+                f"limits{self._status_hint()}"
+            ) from None
         except VehicleError:
             with contextlib.suppress(MavsdkError):
                 await link.mission_raw.cancel_mission_upload()
@@ -401,15 +385,17 @@ class Executor:
         await self._wait_landed(link)
         self._goto(State.LANDED)
         await self._disarm_if_on_ground(link)
-        self._goto(State.DONE, f"{len(self.tracker.confirmed)} of {len(self.photos)} photos "
-                               "confirmed")
+        self._goto(
+            State.DONE, f"{len(self.tracker.confirmed)} of {len(self.photos)} photos confirmed"
+        )
 
     async def _follow(self, link: Link) -> Outcome:
         """Follow the current leg until its photos are done, the vehicle landed, or a fault."""
         leg = self._leg
         last_capture_item = max((p.item_index for p in leg.photos), default=-1)
-        rtl_item = next((it.seq for it in leg.items if it.command == NAV_RETURN_TO_LAUNCH),
-                        len(leg.items))
+        rtl_item = next(
+            (it.seq for it in leg.items if it.command == NAV_RETURN_TO_LAUNCH), len(leg.items)
+        )
         budget = self._scaled(estimate_duration_s(leg.items, self.frame)) * 3.0 + 120.0
         deadline = time.monotonic() + budget
         end_seen: float | None = None
@@ -429,53 +415,74 @@ class Executor:
                 if self._link_down_since is None:
                     # the link went down when its last telemetry arrived
                     self._link_down_since = min(now, vs.position_mono or now)
-                    self.log.write("/link/state", {"connected": False,
-                                                   "reason": "no telemetry / heartbeat",
-                                                   "down_for_s": None})
-                    self._event("warning", "link lost; the vehicle keeps flying its mission, "
-                                           "waiting for the link")
+                    self.log.write(
+                        "/link/state",
+                        {
+                            "connected": False,
+                            "reason": "no telemetry / heartbeat",
+                            "down_for_s": None,
+                        },
+                    )
+                    self._event(
+                        "warning",
+                        "link lost; the vehicle keeps flying its mission, waiting for the link",
+                    )
                 down = now - self._link_down_since
-                if down > self.cfg.flight.link_loss_timeout_s and not (
-                        self._rtl_when_link_returns):
+                if down > self.cfg.flight.link_loss_timeout_s and not (self._rtl_when_link_returns):
                     self._rtl_when_link_returns = True
-                    self._event("warning", f"link down for {down:.0f} s > "
-                                           "flight.link_loss_timeout_s: RTL when it returns")
+                    self._event(
+                        "warning",
+                        f"link down for {down:.0f} s > "
+                        "flight.link_loss_timeout_s: RTL when it returns",
+                    )
                 continue
             if self._link_down_since is not None:
                 down = now - self._link_down_since
                 self.report.link_outages.append(down)
-                self.log.write("/link/state", {"connected": True, "reason": "link back",
-                                               "down_for_s": down})
+                self.log.write(
+                    "/link/state", {"connected": True, "reason": "link back", "down_for_s": down}
+                )
                 self._event("warning", f"link back after {down:.1f} s")
                 self._link_down_since = None
                 if self._rtl_when_link_returns:
                     return Outcome.LINK_LOST
-            if (vs.battery_percent is not None
-                    and vs.battery_percent <= self.cfg.flight.low_battery_percent):
+            if (
+                vs.battery_percent is not None
+                and vs.battery_percent <= self.cfg.flight.low_battery_percent
+            ):
                 self._event("warning", f"battery at {vs.battery_percent:.0f} %: returning")
                 return Outcome.LOW_BATTERY
             was_in_air = was_in_air or bool(vs.in_air)
             if was_in_air and not vs.in_air and not vs.armed:
                 return Outcome.LANDED
             if now > deadline:
-                raise VehicleError(f"leg {leg.name!r} did not finish within {budget:.0f} s "
-                                   f"(at item {vs.mission_current} of {vs.mission_total}); "
-                                   "the vehicle was commanded to return")
-            past_photos = (vs.mission_current > last_capture_item
-                           or (vs.mission_current >= 0 and vs.flight_mode
-                               in ("RETURN_TO_LAUNCH", "LAND") and was_in_air))
+                raise VehicleError(
+                    f"leg {leg.name!r} did not finish within {budget:.0f} s "
+                    f"(at item {vs.mission_current} of {vs.mission_total}); "
+                    "the vehicle was commanded to return"
+                )
+            past_photos = vs.mission_current > last_capture_item or (
+                vs.mission_current >= 0
+                and vs.flight_mode in ("RETURN_TO_LAUNCH", "LAND")
+                and was_in_air
+            )
             if not past_photos:
                 continue
             missing = self.tracker.leg_missing()
             if not missing:
                 return Outcome.PHOTOS_DONE
-            if (self.cfg.flight.retake and not paused and vs.mission_current < rtl_item
-                    and vs.flight_mode == "MISSION"):
+            if (
+                self.cfg.flight.retake
+                and not paused
+                and vs.mission_current < rtl_item
+                and vs.flight_mode == "MISSION"
+            ):
                 self._paused = paused = True
                 ids = [p.view_id for p in missing]
                 try:
-                    await self._bounded("pause", COMMAND_TIMEOUT_S,
-                                        link.mission_raw.pause_mission())
+                    await self._bounded(
+                        "pause", COMMAND_TIMEOUT_S, link.mission_raw.pause_mission()
+                    )
                     self._goto(State.PAUSE, f"views {ids} not confirmed yet")
                 except (MavsdkError, VehicleError) as exc:
                     self._event("warning", f"could not pause for a retake ({exc})")
@@ -487,8 +494,9 @@ class Executor:
 
     async def _resume_mission(self, link: Link) -> None:
         try:
-            await self._bounded("mission continue", COMMAND_TIMEOUT_S,
-                                link.mission_raw.start_mission())
+            await self._bounded(
+                "mission continue", COMMAND_TIMEOUT_S, link.mission_raw.start_mission()
+            )
             self._goto(State.MISSION, "continuing the mission to its return")
         except (MavsdkError, VehicleError) as exc:
             await self._return(link, f"could not continue the mission ({exc})")
@@ -500,38 +508,52 @@ class Executor:
         vs = self.vs
         if self._paused:
             with contextlib.suppress(VehicleError):
-                await self._wait_for("hold", COMMAND_TIMEOUT_S,
-                                     lambda: vs.flight_mode == "HOLD", "")
+                await self._wait_for(
+                    "hold", COMMAND_TIMEOUT_S, lambda: vs.flight_mode == "HOLD", ""
+                )
         pos = vs.position
-        can = (self.cfg.flight.retake and self.report.retake_rounds == 0
-               and vs.flight_mode == "HOLD" and bool(vs.in_air) and pos is not None)
+        can = (
+            self.cfg.flight.retake
+            and self.report.retake_rounds == 0
+            and vs.flight_mode == "HOLD"
+            and bool(vs.in_air)
+            and pos is not None
+        )
         if can and pos is not None:
             last = self._leg.photos[-1]
             here = self.frame.latlon_amsl_to_enu([pos[0], pos[1], pos[2]])[0]
-            alt = last.alt_m + (self.tracker.home_amsl_m if last.alt_reference == "relative"
-                                else 0.0)
-            there = self.frame.latlon_amsl_to_enu([last.latitude_deg, last.longitude_deg,
-                                                   alt])[0]
+            alt = last.alt_m + (
+                self.tracker.home_amsl_m if last.alt_reference == "relative" else 0.0
+            )
+            there = self.frame.latlon_amsl_to_enu([last.latitude_deg, last.longitude_deg, alt])[0]
             dist = float(np.linalg.norm(here - there))
             if dist > RETAKE_START_LIMIT_M:
-                self._event("warning", f"holding {dist:.1f} m from the last view: no retake in "
-                                       "the air (the way back is not on the planned route)")
+                self._event(
+                    "warning",
+                    f"holding {dist:.1f} m from the last view: no retake in "
+                    "the air (the way back is not on the planned route)",
+                )
                 can = False
         if not can:
-            self._event("warning", f"photos of views {ids} missing; they go to the retake "
-                                   "mission file")
+            self._event(
+                "warning", f"photos of views {ids} missing; they go to the retake mission file"
+            )
             return Outcome.PHOTOS_DONE
         self.report.retake_rounds += 1
         wanted = {p.index for p in missing}
-        items, photos = route_with_photos(tuple(self._leg.items), self._leg.photos, wanted,
-                                          in_air=True, reverse=True,
-                                          settle_s=RETAKE_SETTLE_S)
+        items, photos = route_with_photos(
+            tuple(self._leg.items),
+            self._leg.photos,
+            wanted,
+            in_air=True,
+            reverse=True,
+            settle_s=RETAKE_SETTLE_S,
+        )
         leg = LegPlan(f"retake-{self.report.retake_rounds}", items, photos)
         self._event("command", f"retake of views {ids}: {len(items)} items back along the route")
         try:
             await self._upload(link, leg)
-            await self._bounded("retake start", COMMAND_TIMEOUT_S,
-                                link.mission_raw.start_mission())
+            await self._bounded("retake start", COMMAND_TIMEOUT_S, link.mission_raw.start_mission())
         except (MavsdkError, VehicleError) as exc:
             await self._return(link, f"retake upload/start failed ({exc})")
             return Outcome.PHOTOS_DONE
@@ -546,8 +568,7 @@ class Executor:
         self._paused = False
         vs = self.vs
         with contextlib.suppress(VehicleError):
-            await self._wait_for("hold", COMMAND_TIMEOUT_S, lambda: vs.flight_mode == "HOLD",
-                                 "")
+            await self._wait_for("hold", COMMAND_TIMEOUT_S, lambda: vs.flight_mode == "HOLD", "")
         if vs.flight_mode == "HOLD" and vs.in_air:
             await self._resume_mission(link)
 
@@ -557,12 +578,15 @@ class Executor:
         if not self.vs.in_air:
             return
         try:
-            await self._bounded("return to launch", COMMAND_TIMEOUT_S,
-                                link.action.return_to_launch())
+            await self._bounded(
+                "return to launch", COMMAND_TIMEOUT_S, link.action.return_to_launch()
+            )
             self._event("command", "return to launch")
         except (MavsdkError, VehicleError) as exc:
-            self._event("warning", f"RTL command failed ({exc}); the autopilot's failsafe "
-                                   "must bring the vehicle back")
+            self._event(
+                "warning",
+                f"RTL command failed ({exc}); the autopilot's failsafe must bring the vehicle back",
+            )
 
     async def _wait_landed(self, link: Link) -> None:
         if self.state is not State.RETURN:
@@ -581,48 +605,26 @@ class Executor:
                     else:
                         hold_since = None
                     if self.second_interrupt:
-                        raise VehicleError("stopped waiting for the landing (second interrupt); "
-                                           "the vehicle is returning on its own")
+                        raise VehicleError(
+                            "stopped waiting for the landing (second interrupt); "
+                            "the vehicle is returning on its own"
+                        )
                     vs.changed.clear()
                     with contextlib.suppress(TimeoutError):
                         async with asyncio.timeout(0.5):
                             await vs.changed.wait()
                     self._update_progress()
         except TimeoutError:
-            raise VehicleError(f"the vehicle did not land within {timeout:.0f} s; watch it "
-                               "and land it by hand") from None
+            raise VehicleError(
+                f"the vehicle did not land within {timeout:.0f} s; watch it and land it by hand"
+            ) from None
 
     def _update_progress(self) -> None:
         if self.progress is None:
             return
-        self.progress(self.vs.mission_current, self.vs.mission_total,
-                      len(self.tracker.confirmed), len(self.photos))
-
-
-def _same_items(a: list[RawItem], b: list[RawItem], where: Path) -> None:
-    """The items MAVSDK imported must be the file's items (commands, frames, positions)."""
-    if len(a) != len(b):
-        raise MissionValidationError(f"{where}: MAVSDK imported {len(a)} items, the file has "
-                                     f"{len(b)}; re-export the mission")
-    for x, y in zip(a, b, strict=True):
-        same_pos = (x.frame not in GLOBAL_FRAMES or
-                    (abs(x.params[4] - y.params[4]) < 2e-7 and abs(x.params[5] - y.params[5])
-                     < 2e-7 and abs(x.params[6] - y.params[6]) < 1e-3))
-        if x.command != y.command or not same_pos:
-            raise MissionValidationError(f"{where}: item {x.seq}: MAVSDK imported command "
-                                         f"{x.command} at {x.params[4:7]}, the file says "
-                                         f"{y.command} at {y.params[4:7]}")
-
-
-def _result(exc: BaseException) -> str:
-    res = getattr(exc, "result", None)
-    return getattr(res, "name", None) or str(exc)
-
-
-def _first_error(group: BaseExceptionGroup) -> BaseException:
-    for exc in group.exceptions:
-        if isinstance(exc, BaseExceptionGroup):
-            return _first_error(exc)
-        if isinstance(exc, AvrMissionError):
-            return exc
-    return group.exceptions[0]
+        self.progress(
+            self.vs.mission_current,
+            self.vs.mission_total,
+            len(self.tracker.confirmed),
+            len(self.photos),
+        )

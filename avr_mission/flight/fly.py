@@ -20,6 +20,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ from avr_mission import __version__
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.flight.captures import PhotoTracker
-from avr_mission.flight.executor import Executor, LegPlan
+from avr_mission.flight.executor import Executor
 from avr_mission.flight.items import (
     MissionFile,
     PlannedPhoto,
@@ -40,6 +41,7 @@ from avr_mission.flight.items import (
     write_mission,
 )
 from avr_mission.flight.log import FlightLogWriter, read_flight_log
+from avr_mission.flight.mavitems import LegPlan
 from avr_mission.flight.schemas import METADATA_NAME, RESULT_METADATA_NAME
 from avr_mission.geo import LocalFrame, Origin
 
@@ -88,12 +90,16 @@ def taken_in_log(log_path: str | Path, mission: MissionFile) -> set[int]:
     log = read_flight_log(log_path)
     meta = log.metadata.get(METADATA_NAME)
     if meta is None:
-        raise FlightLogError(f"{log_path}: no avr-mission flight metadata; --resume needs a log "
-                             "written by 'avr-mission fly'")
+        raise FlightLogError(
+            f"{log_path}: no avr-mission flight metadata; --resume needs a log "
+            "written by 'avr-mission fly'"
+        )
     if meta.get("mission_sha256") != mission.sha256:
-        raise FlightLogError(f"{log_path}: flown with another mission (sha256 "
-                             f"{str(meta.get('mission_sha256'))[:12]}..., this one "
-                             f"{mission.sha256[:12]}...); resume with the same .plan")
+        raise FlightLogError(
+            f"{log_path}: flown with another mission (sha256 "
+            f"{str(meta.get('mission_sha256'))[:12]}..., this one "
+            f"{mission.sha256[:12]}...); resume with the same .plan"
+        )
     taken = {int(i) for i in meta.get("previously_taken", [])}
     for _, cap in log.topic("/camera/capture"):
         if cap.get("status") == "ok" and cap.get("planned_photo") is not None:
@@ -130,11 +136,13 @@ def _die_with_parent() -> None:  # pragma: no cover (runs in the child)
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def start_builtin_sim(mission: MissionFile, cfg: Config, faults: Any = None
-                      ) -> tuple[subprocess.Popen[str], str]:
+def start_builtin_sim(
+    mission: MissionFile, cfg: Config, faults: Any = None, output: Path | None = None
+) -> tuple[subprocess.Popen[bytes], str]:
     """Start ``avr-mission sim`` at the mission's planned home on a free port.
 
-    Returns the process and the MAVSDK URL to connect to.
+    Its output goes to ``output`` (default a temporary file). Returns the process and the
+    MAVSDK URL to connect to.
 
     Raises
     ------
@@ -142,36 +150,48 @@ def start_builtin_sim(mission: MissionFile, cfg: Config, faults: Any = None
         When the simulator does not print "sim ready" in time.
     """
     port = _free_udp_port()
-    cmd = [sys.executable, "-m", "avr_mission.cli", "sim",
-           "--home", f"{mission.home_lat_deg!r},{mission.home_lon_deg!r},"
-                     f"{mission.home_alt_amsl_m!r}",
-           "--port", str(port), "--speed-factor", repr(cfg.sim.speed_factor)]
+    home = f"{mission.home_lat_deg!r},{mission.home_lon_deg!r},{mission.home_alt_amsl_m!r}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "avr_mission.cli",
+        "sim",
+        "--home",
+        home,
+        "--port",
+        str(port),
+        "--speed-factor",
+        repr(cfg.sim.speed_factor),
+    ]
     for spec in _faults_to_specs(faults):
         cmd += ["--fault", spec]
     logger.info("starting the simulated vehicle: %s", " ".join(cmd))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
+    with open(out, "wb") as sink:
+        proc = subprocess.Popen(
+            cmd,
+            stdout=sink,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+        )
     deadline = time.monotonic() + SIM_READY_TIMEOUT_S
-    if proc.stdout is None:  # pragma: no cover (stdout=PIPE above)
-        raise VehicleError("the simulated vehicle has no output pipe")
-    os.set_blocking(proc.stdout.fileno(), False)
-    buf = ""
     while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            err = proc.stderr.read() if proc.stderr else ""
-            last = err.strip().splitlines()[-1] if err.strip() else f"exit code {proc.returncode}"
-            raise VehicleError(f"the simulated vehicle did not start ({last})")
-        chunk = proc.stdout.read() or ""
-        buf += chunk
-        if "sim ready" in buf:
+        text = out.read_text(errors="replace")
+        if "sim ready" in text:
             return proc, f"udpin://127.0.0.1:{port}"
+        if proc.poll() is not None:
+            lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+            last = lines[-1] if lines else f"exit code {proc.returncode}"
+            raise VehicleError(f"the simulated vehicle did not start ({last})")
         time.sleep(0.05)
     stop_sim(proc)
-    raise VehicleError(f"the simulated vehicle printed no 'sim ready' within "
-                       f"{SIM_READY_TIMEOUT_S:g} s")
+    raise VehicleError(
+        f"the simulated vehicle printed no 'sim ready' within {SIM_READY_TIMEOUT_S:g} s (see {out})"
+    )
 
 
-def stop_sim(proc: subprocess.Popen[str]) -> None:
+def stop_sim(proc: subprocess.Popen[Any]) -> None:
     if proc.poll() is None:
         proc.terminate()
         try:
@@ -204,9 +224,15 @@ class _Progress:
             TimeRemainingColumn,
         )
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TimeRemainingColumn(),
-                            console=Console(stderr=True), transient=False)
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
         self.items = self.bar.add_task("items ", total=None)
         self.photos = self.bar.add_task("photos", total=None)
 
@@ -215,10 +241,16 @@ class _Progress:
         self.bar.update(self.photos, completed=confirmed, total=planned)
 
 
-def fly(mission_path: str | Path, cfg: Config, log_path: str | Path | None = None,
-        connect_url: str | None = None, sitl: Literal["builtin", "px4"] | None = None,
-        resume_log: str | Path | None = None, faults: Any = None,
-        progress: bool = False) -> FlightResult:
+def fly(
+    mission_path: str | Path,
+    cfg: Config,
+    log_path: str | Path | None = None,
+    connect_url: str | None = None,
+    sitl: Literal["builtin", "px4"] | None = None,
+    resume_log: str | Path | None = None,
+    faults: Any = None,
+    progress: bool = False,
+) -> FlightResult:
     """Fly a ``.plan`` and write its flight log.
 
     Parameters
@@ -256,32 +288,45 @@ def fly(mission_path: str | Path, cfg: Config, log_path: str | Path | None = Non
     check_items(mission.items, str(mission_path), cfg.mission.max_items)
     _validate(mission_path, cfg)
     if not photos:
-        raise MissionValidationError(f"{mission_path}: the mission takes no photos; nothing to "
-                                     "confirm")
+        raise MissionValidationError(
+            f"{mission_path}: the mission takes no photos; nothing to confirm"
+        )
     origin = Origin.from_site(cfg.site)
     mission = dataclasses.replace(mission, origin=origin)
     taken = taken_in_log(resume_log, mission) if resume_log is not None else set()
     log_path = Path(log_path) if log_path is not None else default_log_path(mission_path)
     if resume_log is not None and log_path.resolve() == Path(resume_log).resolve():
-        raise FlightLogError(f"{log_path}: --log must differ from --resume (the old log is "
-                             "read, a new one is written)")
+        raise FlightLogError(
+            f"{log_path}: --log must differ from --resume (the old log is "
+            "read, a new one is written)"
+        )
     remaining = [p for p in photos if p.index not in taken]
     writer = FlightLogWriter(log_path)
     t0 = time.monotonic()
     try:
-        writer.add_metadata(METADATA_NAME, {
-            "software": f"avr-mission {__version__}", "format": "1",
-            "mission_path": str(mission_path), "mission_sha256": mission.sha256,
-            "origin": origin.to_json(),
-            "planned_home": [mission.home_lat_deg, mission.home_lon_deg,
-                             mission.home_alt_amsl_m],
-            "planned_photos": [p.to_json() for p in photos],
-            "config": config_to_dict(cfg), "config_source": cfg.source,
-            "started_utc": dt.datetime.now(dt.UTC).isoformat(),
-            "sitl": sitl or "", "speed_factor": cfg.sim.speed_factor if sitl == "builtin"
-            else 1.0,
-            "resumed_from": str(resume_log) if resume_log is not None else "",
-            "previously_taken": sorted(taken)})
+        writer.add_metadata(
+            METADATA_NAME,
+            {
+                "software": f"avr-mission {__version__}",
+                "format": "1",
+                "mission_path": str(mission_path),
+                "mission_sha256": mission.sha256,
+                "origin": origin.to_json(),
+                "planned_home": [
+                    mission.home_lat_deg,
+                    mission.home_lon_deg,
+                    mission.home_alt_amsl_m,
+                ],
+                "planned_photos": [p.to_json() for p in photos],
+                "config": config_to_dict(cfg),
+                "config_source": cfg.source,
+                "started_utc": dt.datetime.now(dt.UTC).isoformat(),
+                "sitl": sitl or "",
+                "speed_factor": cfg.sim.speed_factor if sitl == "builtin" else 1.0,
+                "resumed_from": str(resume_log) if resume_log is not None else "",
+                "previously_taken": sorted(taken),
+            },
+        )
         if not remaining:
             logger.info("every planned photo is already in %s; nothing to fly", resume_log)
             result = FlightResult("complete", log_path, len(photos), len(photos))
@@ -292,8 +337,9 @@ def fly(mission_path: str | Path, cfg: Config, log_path: str | Path | None = Non
             first = LegPlan("resume", items, sub)
         else:
             first = LegPlan("mission", list(mission.items), photos, from_file=mission_path)
-        result = _run(mission, photos, first, cfg, writer, connect_url, sitl, faults, taken,
-                      progress)
+        result = _run(
+            mission, photos, first, cfg, writer, connect_url, sitl, faults, taken, progress
+        )
         result.duration_s = time.monotonic() - t0
         writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
         return result
@@ -301,21 +347,43 @@ def fly(mission_path: str | Path, cfg: Config, log_path: str | Path | None = Non
         writer.close()
 
 
-def _run(mission: MissionFile, photos: list[PlannedPhoto], first: LegPlan, cfg: Config,
-         writer: FlightLogWriter, connect_url: str | None, sitl: str | None, faults: Any,
-         taken: set[int], progress: bool) -> FlightResult:
-    sim_proc = None
+def _run(
+    mission: MissionFile,
+    photos: list[PlannedPhoto],
+    first: LegPlan,
+    cfg: Config,
+    writer: FlightLogWriter,
+    connect_url: str | None,
+    sitl: str | None,
+    faults: Any,
+    taken: set[int],
+    progress: bool,
+) -> FlightResult:
+    sim_proc: subprocess.Popen[Any] | None = None
     url = connect_url or cfg.flight.connect_url
     speed = 1.0
     if sitl == "builtin":
-        sim_proc, url = start_builtin_sim(mission, cfg, faults)
+        sim_proc, url = start_builtin_sim(
+            mission, cfg, faults, output=writer.path.with_suffix(".sim.log")
+        )
+        speed = cfg.sim.speed_factor
+    elif sitl == "px4" and os.environ.get("PX4_DIR"):
+        # a PX4 SITL build: start it at the planned home (else connect to one already running)
+        from avr_mission.sim.px4 import start_px4_sitl
+
+        home = (mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m)
+        sim_proc = start_px4_sitl(
+            home, cfg.sim.speed_factor, log_path=writer.path.with_suffix(".px4.log")
+        )
         speed = cfg.sim.speed_factor
     frame = LocalFrame(mission.origin)
-    tracker = PhotoTracker(photos, frame, mission.home_alt_amsl_m,
-                           cfg.flight.capture_tolerance_m, already_taken=taken)
+    tracker = PhotoTracker(
+        photos, frame, mission.home_alt_amsl_m, cfg.flight.capture_tolerance_m, already_taken=taken
+    )
     bar = _Progress() if progress else None
-    executor = Executor(mission, photos, first, cfg, writer, tracker, url, speed_factor=speed,
-                        progress=bar)
+    executor = Executor(
+        mission, photos, first, cfg, writer, tracker, url, speed_factor=speed, progress=bar
+    )
     try:
         if bar is not None:
             bar.bar.start()
@@ -329,12 +397,17 @@ def _run(mission: MissionFile, photos: list[PlannedPhoto], first: LegPlan, cfg: 
     status = report.outcome
     if status in ("photos_done", "landed"):
         status = "complete" if not missing else "incomplete"
-    result = FlightResult(status=status, log_path=writer.path, photos_planned=len(photos),
-                          photos_confirmed=len(tracker.confirmed),
-                          missing_view_ids=[photos[i].view_id for i in missing],
-                          retake_rounds=report.retake_rounds,
-                          link_outages_s=report.link_outages,
-                          upload_s=[u[2] for u in report.uploads], states=report.states)
+    result = FlightResult(
+        status=status,
+        log_path=writer.path,
+        photos_planned=len(photos),
+        photos_confirmed=len(tracker.confirmed),
+        missing_view_ids=[photos[i].view_id for i in missing],
+        retake_rounds=report.retake_rounds,
+        link_outages_s=report.link_outages,
+        upload_s=[u[2] for u in report.uploads],
+        states=report.states,
+    )
     if missing:
         items, sub = route_with_photos(mission.items, photos, set(missing))
         kind = "retake" if status == "incomplete" else "remainder"
@@ -371,8 +444,15 @@ async def _with_signals(executor: Executor) -> Any:
 
 
 def _result_meta(r: FlightResult) -> dict[str, Any]:
-    return {"status": r.status, "photos_planned": r.photos_planned,
-            "photos_confirmed": r.photos_confirmed, "missing_view_ids": r.missing_view_ids,
-            "retake_path": str(r.retake_path or ""), "remainder_path": str(r.remainder_path or ""),
-            "retake_rounds": r.retake_rounds, "link_outages_s": r.link_outages_s,
-            "duration_s": r.duration_s, "states": r.states}
+    return {
+        "status": r.status,
+        "photos_planned": r.photos_planned,
+        "photos_confirmed": r.photos_confirmed,
+        "missing_view_ids": r.missing_view_ids,
+        "retake_path": str(r.retake_path or ""),
+        "remainder_path": str(r.remainder_path or ""),
+        "retake_rounds": r.retake_rounds,
+        "link_outages_s": r.link_outages_s,
+        "duration_s": r.duration_s,
+        "states": r.states,
+    }

@@ -38,8 +38,12 @@ FRAME_MISSION = 2
 FRAME_GLOBAL_RELATIVE_ALT = 3
 FRAME_GLOBAL_INT = 5
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-GLOBAL_FRAMES = {FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT,
-                 FRAME_GLOBAL_RELATIVE_ALT_INT}
+GLOBAL_FRAMES = {
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+}
 RELATIVE_FRAMES = {FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT}
 GIMBAL_FLAG_YAW_LOCK = 16
 
@@ -61,9 +65,14 @@ class RawItem:
 
     def to_qgc(self, do_jump_id: int) -> dict[str, Any]:
         """As a QGroundControl SimpleItem (NaN written as null, like QGC)."""
-        return {"type": "SimpleItem", "autoContinue": self.autocontinue, "command": self.command,
-                "doJumpId": do_jump_id, "frame": self.frame,
-                "params": [None if math.isnan(p) else p for p in self.params]}
+        return {
+            "type": "SimpleItem",
+            "autoContinue": self.autocontinue,
+            "command": self.command,
+            "doJumpId": do_jump_id,
+            "frame": self.frame,
+            "params": [None if math.isnan(p) else p for p in self.params],
+        }
 
 
 @dataclass(frozen=True)
@@ -102,10 +111,25 @@ class PlannedPhoto:
         return (self.vehicle_yaw_deg + g) % 360.0
 
     def to_json(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in (
-            "index", "item_index", "waypoint_index", "gimbal_index", "latitude_deg",
-            "longitude_deg", "alt_m", "alt_reference", "vehicle_yaw_deg", "gimbal_pitch_deg",
-            "gimbal_yaw_deg", "gimbal_flags", "view_id", "source_index")}
+        return {
+            k: getattr(self, k)
+            for k in (
+                "index",
+                "item_index",
+                "waypoint_index",
+                "gimbal_index",
+                "latitude_deg",
+                "longitude_deg",
+                "alt_m",
+                "alt_reference",
+                "vehicle_yaw_deg",
+                "gimbal_pitch_deg",
+                "gimbal_yaw_deg",
+                "gimbal_flags",
+                "view_id",
+                "source_index",
+            )
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> PlannedPhoto:
@@ -166,8 +190,10 @@ def read_mission(path: str | Path) -> MissionFile:
         where = f"{p}: mission.items[{i}]"
         if not isinstance(it, dict) or it.get("type") != "SimpleItem":
             kind = it.get("type") if isinstance(it, dict) else type(it).__name__
-            raise MissionFormatError(f"{where}: item type {kind!r} is not supported; only "
-                                     "SimpleItems (export with avr-mission export)")
+            raise MissionFormatError(
+                f"{where}: item type {kind!r} is not supported; only "
+                "SimpleItems (export with avr-mission export)"
+            )
         params = it.get("params")
         if not isinstance(params, list) or len(params) != 7:
             raise MissionFormatError(f"{where}: params must be a list of 7 values")
@@ -176,32 +202,52 @@ def read_mission(path: str | Path) -> MissionFile:
         except (KeyError, TypeError, ValueError):
             raise MissionFormatError(f"{where}: command and frame must be integers") from None
         vals = tuple(_num(v, f"{where}.params[{j}]") for j, v in enumerate(params))
-        items.append(RawItem(seq=i, frame=frame, command=command,
-                             params=vals,  # type: ignore[arg-type]
-                             autocontinue=bool(it.get("autoContinue", True))))
+        items.append(
+            RawItem(
+                seq=i,
+                frame=frame,
+                command=command,
+                params=vals,  # type: ignore[arg-type]
+                autocontinue=bool(it.get("autoContinue", True)),
+            )
+        )
     home = mission.get("plannedHomePosition")
-    if (not isinstance(home, list) or len(home) != 3
-            or not all(isinstance(v, int | float) for v in home)):
+    if (
+        not isinstance(home, list)
+        or len(home) != 3
+        or not all(isinstance(v, int | float) for v in home)
+    ):
         raise MissionFormatError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt_amsl]")
     avr_raw = raw.get("avrMission")
     avr: dict[str, Any] = avr_raw if isinstance(avr_raw, dict) else {}
     view_ids = avr.get("photoViewIds")
     origin_json = avr.get("origin")
     try:
-        origin = (Origin.from_json(origin_json) if isinstance(origin_json, dict)
-                  else Origin(float(home[0]), float(home[1]), float(home[2])))
+        origin = (
+            Origin.from_json(origin_json)
+            if isinstance(origin_json, dict)
+            else Origin(float(home[0]), float(home[1]), float(home[2]))
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise MissionFormatError(f"{p}: avrMission.origin is malformed ({exc!r})") from None
-    return MissionFile(path=p, sha256=hashlib.sha256(data).hexdigest(), items=tuple(items),
-                       home_lat_deg=float(home[0]), home_lon_deg=float(home[1]),
-                       home_alt_amsl_m=float(home[2]), origin=origin,
-                       view_ids=tuple(int(v) for v in view_ids) if isinstance(view_ids, list)
-                       else None, raw=raw)
+    return MissionFile(
+        path=p,
+        sha256=hashlib.sha256(data).hexdigest(),
+        items=tuple(items),
+        home_lat_deg=float(home[0]),
+        home_lon_deg=float(home[1]),
+        home_alt_amsl_m=float(home[2]),
+        origin=origin,
+        view_ids=tuple(int(v) for v in view_ids) if isinstance(view_ids, list) else None,
+        raw=raw,
+    )
 
 
-def planned_photos(items: tuple[RawItem, ...] | list[RawItem],
-                   view_ids: tuple[int, ...] | list[int] | None = None,
-                   where: str = "mission") -> list[PlannedPhoto]:
+def planned_photos(
+    items: tuple[RawItem, ...] | list[RawItem],
+    view_ids: tuple[int, ...] | list[int] | None = None,
+    where: str = "mission",
+) -> list[PlannedPhoto]:
     """Every photo the items take, in order (see the module docstring).
 
     Raises
@@ -219,33 +265,49 @@ def planned_photos(items: tuple[RawItem, ...] | list[RawItem],
             gimbal = it
         elif it.command == IMAGE_START_CAPTURE:
             if waypoint is None:
-                raise MissionValidationError(f"{where}: item {it.seq}: IMAGE_START_CAPTURE before "
-                                             "any waypoint; a photo needs a position")
+                raise MissionValidationError(
+                    f"{where}: item {it.seq}: IMAGE_START_CAPTURE before "
+                    "any waypoint; a photo needs a position"
+                )
             if it.params[2] != 1:
-                raise MissionValidationError(f"{where}: item {it.seq}: IMAGE_START_CAPTURE asks "
-                                             f"for {it.params[2]:g} images; the executor confirms "
-                                             "single photos (param3 = 1)")
+                raise MissionValidationError(
+                    f"{where}: item {it.seq}: IMAGE_START_CAPTURE asks "
+                    f"for {it.params[2]:g} images; the executor confirms "
+                    "single photos (param3 = 1)"
+                )
             k = len(photos)
             vid = view_ids[k] if view_ids is not None and k < len(view_ids) else None
             yaw = waypoint.params[3]
-            photos.append(PlannedPhoto(
-                index=k, item_index=it.seq, waypoint_index=waypoint.seq,
-                gimbal_index=gimbal.seq if gimbal is not None else None,
-                latitude_deg=waypoint.params[4], longitude_deg=waypoint.params[5],
-                alt_m=waypoint.params[6],
-                alt_reference="relative" if waypoint.frame in RELATIVE_FRAMES else "amsl",
-                vehicle_yaw_deg=None if math.isnan(yaw) else yaw % 360.0,
-                gimbal_pitch_deg=None if gimbal is None or math.isnan(gimbal.params[0])
-                else gimbal.params[0],
-                gimbal_yaw_deg=None if gimbal is None or math.isnan(gimbal.params[1])
-                else gimbal.params[1],
-                gimbal_flags=0 if gimbal is None or math.isnan(gimbal.params[4])
-                else int(gimbal.params[4]),
-                view_id=vid, source_index=k))
+            photos.append(
+                PlannedPhoto(
+                    index=k,
+                    item_index=it.seq,
+                    waypoint_index=waypoint.seq,
+                    gimbal_index=gimbal.seq if gimbal is not None else None,
+                    latitude_deg=waypoint.params[4],
+                    longitude_deg=waypoint.params[5],
+                    alt_m=waypoint.params[6],
+                    alt_reference="relative" if waypoint.frame in RELATIVE_FRAMES else "amsl",
+                    vehicle_yaw_deg=None if math.isnan(yaw) else yaw % 360.0,
+                    gimbal_pitch_deg=None
+                    if gimbal is None or math.isnan(gimbal.params[0])
+                    else gimbal.params[0],
+                    gimbal_yaw_deg=None
+                    if gimbal is None or math.isnan(gimbal.params[1])
+                    else gimbal.params[1],
+                    gimbal_flags=0
+                    if gimbal is None or math.isnan(gimbal.params[4])
+                    else int(gimbal.params[4]),
+                    view_id=vid,
+                    source_index=k,
+                )
+            )
     if view_ids is not None and len(view_ids) != len(photos):
-        raise MissionValidationError(f"{where}: avrMission.photoViewIds lists {len(view_ids)} "
-                                     f"views but the items take {len(photos)} photos; export "
-                                     "the mission again")
+        raise MissionValidationError(
+            f"{where}: avrMission.photoViewIds lists {len(view_ids)} "
+            f"views but the items take {len(photos)} photos; export "
+            "the mission again"
+        )
     return photos
 
 
@@ -260,20 +322,27 @@ def check_items(items: tuple[RawItem, ...], where: str, max_items: int = 65535) 
     if not items:
         raise MissionValidationError(f"{where}: the mission has no items")
     if len(items) > max_items:
-        raise MissionValidationError(f"{where}: {len(items)} items, more than "
-                                     f"mission.max_items = {max_items}; split the mission")
+        raise MissionValidationError(
+            f"{where}: {len(items)} items, more than "
+            f"mission.max_items = {max_items}; split the mission"
+        )
     for it in items:
         if it.is_global and it.command in (NAV_WAYPOINT, NAV_TAKEOFF):
             lat, lon, alt = it.params[4], it.params[5], it.params[6]
             if not (-90 <= lat <= 90 and -180 <= lon <= 180) or math.isnan(alt):
-                raise MissionValidationError(f"{where}: item {it.seq}: position ({lat}, {lon}, "
-                                             f"{alt}) is not a valid latitude/longitude/altitude")
+                raise MissionValidationError(
+                    f"{where}: item {it.seq}: position ({lat}, {lon}, "
+                    f"{alt}) is not a valid latitude/longitude/altitude"
+                )
         if it.frame not in GLOBAL_FRAMES | {FRAME_MISSION}:
-            raise MissionValidationError(f"{where}: item {it.seq}: frame {it.frame} is not "
-                                         "supported (use 0, 2, 3, 5 or 6)")
+            raise MissionValidationError(
+                f"{where}: item {it.seq}: frame {it.frame} is not supported (use 0, 2, 3, 5 or 6)"
+            )
     if not any(it.command in (NAV_RETURN_TO_LAUNCH, NAV_LAND) for it in items):
-        raise MissionValidationError(f"{where}: the mission never returns or lands; it must "
-                                     "end with NAV_RETURN_TO_LAUNCH or NAV_LAND")
+        raise MissionValidationError(
+            f"{where}: the mission never returns or lands; it must "
+            "end with NAV_RETURN_TO_LAUNCH or NAV_LAND"
+        )
 
 
 # ---------------------------------------------------------------- sub-missions
@@ -289,12 +358,15 @@ def _pass_through(it: RawItem) -> RawItem:
     return replace(it, params=(0.0, p[1], p[2], math.nan, p[4], p[5], p[6]))
 
 
-def _split(items: tuple[RawItem, ...], photos: list[PlannedPhoto]
-           ) -> tuple[list[RawItem], list[RawItem], list[RawItem]]:
+def _split(
+    items: tuple[RawItem, ...], photos: list[PlannedPhoto]
+) -> tuple[list[RawItem], list[RawItem], list[RawItem]]:
     """(header before the first photo block, route body, tail after the last capture)."""
     first = photos[0]
-    start = min(first.waypoint_index,
-                first.gimbal_index if first.gimbal_index is not None else first.waypoint_index)
+    start = min(
+        first.waypoint_index,
+        first.gimbal_index if first.gimbal_index is not None else first.waypoint_index,
+    )
     # the route's waypoints before the first view (transits from home) belong to the body
     head_end = start
     while head_end > 0 and items[head_end - 1].command in (NAV_WAYPOINT,):
@@ -304,9 +376,14 @@ def _split(items: tuple[RawItem, ...], photos: list[PlannedPhoto]
     return list(items[:head_end]), list(items[head_end:end]), tail
 
 
-def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
-                      wanted: set[int], in_air: bool = False, reverse: bool = False,
-                      settle_s: float = 0.0) -> tuple[list[RawItem], list[PlannedPhoto]]:
+def route_with_photos(
+    items: tuple[RawItem, ...],
+    photos: list[PlannedPhoto],
+    wanted: set[int],
+    in_air: bool = False,
+    reverse: bool = False,
+    settle_s: float = 0.0,
+) -> tuple[list[RawItem], list[PlannedPhoto]]:
     """A mission along the planned route that photographs only the photos in ``wanted``.
 
     Parameters
@@ -373,35 +450,53 @@ def route_with_photos(items: tuple[RawItem, ...], photos: list[PlannedPhoto],
             if settle_s <= 0 or ph.index in settle_of:
                 return blk
             at = next(i for i, it in enumerate(blk) if it.seq == ph.item_index) + 1
-            delay = RawItem(seq=-1, frame=FRAME_MISSION, command=NAV_DELAY,
-                            params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0))
+            delay = RawItem(
+                seq=-1,
+                frame=FRAME_MISSION,
+                command=NAV_DELAY,
+                params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0),
+            )
             return [*blk[:at], delay, *blk[at:]]
         own = {ph.gimbal_index, ph.item_index, settle_of.get(ph.index)}
-        return [_pass_through(it) if it.seq == ph.waypoint_index else it
-                for it in blk if it.seq not in own]
+        return [
+            _pass_through(it) if it.seq == ph.waypoint_index else it
+            for it in blk
+            if it.seq not in own
+        ]
 
     first = min(wanted)
     last = max(wanted)
     pos = {ph.index: i for i, (ph, _) in enumerate(stops) if ph is not None}
-    route = list(reversed(stops[pos[first]:])) if reverse else stops[:pos[last] + 1]
+    route = list(reversed(stops[pos[first] :])) if reverse else stops[: pos[last] + 1]
     new_items = _renumber(header + [it for ph, blk in route for it in emit(ph, blk)] + tail)
     new_photos = planned_photos(new_items)
     order = sorted(wanted, reverse=reverse)
-    mapped = [replace(p, view_id=photos[o].view_id, source_index=photos[o].source_index)
-              for p, o in zip(new_photos, order, strict=True)]
+    mapped = [
+        replace(p, view_id=photos[o].view_id, source_index=photos[o].source_index)
+        for p, o in zip(new_photos, order, strict=True)
+    ]
     return new_items, mapped
 
 
-def write_mission(path: str | Path, source: MissionFile, items: list[RawItem],
-                  photos: list[PlannedPhoto], kind: str) -> Path:
+def write_mission(
+    path: str | Path,
+    source: MissionFile,
+    items: list[RawItem],
+    photos: list[PlannedPhoto],
+    kind: str,
+) -> Path:
     """Write ``items`` as a ``.plan`` beside the original's settings (home, origin, fence)."""
     raw = json.loads(json.dumps(source.raw))
     raw["mission"]["items"] = [it.to_qgc(i + 1) for i, it in enumerate(items)]
     avr = raw.get("avrMission") if isinstance(raw.get("avrMission"), dict) else {}
     avr = dict(avr)
     avr["photoViewIds"] = [p.view_id for p in photos]
-    avr["derivedFrom"] = {"path": str(source.path), "sha256": source.sha256, "kind": kind,
-                          "sourcePhotoIndex": [p.source_index for p in photos]}
+    avr["derivedFrom"] = {
+        "path": str(source.path),
+        "sha256": source.sha256,
+        "kind": kind,
+        "sourcePhotoIndex": [p.source_index for p in photos],
+    }
     avr.setdefault("origin", source.origin.to_json())
     raw["avrMission"] = avr
     return atomic_write_text(path, json.dumps(raw, indent=2, allow_nan=False) + "\n")

@@ -48,11 +48,13 @@ def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
     """(3, 3) rotation matrix of a unit quaternion (Hamilton, w first)."""
     n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def matrix_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -127,7 +129,8 @@ class VehicleState:
     gimbal: list[GimbalSample] = field(default_factory=list)
     status_texts: list[str] = field(default_factory=list)
     heading_history: deque[tuple[int, float]] = field(
-        default_factory=lambda: deque(maxlen=HEADING_HISTORY_LEN))
+        default_factory=lambda: deque(maxlen=HEADING_HISTORY_LEN)
+    )
     """(vehicle time_boot_ms, heading_deg) of recent attitude messages."""
 
     def heading_at(self, time_boot_ms: int | None) -> float | None:
@@ -168,12 +171,32 @@ class VehicleState:
                 if g.t_ns < t_ns:
                     break
                 continue
-            if (best is None or (g.yaw_absolute_deg is not None) > (best.yaw_absolute_deg
-                                                                     is not None)
-                    or (((g.yaw_absolute_deg is None) == (best.yaw_absolute_deg is None))
-                        and dt < abs(best.t_ns - t_ns) / 1e9)):
+            if (
+                best is None
+                or (g.yaw_absolute_deg is not None) > (best.yaw_absolute_deg is not None)
+                or (
+                    ((g.yaw_absolute_deg is None) == (best.yaw_absolute_deg is None))
+                    and dt < abs(best.t_ns - t_ns) / 1e9
+                )
+            ):
                 best = g
         return best
+
+
+_MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.DEBUG, 2: logging.INFO, 3: logging.WARNING}
+_mavsdk_logger = logging.getLogger("mavsdk")
+
+
+def route_mavsdk_logs() -> None:
+    """Send the native MAVSDK library's log lines to Python logging (logger ``mavsdk``)
+    instead of stderr, so the CLI's output stays ours (``--debug`` shows them)."""
+    from mavsdk.logging import log_subscribe
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        _mavsdk_logger.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message.strip())
+        return True
+
+    log_subscribe(handler)
 
 
 class Link:
@@ -199,25 +222,36 @@ class Link:
         VehicleError
             When the URL cannot be opened or no autopilot answers within ``timeout_s``.
         """
+        route_mavsdk_logs()
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         mavsdk = Mavsdk(cfg)
         try:
             await mavsdk.add_any_connection(url)
         except MavsdkConnectionError as exc:
             mavsdk.destroy()
-            raise VehicleError(f"cannot open connection {url!r} ({exc}); check --connect "
-                               "(udpin://0.0.0.0:14540, serial:///dev/ttyACM0:921600)") from None
+            raise VehicleError(
+                f"cannot open connection {url!r} ({exc}); check --connect "
+                "(udpin://0.0.0.0:14540, serial:///dev/ttyACM0:921600)"
+            ) from None
         system = await mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             mavsdk.destroy()
-            raise VehicleError(f"no autopilot heartbeat on {url} within {timeout_s:g} s; check "
-                               "that the vehicle is powered and the --connect URL and port")
+            raise VehicleError(
+                f"no autopilot heartbeat on {url} within {timeout_s:g} s; check "
+                "that the vehicle is powered and the --connect URL and port"
+            )
         logger.info("autopilot found on %s", url)
         return cls(mavsdk, system, url)
 
     def close(self) -> None:
-        for plugin in (self.telemetry, self.action, self.mission_raw, self.gimbal, self.camera,
-                       self.direct):
+        for plugin in (
+            self.telemetry,
+            self.action,
+            self.mission_raw,
+            self.gimbal,
+            self.camera,
+            self.direct,
+        ):
             try:
                 plugin.destroy()
             except Exception as exc:
@@ -226,20 +260,30 @@ class Link:
 
     # ------------------------------------------------------------ streams
 
-    def stream_coroutines(self, state: VehicleState, log: FlightLogWriter,
-                          on_capture: Callable[[int, int, dict[str, Any]], Awaitable[None]],
-                          ) -> list[Coroutine[Any, Any, None]]:
+    def stream_coroutines(
+        self,
+        state: VehicleState,
+        log: FlightLogWriter,
+        on_capture: Callable[[int, int, dict[str, Any]], Awaitable[None]],
+    ) -> list[Coroutine[Any, Any, None]]:
         """One coroutine per telemetry stream, to run as TaskGroup tasks until cancelled."""
         tel = self.telemetry
         last_pose = [0.0]
 
         async def position() -> None:
             async for p in tel.subscribe_position():
-                if not (math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg)
-                        and math.isfinite(p.absolute_altitude_m)):
+                if not (
+                    math.isfinite(p.latitude_deg)
+                    and math.isfinite(p.longitude_deg)
+                    and math.isfinite(p.absolute_altitude_m)
+                ):
                     continue  # no fix yet
-                state.position = (p.latitude_deg, p.longitude_deg, p.absolute_altitude_m,
-                                  p.relative_altitude_m)
+                state.position = (
+                    p.latitude_deg,
+                    p.longitude_deg,
+                    p.absolute_altitude_m,
+                    p.relative_altitude_m,
+                )
                 state.position_mono = time.monotonic()
                 state.touch()
                 now = time.monotonic()
@@ -247,19 +291,38 @@ class Link:
                     continue
                 last_pose[0] = now
                 t = time.time_ns()
-                enu = state.frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg,
-                                                      p.absolute_altitude_m])[0]
+                enu = state.frame.latlon_amsl_to_enu(
+                    [p.latitude_deg, p.longitude_deg, p.absolute_altitude_m]
+                )[0]
                 r = R_ENU_NED @ quat_to_matrix(*state.q_ned) @ R_FRD_FLU
                 w, x, y, z = matrix_to_quat(r)
-                log.write("/vehicle/pose", {
-                    "frame_id": "enu",
-                    "pose": {"position": {"x": float(enu[0]), "y": float(enu[1]),
-                                          "z": float(enu[2])},
-                             "orientation": {"x": x, "y": y, "z": z, "w": w}}}, t)
-                log.write("/vehicle/fix", {
-                    "frame_id": "wgs84", "latitude": p.latitude_deg,
-                    "longitude": p.longitude_deg, "altitude": p.absolute_altitude_m,
-                    "position_covariance": [0.0] * 9, "position_covariance_type": 0}, t)
+                log.write(
+                    "/vehicle/pose",
+                    {
+                        "frame_id": "enu",
+                        "pose": {
+                            "position": {
+                                "x": float(enu[0]),
+                                "y": float(enu[1]),
+                                "z": float(enu[2]),
+                            },
+                            "orientation": {"x": x, "y": y, "z": z, "w": w},
+                        },
+                    },
+                    t,
+                )
+                log.write(
+                    "/vehicle/fix",
+                    {
+                        "frame_id": "wgs84",
+                        "latitude": p.latitude_deg,
+                        "longitude": p.longitude_deg,
+                        "altitude": p.absolute_altitude_m,
+                        "position_covariance": [0.0] * 9,
+                        "position_covariance_type": 0,
+                    },
+                    t,
+                )
 
         async def attitude() -> None:
             async for q in tel.subscribe_attitude_quaternion():
@@ -267,8 +330,7 @@ class Link:
                 r = quat_to_matrix(q.w, q.x, q.y, q.z)
                 state.heading_deg = math.degrees(math.atan2(r[1, 0], r[0, 0])) % 360.0
                 if q.timestamp_us:
-                    state.heading_history.append((int(q.timestamp_us) // 1000,
-                                                  state.heading_deg))
+                    state.heading_history.append((int(q.timestamp_us) // 1000, state.heading_deg))
 
         async def home() -> None:
             async for h in tel.subscribe_home():
@@ -308,9 +370,13 @@ class Link:
                 if time.monotonic() - last[0] >= 1.0:
                     last[0] = time.monotonic()
                     volt = b.voltage_v
-                    log.write("/vehicle/battery", {
-                        "remaining_percent": state.battery_percent,
-                        "voltage_v": None if volt is None or math.isnan(volt) else volt})
+                    log.write(
+                        "/vehicle/battery",
+                        {
+                            "remaining_percent": state.battery_percent,
+                            "voltage_v": None if volt is None or math.isnan(volt) else volt,
+                        },
+                    )
 
         async def health() -> None:
             async for h in tel.subscribe_health():
@@ -334,23 +400,39 @@ class Link:
         async def gimbal() -> None:
             async for a in self.gimbal.subscribe_attitude():
                 fwd = a.euler_angle_forward
-                self._gimbal(state, log, GimbalSample(time.time_ns(), fwd.roll_deg,
-                                                      fwd.pitch_deg, fwd.yaw_deg, None,
-                                                      "GIMBAL_DEVICE_ATTITUDE_STATUS"))
+                self._gimbal(
+                    state,
+                    log,
+                    GimbalSample(
+                        time.time_ns(),
+                        fwd.roll_deg,
+                        fwd.pitch_deg,
+                        fwd.yaw_deg,
+                        None,
+                        "GIMBAL_DEVICE_ATTITUDE_STATUS",
+                    ),
+                )
 
         async def mount() -> None:
             async for m in self.direct.subscribe_message("MOUNT_ORIENTATION"):
                 f = json.loads(m.fields_json)
                 ya = f.get("yaw_absolute")
-                self._gimbal(state, log, GimbalSample(
-                    time.time_ns(), float(f.get("roll", 0.0)), float(f.get("pitch", 0.0)),
-                    float(f.get("yaw", 0.0)), None if ya is None else float(ya) % 360.0,
-                    "MOUNT_ORIENTATION"))
+                self._gimbal(
+                    state,
+                    log,
+                    GimbalSample(
+                        time.time_ns(),
+                        float(f.get("roll", 0.0)),
+                        float(f.get("pitch", 0.0)),
+                        float(f.get("yaw", 0.0)),
+                        None if ya is None else float(ya) % 360.0,
+                        "MOUNT_ORIENTATION",
+                    ),
+                )
 
         async def captures() -> None:
             async for m in self.direct.subscribe_message("CAMERA_IMAGE_CAPTURED"):
-                await on_capture(int(m.system_id), int(m.component_id),
-                                 json.loads(m.fields_json))
+                await on_capture(int(m.system_id), int(m.component_id), json.loads(m.fields_json))
 
         async def connection() -> None:
             async for c in self.system.is_connected_state():
@@ -363,16 +445,33 @@ class Link:
                 await asyncio.sleep(0.25)
                 state.touch()
 
-        return [position(), attitude(), home(), armed(), in_air(), flight_mode(), battery(),
-                health(), progress(), status_text(), gimbal(), mount(), captures(),
-                connection(), watchdog()]
+        return [
+            position(),
+            attitude(),
+            home(),
+            armed(),
+            in_air(),
+            flight_mode(),
+            battery(),
+            health(),
+            progress(),
+            status_text(),
+            gimbal(),
+            mount(),
+            captures(),
+            connection(),
+            watchdog(),
+        ]
 
     @staticmethod
     def _log_mode(state: VehicleState, log: FlightLogWriter) -> None:
-        log.write("/vehicle/flight_mode", {"flight_mode": state.flight_mode,
-                                           "armed": state.armed, "in_air": state.in_air})
-        logger.info("vehicle: mode %s, armed %s, in air %s", state.flight_mode, state.armed,
-                    state.in_air)
+        log.write(
+            "/vehicle/flight_mode",
+            {"flight_mode": state.flight_mode, "armed": state.armed, "in_air": state.in_air},
+        )
+        logger.info(
+            "vehicle: mode %s, armed %s, in air %s", state.flight_mode, state.armed, state.in_air
+        )
 
     @staticmethod
     def _gimbal(state: VehicleState, log: FlightLogWriter, g: GimbalSample) -> None:
@@ -382,7 +481,14 @@ class Link:
             del state.gimbal[:2000]
         if last is not None and last.source == g.source and g.t_ns - last.t_ns < 50_000_000:
             return
-        log.write("/gimbal/attitude", {"roll_deg": g.roll_deg, "pitch_deg": g.pitch_deg,
-                                       "yaw_deg": g.yaw_deg,
-                                       "yaw_absolute_deg": g.yaw_absolute_deg,
-                                       "source": g.source}, g.t_ns)
+        log.write(
+            "/gimbal/attitude",
+            {
+                "roll_deg": g.roll_deg,
+                "pitch_deg": g.pitch_deg,
+                "yaw_deg": g.yaw_deg,
+                "yaw_absolute_deg": g.yaw_absolute_deg,
+                "source": g.source,
+            },
+            g.t_ns,
+        )

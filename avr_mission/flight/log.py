@@ -75,18 +75,22 @@ class FlightLogWriter:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         except OSError as exc:
-            raise FlightLogError(f"{self.path}: cannot create the flight log "
-                                 f"({exc.strerror or exc}); pass a writable --log path") from None
-        self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE_BYTES,
-                              compression=CompressionType.ZSTD)
+            raise FlightLogError(
+                f"{self.path}: cannot create the flight log "
+                f"({exc.strerror or exc}); pass a writable --log path"
+            ) from None
+        self._writer = Writer(
+            self._stream, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.ZSTD
+        )
         self._writer.start(profile="", library="avr-mission")
         self._channels: dict[str, int] = {}
         for topic, schema in CHANNELS.items():
-            sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic=topic,
-                                                                   message_encoding="json",
-                                                                   schema_id=sid)
+            sid = self._writer.register_schema(
+                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid
+            )
         self._sequence = 0
         self._last_flush = time.monotonic()
         self.message_count = 0
@@ -102,8 +106,13 @@ class FlightLogWriter:
             data = json.dumps(body, allow_nan=False)
         except ValueError:
             data = json.dumps(_finite(body), allow_nan=False)
-        self._writer.add_message(channel_id=self._channels[topic], log_time=t, publish_time=t,
-                                 data=data.encode(), sequence=self._sequence)
+        self._writer.add_message(
+            channel_id=self._channels[topic],
+            log_time=t,
+            publish_time=t,
+            data=data.encode(),
+            sequence=self._sequence,
+        )
         self._sequence += 1
         self.message_count += 1
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -111,8 +120,10 @@ class FlightLogWriter:
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         """Write a metadata record; values that are not strings are stored as JSON."""
-        flat = {k: v if isinstance(v, str) else json.dumps(_finite(v), allow_nan=False)
-                for k, v in data.items()}
+        flat = {
+            k: v if isinstance(v, str) else json.dumps(_finite(v), allow_nan=False)
+            for k, v in data.items()
+        }
         self._writer.add_metadata(name, flat)
         self.flush()
 
@@ -187,13 +198,15 @@ def read_flight_log(path: str | Path) -> FlightLog:
     try:
         handle = open(p, "rb")  # noqa: SIM115 (closed below)
     except OSError as exc:
-        raise FlightLogError(f"{p}: cannot open the flight log ({exc.strerror or exc}); "
-                             "check the path") from None
+        raise FlightLogError(
+            f"{p}: cannot open the flight log ({exc.strerror or exc}); check the path"
+        ) from None
     with handle:
         head = handle.read(8)
         if head != b"\x89MCAP0\r\n":
-            raise FlightLogError(f"{p}: not an MCAP file (bad magic); pass a flight log "
-                                 "written by 'avr-mission fly'")
+            raise FlightLogError(
+                f"{p}: not an MCAP file (bad magic); pass a flight log written by 'avr-mission fly'"
+            )
         handle.seek(0)
         reader = StreamReader(handle)
         try:
@@ -210,8 +223,9 @@ def read_flight_log(path: str | Path) -> FlightLog:
                         continue
                     log.messages.setdefault(ch.topic, []).append((record.log_time, payload))
                 elif isinstance(record, Metadata):
-                    log.metadata[record.name] = {k: _decode_value(v)
-                                                 for k, v in record.metadata.items()}
+                    log.metadata[record.name] = {
+                        k: _decode_value(v) for k, v in record.metadata.items()
+                    }
                 elif isinstance(record, Schema):
                     continue
             log.complete = True
@@ -221,6 +235,10 @@ def read_flight_log(path: str | Path) -> FlightLog:
     for msgs in log.messages.values():
         msgs.sort(key=lambda m: m[0])
     if not log.complete:
-        logger.info("%s: truncated flight log, recovered %d messages (%s)", p,
-                    log.message_count, log.end_error)
+        logger.info(
+            "%s: truncated flight log, recovered %d messages (%s)",
+            p,
+            log.message_count,
+            log.end_error,
+        )
     return log

@@ -71,14 +71,17 @@ class Timeline:
     @property
     def capture_position_enu_m(self) -> FloatArray:
         """(k, 3) float, ENU metres, every capture."""
-        return np.array([c["position_enu_m"] for c in self.captures],
-                        dtype=np.float64).reshape(-1, 3)
+        return np.array([c["position_enu_m"] for c in self.captures], dtype=np.float64).reshape(
+            -1, 3
+        )
 
     @property
     def capture_view_id(self) -> NDArray[np.int64]:
         """(k,) int, the planned view id of every capture (-1: none)."""
-        return np.array([-1 if c.get("view_id") is None else c["view_id"]
-                         for c in self.captures], dtype=np.int64)
+        return np.array(
+            [-1 if c.get("view_id") is None else c["view_id"] for c in self.captures],
+            dtype=np.int64,
+        )
 
 
 def load_timeline(log: str | Path | FlightLog) -> Timeline:
@@ -88,19 +91,28 @@ def load_timeline(log: str | Path | FlightLog) -> Timeline:
     origin = Origin.from_json(meta["origin"]) if isinstance(meta.get("origin"), dict) else None
     planned = [PlannedPhoto.from_json(p) for p in meta.get("planned_photos", [])]
     poses = fl.topic("/vehicle/pose")
-    pos = np.array([[m["pose"]["position"][k] for k in "xyz"] for _, m in poses],
-                   dtype=np.float64).reshape(-1, 3)
-    ori = np.array([[m["pose"]["orientation"][k] for k in "xyzw"] for _, m in poses],
-                   dtype=np.float64).reshape(-1, 4)
+    pos = np.array(
+        [[m["pose"]["position"][k] for k in "xyz"] for _, m in poses], dtype=np.float64
+    ).reshape(-1, 3)
+    ori = np.array(
+        [[m["pose"]["orientation"][k] for k in "xyzw"] for _, m in poses], dtype=np.float64
+    ).reshape(-1, 4)
     fixes = fl.topic("/vehicle/fix")
     gim = fl.topic("/gimbal/attitude")
     return Timeline(
-        path=fl.path, complete=fl.complete, metadata=meta,
-        result=fl.metadata.get(RESULT_METADATA_NAME, {}), origin=origin, planned=planned,
-        pose_t_ns=np.array([t for t, _ in poses], dtype=np.int64), position_enu_m=pos,
-        orientation_xyzw=ori, fix_t_ns=np.array([t for t, _ in fixes], dtype=np.int64),
-        fix_lat_lon_alt=np.array([[m["latitude"], m["longitude"], m["altitude"]]
-                                  for _, m in fixes], dtype=np.float64).reshape(-1, 3),
+        path=fl.path,
+        complete=fl.complete,
+        metadata=meta,
+        result=fl.metadata.get(RESULT_METADATA_NAME, {}),
+        origin=origin,
+        planned=planned,
+        pose_t_ns=np.array([t for t, _ in poses], dtype=np.int64),
+        position_enu_m=pos,
+        orientation_xyzw=ori,
+        fix_t_ns=np.array([t for t, _ in fixes], dtype=np.int64),
+        fix_lat_lon_alt=np.array(
+            [[m["latitude"], m["longitude"], m["altitude"]] for _, m in fixes], dtype=np.float64
+        ).reshape(-1, 3),
         gimbal_t_ns=np.array([t for t, _ in gim], dtype=np.int64),
         gimbal_pitch_deg=np.array([m["pitch_deg"] for _, m in gim], dtype=np.float64),
         gimbal_yaw_deg=np.array([m["yaw_deg"] for _, m in gim], dtype=np.float64),
@@ -108,8 +120,8 @@ def load_timeline(log: str | Path | FlightLog) -> Timeline:
         events=[(t, m.get("kind", ""), m.get("text", "")) for t, m in fl.topic("/events")],
         link=[(t, bool(m.get("connected"))) for t, m in fl.topic("/link/state")],
         battery=[(t, m.get("remaining_percent")) for t, m in fl.topic("/vehicle/battery")],
-        flight_modes=[(t, m.get("flight_mode", "")) for t, m in
-                      fl.topic("/vehicle/flight_mode")])
+        flight_modes=[(t, m.get("flight_mode", "")) for t, m in fl.topic("/vehicle/flight_mode")],
+    )
 
 
 @dataclass
@@ -154,8 +166,9 @@ class ReplaySummary:
         return asdict(self)
 
 
-def _errors(cap: dict[str, Any], p: PlannedPhoto, frame: LocalFrame | None
-            ) -> tuple[float, float, float, float | None]:
+def _errors(
+    cap: dict[str, Any], p: PlannedPhoto, frame: LocalFrame | None
+) -> tuple[float, float, float, float | None]:
     """(3D, horizontal, vertical, gimbal) error of a capture against a planned photo."""
     if frame is not None:
         a = frame.latlon_to_en([[cap["latitude_deg"], cap["longitude_deg"]]])[0]
@@ -163,16 +176,18 @@ def _errors(cap: dict[str, Any], p: PlannedPhoto, frame: LocalFrame | None
         horiz = float(np.hypot(*(a - b)))
     else:  # no origin in the log: a local flat-earth approximation
         k = 111_320.0
-        horiz = math.hypot((cap["latitude_deg"] - p.latitude_deg) * k,
-                           (cap["longitude_deg"] - p.longitude_deg) * k
-                           * math.cos(math.radians(p.latitude_deg)))
+        horiz = math.hypot(
+            (cap["latitude_deg"] - p.latitude_deg) * k,
+            (cap["longitude_deg"] - p.longitude_deg) * k * math.cos(math.radians(p.latitude_deg)),
+        )
     flown_alt = cap["alt_rel_m"] if p.alt_reference == "relative" else cap["alt_amsl_m"]
     vert = float(flown_alt - p.alt_m)
     gim = None
     pitch = cap.get("gimbal_pitch_deg")
     if p.gimbal_pitch_deg is not None and pitch is not None:
-        gim = axis_angle_deg(p.camera_yaw_deg, p.gimbal_pitch_deg, cap.get("camera_yaw_deg"),
-                             float(pitch))
+        gim = axis_angle_deg(
+            p.camera_yaw_deg, p.gimbal_pitch_deg, cap.get("camera_yaw_deg"), float(pitch)
+        )
     return math.hypot(horiz, vert), horiz, vert, gim
 
 
@@ -193,8 +208,9 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
     """Measure a flight against the plan its log records."""
     frame = LocalFrame(tl.origin) if tl.origin is not None else None
     if tolerance_m is None:
-        tolerance_m = float(tl.metadata.get("config", {}).get("flight", {})
-                            .get("capture_tolerance_m", 1.0))
+        tolerance_m = float(
+            tl.metadata.get("config", {}).get("flight", {}).get("capture_tolerance_m", 1.0)
+        )
     previously = {int(i) for i in tl.metadata.get("previously_taken", [])}
     checks = []
     for p in tl.planned:
@@ -205,18 +221,23 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
             if c.get("planned_photo") != p.index or c.get("status") == "extra":
                 continue
             err = _errors(c, p, frame)
-            is_good = err[0] <= tolerance_m and (err[3] is None
-                                                 or err[3] <= GIMBAL_TOLERANCE_DEG)
+            is_good = err[0] <= tolerance_m and (err[3] is None or err[3] <= GIMBAL_TOLERANCE_DEG)
             good += is_good
             if best is None or (is_good, -err[0]) > (best_good, -best[0]):
                 best, best_good = err, is_good
-        checks.append(PhotoCheck(
-            planned_photo=p.index, view_id=p.view_id, taken=good > 0 or p.index in previously,
-            captures=good, previously_taken=p.index in previously,
-            position_error_m=None if best is None else best[0],
-            horizontal_error_m=None if best is None else best[1],
-            vertical_error_m=None if best is None else best[2],
-            gimbal_error_deg=None if best is None else best[3]))
+        checks.append(
+            PhotoCheck(
+                planned_photo=p.index,
+                view_id=p.view_id,
+                taken=good > 0 or p.index in previously,
+                captures=good,
+                previously_taken=p.index in previously,
+                position_error_m=None if best is None else best[0],
+                horizontal_error_m=None if best is None else best[1],
+                vertical_error_m=None if best is None else best[2],
+                gimbal_error_deg=None if best is None else best[3],
+            )
+        )
     t = tl.pose_t_ns.astype(np.float64) / 1e9
     pos = tl.position_enu_m
     distance = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0
@@ -234,13 +255,22 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
     gim_errs = [c.gimbal_error_deg for c in checks if c.gimbal_error_deg is not None]
     result = tl.result.get("status") if isinstance(tl.result.get("status"), str) else None
     return ReplaySummary(
-        log=str(tl.path), complete_log=tl.complete, duration_s=duration, distance_m=distance,
-        photos_planned=len(tl.planned), photos_taken=sum(c.taken for c in checks),
-        captures=len(tl.captures), duplicates=sum(max(0, c.captures - 1) for c in checks),
+        log=str(tl.path),
+        complete_log=tl.complete,
+        duration_s=duration,
+        distance_m=distance,
+        photos_planned=len(tl.planned),
+        photos_taken=sum(c.taken for c in checks),
+        captures=len(tl.captures),
+        duplicates=sum(max(0, c.captures - 1) for c in checks),
         max_position_error_m=max(pos_errs) if pos_errs else None,
         max_gimbal_error_deg=max(gim_errs) if gim_errs else None,
-        pose_rate_hz=(len(t) - 1) / duration if duration > 0 else 0.0, max_pose_gap_s=max_gap,
-        link_outages=len(_link_down_intervals(tl)), status=result or "", photos=checks)
+        pose_rate_hz=(len(t) - 1) / duration if duration > 0 else 0.0,
+        max_pose_gap_s=max_gap,
+        link_outages=len(_link_down_intervals(tl)),
+        status=result or "",
+        photos=checks,
+    )
 
 
 # ---------------------------------------------------------------- exports
@@ -249,15 +279,33 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
 def track_geojson(tl: Timeline) -> dict[str, Any]:
     """The flown track (LineString) and every capture (Points), WGS84 lon/lat/alt."""
     line = [[float(lon), float(lat), float(alt)] for lat, lon, alt in tl.fix_lat_lon_alt]
-    feats: list[dict[str, Any]] = [{
-        "type": "Feature", "properties": {"name": "flown track", "log": str(tl.path)},
-        "geometry": {"type": "LineString", "coordinates": line}}]
+    feats: list[dict[str, Any]] = [
+        {
+            "type": "Feature",
+            "properties": {"name": "flown track", "log": str(tl.path)},
+            "geometry": {"type": "LineString", "coordinates": line},
+        }
+    ]
     for c in tl.captures:
-        feats.append({"type": "Feature",
-                      "properties": {k: c.get(k) for k in ("capture_index", "view_id", "status",
-                                                           "position_error_m", "image_file")},
-                      "geometry": {"type": "Point", "coordinates": [
-                          c["longitude_deg"], c["latitude_deg"], c["alt_amsl_m"]]}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {
+                    k: c.get(k)
+                    for k in (
+                        "capture_index",
+                        "view_id",
+                        "status",
+                        "position_error_m",
+                        "image_file",
+                    )
+                },
+                "geometry": {
+                    "type": "Point",
+                    "coordinates": [c["longitude_deg"], c["latitude_deg"], c["alt_amsl_m"]],
+                },
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}
 
 
@@ -266,13 +314,16 @@ def track_kml(tl: Timeline) -> str:
     import simplekml
 
     kml = simplekml.Kml(name=f"flight {tl.path.name}")
-    ls = kml.newlinestring(name="flown track",
-                           coords=[(float(lon), float(lat), float(alt))
-                                   for lat, lon, alt in tl.fix_lat_lon_alt])
+    ls = kml.newlinestring(
+        name="flown track",
+        coords=[(float(lon), float(lat), float(alt)) for lat, lon, alt in tl.fix_lat_lon_alt],
+    )
     ls.altitudemode = simplekml.AltitudeMode.absolute
     for c in tl.captures:
-        pt = kml.newpoint(name=f"photo {c['capture_index']} view {c.get('view_id')}",
-                          coords=[(c["longitude_deg"], c["latitude_deg"], c["alt_amsl_m"])])
+        pt = kml.newpoint(
+            name=f"photo {c['capture_index']} view {c.get('view_id')}",
+            coords=[(c["longitude_deg"], c["latitude_deg"], c["alt_amsl_m"])],
+        )
         pt.altitudemode = simplekml.AltitudeMode.absolute
         pt.description = f"status {c.get('status')}, error {c.get('position_error_m')} m"
     return str(kml.kml())
@@ -285,8 +336,14 @@ def track_csv(tl: Timeline) -> str:
     w.writerow(["t_ns", "t_s", "east_m", "north_m", "up_m", "qx", "qy", "qz", "qw"])
     t0 = int(tl.pose_t_ns[0]) if len(tl.pose_t_ns) else 0
     for t, p, q in zip(tl.pose_t_ns, tl.position_enu_m, tl.orientation_xyzw, strict=True):
-        w.writerow([int(t), f"{(int(t) - t0) / 1e9:.3f}", *(f"{v:.3f}" for v in p),
-                    *(f"{v:.6f}" for v in q)])
+        w.writerow(
+            [
+                int(t),
+                f"{(int(t) - t0) / 1e9:.3f}",
+                *(f"{v:.3f}" for v in p),
+                *(f"{v:.6f}" for v in q),
+            ]
+        )
     return buf.getvalue()
 
 
@@ -310,8 +367,9 @@ def plot_flight(tl: Timeline, path: Path) -> Path:
         ok = np.array([c.get("status") == "ok" for c in tl.captures])
         top.plot(cp[ok, 0], cp[ok, 1], "x", color="tab:red", label="photo taken")
         if (~ok).any():
-            top.plot(cp[~ok, 0], cp[~ok, 1], "s", mfc="none", color="tab:orange",
-                     label="photo off/extra")
+            top.plot(
+                cp[~ok, 0], cp[~ok, 1], "s", mfc="none", color="tab:orange", label="photo off/extra"
+            )
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("east (m)")
     top.set_ylabel("north (m)")

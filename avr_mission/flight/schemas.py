@@ -27,8 +27,12 @@ _VEC3: dict[str, Any] = {
 _QUAT: dict[str, Any] = {
     "type": "object",
     "title": "foxglove.Quaternion",
-    "properties": {"x": {"type": "number"}, "y": {"type": "number"},
-                   "z": {"type": "number"}, "w": {"type": "number"}},
+    "properties": {
+        "x": {"type": "number"},
+        "y": {"type": "number"},
+        "z": {"type": "number"},
+        "w": {"type": "number"},
+    },
 }
 _NUM_OR_NULL: dict[str, Any] = {"type": ["number", "null"]}
 
@@ -57,8 +61,12 @@ LOCATION_FIX: dict[str, Any] = {
         "latitude": {"type": "number"},
         "longitude": {"type": "number"},
         "altitude": {"type": "number"},
-        "position_covariance": {"type": "array", "items": {"type": "number"},
-                                "minItems": 9, "maxItems": 9},
+        "position_covariance": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 9,
+            "maxItems": 9,
+        },
         "position_covariance_type": {"type": "integer", "minimum": 0, "maximum": 3},
     },
 }
@@ -66,7 +74,7 @@ LOCATION_FIX: dict[str, Any] = {
 GIMBAL_ATTITUDE: dict[str, Any] = {
     "title": "avr_mission.GimbalAttitude",
     "description": "Gimbal angles as the autopilot reports them; yaw_absolute_deg is the "
-                   "camera heading clockwise from north",
+    "camera heading clockwise from north",
     "type": "object",
     "properties": {
         "timestamp": _TIME,
@@ -90,15 +98,21 @@ CAMERA_CAPTURE: dict[str, Any] = {
         "component_id": {"type": "integer"},
         "time_boot_ms": {"type": ["integer", "null"]},
         "leg": {"type": "string", "description": "mission, retake-N or resume"},
-        "planned_photo": {"type": ["integer", "null"],
-                          "description": "index of the planned photo in the mission file"},
+        "planned_photo": {
+            "type": ["integer", "null"],
+            "description": "index of the planned photo in the mission file",
+        },
         "view_id": {"type": ["integer", "null"], "description": "planned view id"},
         "latitude_deg": {"type": "number"},
         "longitude_deg": {"type": "number"},
         "alt_amsl_m": {"type": "number"},
         "alt_rel_m": {"type": "number"},
-        "position_enu_m": {"type": "array", "items": {"type": "number"}, "minItems": 3,
-                           "maxItems": 3},
+        "position_enu_m": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 3,
+            "maxItems": 3,
+        },
         "camera_orientation_enu": _QUAT,
         "gimbal_pitch_deg": {"type": "number"},
         "gimbal_yaw_deg": {"type": "number"},
