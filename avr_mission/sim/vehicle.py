@@ -121,6 +121,7 @@ class SimVehicle:
         self._statustext_id = 0
         self._battery_fault_done = False
         self._origin_sent = False
+        self._geo_cache: tuple[float, float, float] | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -296,8 +297,6 @@ class SimVehicle:
                     int(self.t_s * 1e6)))
             self.nav.step(self.t_s, dt)
         self._geo_cache = None
-
-    _geo_cache: tuple[float, float, float] | None = None
 
     def geodetic(self) -> tuple[float, float, float]:
         """(latitude_deg, longitude_deg, alt_amsl_m) of the estimated position (cached)."""
