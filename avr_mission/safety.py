@@ -19,7 +19,8 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
 
 from avr_mission.errors import ConfigError, PlanError
 from avr_mission.model import View, Waypoint
@@ -45,11 +46,16 @@ class RoutingTolerances:
     """Largest free-space lattice searched for a detour."""
     lattice_margin_m: float = 20.0
     """The local search box extends this far beyond the two stops (plus the clearance)."""
+    band_margin_m: float = 0.1
+    """Transit points the re-router adds stay this far inside the altitude band (metres), so
+    rounding in later conversions (ENU -> WGS84 -> mission items) cannot push them out."""
     detour_accept_ratio: float = 1.5
     """A detour no longer than this times the straight leg (plus two clearances) is taken
     without searching for a shorter one."""
     connect_neighbours: int = 200
     """Lattice points tried when connecting a stop to the lattice."""
+    reach_neighbours: tuple[int, ...] = (8, 64)
+    """Open-air lattice points tried per view in the reachability check (in rounds)."""
 
 
 TOLERANCES = RoutingTolerances()
@@ -170,7 +176,8 @@ def check_views(
     Returns
     -------
     kept : list[View]
-        Views that keep the clearance, the altitude band and the geofence, in input order.
+        Views that keep the clearance, the altitude band and the geofence, and that a safe
+        straight segment joins to open air (not enclosed by the proxy), in input order.
     dropped : list[dict]
         {"id", "position_enu_m", "reason"} for every other view; the reason names each rule
         broken, e.g. "clearance 1.20 m < 2.00 m; above max altitude z 120.0 m (z 131.0 m)".
@@ -179,6 +186,14 @@ def check_views(
         return [], []
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
     reasons = point_violations(index, pos, limits)
+    safe = np.array([not r for r in reasons])
+    if safe.any():
+        reach = _Router(index, pos[safe], limits, TOLERANCES).reachable(pos[safe])
+        for i in np.flatnonzero(safe)[~reach]:
+            reasons[i].append(
+                f"unreachable: enclosed by the proxy, no path to open air keeps "
+                f"{limits.clearance_m:.2f} m clearance"
+            )
     kept = [v for v, r in zip(views, reasons, strict=True) if not r]
     dropped = [
         {"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m], "reason": "; ".join(r)}
@@ -350,7 +365,7 @@ def _climb_route(
     z0 = max(a[2], b[2], z_obs + 1.5 * c)
     for k in range(tol.climb_tries):
         z = z0 + k * c
-        if z > limits.max_alt_m:
+        if z > limits.max_alt_m - tol.band_margin_m:
             break
         pts = [a, np.array([a[0], a[1], z]), np.array([b[0], b[1], z]), b]
         pts = [q for j, q in enumerate(pts) if j == 0 or np.linalg.norm(q - pts[j - 1]) > 1e-9]
@@ -480,8 +495,10 @@ def _lattice_box(
     if whole_site:
         points = np.concatenate([points, index.bounds_m])
     lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
-    lo[2] = max(limits.min_alt_m, lo[2])
-    hi[2] = min(limits.max_alt_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2]))
+    lo[2] = max(limits.min_alt_m + tol.band_margin_m, lo[2])
+    hi[2] = min(
+        limits.max_alt_m - tol.band_margin_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2])
+    )
     if limits.fence is not None:
         fx0, fy0, fx1, fy1 = limits.fence.bounds
         if whole_site:  # the whole fenced area: a detour may have to go around its shape
@@ -519,6 +536,37 @@ class _Router:
         return _Lattice(self.index, lo, hi, g, self.limits).route(
             self.index, a, b, self.limits, self.tol
         )
+
+    def reachable(self, points: FloatArray) -> BoolArray:
+        """Whether each (safe) point has a safe straight segment to open air.
+
+        Open air is the largest connected part of the site lattice; a point counts as
+        reachable when a segment to one of its nearest lattice points there keeps every rule.
+        A view enclosed by the proxy (inside a truss, a courtyard closed above) is not.
+        """
+        lat = self._site_lattice()
+        if len(lat.ids) == 0:
+            log.warning("no open-air lattice in the altitude band; reachability not checked")
+            return np.ones(len(points), dtype=bool)
+        n = len(lat.points)
+        graph = coo_matrix((np.ones(len(lat.rows)), (lat.rows, lat.cols)), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
+        main = lat.ids[labels[lat.ids] == np.bincount(labels[lat.ids]).argmax()]
+        tree = cKDTree(lat.points[main])
+        ok = np.zeros(len(points), dtype=bool)
+        todo = np.arange(len(points))
+        for k in self.tol.reach_neighbours:
+            if len(todo) == 0:
+                break
+            k = min(k, len(main))
+            _, nearest = tree.query(points[todo], k=k)
+            nearest = np.asarray(nearest).reshape(len(todo), k)
+            a = np.repeat(points[todo], k, axis=0)
+            seg_ok = segments_ok(self.index, a, lat.points[main[nearest.ravel()]], self.limits)
+            hit = seg_ok.reshape(len(todo), k).any(axis=1)
+            ok[todo[hit]] = True
+            todo = todo[~hit]
+        return ok
 
     def reroute(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
         """Intermediate points of a safe route a -> b (the shortest found), or None."""

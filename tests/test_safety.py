@@ -163,3 +163,18 @@ def test_limits_validation() -> None:
         safety.SafetyLimits(1.0, 10.0, 10.0)
     with pytest.raises(ConfigError, match="geofence"):
         safety.SafetyLimits(1.0, 1.0, 10.0, geofence_en=np.array([[0, 0], [1, 1], [0, 1], [1, 0]]))
+
+
+def test_view_enclosed_by_the_proxy_is_unreachable() -> None:
+    room = trimesh.creation.box((12.0, 12.0, 12.0))
+    room.apply_translation((0, 0, 8))
+    room.invert()  # a closed room seen from inside: every wall faces the view
+    index = SceneIndex(prepare_proxy(room, 1.5))
+    lim = safety.SafetyLimits(C, 1.0, 40.0)
+    views = [
+        View(0, 0, (0.0, 0.0, 8.0), (1.0, 0.0, 0.0)),
+        View(1, 0, (0.0, 0.0, 20.0), (0.0, 0.0, -1.0)),
+    ]
+    kept, dropped = safety.check_views(index, views, lim)
+    assert [v.id for v in kept] == [1]
+    assert dropped[0]["reason"].startswith("unreachable: enclosed by the proxy")
