@@ -18,6 +18,7 @@ import pytest
 
 from avr_mission.flight import load_timeline
 from avr_mission.flight.demo import write_grid_mission
+from avr_mission.flight.items import read_mission
 from avr_mission.flight.log import read_flight_log
 from avr_mission.flight.schemas import METADATA_NAME
 
@@ -204,3 +205,41 @@ def test_resume_from_another_missions_log_is_refused(tmp_path: Path) -> None:
     assert r.returncode == 2 and log.exists()
     r = _run("fly", b, "--resume", log, "--log", tmp_path / "b.mcap", "-c", cfg, "--no-progress")
     _one_line_error(r, "flown with another mission")
+
+
+@pytest.mark.slow
+def test_sigterm_returns_to_launch_with_a_clean_log(tmp_path: Path) -> None:
+    n = 10
+    plan = write_grid_mission(tmp_path / "m.plan", *HOME, n_views=n, settle_s=0.5)
+    cfg = _config(tmp_path / "m.toml", speed_factor=10.0)
+    log = tmp_path / "f.mcap"
+    env = dict(os.environ, MAVLINK20="1")
+    proc = subprocess.Popen(
+        _cli("fly", plan, "--sitl", "builtin", "--log", log, "-c", cfg, "--no-progress"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (log.exists() and len(_ok_photos(log)) >= 2):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    fl = read_flight_log(log)
+    assert fl.complete  # closed cleanly, with its summary section
+    tl = load_timeline(fl)
+    assert any(k == "command" and t == "return to launch" for _, k, t in tl.events)
+    assert tl.result["status"] == "interrupted"
+    modes = [m for _, m in tl.flight_modes]
+    assert "RETURN_TO_LAUNCH" in modes
+    rest = Path(tl.result["remainder_path"])
+    taken = set(_ok_photos(log))
+    assert rest.is_file() and 2 <= len(taken) < n
+    assert set(read_mission(rest).view_ids or ()) == {100 + k for k in range(n) if k not in taken}

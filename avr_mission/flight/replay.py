@@ -238,7 +238,8 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
                 gimbal_error_deg=None if best is None else best[3],
             )
         )
-    t = tl.pose_t_ns.astype(np.float64) / 1e9
+    t0_ns = int(tl.pose_t_ns[0]) if len(tl.pose_t_ns) else 0
+    t = (tl.pose_t_ns - t0_ns).astype(np.float64) / 1e9
     pos = tl.position_enu_m
     distance = float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()) if len(pos) > 1 else 0.0
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
@@ -247,7 +248,7 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
         keep = np.ones(len(gaps), dtype=bool)
         for a, b in _link_down_intervals(tl):
             # a gap that overlaps an outage is the outage, not a logging gap
-            keep &= ~((t[1:] >= a / 1e9) & (t[:-1] <= b / 1e9))
+            keep &= ~((t[1:] >= (a - t0_ns) / 1e9) & (t[:-1] <= (b - t0_ns) / 1e9))
         max_gap = float(gaps[keep].max()) if keep.any() else 0.0
     else:
         max_gap = 0.0
