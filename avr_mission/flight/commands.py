@@ -18,10 +18,8 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option(
                 "--sitl",
-                is_flag=False,
-                flag_value="builtin",
-                help="Fly a simulated vehicle: 'builtin' (default when given alone) starts ours "
-                "at the planned home; 'px4' connects to a PX4 SITL you started (sitl/).",
+                help="Fly a simulated vehicle: 'builtin' starts ours at the planned home; 'px4' "
+                "starts PX4 SITL from $PX4_DIR (sitl/px4_sitl.sh), or connects to a running one.",
             ),
         ] = None,
         connect: Annotated[

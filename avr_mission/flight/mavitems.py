@@ -139,8 +139,12 @@ def same_items(a: list[RawItem], b: list[RawItem], where: Path) -> None:
 
 
 def result_name(exc: BaseException) -> str:
+    """The MAVSDK result of a failed request, readable ("COMMAND_DENIED", "no answer")."""
     res = getattr(exc, "result", None)
-    return getattr(res, "name", None) or str(exc)
+    name = getattr(res, "name", None)
+    if name == "TIMEOUT":
+        return "no answer from the vehicle (TIMEOUT)"
+    return name or str(exc)
 
 
 def first_error(group: BaseExceptionGroup) -> BaseException:
