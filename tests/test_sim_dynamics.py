@@ -27,8 +27,13 @@ def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ..
 
 
 @settings(max_examples=15, deadline=None)
-@given(x=st.floats(-60, 60), y=st.floats(-60, 60), z=st.floats(2, 30),
-       speed=st.floats(1, 15), yaw=st.floats(0, 359))
+@given(
+    x=st.floats(-60, 60),
+    y=st.floats(-60, 60),
+    z=st.floats(2, 30),
+    speed=st.floats(1, 15),
+    yaw=st.floats(0, 359),
+)
 def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
     cfg = SimConfig()
     body = Multicopter(cfg)

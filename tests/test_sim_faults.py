@@ -20,8 +20,11 @@ pytestmark = pytest.mark.timeout(90)
 M = mavlink
 
 
-FAR_VIEWS = [View((40.0, 0.0, 10.0), -45.0, 0.0), View((40.0, 40.0, 12.0), -90.0, 90.0),
-             View((0.0, 40.0, 10.0), -30.0, 180.0)]
+FAR_VIEWS = [
+    View((40.0, 0.0, 10.0), -45.0, 0.0),
+    View((40.0, 40.0, 12.0), -90.0, 90.0),
+    View((0.0, 40.0, 10.0), -30.0, 180.0),
+]
 """Legs long enough that the mission is still flying when the outage ends."""
 
 
@@ -33,8 +36,9 @@ def test_link_outage_silences_both_ways_while_the_mission_goes_on():
     gcs = Gcs()
     try:
         # The outage starts 25 sim s (2.5 wall s) after boot: time enough to upload and arm.
-        with make_vehicle(gcs.port, speed=10, trigger_latency_s=0.0,
-                          faults=Faults(link_outage=(25.0, 10.0))) as sim:
+        with make_vehicle(
+            gcs.port, speed=10, trigger_latency_s=0.0, faults=Faults(link_outage=(25.0, 10.0))
+        ) as sim:
             assert gcs.wait("HEARTBEAT") is not None
             assert gcs.upload(layout_mission(FAR_VIEWS)) == M.MAV_MISSION_ACCEPTED
             arm_and_start(gcs)
@@ -44,8 +48,11 @@ def test_link_outage_silences_both_ways_while_the_mission_goes_on():
             start = sim.t_s
             gcs.pump(0.2)
             t0 = len(gcs.received)
-            gcs.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0,
-                                                    0, 0, 0, 0, 0, 0, 0))
+            gcs.send(
+                M.MAVLink_command_long_message(
+                    1, 1, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
             assert gcs.pump_until(lambda: sim.t_s > 33.5, timeout_s=5)  # outage ends at 35
             during = [m for _, m in gcs.received[t0:]]
             assert sim.t_s - start > 7.0
@@ -75,8 +82,9 @@ def test_packet_loss_drops_about_that_fraction():
 def test_dropped_trigger_leaves_no_capture_and_the_rest_continue():
     gcs = Gcs()
     try:
-        with make_vehicle(gcs.port, speed=25, trigger_latency_s=0.0,
-                          faults=Faults(drop_triggers=(1,))) as sim:
+        with make_vehicle(
+            gcs.port, speed=25, trigger_latency_s=0.0, faults=Faults(drop_triggers=(1,))
+        ) as sim:
             assert gcs.wait("HEARTBEAT") is not None
             items = layout_mission(VIEWS)
             assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
@@ -86,8 +94,11 @@ def test_dropped_trigger_leaves_no_capture_and_the_rest_continue():
             caps = sim.captures
             assert [c.image_index for c in caps] == [0, 1]
             assert [c.pose.mission_seq for c in caps] == [photo_items[0], photo_items[2]]
-            wire = [m for _, m in gcs.received if m.get_type() == "CAMERA_IMAGE_CAPTURED"
-                    and m.get_srcComponent() == 1]
+            wire = [
+                m
+                for _, m in gcs.received
+                if m.get_type() == "CAMERA_IMAGE_CAPTURED" and m.get_srcComponent() == 1
+            ]
             assert [m.image_index for m in wire] == [0, 1]
             assert len(sim.camera_captures) == 2  # the camera never heard of the lost one
     finally:
@@ -112,15 +123,19 @@ def test_photo_directly_before_rtl_is_lost_with_the_px4_trigger_latency():
 def test_low_battery_drops_the_charge_and_warns():
     gcs = Gcs()
     try:
-        with make_vehicle(gcs.port, speed=20,
-                          faults=Faults(low_battery_at_s=5.0, low_battery_percent=12.0)) as sim:
+        with make_vehicle(
+            gcs.port, speed=20, faults=Faults(low_battery_at_s=5.0, low_battery_percent=12.0)
+        ) as sim:
             assert gcs.wait("BATTERY_STATUS", lambda m: m.battery_remaining == 100) is not None
             low = gcs.wait("BATTERY_STATUS", lambda m: m.battery_remaining <= 12, timeout_s=3)
             assert low is not None and low.charge_state == M.MAV_BATTERY_CHARGE_STATE_LOW
             status = gcs.wait("SYS_STATUS", lambda m: m.battery_remaining <= 12)
             assert status is not None
-            warn = [m for _, m in gcs.received
-                    if m.get_type() == "STATUSTEXT" and "Low battery" in m.text]
+            warn = [
+                m
+                for _, m in gcs.received
+                if m.get_type() == "STATUSTEXT" and "Low battery" in m.text
+            ]
             assert len(warn) == 1 and warn[0].severity == M.MAV_SEVERITY_WARNING
             assert sim.mode == "HOLD" and not sim.armed  # on the ground: no failsafe action
     finally:
@@ -130,8 +145,9 @@ def test_low_battery_drops_the_charge_and_warns():
 def test_critical_battery_in_flight_lands_as_com_low_bat_act_2():
     gcs = Gcs()
     try:
-        with make_vehicle(gcs.port, speed=25, faults=Faults(low_battery_at_s=12.0,
-                                                            low_battery_percent=6.0)) as sim:
+        with make_vehicle(
+            gcs.port, speed=25, faults=Faults(low_battery_at_s=12.0, low_battery_percent=6.0)
+        ) as sim:
             assert gcs.wait("HEARTBEAT") is not None
             assert gcs.upload(layout_mission(VIEWS)) == M.MAV_MISSION_ACCEPTED
             arm_and_start(gcs)
@@ -143,10 +159,15 @@ def test_critical_battery_in_flight_lands_as_com_low_bat_act_2():
 
 
 def test_parse_faults_round_trip_and_errors():
-    f = parse_faults(["outage=60:20", "loss=0.1", "drop=3,7", "low-battery=120:9",
-                      "seed=4"])
-    assert f == Faults(link_outage=(60.0, 20.0), packet_loss=0.1, drop_triggers=(3, 7),
-                       low_battery_at_s=120.0, low_battery_percent=9.0, seed=4)
+    f = parse_faults(["outage=60:20", "loss=0.1", "drop=3,7", "low-battery=120:9", "seed=4"])
+    assert f == Faults(
+        link_outage=(60.0, 20.0),
+        packet_loss=0.1,
+        drop_triggers=(3, 7),
+        low_battery_at_s=120.0,
+        low_battery_percent=9.0,
+        seed=4,
+    )
     assert parse_faults([]) == Faults()
     for bad in (["nope=1"], ["outage=5"], ["loss=x"], ["loss=1.5"], ["drop=-1"], ["outage"]):
         with pytest.raises(ConfigError, match="fault"):

@@ -25,9 +25,24 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
 def raw_items() -> list[MissionItem]:
-    return [MissionItem(i, it.frame, it.command, 1 if i == 0 else 0, 1, it.p1, it.p2, it.p3,
-                        it.p4, it.x, it.y, it.z, 0)
-            for i, it in enumerate(layout_mission(VIEWS))]
+    return [
+        MissionItem(
+            i,
+            it.frame,
+            it.command,
+            1 if i == 0 else 0,
+            1,
+            it.p1,
+            it.p2,
+            it.p3,
+            it.p4,
+            it.x,
+            it.y,
+            it.z,
+            0,
+        )
+        for i, it in enumerate(layout_mission(VIEWS))
+    ]
 
 
 async def fly_with_mavsdk(port: int, sim) -> dict:
@@ -102,8 +117,9 @@ def test_mavsdk_uploads_flies_photographs_and_returns():
     assert all(c.is_success for _, c in autopilot)
     for (t_wall, cap), view in zip(autopilot, VIEWS, strict=True):
         p = cap.position
-        enu = frame.latlon_amsl_to_enu([(p.latitude_deg, p.longitude_deg,
-                                         p.absolute_altitude_m)])[0]
+        enu = frame.latlon_amsl_to_enu([(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])[
+            0
+        ]
         assert math.dist(enu, view.enu_m) < 1.0
         assert p.relative_altitude_m == pytest.approx(view.enu_m[2], abs=1.0)
         assert cap.attitude_euler_angle.pitch_deg == pytest.approx(view.pitch_deg, abs=2.0)

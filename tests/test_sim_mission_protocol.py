@@ -110,11 +110,14 @@ def test_item_out_of_sequence_aborts_upload(link):
     assert sim.mission_items == []
 
 
-@pytest.mark.parametrize(("bad", "result"), [
-    (MissionItemSpec(3, 31337), mavlink.MAV_MISSION_UNSUPPORTED),
-    (MissionItemSpec(9, 16, x=1, y=1, z=10), mavlink.MAV_MISSION_UNSUPPORTED_FRAME),
-    (MissionItemSpec(3, 16, x=950_000_000, y=0, z=10), mavlink.MAV_MISSION_INVALID_PARAM5_X),
-])
+@pytest.mark.parametrize(
+    ("bad", "result"),
+    [
+        (MissionItemSpec(3, 31337), mavlink.MAV_MISSION_UNSUPPORTED),
+        (MissionItemSpec(9, 16, x=1, y=1, z=10), mavlink.MAV_MISSION_UNSUPPORTED_FRAME),
+        (MissionItemSpec(3, 16, x=950_000_000, y=0, z=10), mavlink.MAV_MISSION_INVALID_PARAM5_X),
+    ],
+)
 def test_invalid_items_are_refused_with_the_px4_result(link, bad, result):
     gcs, sim = link
     items = [*layout_mission(VIEWS[:1])[:2], bad]
@@ -140,16 +143,22 @@ def test_legacy_mission_item_floats_are_stored_as_degE7(link):
     gcs, sim = link
     gcs.send(mavlink.MAVLink_mission_count_message(1, 1, 2, 0))
     assert gcs.wait("MISSION_REQUEST_INT", lambda m: m.seq == 0) is not None
-    gcs.send(mavlink.MAVLink_mission_item_message(1, 1, 0, 3, 22, 1, 1, 0, 0, 0, 0,
-                                                  47.3977419, 8.5455938, 10.0, 0))
+    gcs.send(
+        mavlink.MAVLink_mission_item_message(
+            1, 1, 0, 3, 22, 1, 1, 0, 0, 0, 0, 47.3977419, 8.5455938, 10.0, 0
+        )
+    )
     assert gcs.wait("MISSION_REQUEST_INT", lambda m: m.seq == 1) is not None
-    gcs.send(mavlink.MAVLink_mission_item_message(1, 1, 1, 2, 1000, 0, 1, -45, 0, 0, 0,
-                                                  12, 0, 0, 0))
+    gcs.send(
+        mavlink.MAVLink_mission_item_message(1, 1, 1, 2, 1000, 0, 1, -45, 0, 0, 0, 12, 0, 0, 0)
+    )
     ack = gcs.wait("MISSION_ACK")
     assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
     takeoff, gimbal = sim.mission_items
     # MISSION_ITEM carries float32 degrees (~1 m at this latitude): PX4 stores what arrives.
-    expected = (round(float(np.float32(47.3977419)) * 1e7), round(float(np.float32(8.5455938))
-                                                                   * 1e7))
+    expected = (
+        round(float(np.float32(47.3977419)) * 1e7),
+        round(float(np.float32(8.5455938)) * 1e7),
+    )
     assert (takeoff.frame, takeoff.x, takeoff.y) == (6, *expected)
     assert (gimbal.frame, gimbal.x) == (2, 12)  # param5 (flags) stays an integer

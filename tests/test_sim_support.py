@@ -75,8 +75,12 @@ class Gcs:
                 return True
         return False
 
-    def wait(self, name: str, pred: Callable[[mavlink.MAVLink_message], bool] = lambda m: True,
-             timeout_s: float = 5.0) -> mavlink.MAVLink_message | None:
+    def wait(
+        self,
+        name: str,
+        pred: Callable[[mavlink.MAVLink_message], bool] = lambda m: True,
+        timeout_s: float = 5.0,
+    ) -> mavlink.MAVLink_message | None:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             try:
@@ -90,8 +94,9 @@ class Gcs:
                     return m
         return None
 
-    def command(self, cmd: int, *params: float, target_comp: int = 1,
-                timeout_s: float = 3.0) -> mavlink.MAVLink_message | None:
+    def command(
+        self, cmd: int, *params: float, target_comp: int = 1, timeout_s: float = 3.0
+    ) -> mavlink.MAVLink_message | None:
         p = list(params) + [NAN] * (7 - len(params))
         self.send(mavlink.MAVLink_command_long_message(1, target_comp, cmd, 0, *p))
         return self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout_s)
@@ -129,8 +134,22 @@ class MissionItemSpec:
 
     def to_mavlink(self, seq: int) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_mission_item_int_message(
-            1, 1, seq, self.frame, self.command, 1 if seq == 0 else 0, 1, self.p1, self.p2,
-            self.p3, self.p4, self.x, self.y, self.z, 0)
+            1,
+            1,
+            seq,
+            self.frame,
+            self.command,
+            1 if seq == 0 else 0,
+            1,
+            self.p1,
+            self.p2,
+            self.p3,
+            self.p4,
+            self.x,
+            self.y,
+            self.z,
+            0,
+        )
 
 
 @dataclass(frozen=True)
@@ -140,10 +159,16 @@ class View:
     yaw_deg: float
 
 
-def layout_mission(views: list[View], transit: list[tuple[float, float, float]] | None = None,
-                   home: tuple[float, float, float] = HOME, hold_s: float = 1.0,
-                   acceptance_m: float = 0.5, takeoff_m: float = 10.0, rtl_delay_s: float = 1.0,
-                   settle_delay_s: float = 0.0) -> list[MissionItemSpec]:
+def layout_mission(
+    views: list[View],
+    transit: list[tuple[float, float, float]] | None = None,
+    home: tuple[float, float, float] = HOME,
+    hold_s: float = 1.0,
+    acceptance_m: float = 0.5,
+    takeoff_m: float = 10.0,
+    rtl_delay_s: float = 1.0,
+    settle_delay_s: float = 0.0,
+) -> list[MissionItemSpec]:
     """The docs/ARCHITECTURE.md item layout (frame 3), built by hand.
 
     ``transit`` points are flown (hold 0, yaw NaN) after the first view; ``settle_delay_s``
@@ -156,14 +181,15 @@ def layout_mission(views: list[View], transit: list[tuple[float, float, float]] 
         return round(lat * 1e7), round(lon * 1e7)
 
     hx, hy = round(home[0] * 1e7), round(home[1] * 1e7)
-    items = [MissionItemSpec(3, 22, 0, 0, 0, NAN, hx, hy, takeoff_m),
-             MissionItemSpec(2, 178, 1, 5, -1, 0),
-             MissionItemSpec(2, 1001, -2, -2, -1, -1, 0, 0, 0)]
+    items = [
+        MissionItemSpec(3, 22, 0, 0, 0, NAN, hx, hy, takeoff_m),
+        MissionItemSpec(2, 178, 1, 5, -1, 0),
+        MissionItemSpec(2, 1001, -2, -2, -1, -1, 0, 0, 0),
+    ]
     for i, v in enumerate(views):
         x, y = latlon(v.enu_m)
         items.append(MissionItemSpec(2, 1000, v.pitch_deg, 0.0, NAN, NAN, 12, 0, 0))
-        items.append(MissionItemSpec(3, 16, hold_s, acceptance_m, 0, v.yaw_deg, x, y,
-                                     v.enu_m[2]))
+        items.append(MissionItemSpec(3, 16, hold_s, acceptance_m, 0, v.yaw_deg, x, y, v.enu_m[2]))
         items.append(MissionItemSpec(2, 2000, 0, 0, 1, 0, 0, 0, NAN))
         if settle_delay_s > 0:
             items.append(MissionItemSpec(2, 93, settle_delay_s, -1, -1, -1))
@@ -171,21 +197,28 @@ def layout_mission(views: list[View], transit: list[tuple[float, float, float]] 
             for t in transit or []:
                 tx, ty = latlon(t)
                 items.append(MissionItemSpec(3, 16, 0, acceptance_m, 0, NAN, tx, ty, t[2]))
-    items += [MissionItemSpec(2, 93, rtl_delay_s, -1, -1, -1),
-              MissionItemSpec(2, 1001, -3, -3, -1, -1),
-              MissionItemSpec(2, 20)]
+    items += [
+        MissionItemSpec(2, 93, rtl_delay_s, -1, -1, -1),
+        MissionItemSpec(2, 1001, -3, -3, -1, -1),
+        MissionItemSpec(2, 20),
+    ]
     return items
 
 
-VIEWS = [View((15.0, 0.0, 10.0), -45.0, 0.0), View((15.0, 15.0, 12.0), -90.0, 90.0),
-         View((0.0, 15.0, 10.0), -30.0, 180.0)]
+VIEWS = [
+    View((15.0, 0.0, 10.0), -45.0, 0.0),
+    View((15.0, 15.0, 12.0), -90.0, 90.0),
+    View((0.0, 15.0, 10.0), -30.0, 180.0),
+]
 
 
-def make_vehicle(gcs_port: int, speed: float = 20.0, faults: Faults | None = None,
-                 **kwargs: object) -> SimVehicle:
+def make_vehicle(
+    gcs_port: int, speed: float = 20.0, faults: Faults | None = None, **kwargs: object
+) -> SimVehicle:
     kwargs.setdefault("ekf_ready_s", 2.0)
-    return SimVehicle(SimConfig(speed_factor=speed), *HOME, target_port=gcs_port,
-                      faults=faults, **kwargs)  # type: ignore[arg-type]
+    return SimVehicle(
+        SimConfig(speed_factor=speed), *HOME, target_port=gcs_port, faults=faults, **kwargs
+    )  # type: ignore[arg-type]
 
 
 def autopilot_ready(m: mavlink.MAVLink_message) -> bool:

@@ -45,8 +45,11 @@ def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
     with make_vehicle(gcs.port, speed=10, ekf_ready_s=30.0) as sim:
         hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)
         assert hb is not None
-        assert (hb.type, hb.autopilot, hb.mavlink_version) == (M.MAV_TYPE_QUADROTOR,
-                                                              M.MAV_AUTOPILOT_PX4, 3)
+        assert (hb.type, hb.autopilot, hb.mavlink_version) == (
+            M.MAV_TYPE_QUADROTOR,
+            M.MAV_AUTOPILOT_PX4,
+            3,
+        )
         assert (hb.custom_mode, hb.base_mode) == (0x03040000, 29)  # AUTO.LOITER, disarmed
         assert hb.system_status == M.MAV_STATE_UNINIT
         assert gcs.wait("GLOBAL_POSITION_INT", timeout_s=0.3) is None  # EKF not ready yet
@@ -58,7 +61,9 @@ def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
         assert status is not None and status.onboard_control_sensors_health & 0x10000020
         home = gcs.wait("HOME_POSITION", timeout_s=3.0)
         assert home is not None and (home.latitude, home.longitude) == (
-            round(HOME[0] * 1e7), round(HOME[1] * 1e7))
+            round(HOME[0] * 1e7),
+            round(HOME[1] * 1e7),
+        )
         assert home.altitude == round(HOME[2] * 1000)
         cam = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 100)
         assert cam is not None and cam.type == M.MAV_TYPE_CAMERA
@@ -73,8 +78,9 @@ def test_requests_are_answered_like_px4(gcs):
         assert version.capabilities == 59647
         ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_CAMERA_INFORMATION)
         assert ack is not None and ack.result == M.MAV_RESULT_DENIED  # compid 1 is no camera
-        ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_CAMERA_INFORMATION,
-                          target_comp=100)
+        ack = gcs.command(
+            M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_CAMERA_INFORMATION, target_comp=100
+        )
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         info = next(m for _, m in gcs.received if m.get_type() == "CAMERA_INFORMATION")
         assert (info.resolution_h, info.resolution_v) == (4000, 3000)
@@ -95,8 +101,9 @@ def test_parameters_read_and_set_bytewise(gcs):
         pv = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "TRIG_INTERFACE")
         assert pv is not None and pv.param_type == M.MAV_PARAM_TYPE_INT32
         assert decode_value(pv.param_value, pv.param_type) == 3
-        gcs.send(M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0,
-                                             M.MAV_PARAM_TYPE_REAL32))
+        gcs.send(
+            M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0, M.MAV_PARAM_TYPE_REAL32)
+        )
         pv = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT")
         assert pv is not None and pv.param_value == 5.0
         assert sim.params["MIS_TAKEOFF_ALT"] == 5.0
@@ -109,13 +116,15 @@ def test_parameters_read_and_set_bytewise(gcs):
 def test_gimbal_obeys_only_the_controller(gcs):
     with make_vehicle(gcs.port) as sim:
         assert gcs.wait("HEARTBEAT") is not None
-        ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 0, float("nan"),
-                          float("nan"), 12, 0, 0)
+        ack = gcs.command(
+            M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 0, float("nan"), float("nan"), 12, 0, 0
+        )
         assert ack is not None and ack.result == M.MAV_RESULT_DENIED
         ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -2, -2, -1, -1, 0, 0, 0)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-        ack = gcs.command(M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 20, float("nan"),
-                          float("nan"), 12, 0, 0)
+        ack = gcs.command(
+            M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -60, 20, float("nan"), float("nan"), 12, 0, 0
+        )
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         assert sim.wait_for(lambda s: abs(s.gimbal_pitch_deg + 60) < 0.01, timeout_s=3)
         status = gcs.wait("GIMBAL_MANAGER_STATUS", lambda m: m.primary_control_sysid == 245)
@@ -127,8 +136,9 @@ def test_gimbal_obeys_only_the_controller(gcs):
 def test_takeoff_land_and_auto_disarm(gcs):
     with make_vehicle(gcs.port, speed=20) as sim:
         assert gcs.wait("HEARTBEAT", autopilot_ready)
-        gcs.send(M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0,
-                                             M.MAV_PARAM_TYPE_REAL32))
+        gcs.send(
+            M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 5.0, M.MAV_PARAM_TYPE_REAL32)
+        )
         assert gcs.wait("PARAM_VALUE") is not None
         ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
@@ -169,9 +179,14 @@ def test_mission_flight_reports_progress_captures_and_returns(gcs):
         reached = [m.seq for m in msgs if m.get_type() == "MISSION_ITEM_REACHED"]
         # MISSION_ITEM_REACHED names the last DO item after each NAV item (PX4).
         nav = [i for i, it in enumerate(items) if it.command in (16, 20, 22, 93)]
-        expected = {max(j for j in range(i, len(items))
-                        if all(items[k].command not in (16, 20, 22, 93)
-                               for k in range(i + 1, j + 1))) for i in nav}
+        expected = {
+            max(
+                j
+                for j in range(i, len(items))
+                if all(items[k].command not in (16, 20, 22, 93) for k in range(i + 1, j + 1))
+            )
+            for i in nav
+        }
         assert set(reached) == expected
         current = [m.seq for m in msgs if m.get_type() == "MISSION_CURRENT"]
         assert current == sorted(current) and current[-1] == len(items) - 1
@@ -183,17 +198,26 @@ def test_mission_flight_reports_progress_captures_and_returns(gcs):
         assert [m.image_index for m in camera] == [0, 1, 2]
         assert all(m.capture_result == 1 for m in captured)
         assert [t.time_usec for t in triggers] == [m.time_boot_ms * 1000 for m in autopilot]
-        forwarded = [m for m in msgs if m.get_type() == "COMMAND_LONG"
-                     and m.command == M.MAV_CMD_IMAGE_START_CAPTURE]
+        forwarded = [
+            m
+            for m in msgs
+            if m.get_type() == "COMMAND_LONG" and m.command == M.MAV_CMD_IMAGE_START_CAPTURE
+        ]
         assert [(m.target_system, m.target_component) for m in forwarded] == [(1, 100)] * 3
         for cap, view in zip(sim.captures, VIEWS, strict=True):
             assert dist(cap.pose.pos_enu_m, view.enu_m) < 1.0
             assert abs(cap.pose.gimbal_pitch_deg - view.pitch_deg) < 2.0
         texts = [t for _, _, t in sim.statustexts]
-        order = [texts.index(t) for t in ("Mission finished, loitering",
-                                          "RTL: land at destination", "Landing detected",
-                                          "Disarmed by landing")
-                 if t in texts]
+        order = [
+            texts.index(t)
+            for t in (
+                "Mission finished, loitering",
+                "RTL: land at destination",
+                "Landing detected",
+                "Disarmed by landing",
+            )
+            if t in texts
+        ]
         assert order == sorted(order) and len(order) >= 3
         assert any(t.startswith("RTL: start return at") for t in texts)
         assert texts[-1] == "Disarmed by landing"
@@ -255,17 +279,21 @@ def test_amsl_frames_yaw_along_track_and_hold_at_mission_end(gcs):
         items = layout_mission(VIEWS[:1])
         wp = next(it for it in items if it.command == 16)
         east = layout_mission([View((40.0, 0.0, 10.0), 0.0, 0.0)])[4]
-        amsl = [MissionItemSpec(0, 22, 0, 0, 0, NAN, wp.x, wp.y, HOME[2] + 8.0),
-                MissionItemSpec(2, 1000, -70.0, 0.0, NAN, NAN, 12),  # no CONFIGURE first
-                MissionItemSpec(0, 16, 0, 1.0, 0, NAN, east.x, east.y, HOME[2] + 8.0),
-                MissionItemSpec(2, 2000, 0, 0, 1, 0, 0, 0, NAN),
-                MissionItemSpec(2, 93, 1.0, -1, -1, -1)]
+        amsl = [
+            MissionItemSpec(0, 22, 0, 0, 0, NAN, wp.x, wp.y, HOME[2] + 8.0),
+            MissionItemSpec(2, 1000, -70.0, 0.0, NAN, NAN, 12),  # no CONFIGURE first
+            MissionItemSpec(0, 16, 0, 1.0, 0, NAN, east.x, east.y, HOME[2] + 8.0),
+            MissionItemSpec(2, 2000, 0, 0, 1, 0, 0, 0, NAN),
+            MissionItemSpec(2, 93, 1.0, -1, -1, -1),
+        ]
         assert gcs.wait("HEARTBEAT") is not None
         assert gcs.upload(amsl) == M.MAV_MISSION_ACCEPTED
         assert [it.frame for it in sim.mission_items][:3] == [5, 2, 5]
         arm_and_start(gcs)
-        assert gcs.pump_until(lambda: "Mission finished, loitering" in
-                              [t for _, _, t in sim.statustexts], timeout_s=30)
+        assert gcs.pump_until(
+            lambda: "Mission finished, loitering" in [t for _, _, t in sim.statustexts],
+            timeout_s=30,
+        )
         assert gcs.pump_until(lambda: sim.mode == "HOLD", timeout_s=2)
         assert sim.armed and sim.landed_state == 2
         (cap,) = sim.captures

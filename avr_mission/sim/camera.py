@@ -109,8 +109,13 @@ class SimCamera:
         Called with every capture.
     """
 
-    def __init__(self, camera: CameraConfig, send: Callable[[mavlink.MAVLink_message], None],
-                 pose_source: Callable[[], Pose], sinks: Sequence[CaptureSink] = ()) -> None:
+    def __init__(
+        self,
+        camera: CameraConfig,
+        send: Callable[[mavlink.MAVLink_message], None],
+        pose_source: Callable[[], Pose],
+        sinks: Sequence[CaptureSink] = (),
+    ) -> None:
         self.camera = camera
         self._send = send
         self._pose_source = pose_source
@@ -118,13 +123,19 @@ class SimCamera:
         self.captures: list[Capture] = []
 
     def heartbeat(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_CAMERA,
-                                                 mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                 mavlink.MAV_STATE_STANDBY, 3)
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_CAMERA,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_STANDBY,
+            3,
+        )
 
     # ----------------------------------------------------------------- commands
-    def handle_command(self, msg: mavlink.MAVLink_message, sender: tuple[int, int],
-                       ack: bool = True) -> None:
+    def handle_command(
+        self, msg: mavlink.MAVLink_message, sender: tuple[int, int], ack: bool = True
+    ) -> None:
         """A COMMAND_LONG addressed to this camera; acks it when ``ack``."""
         cmd = msg.command
         result = mavlink.MAV_RESULT_ACCEPTED
@@ -147,8 +158,12 @@ class SimCamera:
                     self._ack(cmd, result, sender)
                     ack = False
                 self.capture()
-        elif cmd in (mavlink.MAV_CMD_SET_CAMERA_MODE, mavlink.MAV_CMD_DO_DIGICAM_CONTROL,
-                     mavlink.MAV_CMD_IMAGE_STOP_CAPTURE, mavlink.MAV_CMD_STORAGE_FORMAT):
+        elif cmd in (
+            mavlink.MAV_CMD_SET_CAMERA_MODE,
+            mavlink.MAV_CMD_DO_DIGICAM_CONTROL,
+            mavlink.MAV_CMD_IMAGE_STOP_CAPTURE,
+            mavlink.MAV_CMD_STORAGE_FORMAT,
+        ):
             pass
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -169,8 +184,7 @@ class SimCamera:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _ack(self, command: int, result: int, sender: tuple[int, int]) -> None:
-        self._send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, sender[0],
-                                                       sender[1]))
+        self._send(mavlink.MAVLink_command_ack_message(command, result, 0, 0, sender[0], sender[1]))
 
     # ----------------------------------------------------------------- capture
     def capture(self) -> Capture:
@@ -184,11 +198,21 @@ class SimCamera:
             if url:
                 capture = Capture(capture.image_index, capture.compid, pose, q, url)
         self.captures.append(capture)
-        self._send(mavlink.MAVLink_camera_image_captured_message(
-            pose.time_boot_ms, int(time.time() * 1e6), 0, round(pose.lat_deg * 1e7),
-            round(pose.lon_deg * 1e7), round(pose.alt_amsl_m * 1000),
-            round(pose.alt_rel_m * 1000), q, capture.image_index, 1,
-            capture.file_url.encode()[:205]))
+        self._send(
+            mavlink.MAVLink_camera_image_captured_message(
+                pose.time_boot_ms,
+                int(time.time() * 1e6),
+                0,
+                round(pose.lat_deg * 1e7),
+                round(pose.lon_deg * 1e7),
+                round(pose.alt_amsl_m * 1000),
+                round(pose.alt_rel_m * 1000),
+                q,
+                capture.image_index,
+                1,
+                capture.file_url.encode()[:205],
+            )
+        )
         return capture
 
     # ----------------------------------------------------------------- messages
@@ -197,22 +221,48 @@ class SimCamera:
         focal_mm = SENSOR_WIDTH_MM / 2.0 / math.tan(math.radians(cam.hfov_deg) / 2.0)
         flags = mavlink.CAMERA_CAP_FLAGS_CAPTURE_IMAGE
         return mavlink.MAVLink_camera_information_message(
-            self._boot_ms(), _chars("avr-mission", 32), _chars("simulated camera", 32), 1,
-            focal_mm, SENSOR_WIDTH_MM, SENSOR_WIDTH_MM * cam.image_height_px / cam.image_width_px,
-            cam.image_width_px, cam.image_height_px, 0, flags, 0, b"", 0, 0)
+            self._boot_ms(),
+            _chars("avr-mission", 32),
+            _chars("simulated camera", 32),
+            1,
+            focal_mm,
+            SENSOR_WIDTH_MM,
+            SENSOR_WIDTH_MM * cam.image_height_px / cam.image_width_px,
+            cam.image_width_px,
+            cam.image_height_px,
+            0,
+            flags,
+            0,
+            b"",
+            0,
+            0,
+        )
 
     def settings(self) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_camera_settings_message(self._boot_ms(),
-                                                       mavlink.CAMERA_MODE_IMAGE, 1.0, 0.0)
+        return mavlink.MAVLink_camera_settings_message(
+            self._boot_ms(), mavlink.CAMERA_MODE_IMAGE, 1.0, 0.0
+        )
 
     def capture_status(self) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_camera_capture_status_message(
-            self._boot_ms(), 0, 0, 0.0, 0, STORAGE_MIB, len(self.captures))
+            self._boot_ms(), 0, 0, 0.0, 0, STORAGE_MIB, len(self.captures)
+        )
 
     def storage_information(self) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_storage_information_message(
-            self._boot_ms(), 1, 1, mavlink.STORAGE_STATUS_READY, STORAGE_MIB, 0.0, STORAGE_MIB,
-            0.0, 0.0, 0, b"sim", 0)
+            self._boot_ms(),
+            1,
+            1,
+            mavlink.STORAGE_STATUS_READY,
+            STORAGE_MIB,
+            0.0,
+            STORAGE_MIB,
+            0.0,
+            0.0,
+            0,
+            b"sim",
+            0,
+        )
 
     def _boot_ms(self) -> int:
         return self._pose_source().time_boot_ms

@@ -24,11 +24,14 @@ def parse_home(text: str) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(p) for p in parts)
     except ValueError:
-        raise ConfigError(f"--home {text!r}: expected LAT,LON,ALT (degrees, degrees, metres "
-                          "AMSL), e.g. 47.3977,8.5456,488") from None
+        raise ConfigError(
+            f"--home {text!r}: expected LAT,LON,ALT (degrees, degrees, metres "
+            "AMSL), e.g. 47.3977,8.5456,488"
+        ) from None
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise ConfigError(f"--home {text!r}: latitude must be in [-90, 90] and longitude in "
-                          "[-180, 180]")
+        raise ConfigError(
+            f"--home {text!r}: latitude must be in [-90, 90] and longitude in [-180, 180]"
+        )
     return lat, lon, alt
 
 
@@ -37,27 +40,50 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def sim(
-        home: Annotated[str, typer.Option("--home", help="Home as LAT,LON,ALT (deg, deg, m "
-                                          "AMSL).")] = "47.3977419,8.5455938,488.0",
-        port: Annotated[int, typer.Option("--port", help="UDP port on 127.0.0.1 the vehicle "
-                                          "streams to (MAVSDK: udpin://0.0.0.0:PORT).")]
-        = 14540,
-        bind_port: Annotated[int, typer.Option("--bind-port", help="The vehicle's own UDP "
-                                               "port (0 = any free one).")] = 0,
-        speed_factor: Annotated[float | None, typer.Option(
-            "--speed-factor", help="Simulated seconds per wall second (sim.speed_factor).")]
-        = None,
-        fault: Annotated[list[str] | None, typer.Option(
-            "--fault", help="Inject a fault (repeatable): outage=START_S:DURATION_S, "
-            "loss=FRACTION, drop=I[,J..], low-battery=AT_S[:PERCENT], seed=N.")] = None,
-        ekf_ready_s: Annotated[float, typer.Option(
-            "--ekf-ready", help="Sim seconds until position and home are valid.")] = 20.0,
-        trigger_latency_s: Annotated[float, typer.Option(
-            "--trigger-latency", help="Sim seconds from a photo item to the trigger "
-            "(PX4: 0.08-0.25).")] = 0.15,
-        config: Annotated[Path | None, typer.Option(
-            "--config", "-c", help="Mission config TOML (its [sim] and [camera] tables).")]
-        = None,
+        home: Annotated[
+            str, typer.Option("--home", help="Home as LAT,LON,ALT (deg, deg, m AMSL).")
+        ] = "47.3977419,8.5455938,488.0",
+        port: Annotated[
+            int,
+            typer.Option(
+                "--port",
+                help="UDP port on 127.0.0.1 the vehicle streams to (MAVSDK: udpin://0.0.0.0:PORT).",
+            ),
+        ] = 14540,
+        bind_port: Annotated[
+            int, typer.Option("--bind-port", help="The vehicle's own UDP port (0 = any free one).")
+        ] = 0,
+        speed_factor: Annotated[
+            float | None,
+            typer.Option(
+                "--speed-factor", help="Simulated seconds per wall second (sim.speed_factor)."
+            ),
+        ] = None,
+        fault: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--fault",
+                help="Inject a fault (repeatable): outage=START_S:DURATION_S, "
+                "loss=FRACTION, drop=I[,J..], low-battery=AT_S[:PERCENT], seed=N.",
+            ),
+        ] = None,
+        ekf_ready_s: Annotated[
+            float,
+            typer.Option("--ekf-ready", help="Sim seconds until position and home are valid."),
+        ] = 20.0,
+        trigger_latency_s: Annotated[
+            float,
+            typer.Option(
+                "--trigger-latency",
+                help="Sim seconds from a photo item to the trigger (PX4: 0.08-0.25).",
+            ),
+        ] = 0.15,
+        config: Annotated[
+            Path | None,
+            typer.Option(
+                "--config", "-c", help="Mission config TOML (its [sim] and [camera] tables)."
+            ),
+        ] = None,
     ) -> None:
         """Run the simulated PX4 vehicle and camera until Ctrl-C or SIGTERM.
 
@@ -76,13 +102,24 @@ def register(app: typer.Typer) -> None:
         faults = parse_faults(fault or [])
         stop = threading.Event()
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        vehicle = SimVehicle(cfg.sim, lat, lon, alt, target_port=port, bind_port=bind_port,
-                             faults=faults, ekf_ready_s=ekf_ready_s,
-                             trigger_latency_s=trigger_latency_s, camera=cfg.camera)
+        vehicle = SimVehicle(
+            cfg.sim,
+            lat,
+            lon,
+            alt,
+            target_port=port,
+            bind_port=bind_port,
+            faults=faults,
+            ekf_ready_s=ekf_ready_s,
+            trigger_latency_s=trigger_latency_s,
+            camera=cfg.camera,
+        )
         try:
             vehicle.start()
-            typer.echo(f"sim ready port={vehicle.port} target=127.0.0.1:{port} "
-                       f"home={lat!r},{lon!r},{alt!r} speed_factor={cfg.sim.speed_factor:g}")
+            typer.echo(
+                f"sim ready port={vehicle.port} target=127.0.0.1:{port} "
+                f"home={lat!r},{lon!r},{alt!r} speed_factor={cfg.sim.speed_factor:g}"
+            )
             while not stop.wait(0.2):
                 if vehicle.error is not None:
                     break

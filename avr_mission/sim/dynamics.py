@@ -104,19 +104,21 @@ class Multicopter:
             self._rest(dt_s, armed)
             return
         self.on_ground = False
-        ex, ey, ez = (sp.pos_enu_m[0] - est[0], sp.pos_enu_m[1] - est[1],
-                      sp.pos_enu_m[2] - est[2])
+        ex, ey, ez = (sp.pos_enu_m[0] - est[0], sp.pos_enu_m[1] - est[1], sp.pos_enu_m[2] - est[2])
         cfg = self.cfg
         brake = 0.7 * cfg.max_accel_m_s2
         dist_h = math.hypot(ex, ey)
         speed_h = min(sp.speed_m_s, cfg.max_speed_m_s)
-        v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s ** 2 + 2.0 * brake * dist_h))
+        v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
         if sp.arrive_speed_m_s <= 0.0:
             v_h = min(v_h, _POSITION_GAIN_1_S * dist_h)
         vdx, vdy = (ex / dist_h * v_h, ey / dist_h * v_h) if dist_h > 1e-9 else (0.0, 0.0)
         v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
-        vdz = min(v_z_mag, sp.climb_m_s, cfg.max_climb_m_s) if ez > 0 else \
-            -min(v_z_mag, sp.descend_m_s, cfg.max_climb_m_s)
+        vdz = (
+            min(v_z_mag, sp.climb_m_s, cfg.max_climb_m_s)
+            if ez > 0
+            else -min(v_z_mag, sp.descend_m_s, cfg.max_climb_m_s)
+        )
         # Track the demand in the air frame (the controller subtracts its wind estimate).
         wind_e, wind_n = cfg.wind_m_s
         air = [self.vel_enu_m_s[0] - wind_e, self.vel_enu_m_s[1] - wind_n, self.vel_enu_m_s[2]]
@@ -154,8 +156,9 @@ class Multicopter:
         if armed:
             self._drain(dt_s, in_air=False, air_speed_m_s=0.0)
 
-    def _step_yaw(self, dt_s: float, sp: Setpoint, track_speed_m_s: float,
-                  track: tuple[float, float]) -> None:
+    def _step_yaw(
+        self, dt_s: float, sp: Setpoint, track_speed_m_s: float, track: tuple[float, float]
+    ) -> None:
         target = sp.yaw_deg
         if target is None and track_speed_m_s > 1.0:
             target = math.degrees(math.atan2(track[0], track[1]))
@@ -182,8 +185,9 @@ class Multicopter:
         load = 0.05
         if in_air:
             load = 1.0 + 0.3 * (air_speed_m_s / max(self.cfg.max_speed_m_s, 1e-6)) ** 2
-        self.battery_fraction = max(0.0, self.battery_fraction
-                                    - load * dt_s / self.cfg.battery_capacity_s)
+        self.battery_fraction = max(
+            0.0, self.battery_fraction - load * dt_s / self.cfg.battery_capacity_s
+        )
 
     def _step_noise(self, dt_s: float) -> None:
         sigma = self.cfg.gps_noise_m

@@ -34,18 +34,21 @@ class Faults:
         if self.link_outage is not None:
             start_s, duration_s = self.link_outage
             if start_s < 0 or duration_s <= 0:
-                raise ConfigError(f"fault link_outage = {self.link_outage}: needs start_s >= 0 "
-                                  "and duration_s > 0")
+                raise ConfigError(
+                    f"fault link_outage = {self.link_outage}: needs start_s >= 0 and duration_s > 0"
+                )
         if not 0.0 <= self.packet_loss < 1.0:
             raise ConfigError(f"fault packet_loss = {self.packet_loss}: must be in [0, 1)")
         if any(i < 0 for i in self.drop_triggers):
-            raise ConfigError(f"fault drop_triggers = {self.drop_triggers}: photo indices "
-                              "count from 0")
+            raise ConfigError(
+                f"fault drop_triggers = {self.drop_triggers}: photo indices count from 0"
+            )
         if self.low_battery_at_s is not None and self.low_battery_at_s < 0:
             raise ConfigError(f"fault low_battery_at_s = {self.low_battery_at_s}: must be >= 0")
         if not 0.0 <= self.low_battery_percent <= 100.0:
-            raise ConfigError(f"fault low_battery_percent = {self.low_battery_percent}: must be "
-                              "in [0, 100]")
+            raise ConfigError(
+                f"fault low_battery_percent = {self.low_battery_percent}: must be in [0, 100]"
+            )
 
     def in_outage(self, t_s: float) -> bool:
         """True while the link is down at sim time ``t_s``."""
@@ -67,14 +70,17 @@ class LinkGate:
     def passes(self, t_s: float) -> bool:
         """Whether one datagram at sim time ``t_s`` gets through."""
         if self.faults.in_outage(t_s) or (
-                self.faults.packet_loss > 0.0 and self._rng.random() < self.faults.packet_loss):
+            self.faults.packet_loss > 0.0 and self._rng.random() < self.faults.packet_loss
+        ):
             self.dropped += 1
             return False
         return True
 
 
-FAULT_HELP = ("outage=START_S:DURATION_S, loss=FRACTION, drop=I[,J...], "
-              "low-battery=AT_S[:PERCENT], seed=N (sim seconds)")
+FAULT_HELP = (
+    "outage=START_S:DURATION_S, loss=FRACTION, drop=I[,J...], "
+    "low-battery=AT_S[:PERCENT], seed=N (sim seconds)"
+)
 
 
 def parse_faults(specs: list[str] | tuple[str, ...]) -> Faults:
@@ -109,6 +115,5 @@ def parse_faults(specs: list[str] | tuple[str, ...]) -> Faults:
             else:
                 raise ConfigError(f"--fault {spec!r}: unknown fault {name!r}; use {FAULT_HELP}")
         except ValueError as exc:
-            raise ConfigError(f"--fault {spec!r}: cannot parse ({exc}); use {FAULT_HELP}") \
-                from None
+            raise ConfigError(f"--fault {spec!r}: cannot parse ({exc}); use {FAULT_HELP}") from None
     return Faults(**kwargs)  # type: ignore[arg-type]

@@ -26,14 +26,19 @@ FLAG_RETRACT = 1
 FLAG_NEUTRAL = 2
 
 
-def euler_to_quaternion(roll_deg: float, pitch_deg: float, yaw_deg: float
-                        ) -> tuple[float, float, float, float]:
+def euler_to_quaternion(
+    roll_deg: float, pitch_deg: float, yaw_deg: float
+) -> tuple[float, float, float, float]:
     """(w, x, y, z) of the ZYX (yaw, pitch, roll) rotation given in degrees."""
     cr, sr = math.cos(math.radians(roll_deg) / 2), math.sin(math.radians(roll_deg) / 2)
     cp, sp = math.cos(math.radians(pitch_deg) / 2), math.sin(math.radians(pitch_deg) / 2)
     cy, sy = math.cos(math.radians(yaw_deg) / 2), math.sin(math.radians(yaw_deg) / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 class Gimbal:
@@ -72,8 +77,9 @@ class Gimbal:
         elif sysid >= 0 and compid >= 0:
             self.primary = (int(sysid), int(compid))
 
-    def pitch_yaw(self, pitch_deg: float, yaw_deg: float, flags: float,
-                  sender: tuple[int, int]) -> bool:
+    def pitch_yaw(
+        self, pitch_deg: float, yaw_deg: float, flags: float, sender: tuple[int, int]
+    ) -> bool:
         """DO_GIMBAL_MANAGER_PITCHYAW from ``sender``; False when ignored (not in control)."""
         if sender != self.primary:
             self.ignored_commands += 1
@@ -84,8 +90,7 @@ class Gimbal:
             self.commanded_pitch_deg = self.commanded_yaw_deg = 0.0
             return True
         if not math.isnan(pitch_deg):
-            self.commanded_pitch_deg = min(max(pitch_deg, PITCH_LIMITS_DEG[0]),
-                                           PITCH_LIMITS_DEG[1])
+            self.commanded_pitch_deg = min(max(pitch_deg, PITCH_LIMITS_DEG[0]), PITCH_LIMITS_DEG[1])
         if not math.isnan(yaw_deg):
             self.commanded_yaw_deg = wrap_180(yaw_deg)
         return True
@@ -108,21 +113,35 @@ class Gimbal:
     def device_attitude_status(self, time_boot_ms: int) -> mavlink.MAVLink_message:
         q = euler_to_quaternion(0.0, self.pitch_deg, self.yaw_deg)
         return mavlink.MAVLink_gimbal_device_attitude_status_message(
-            0, 0, time_boot_ms, DEVICE_FLAGS, q, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0)
+            0, 0, time_boot_ms, DEVICE_FLAGS, q, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0
+        )
 
     def manager_status(self, time_boot_ms: int) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_gimbal_manager_status_message(
-            time_boot_ms, DEVICE_FLAGS, 1, self.primary[0], self.primary[1], 0, 0)
+            time_boot_ms, DEVICE_FLAGS, 1, self.primary[0], self.primary[1], 0, 0
+        )
 
-    def mount_orientation(self, time_boot_ms: int, vehicle_yaw_deg: float
-                          ) -> mavlink.MAVLink_message:
+    def mount_orientation(
+        self, time_boot_ms: int, vehicle_yaw_deg: float
+    ) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_mount_orientation_message(
-            time_boot_ms, 0.0, self.pitch_deg, self.yaw_deg,
-            (vehicle_yaw_deg + self.yaw_deg) % 360.0)
+            time_boot_ms,
+            0.0,
+            self.pitch_deg,
+            self.yaw_deg,
+            (vehicle_yaw_deg + self.yaw_deg) % 360.0,
+        )
 
     @staticmethod
     def manager_information(time_boot_ms: int) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_gimbal_manager_information_message(
-            time_boot_ms, MANAGER_CAP_FLAGS, 1, 0.0, 0.0, math.radians(PITCH_LIMITS_DEG[0]),
-            math.radians(PITCH_LIMITS_DEG[1]), math.radians(YAW_LIMITS_DEG[0]),
-            math.radians(YAW_LIMITS_DEG[1]))
+            time_boot_ms,
+            MANAGER_CAP_FLAGS,
+            1,
+            0.0,
+            0.0,
+            math.radians(PITCH_LIMITS_DEG[0]),
+            math.radians(PITCH_LIMITS_DEG[1]),
+            math.radians(YAW_LIMITS_DEG[0]),
+            math.radians(YAW_LIMITS_DEG[1]),
+        )

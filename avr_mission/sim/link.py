@@ -43,8 +43,10 @@ class MavlinkEndpoint:
             self.sock.close()
             from avr_mission.errors import VehicleError
 
-            raise VehicleError(f"simulated vehicle cannot bind UDP 127.0.0.1:{bind_port} "
-                               f"({exc.strerror}); choose a free port") from None
+            raise VehicleError(
+                f"simulated vehicle cannot bind UDP 127.0.0.1:{bind_port} "
+                f"({exc.strerror}); choose a free port"
+            ) from None
         self.sock.setblocking(False)
         self.port: int = self.sock.getsockname()[1]
         self.peers: list[tuple[str, int]] = [("127.0.0.1", target_port)]
@@ -130,8 +132,14 @@ class StreamScheduler:
         self.speed_factor = speed_factor
         self.streams: dict[str, Stream] = {}
 
-    def add(self, name: str, rate_hz: float, build: Callable[[], list[mavlink.MAVLink_message]],
-            wall_cap_hz: float, compid: int = 1) -> None:
+    def add(
+        self,
+        name: str,
+        rate_hz: float,
+        build: Callable[[], list[mavlink.MAVLink_message]],
+        wall_cap_hz: float,
+        compid: int = 1,
+    ) -> None:
         self.streams[name] = Stream(name, rate_hz, build, wall_cap_hz, compid)
 
     def set_rate(self, name: str, rate_hz: float) -> bool:

@@ -37,8 +37,35 @@ SUPPORTED_FRAMES = set(GLOBAL_FRAMES) | {2}
 NAV_COMMANDS = {16, 17, 18, 19, 20, 21, 22, 93}
 """Commands that carry a position (or a wait) and are flown as mission legs."""
 SUPPORTED_COMMANDS = NAV_COMMANDS | {
-    80, 84, 85, 177, 178, 179, 189, 195, 196, 197, 201, 203, 204, 205, 206, 214, 530, 531, 532,
-    1000, 1001, 2000, 2001, 2003, 2004, 2500, 2501, 3000}
+    80,
+    84,
+    85,
+    177,
+    178,
+    179,
+    189,
+    195,
+    196,
+    197,
+    201,
+    203,
+    204,
+    205,
+    206,
+    214,
+    530,
+    531,
+    532,
+    1000,
+    1001,
+    2000,
+    2001,
+    2003,
+    2004,
+    2500,
+    2501,
+    3000,
+}
 """Mission commands accepted on upload; anything else is refused as MAV_MISSION_UNSUPPORTED."""
 
 
@@ -86,9 +113,23 @@ def mission_checksum(items: list[StoredItem]) -> int:
     """CRC32 over the stored items (what PX4 reports as the mission's opaque id)."""
     crc = 0
     for it in items:
-        crc = zlib.crc32(struct.pack("<HHHfffffiif", it.seq, it.frame, it.command, it.param1,
-                                     it.param2, it.param3, it.param4, 0.0, it.x, it.y, it.z),
-                         crc)
+        crc = zlib.crc32(
+            struct.pack(
+                "<HHHfffffiif",
+                it.seq,
+                it.frame,
+                it.command,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                0.0,
+                it.x,
+                it.y,
+                it.z,
+            ),
+            crc,
+        )
     return crc
 
 
@@ -122,9 +163,12 @@ class MissionServer:
         Pixhawk-class board 500-2000: larger uploads get MAV_MISSION_NO_SPACE.
     """
 
-    def __init__(self, send: Callable[[mavlink.MAVLink_message], None],
-                 on_new_mission: Callable[[list[StoredItem]], None],
-                 max_items: int = 65534) -> None:
+    def __init__(
+        self,
+        send: Callable[[mavlink.MAVLink_message], None],
+        on_new_mission: Callable[[list[StoredItem]], None],
+        max_items: int = 65534,
+    ) -> None:
         self._send = send
         self._on_new_mission = on_new_mission
         self.max_items = max_items
@@ -145,9 +189,16 @@ class MissionServer:
     def handle(self, msg: mavlink.MAVLink_message) -> bool:
         """Process one received message; True if it belonged to the mission protocol."""
         name = msg.get_type()
-        if name not in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
-                        "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST",
-                        "MISSION_CLEAR_ALL", "MISSION_ACK"):
+        if name not in (
+            "MISSION_COUNT",
+            "MISSION_ITEM_INT",
+            "MISSION_ITEM",
+            "MISSION_REQUEST_LIST",
+            "MISSION_REQUEST_INT",
+            "MISSION_REQUEST",
+            "MISSION_CLEAR_ALL",
+            "MISSION_ACK",
+        ):
             return False
         if getattr(msg, "target_system", 1) not in (0, 1):
             return True
@@ -158,8 +209,11 @@ class MissionServer:
         if mission_type != MISSION_TYPE_MISSION and name != "MISSION_REQUEST_LIST":
             # Geofence and rally points are not simulated; answer as an empty store.
             if name == "MISSION_COUNT":
-                result = (mavlink.MAV_MISSION_ACCEPTED if msg.count == 0
-                          else mavlink.MAV_MISSION_UNSUPPORTED)
+                result = (
+                    mavlink.MAV_MISSION_ACCEPTED
+                    if msg.count == 0
+                    else mavlink.MAV_MISSION_UNSUPPORTED
+                )
                 self._ack(src, result, mission_type)
             elif name == "MISSION_CLEAR_ALL":
                 self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)
@@ -170,8 +224,7 @@ class MissionServer:
             self._receive_item(src, msg, legacy=name == "MISSION_ITEM")
         elif name == "MISSION_REQUEST_LIST":
             count = len(self.items) if mission_type == MISSION_TYPE_MISSION else 0
-            self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], count,
-                                                             mission_type))
+            self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], count, mission_type))
         elif name in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._send_item(src, msg.seq, legacy=name == "MISSION_REQUEST")
         elif name == "MISSION_CLEAR_ALL":
@@ -187,8 +240,12 @@ class MissionServer:
             return
         now = time.monotonic()
         if now - self._last_progress_wall > TRANSFER_TIMEOUT_S:
-            log.info("mission upload from %s timed out at item %d of %d", self._partner,
-                     len(self._incoming), self._count)
+            log.info(
+                "mission upload from %s timed out at item %d of %d",
+                self._partner,
+                len(self._incoming),
+                self._count,
+            )
             self._ack(self._partner, mavlink.MAV_MISSION_OPERATION_CANCELLED)
             self._incoming = None
         elif now - self._last_request_wall > RETRY_TIMEOUT_S:
@@ -213,11 +270,15 @@ class MissionServer:
 
     def _request(self, seq: int) -> None:
         self._last_request_wall = time.monotonic()
-        self._send(mavlink.MAVLink_mission_request_int_message(
-            self._partner[0], self._partner[1], seq, MISSION_TYPE_MISSION))
+        self._send(
+            mavlink.MAVLink_mission_request_int_message(
+                self._partner[0], self._partner[1], seq, MISSION_TYPE_MISSION
+            )
+        )
 
-    def _receive_item(self, src: tuple[int, int], msg: mavlink.MAVLink_message,
-                      legacy: bool) -> None:
+    def _receive_item(
+        self, src: tuple[int, int], msg: mavlink.MAVLink_message, legacy: bool
+    ) -> None:
         if self._incoming is None or src != self._partner:
             if self._incoming is None:
                 self._ack(src, mavlink.MAV_MISSION_DENIED)  # item without a MISSION_COUNT
@@ -237,10 +298,20 @@ class MissionServer:
             x, y = round(msg.x), round(msg.y)
         else:
             x, y = int(msg.x), int(msg.y)
-        item = StoredItem(seq=msg.seq, frame=GLOBAL_FRAMES.get(frame, frame),
-                          command=msg.command, current=1 if msg.seq == 0 else 0,
-                          autocontinue=msg.autocontinue, param1=msg.param1, param2=msg.param2,
-                          param3=msg.param3, param4=msg.param4, x=x, y=y, z=msg.z)
+        item = StoredItem(
+            seq=msg.seq,
+            frame=GLOBAL_FRAMES.get(frame, frame),
+            command=msg.command,
+            current=1 if msg.seq == 0 else 0,
+            autocontinue=msg.autocontinue,
+            param1=msg.param1,
+            param2=msg.param2,
+            param3=msg.param3,
+            param4=msg.param4,
+            x=x,
+            y=y,
+            z=msg.z,
+        )
         result = _check_item(replace(item, frame=frame))
         if result != mavlink.MAV_MISSION_ACCEPTED:
             log.info("mission item %d refused (MAV_MISSION_RESULT %d)", msg.seq, result)
@@ -266,15 +337,47 @@ class MissionServer:
         it = self.items[seq]
         if legacy:
             scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1.0
-            self._send(mavlink.MAVLink_mission_item_message(
-                src[0], src[1], it.seq, it.frame, it.command, it.current, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z,
-                MISSION_TYPE_MISSION))
+            self._send(
+                mavlink.MAVLink_mission_item_message(
+                    src[0],
+                    src[1],
+                    it.seq,
+                    it.frame,
+                    it.command,
+                    it.current,
+                    it.autocontinue,
+                    it.param1,
+                    it.param2,
+                    it.param3,
+                    it.param4,
+                    it.x * scale,
+                    it.y * scale,
+                    it.z,
+                    MISSION_TYPE_MISSION,
+                )
+            )
             return
-        self._send(mavlink.MAVLink_mission_item_int_message(
-            src[0], src[1], it.seq, it.frame, it.command, it.current, it.autocontinue,
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, MISSION_TYPE_MISSION))
+        self._send(
+            mavlink.MAVLink_mission_item_int_message(
+                src[0],
+                src[1],
+                it.seq,
+                it.frame,
+                it.command,
+                it.current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                MISSION_TYPE_MISSION,
+            )
+        )
 
-    def _ack(self, dst: tuple[int, int], result: int,
-             mission_type: int = MISSION_TYPE_MISSION) -> None:
+    def _ack(
+        self, dst: tuple[int, int], result: int, mission_type: int = MISSION_TYPE_MISSION
+    ) -> None:
         self._send(mavlink.MAVLink_mission_ack_message(dst[0], dst[1], result, mission_type))

@@ -87,11 +87,16 @@ class Params:
     def _message(self, name: str) -> mavlink.MAVLink_message:
         value, ptype = self._values[name]
         return mavlink.MAVLink_param_value_message(
-            name.encode(), encode_value(value, int(ptype)), int(ptype), len(self._names),
-            self._names.index(name))
+            name.encode(),
+            encode_value(value, int(ptype)),
+            int(ptype),
+            len(self._names),
+            self._names.index(name),
+        )
 
-    def handle(self, msg: mavlink.MAVLink_message,
-               send: Callable[[mavlink.MAVLink_message], None]) -> bool:
+    def handle(
+        self, msg: mavlink.MAVLink_message, send: Callable[[mavlink.MAVLink_message], None]
+    ) -> bool:
         """Answer one parameter-protocol message; True if it was one."""
         name = msg.get_type()
         if name not in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):

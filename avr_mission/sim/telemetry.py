@@ -17,8 +17,9 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import development as mavlink
 
+from avr_mission.sim.battery import battery_level
 from avr_mission.sim.gimbal import euler_to_quaternion
-from avr_mission.sim.navigator import STANDARD_MODES
+from avr_mission.sim.modes import STANDARD_MODES
 
 if TYPE_CHECKING:
     from avr_mission.sim.vehicle import SimVehicle
@@ -42,51 +43,84 @@ def register_streams(v: SimVehicle) -> None:
     s = v.streams
     ready = v.ekf_ready
     s.add("HEARTBEAT", 1.0, lambda: [heartbeat(v)], OTHER_WALL_CAP_HZ)
-    s.add("CAMERA_HEARTBEAT", 1.0, lambda: [v.camera.heartbeat()], OTHER_WALL_CAP_HZ,
-          compid=100)
+    s.add("CAMERA_HEARTBEAT", 1.0, lambda: [v.camera.heartbeat()], OTHER_WALL_CAP_HZ, compid=100)
     s.add("SYS_STATUS", 5.0, lambda: [sys_status(v)], OTHER_WALL_CAP_HZ)
-    s.add("EXTENDED_SYS_STATE", 1.0,
-          lambda: [mavlink.MAVLink_extended_sys_state_message(0, v.nav.landed_state)],
-          OTHER_WALL_CAP_HZ)
-    s.add("GLOBAL_POSITION_INT", 50.0, lambda: [global_position(v)] if ready() else [],
-          POSE_WALL_CAP_HZ)
-    s.add("ATTITUDE_QUATERNION", 50.0, lambda: [attitude_quaternion(v)] if ready() else [],
-          POSE_WALL_CAP_HZ)
+    s.add(
+        "EXTENDED_SYS_STATE",
+        1.0,
+        lambda: [mavlink.MAVLink_extended_sys_state_message(0, v.nav.landed_state)],
+        OTHER_WALL_CAP_HZ,
+    )
+    s.add(
+        "GLOBAL_POSITION_INT",
+        50.0,
+        lambda: [global_position(v)] if ready() else [],
+        POSE_WALL_CAP_HZ,
+    )
+    s.add(
+        "ATTITUDE_QUATERNION",
+        50.0,
+        lambda: [attitude_quaternion(v)] if ready() else [],
+        POSE_WALL_CAP_HZ,
+    )
     s.add("ATTITUDE", 100.0, lambda: [attitude(v)] if ready() else [], FAST_WALL_CAP_HZ)
     s.add("LOCAL_POSITION_NED", 30.0, lambda: [local_position(v)], FAST_WALL_CAP_HZ)
     s.add("GPS_RAW_INT", 8.0, lambda: [gps_raw(v)], OTHER_WALL_CAP_HZ)
     s.add("VFR_HUD", 10.0, lambda: [vfr_hud(v)], OTHER_WALL_CAP_HZ)
     s.add("ALTITUDE", 10.0, lambda: [altitude(v)], OTHER_WALL_CAP_HZ)
-    s.add("MOUNT_ORIENTATION", 10.0,
-          lambda: [v.gimbal.mount_orientation(v.time_boot_ms, v.body.yaw_deg)],
-          OTHER_WALL_CAP_HZ)
+    s.add(
+        "MOUNT_ORIENTATION",
+        10.0,
+        lambda: [v.gimbal.mount_orientation(v.time_boot_ms, v.body.yaw_deg)],
+        OTHER_WALL_CAP_HZ,
+    )
     s.add("POSITION_TARGET_GLOBAL_INT", 10.0, lambda: position_target(v), OTHER_WALL_CAP_HZ)
     s.add("MISSION_CURRENT", 1.0, lambda: [v.nav.mission_current()], OTHER_WALL_CAP_HZ)
     s.add("MISSION_ITEM_REACHED", 1.0, lambda: repeated_reached(v), OTHER_WALL_CAP_HZ)
-    s.add("GIMBAL_DEVICE_ATTITUDE_STATUS", 1.0,
-          lambda: [v.gimbal.device_attitude_status(v.time_boot_ms)], OTHER_WALL_CAP_HZ)
+    s.add(
+        "GIMBAL_DEVICE_ATTITUDE_STATUS",
+        1.0,
+        lambda: [v.gimbal.device_attitude_status(v.time_boot_ms)],
+        OTHER_WALL_CAP_HZ,
+    )
     s.add("ESTIMATOR_STATUS", 1.0, lambda: [estimator_status(v)], OTHER_WALL_CAP_HZ)
-    s.add("SYSTEM_TIME", 1.0, lambda: [mavlink.MAVLink_system_time_message(
-        int(time.time() * 1e6), v.time_boot_ms)], OTHER_WALL_CAP_HZ)
+    s.add(
+        "SYSTEM_TIME",
+        1.0,
+        lambda: [mavlink.MAVLink_system_time_message(int(time.time() * 1e6), v.time_boot_ms)],
+        OTHER_WALL_CAP_HZ,
+    )
     s.add("PING", 1.0, lambda: [ping(v)], OTHER_WALL_CAP_HZ)
-    s.add("HOME_POSITION", 0.5, lambda: [home_position(v)] if ready() else [],
-          OTHER_WALL_CAP_HZ)
+    s.add("HOME_POSITION", 0.5, lambda: [home_position(v)] if ready() else [], OTHER_WALL_CAP_HZ)
     s.add("BATTERY_STATUS", 0.5, lambda: [battery_status(v)], OTHER_WALL_CAP_HZ)
     s.add("CURRENT_MODE", 0.5, lambda: [current_mode(v)], OTHER_WALL_CAP_HZ)
-    s.add("GIMBAL_MANAGER_STATUS", 0.5, lambda: [v.gimbal.manager_status(v.time_boot_ms)],
-          OTHER_WALL_CAP_HZ)
+    s.add(
+        "GIMBAL_MANAGER_STATUS",
+        0.5,
+        lambda: [v.gimbal.manager_status(v.time_boot_ms)],
+        OTHER_WALL_CAP_HZ,
+    )
 
 
 def heartbeat(v: SimVehicle) -> mavlink.MAVLink_message:
-    base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
+    base = (
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
     if v.nav.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    status = (mavlink.MAV_STATE_ACTIVE if v.nav.armed else
-              mavlink.MAV_STATE_STANDBY if v.ekf_ready() else mavlink.MAV_STATE_UNINIT)
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
-                                             mavlink.MAV_AUTOPILOT_PX4, base, v.nav.mode,
-                                             status, 3)
+    status = (
+        mavlink.MAV_STATE_ACTIVE
+        if v.nav.armed
+        else mavlink.MAV_STATE_STANDBY
+        if v.ekf_ready()
+        else mavlink.MAV_STATE_UNINIT
+    )
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, v.nav.mode, status, 3
+    )
 
 
 def battery_voltage_v(fraction: float) -> float:
@@ -101,44 +135,78 @@ def sys_status(v: SimVehicle) -> mavlink.MAVLink_message:
         health |= GPS_SENSOR_BIT | PREARM_BIT
     frac = v.body.battery_fraction
     return mavlink.MAVLink_sys_status_message(
-        present, enabled, health, 115, int(battery_voltage_v(frac) * 1000), -100,
-        round(frac * 100), 0, 0, 0, 0, 0, 0, 0, 0, 1)
+        present,
+        enabled,
+        health,
+        115,
+        int(battery_voltage_v(frac) * 1000),
+        -100,
+        round(frac * 100),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        1,
+    )
 
 
 def battery_status(v: SimVehicle) -> mavlink.MAVLink_message:
     frac = v.body.battery_fraction
-    p = v.params
-    charge = (4 if frac <= p["BAT_EMERGEN_THR"] else 3 if frac <= p["BAT_CRIT_THR"] else
-              2 if frac <= p["BAT_LOW_THR"] else 1)
+    charge = battery_level(frac, v.params) + 1  # MAV_BATTERY_CHARGE_STATE
     cells = [int(battery_voltage_v(frac) * 1000)] + [65535] * 9
     return mavlink.MAVLink_battery_status_message(
-        0, 1, 1, 32767, cells, -100, 0, -1, round(frac * 100), 0, charge, [0, 0, 0, 0],
-        0, 0)
+        0, 1, 1, 32767, cells, -100, 0, -1, round(frac * 100), 0, charge, [0, 0, 0, 0], 0, 0
+    )
 
 
 def global_position(v: SimVehicle) -> mavlink.MAVLink_message:
     lat, lon, amsl = v.geodetic()
     ve, vn, vu = v.body.vel_enu_m_s
     return mavlink.MAVLink_global_position_int_message(
-        v.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(amsl * 1000),
-        round(v.nav.alt_rel_m() * 1000), round(vn * 100), round(ve * 100),
-        round(-vu * 100), round(v.body.yaw_deg * 100) % 36000)
+        v.time_boot_ms,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(amsl * 1000),
+        round(v.nav.alt_rel_m() * 1000),
+        round(vn * 100),
+        round(ve * 100),
+        round(-vu * 100),
+        round(v.body.yaw_deg * 100) % 36000,
+    )
 
 
 def attitude(v: SimVehicle) -> mavlink.MAVLink_message:
     b = v.body
     yaw = math.radians((b.yaw_deg + 180.0) % 360.0 - 180.0)
     return mavlink.MAVLink_attitude_message(
-        v.time_boot_ms, math.radians(b.roll_deg), math.radians(b.pitch_deg), yaw, 0.0, 0.0,
-        math.radians(b.yaw_rate_deg_s))
+        v.time_boot_ms,
+        math.radians(b.roll_deg),
+        math.radians(b.pitch_deg),
+        yaw,
+        0.0,
+        0.0,
+        math.radians(b.yaw_rate_deg_s),
+    )
 
 
 def attitude_quaternion(v: SimVehicle) -> mavlink.MAVLink_message:
     b = v.body
     q = euler_to_quaternion(b.roll_deg, b.pitch_deg, b.yaw_deg)
     return mavlink.MAVLink_attitude_quaternion_message(
-        v.time_boot_ms, q[0], q[1], q[2], q[3], 0.0, 0.0, math.radians(b.yaw_rate_deg_s),
-        [0.0, 0.0, 0.0, 0.0])
+        v.time_boot_ms,
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        0.0,
+        0.0,
+        math.radians(b.yaw_rate_deg_s),
+        [0.0, 0.0, 0.0, 0.0],
+    )
 
 
 def local_position(v: SimVehicle) -> mavlink.MAVLink_message:
@@ -153,25 +221,40 @@ def gps_raw(v: SimVehicle) -> mavlink.MAVLink_message:
     cog = math.degrees(math.atan2(b.vel_enu_m_s[0], b.vel_enu_m_s[1])) % 360.0
     alt_mm = round(amsl * 1000)
     return mavlink.MAVLink_gps_raw_int_message(
-        int(v.t_s * 1e6), 3, round(lat * 1e7), round(lon * 1e7), alt_mm, 70, 110,
-        round(b.ground_speed_m_s * 100), round(cog * 100), 10, alt_mm, 900, 1780,
-        400, 0, 0)
+        int(v.t_s * 1e6),
+        3,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        alt_mm,
+        70,
+        110,
+        round(b.ground_speed_m_s * 100),
+        round(cog * 100),
+        10,
+        alt_mm,
+        900,
+        1780,
+        400,
+        0,
+        0,
+    )
 
 
 def vfr_hud(v: SimVehicle) -> mavlink.MAVLink_message:
     b = v.body
     _, _, amsl = v.geodetic()
     throttle = 0 if b.on_ground else 50
-    return mavlink.MAVLink_vfr_hud_message(0.0, b.ground_speed_m_s, int(b.yaw_deg) % 360,
-                                           throttle, amsl, b.vel_enu_m_s[2])
+    return mavlink.MAVLink_vfr_hud_message(
+        0.0, b.ground_speed_m_s, int(b.yaw_deg) % 360, throttle, amsl, b.vel_enu_m_s[2]
+    )
 
 
 def altitude(v: SimVehicle) -> mavlink.MAVLink_message:
     _, _, amsl = v.geodetic()
     nan = float("nan")
-    return mavlink.MAVLink_altitude_message(int(v.t_s * 1e6), amsl, amsl,
-                                            v.body.est_pos_enu_m[2], v.nav.alt_rel_m(), nan,
-                                            nan)
+    return mavlink.MAVLink_altitude_message(
+        int(v.t_s * 1e6), amsl, amsl, v.body.est_pos_enu_m[2], v.nav.alt_rel_m(), nan, nan
+    )
 
 
 def position_target(v: SimVehicle) -> list[mavlink.MAVLink_message]:
@@ -181,9 +264,24 @@ def position_target(v: SimVehicle) -> list[mavlink.MAVLink_message]:
     lat, lon, amsl = v.frame.enu_to_latlon_amsl(sp.pos_enu_m)[0]
     nan = float("nan")
     yaw = math.radians(sp.yaw_deg if sp.yaw_deg is not None else v.body.yaw_deg)
-    return [mavlink.MAVLink_position_target_global_int_message(
-        v.time_boot_ms, mavlink.MAV_FRAME_GLOBAL_INT, 0, round(lat * 1e7),
-        round(lon * 1e7), float(amsl), nan, nan, nan, 0.0, 0.0, 0.0, yaw, 0.0)]
+    return [
+        mavlink.MAVLink_position_target_global_int_message(
+            v.time_boot_ms,
+            mavlink.MAV_FRAME_GLOBAL_INT,
+            0,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            float(amsl),
+            nan,
+            nan,
+            nan,
+            0.0,
+            0.0,
+            0.0,
+            yaw,
+            0.0,
+        )
+    ]
 
 
 def repeated_reached(v: SimVehicle) -> list[mavlink.MAVLink_message]:
@@ -196,8 +294,9 @@ def repeated_reached(v: SimVehicle) -> list[mavlink.MAVLink_message]:
 
 def estimator_status(v: SimVehicle) -> mavlink.MAVLink_message:
     flags = 895 if v.ekf_ready() else 228
-    return mavlink.MAVLink_estimator_status_message(int(v.t_s * 1e6), flags, 0.1, 0.03, 0.04,
-                                                    0.1, 0.0, 0.0, 0.3, 0.3)
+    return mavlink.MAVLink_estimator_status_message(
+        int(v.t_s * 1e6), flags, 0.1, 0.03, 0.04, 0.1, 0.0, 0.0, 0.3, 0.3
+    )
 
 
 def ping(v: SimVehicle) -> mavlink.MAVLink_message:
@@ -209,8 +308,18 @@ def home_position(v: SimVehicle) -> mavlink.MAVLink_message:
     home = v.nav.home_enu_m
     lat, lon, amsl = v.frame.enu_to_latlon_amsl(home)[0]
     return mavlink.MAVLink_home_position_message(
-        round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), home[1],
-        home[0], -home[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(v.t_s * 1e6))
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(amsl * 1000),
+        home[1],
+        home[0],
+        -home[2],
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        int(v.t_s * 1e6),
+    )
 
 
 def current_mode(v: SimVehicle) -> mavlink.MAVLink_message:
@@ -222,5 +331,5 @@ def autopilot_version() -> mavlink.MAVLink_message:
     """What PX4 v1.15.4 SITL answers (capabilities 59647, version 1.15.4)."""
     custom = [0, 0, 0, 255, 7, 4, 196, 153]
     return mavlink.MAVLink_autopilot_version_message(
-        59647, 17761280, 17761280, 0, 1, custom, custom, [0] * 8, 0, 0, 0x4953_4D41_5652,
-        [0] * 18)
+        59647, 17761280, 17761280, 0, 1, custom, custom, [0] * 8, 0, 0, 0x4953_4D41_5652, [0] * 18
+    )

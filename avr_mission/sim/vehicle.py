@@ -39,7 +39,8 @@ from avr_mission.sim.faults import Faults, LinkGate
 from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
 from avr_mission.sim.link import MavlinkEndpoint, StreamScheduler
 from avr_mission.sim.mission_protocol import MissionServer, StoredItem
-from avr_mission.sim.navigator import Navigator, custom_mode
+from avr_mission.sim.modes import custom_mode
+from avr_mission.sim.navigator import Navigator
 from avr_mission.sim.params import Params
 
 log = logging.getLogger(__name__)
@@ -81,16 +82,28 @@ class SimVehicle:
         Largest mission accepted (PX4 SITL: 65534).
     """
 
-    def __init__(self, cfg: SimConfig, home_lat_deg: float, home_lon_deg: float,
-                 home_alt_amsl_m: float, target_port: int = 14540, bind_port: int = 0,
-                 faults: Faults | None = None, *, ekf_ready_s: float = 20.0,
-                 trigger_latency_s: float = 0.15, camera: CameraConfig | None = None,
-                 capture_sinks: Sequence[CaptureSink] = (),
-                 params: dict[str, float] | None = None,
-                 max_mission_items: int = 65534) -> None:
+    def __init__(
+        self,
+        cfg: SimConfig,
+        home_lat_deg: float,
+        home_lon_deg: float,
+        home_alt_amsl_m: float,
+        target_port: int = 14540,
+        bind_port: int = 0,
+        faults: Faults | None = None,
+        *,
+        ekf_ready_s: float = 20.0,
+        trigger_latency_s: float = 0.15,
+        camera: CameraConfig | None = None,
+        capture_sinks: Sequence[CaptureSink] = (),
+        params: dict[str, float] | None = None,
+        max_mission_items: int = 65534,
+    ) -> None:
         if not (-90.0 <= home_lat_deg <= 90.0 and -180.0 <= home_lon_deg <= 180.0):
-            raise VehicleError(f"simulated vehicle home ({home_lat_deg}, {home_lon_deg}) is not "
-                               "a valid latitude, longitude; pass --home LAT,LON,ALT")
+            raise VehicleError(
+                f"simulated vehicle home ({home_lat_deg}, {home_lon_deg}) is not "
+                "a valid latitude, longitude; pass --home LAT,LON,ALT"
+            )
         if cfg.speed_factor <= 0:
             raise VehicleError(f"sim.speed_factor = {cfg.speed_factor}: must be > 0")
         self.cfg = cfg
@@ -100,16 +113,26 @@ class SimVehicle:
         try:
             self.params = Params(params)
         except KeyError as exc:
-            raise VehicleError(f"simulated vehicle has no parameter {exc}; known: "
-                               "see avr_mission/sim/params.py") from None
+            raise VehicleError(
+                f"simulated vehicle has no parameter {exc}; known: see avr_mission/sim/params.py"
+            ) from None
         self.body = Multicopter(cfg)
         self.gimbal = Gimbal(cfg.gimbal_slew_deg_s)
-        self.nav = Navigator(self.body, self.gimbal, self.params, self.frame, self._emit,
-                             self._say, self._trigger_photo, trigger_latency_s)
+        self.nav = Navigator(
+            self.body,
+            self.gimbal,
+            self.params,
+            self.frame,
+            self._emit,
+            self._say,
+            self._trigger_photo,
+            trigger_latency_s,
+        )
         self.link = MavlinkEndpoint(target_port, bind_port, LinkGate(self.faults))
         self.mission = MissionServer(self._emit, self._on_new_mission, max_mission_items)
-        self.camera = SimCamera(camera or CameraConfig(), self._emit_camera, self._pose,
-                                capture_sinks)
+        self.camera = SimCamera(
+            camera or CameraConfig(), self._emit_camera, self._pose, capture_sinks
+        )
         self.streams = StreamScheduler(cfg.speed_factor)
         telemetry.register_streams(self)
         self.t_s = 0.0
@@ -140,8 +163,9 @@ class SimVehicle:
         if self._thread is not None:
             return self
         self._wall0 = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name=f"sim-vehicle-{self.port}",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"sim-vehicle-{self.port}", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -159,8 +183,9 @@ class SimVehicle:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def wait_for(self, predicate: Callable[[SimVehicle], bool], timeout_s: float,
-                 poll_s: float = 0.02) -> bool:
+    def wait_for(
+        self, predicate: Callable[[SimVehicle], bool], timeout_s: float, poll_s: float = 0.02
+    ) -> bool:
         """Wait up to ``timeout_s`` wall seconds for ``predicate(self)``; its last value."""
         deadline = time.monotonic() + timeout_s
         while True:
@@ -284,17 +309,23 @@ class SimVehicle:
             dt = min(STEP_S, now_s - self.t_s)
             self.t_s += dt
             f = self.faults
-            if (f.low_battery_at_s is not None and not self._battery_fault_done
-                    and self.t_s >= f.low_battery_at_s):
+            if (
+                f.low_battery_at_s is not None
+                and not self._battery_fault_done
+                and self.t_s >= f.low_battery_at_s
+            ):
                 self._battery_fault_done = True
-                self.body.battery_fraction = min(self.body.battery_fraction,
-                                                 f.low_battery_percent / 100.0)
+                self.body.battery_fraction = min(
+                    self.body.battery_fraction, f.low_battery_percent / 100.0
+                )
             if not self._origin_sent and self.ekf_ready():
                 self._origin_sent = True
                 lat, lon, amsl = self.frame.enu_to_latlon_amsl((0.0, 0.0, 0.0))[0]
-                self._emit(mavlink.MAVLink_gps_global_origin_message(
-                    round(lat * 1e7), round(lon * 1e7), round(amsl * 1000),
-                    int(self.t_s * 1e6)))
+                self._emit(
+                    mavlink.MAVLink_gps_global_origin_message(
+                        round(lat * 1e7), round(lon * 1e7), round(amsl * 1000), int(self.t_s * 1e6)
+                    )
+                )
             self.nav.step(self.t_s, dt)
         self._geo_cache = None
 
@@ -318,10 +349,9 @@ class SimVehicle:
         log.info("sim statustext: %s", text)
         wire = (text + "\t") if severity == mavlink.MAV_SEVERITY_INFO else text
         data = wire.encode()
-        chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
+        chunks = [data[i : i + 50] for i in range(0, len(data), 50)] or [b""]
         for n, chunk in enumerate(chunks):
-            self._emit(mavlink.MAVLink_statustext_message(severity, chunk,
-                                                          self._statustext_id, n))
+            self._emit(mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, n))
         self._statustext_id = (self._statustext_id + 1) % 65536
 
     def _ack(self, command: int, result: int, dst: tuple[int, int]) -> None:
@@ -332,18 +362,35 @@ class SimVehicle:
         lat, lon, amsl = self.geodetic()
         b, g = self.body, self.gimbal
         t = b.pos_enu_m
-        return Pose(self.t_s, self.time_boot_ms, lat, lon, amsl, self.nav.alt_rel_m(),
-                    b.est_pos_enu_m, (t[0], t[1], t[2]), b.roll_deg, b.pitch_deg, b.yaw_deg,
-                    g.pitch_deg, g.yaw_deg, g.commanded_pitch_deg, g.commanded_yaw_deg,
-                    mission_seq)
+        return Pose(
+            self.t_s,
+            self.time_boot_ms,
+            lat,
+            lon,
+            amsl,
+            self.nav.alt_rel_m(),
+            b.est_pos_enu_m,
+            (t[0], t[1], t[2]),
+            b.roll_deg,
+            b.pitch_deg,
+            b.yaw_deg,
+            g.pitch_deg,
+            g.yaw_deg,
+            g.commanded_pitch_deg,
+            g.commanded_yaw_deg,
+            mission_seq,
+        )
 
     def _trigger_photo(self, mission_seq: int | None) -> None:
         """One camera trigger: what PX4's camera_trigger + camera_feedback send."""
         request = self._photo_requests
         self._photo_requests += 1
         if request in self.faults.drop_triggers:
-            log.info("photo request %d (mission item %s) dropped by fault injection", request,
-                     mission_seq)
+            log.info(
+                "photo request %d (mission item %s) dropped by fault injection",
+                request,
+                mission_seq,
+            )
             return
         self._geo_cache = None
         pose = self._pose(mission_seq)
@@ -351,15 +398,36 @@ class SimVehicle:
         self._emit(mavlink.MAVLink_camera_trigger_message(pose.time_boot_ms * 1000, index))
         nan = float("nan")
         forward = mavlink.MAVLink_command_long_message(
-            1, CAMERA_COMPID, mavlink.MAV_CMD_IMAGE_START_CAPTURE, 0, 0, 0, 1, index + 1, nan,
-            nan, nan)
+            1,
+            CAMERA_COMPID,
+            mavlink.MAV_CMD_IMAGE_START_CAPTURE,
+            0,
+            0,
+            0,
+            1,
+            index + 1,
+            nan,
+            nan,
+            nan,
+        )
         self._emit(forward)
         q = euler_to_quaternion(0.0, pose.commanded_pitch_deg, pose.commanded_yaw_deg)
         self.captures_log.append(Capture(index, 1, pose, q))
-        self._emit(mavlink.MAVLink_camera_image_captured_message(
-            pose.time_boot_ms, int(time.time() * 1e6), 1, round(pose.lat_deg * 1e7),
-            round(pose.lon_deg * 1e7), round(pose.alt_amsl_m * 1000),
-            round(pose.alt_rel_m * 1000), q, index, 1, b""))
+        self._emit(
+            mavlink.MAVLink_camera_image_captured_message(
+                pose.time_boot_ms,
+                int(time.time() * 1e6),
+                1,
+                round(pose.lat_deg * 1e7),
+                round(pose.lon_deg * 1e7),
+                round(pose.alt_amsl_m * 1000),
+                round(pose.alt_rel_m * 1000),
+                q,
+                index,
+                1,
+                b"",
+            )
+        )
         # PX4 routes the forwarded command to the camera's link; here it is in-process.
         self.camera.handle_command(forward, (1, 1), ack=False)
 
@@ -386,16 +454,16 @@ class SimVehicle:
                 self._emit(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, src[0], src[1]))
         elif name == "TIMESYNC":
             if msg.tc1 == 0:
-                self._emit(mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1,
-                                                            src[0], src[1]))
+                self._emit(
+                    mavlink.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1, src[0], src[1])
+                )
         elif name == "SET_MODE":
             if msg.target_system == 1:
                 self.nav.request_mode(msg.custom_mode)
         elif name == "MISSION_SET_CURRENT" and self.nav.set_current(msg.seq):
             self._emit(self.nav.mission_current())
 
-    def _command(self, msg: mavlink.MAVLink_message, src: tuple[int, int], is_int: bool
-                 ) -> None:
+    def _command(self, msg: mavlink.MAVLink_message, src: tuple[int, int], is_int: bool) -> None:
         cmd = msg.command
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         if is_int:
@@ -406,8 +474,9 @@ class SimVehicle:
         if result is not None:
             self._ack(cmd, result, src)
 
-    def _command_result(self, cmd: int, p: list[float], lat: float, lon: float, alt: float,
-                        src: tuple[int, int]) -> int | None:
+    def _command_result(
+        self, cmd: int, p: list[float], lat: float, lon: float, alt: float, src: tuple[int, int]
+    ) -> int | None:
         """Carry out one command; the MAV_RESULT to ack with (None = no ack, as PX4)."""
         m = mavlink
         nav = self.nav
@@ -420,8 +489,7 @@ class SimVehicle:
             msg_class = m.mavlink_map.get(int(p[0]))
             if msg_class is not None:
                 interval_us = p[1]
-                rate = 0.0 if interval_us < 0 else (1e6 / interval_us if interval_us > 0
-                                                    else -1.0)
+                rate = 0.0 if interval_us < 0 else (1e6 / interval_us if interval_us > 0 else -1.0)
                 if rate >= 0:
                     self.streams.set_rate(msg_class.msgname, rate)
             return m.MAV_RESULT_ACCEPTED
@@ -484,11 +552,13 @@ class SimVehicle:
         m = mavlink
         builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
             m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: telemetry.autopilot_version,
-            m.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION:
-                lambda: self.gimbal.manager_information(self.time_boot_ms),
+            m.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION: lambda: self.gimbal.manager_information(
+                self.time_boot_ms
+            ),
             m.MAVLINK_MSG_ID_CURRENT_MODE: lambda: telemetry.current_mode(self),
-            m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-                lambda: m.MAVLink_extended_sys_state_message(0, self.nav.landed_state),
+            m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda: m.MAVLink_extended_sys_state_message(
+                0, self.nav.landed_state
+            ),
             m.MAVLINK_MSG_ID_MISSION_CURRENT: self.nav.mission_current,
         }
         if self.ekf_ready():

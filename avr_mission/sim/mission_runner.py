@@ -1,0 +1,314 @@
+"""Mission execution of the simulated autopilot (the Mission mode of PX4's navigator).
+
+A NAV item is current (MISSION_CURRENT) until it is reached: position within the acceptance
+radius (param2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD, heading within MIS_YAW_ERR when param4
+gives one, then the hold time (param1). The DO items after it then run at once and
+MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to the next NAV item.
+A photo item commands the trigger, which fires ``trigger_latency_s`` later. A waypoint with
+no hold is flown through, slower the sharper the turn after it. When the last item is done
+PX4 says "Mission finished, loitering", levels and releases the gimbal and switches to Hold.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import development as mavlink
+
+from avr_mission.geo import LocalFrame
+from avr_mission.sim import modes
+from avr_mission.sim.dynamics import Multicopter, Setpoint, wrap_180
+from avr_mission.sim.gimbal import Gimbal
+from avr_mission.sim.mission_protocol import StoredItem
+from avr_mission.sim.params import Params
+
+log = logging.getLogger(__name__)
+
+
+class MissionRunner:
+    """Mission-mode behaviour, mixed into :class:`avr_mission.sim.navigator.Navigator`.
+
+    The attributes below are set up by the navigator's constructor.
+    """
+
+    body: Multicopter
+    gimbal: Gimbal
+    params: Params
+    frame: LocalFrame
+    items: list[StoredItem]
+    targets_enu_m: list[tuple[float, float, float] | None]
+    current_seq: int
+    mission_finished: bool
+    mode: int
+    armed: bool
+    landed_state: int
+    cruise_m_s: float
+    home_enu_m: tuple[float, float, float]
+    reached_seq: int | None
+    reached_repeats_left: int
+    t_s: float
+    trigger_latency_s: float
+    _emit: Callable[[mavlink.MAVLink_message], None]
+    _say: Callable[[str, int], None]
+    _photo: Callable[[int | None], None]
+    _hold_target: tuple[float, float, float]
+    _item_reached_t: float | None
+    _item_started_t: float
+    _mission_takeoff_target: tuple[float, float, float]
+    _pending_triggers: list[tuple[float, int | None]]
+
+    @property
+    def home_alt_amsl_m(self) -> float:
+        return self.frame.origin.height_amsl_m + self.home_enu_m[2]
+
+    def alt_rel_m(self) -> float:
+        """Estimated height above home, metres."""
+        return self.body.est_pos_enu_m[2] - self.home_enu_m[2]
+
+    # Behaviour the navigator provides (its modes and setpoints).
+    start_rtl: Callable[[], None]
+    mission_current: Callable[[], mavlink.MAVLink_message]
+    _cancel_triggers: Callable[[], None]
+    _enter_hold: Callable[[], None]
+    _guarded: Callable[[Setpoint], Setpoint]
+    _land_setpoint: Callable[[float, float], Setpoint]
+    _takeoff_setpoint: Callable[[tuple[float, float, float]], Setpoint]
+
+    def set_mission(self, items: list[StoredItem]) -> None:
+        """A new mission arrived (or was cleared): convert its positions once."""
+        self.items = list(items)
+        self._convert_targets()
+        self.current_seq = 0
+        self.mission_finished = False
+        if self.mode == modes.MISSION_MODE and self.armed:
+            self._start_mission_at(0)
+
+    def _convert_targets(self) -> None:
+        """ENU targets of the positional items (relative altitudes above the current home)."""
+        items = self.items
+        self.targets_enu_m = [None] * len(items)
+        positional = [
+            i
+            for i, it in enumerate(items)
+            if it.is_nav and it.frame != 2 and it.command not in (20, 93) and (it.x, it.y) != (0, 0)
+        ]  # lat/lon 0/0 = "where the vehicle is"
+        if not positional:
+            return
+        lla = np.array(
+            [
+                [
+                    items[i].lat_deg,
+                    items[i].lon_deg,
+                    items[i].z + (self.home_alt_amsl_m if items[i].relative_alt else 0.0),
+                ]
+                for i in positional
+            ]
+        )
+        enu = self.frame.latlon_amsl_to_enu(lla)
+        for row, i in enumerate(positional):
+            self.targets_enu_m[i] = (float(enu[row, 0]), float(enu[row, 1]), float(enu[row, 2]))
+
+    def mission_problem(self) -> str | None:
+        """Why the mission cannot be flown (PX4's feasibility checks), or None."""
+        if not self.items:
+            return "Mission rejected: no mission available"
+        first = next((t for t in self.targets_enu_m if t is not None), None)
+        if first is not None:
+            dist = math.hypot(first[0] - self.home_enu_m[0], first[1] - self.home_enu_m[1])
+            if dist > self.params["MIS_DIST_1WP"] > 0:
+                return (
+                    f"Mission rejected: first waypoint too far away: {dist:.0f} m > "
+                    f"{self.params['MIS_DIST_1WP']:.0f} m"
+                )
+        return None
+
+    def set_current(self, seq: int) -> bool:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT."""
+        if not 0 <= seq < len(self.items):
+            return False
+        self.mission_finished = False
+        if self.mode == modes.MISSION_MODE and self.armed:
+            self._start_mission_at(seq)
+        else:
+            self.current_seq = seq
+        return True
+
+    def _start_mission_at(self, seq: int) -> None:
+        self.mission_finished = False
+        seq = min(max(seq, 0), max(len(self.items) - 1, 0))
+        # DO items before the first NAV item run at once.
+        while seq < len(self.items) and not self.items[seq].is_nav:
+            self._do_item(self.items[seq])
+            seq += 1
+        if seq >= len(self.items):
+            self._finish_mission(len(self.items) - 1)
+            return
+        self._begin_item(seq)
+
+    def _begin_item(self, seq: int) -> None:
+        self.current_seq = seq
+        self._item_reached_t = None
+        self._item_started_t = self.t_s
+        it = self.items[seq]
+        self._emit(self.mission_current())
+        if it.command == 22:
+            alt = it.z if it.relative_alt else it.z - self.home_alt_amsl_m
+            est = self.body.est_pos_enu_m
+            self._mission_takeoff_target = (est[0], est[1], self.home_enu_m[2] + alt)
+            self._say(f"Climb to {alt:.1f} meters above home", mavlink.MAV_SEVERITY_INFO)
+        elif it.command == 20:
+            self._report_reached(seq)
+            self.start_rtl()
+        elif it.command in (93,) or self.targets_enu_m[seq] is None:
+            est = self.body.est_pos_enu_m
+            self._hold_target = (est[0], est[1], est[2])
+
+    def _mission_setpoint(self, base: dict[str, float]) -> Setpoint | None:
+        if not self.items:
+            return None
+        seq = self.current_seq
+        it = self.items[seq]
+        est = self.body.est_pos_enu_m
+        p = self.params
+        if it.command == 22:
+            target = self._mission_takeoff_target
+            if est[2] >= target[2] - p["NAV_MC_ALT_RAD"]:
+                self.landed_state = modes.IN_AIR
+                self._complete_item(seq)
+            return self._takeoff_setpoint(target)
+        target = self.targets_enu_m[seq] or self._hold_target
+        if it.command == 21:  # NAV_LAND: go there, then land
+            if (
+                self.landed_state == modes.LANDING
+                or math.hypot(target[0] - est[0], target[1] - est[1]) <= p["NAV_ACC_RAD"]
+            ):
+                if self.landed_state != modes.LANDING:
+                    self.landed_state = modes.LANDING
+                    self._cancel_triggers()
+                return self._land_setpoint(target[0], target[1])
+            return Setpoint((target[0], target[1], est[2]), self.cruise_m_s, **base)
+        yaw = it.param4 if it.command in (16, 17, 19) and math.isfinite(it.param4) else None
+        arrive = self._pass_through_speed(seq) if it.command == 16 else 0.0
+        sp = self._guarded(
+            Setpoint(target, self.cruise_m_s, arrive_speed_m_s=arrive, yaw_deg=yaw, **base)
+        )
+        if self._item_reached_t is None and self._position_reached(it, target, yaw):
+            self._item_reached_t = self.t_s
+        if self._item_reached_t is not None:
+            wait = it.param1 if it.command in (16, 19, 93) and math.isfinite(it.param1) else 0.0
+            if it.command == 17:
+                wait = math.inf
+            if self.t_s - self._item_reached_t >= max(wait, 0.0):
+                self._complete_item(seq)
+        return sp
+
+    def _position_reached(
+        self, it: StoredItem, target: tuple[float, float, float], yaw: float | None
+    ) -> bool:
+        if it.command == 93:
+            return True
+        est = self.body.est_pos_enu_m
+        acc = (
+            it.param2
+            if it.command == 16 and math.isfinite(it.param2) and it.param2 > 0
+            else self.params["NAV_ACC_RAD"]
+        )
+        if math.hypot(target[0] - est[0], target[1] - est[1]) > acc:
+            return False
+        if abs(target[2] - est[2]) > self.params["NAV_MC_ALT_RAD"]:
+            return False
+        if yaw is not None:
+            return abs(wrap_180(yaw - self.body.yaw_deg)) < self.params["MIS_YAW_ERR"]
+        return True
+
+    def _pass_through_speed(self, seq: int) -> float:
+        """Speed allowed at a waypoint with no hold: slower the sharper the turn after it."""
+        it = self.items[seq]
+        if math.isfinite(it.param1) and it.param1 > 0:
+            return 0.0
+        nxt = next((i for i in range(seq + 1, len(self.items)) if self.items[i].is_nav), None)
+        if (
+            nxt is None
+            or self.items[nxt].command != 16
+            or any(not self.items[i].is_nav for i in range(seq + 1, nxt))
+        ):
+            return 0.0
+        here, there = self.targets_enu_m[seq], self.targets_enu_m[nxt]
+        if here is None or there is None:
+            return 0.0
+        est = self.body.est_pos_enu_m
+        a = (here[0] - est[0], here[1] - est[1])
+        b = (there[0] - here[0], there[1] - here[1])
+        na, nb = math.hypot(*a), math.hypot(*b)
+        if na < 1e-6 or nb < 1e-6:
+            return 0.0
+        cos_turn = (a[0] * b[0] + a[1] * b[1]) / (na * nb)
+        return self.cruise_m_s * max(0.0, cos_turn) ** 2
+
+    def _complete_item(self, seq: int) -> None:
+        """A NAV item is done: run the DO items after it, then go to the next NAV item."""
+        last = seq
+        i = seq + 1
+        while i < len(self.items) and not self.items[i].is_nav:
+            self._do_item(self.items[i])
+            last = i
+            i += 1
+        self._report_reached(last)
+        if i >= len(self.items):
+            self._finish_mission(last)
+        else:
+            self._begin_item(i)
+
+    def _finish_mission(self, last: int) -> None:
+        self.mission_finished = True
+        self.current_seq = max(last, 0)
+        self._emit(self.mission_current())
+        self._say("Mission finished, loitering", mavlink.MAV_SEVERITY_INFO)
+        self._cancel_triggers()
+        self.gimbal.neutral()
+        self.mode = modes.HOLD_MODE
+        self._enter_hold()
+
+    def _report_reached(self, seq: int) -> None:
+        self.reached_seq = seq
+        self.reached_repeats_left = modes.REACHED_REPEATS - 1
+        self._emit(mavlink.MAVLink_mission_item_reached_message(seq))
+
+    def _do_item(self, it: StoredItem) -> None:
+        p5, p6, p7 = it.params5_7
+        me = (1, 1)
+        if it.command == modes.CMD_CHANGE_SPEED:
+            if math.isfinite(it.param2) and it.param2 > 0:
+                self.cruise_m_s = min(it.param2, self.params["MPC_XY_VEL_MAX"])
+            elif it.param2 == -2 or it.param2 == -1:
+                self.cruise_m_s = self.params["MPC_XY_CRUISE"]
+        elif it.command == modes.CMD_CONFIGURE:
+            if self.params["MNT_MODE_IN"] == 4:
+                self.gimbal.configure(it.param1, it.param2, me)
+        elif it.command == modes.CMD_PITCHYAW:
+            if self.params["MNT_MODE_IN"] == 4:
+                self.gimbal.pitch_yaw(it.param1, it.param2, p5, me)
+        elif it.command in (modes.CMD_IMAGE_START, modes.CMD_DIGICAM):
+            shoot = it.command == modes.CMD_IMAGE_START or p5 == 1
+            if shoot and self.params["TRIG_MODE"] != 0:
+                self._emit(
+                    mavlink.MAVLink_command_long_message(
+                        1, 100, modes.CMD_DIGICAM, 0, 0, 0, 0, 0, 1, 0, 0
+                    )
+                )
+                if self.trigger_latency_s <= 0.0:
+                    self._photo(it.seq)  # an ideal trigger: this very instant
+                else:
+                    self._pending_triggers.append((self.t_s + self.trigger_latency_s, it.seq))
+        else:
+            log.debug("mission item %d: DO command %d not simulated", it.seq, it.command)
+        if it.command in (modes.CMD_CHANGE_SPEED, modes.CMD_CONFIGURE, modes.CMD_PITCHYAW):
+            # PX4 passes these on to the other components of system 1.
+            self._emit(
+                mavlink.MAVLink_command_long_message(
+                    1, 0, it.command, 0, it.param1, it.param2, it.param3, it.param4, p5, p6, p7
+                )
+            )
