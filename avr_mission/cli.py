@@ -51,29 +51,40 @@ def _version(value: bool) -> None:
 def _root(
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks and debug logs.")] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Show info logs.")] = False,
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                          help="Print the version and exit.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
 ) -> None:
     _DEBUG["on"] = debug
     level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
     from rich.logging import RichHandler
 
-    logging.basicConfig(level=level, format="%(message)s", datefmt="[%X]",
-                        handlers=[RichHandler(console=err_console, show_path=debug)])
+    logging.basicConfig(
+        level=level,
+        format="%(message)s",
+        datefmt="[%X]",
+        handlers=[RichHandler(console=err_console, show_path=debug)],
+    )
 
 
 @app.command()
 def plan(
-    mesh: Annotated[Path, typer.Argument(help="Proxy mesh (PLY, OBJ, STL, GLB) in local ENU "
-                                               "metres, z up.")],
-    config: Annotated[Path | None, typer.Option("--config", "-c",
-                                                help="Mission config TOML (missions/*.toml).")]
-    = None,
+    mesh: Annotated[
+        Path, typer.Argument(help="Proxy mesh (PLY, OBJ, STL, GLB) in local ENU metres, z up.")
+    ],
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="Mission config TOML (missions/*.toml).")
+    ] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/plan"),
-    distance_m: Annotated[float | None, typer.Option("--distance", help="Override planning."
-                                                     "distance_m (d, metres).")] = None,
-    budget: Annotated[int | None, typer.Option("--budget", help="Override planning.view_budget "
-                                               "(B).")] = None,
+    distance_m: Annotated[
+        float | None, typer.Option("--distance", help="Override planning.distance_m (d, metres).")
+    ] = None,
+    budget: Annotated[
+        int | None, typer.Option("--budget", help="Override planning.view_budget (B).")
+    ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
 ) -> None:
     """Plan views and a tour on a proxy mesh; write plan.json, quality.ply, plan.png and the
@@ -107,27 +118,19 @@ _register_commands()
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     try:
-        app(args=argv, standalone_mode=False)
+        # standalone mode: typer prints usage errors itself and exits 2
+        app(args=argv, prog_name="avr-mission")
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
     except AvrMissionError as exc:
         if _DEBUG["on"]:
             raise
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         return 2
-    except typer.Exit as exc:
-        return int(exc.exit_code or 0)
-    except typer.Abort:
-        err_console.print("aborted")
-        return 130
     except KeyboardInterrupt:
         err_console.print("interrupted")
         return 130
-    except Exception as exc:  # click usage errors come here in non-standalone mode
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        raise
     return 0
 
 

@@ -36,8 +36,9 @@ class CameraConfig:
     def vfov_deg(self) -> float:
         """Vertical field of view in degrees."""
         half = math.radians(self.hfov_deg) / 2.0
-        return math.degrees(2.0 * math.atan(math.tan(half) * self.image_height_px
-                                            / self.image_width_px))
+        return math.degrees(
+            2.0 * math.atan(math.tan(half) * self.image_height_px / self.image_width_px)
+        )
 
     @property
     def focal_px(self) -> float:
@@ -61,6 +62,11 @@ class PlanningConfig:
     """Distance tolerance eps_d in metres; default and cap (sqrt(2)-1)d/2."""
     grid_resolution_m: float | None = None
     """Viewing grid resolution r in metres; default d."""
+    photo_spacing_m: float | None = None
+    """Spacing of the photos along each sweep row of a viewing grid, metres (rows stay r
+    apart). Default d tan(theta_max): neighbouring photos subtend at most theta_max, and a face
+    gets about t views inside the distance band. Set it to the grid resolution for the paper's
+    square grid of r."""
     triangulation_min_deg: float = 5.0
     """Smallest useful triangulation angle theta_min in degrees."""
     triangulation_max_deg: float = 20.0
@@ -105,6 +111,14 @@ class PlanningConfig:
     def resolved_resolution_m(self, d: float) -> float:
         """Grid resolution r in metres (default d)."""
         return d if self.grid_resolution_m is None else self.grid_resolution_m
+
+    def resolved_photo_spacing_m(self, d: float) -> float:
+        """Photo spacing along sweep rows in metres."""
+        if self.photo_spacing_m is not None:
+            return self.photo_spacing_m
+        return min(
+            self.resolved_resolution_m(d), d * math.tan(math.radians(self.triangulation_max_deg))
+        )
 
     def resolved_quality_threshold(self, d: float) -> float:
         """Q* in 1/m^2."""
@@ -308,8 +322,9 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args,
-                                                                                  strict=True)))
+        return tuple(
+            _coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true or false, got {value!r}")
@@ -354,8 +369,14 @@ def _positive(value: float | None, where: str, allow_zero: bool = False) -> None
 def validate(cfg: Config) -> Config:
     """Check values that types cannot; raise :class:`ConfigError` naming the key."""
     src = cfg.source
-    cam, pl, site, gim, mis, sv = (cfg.camera, cfg.planning, cfg.site, cfg.gimbal, cfg.mission,
-                                   cfg.survey)
+    cam, pl, site, gim, mis, sv = (
+        cfg.camera,
+        cfg.planning,
+        cfg.site,
+        cfg.gimbal,
+        cfg.mission,
+        cfg.survey,
+    )
     if cam.image_width_px <= 0 or cam.image_height_px <= 0:
         raise ConfigError(f"{src}: camera.image_width_px/image_height_px must be > 0")
     if not 1.0 < cam.hfov_deg < 179.0:
@@ -363,37 +384,49 @@ def validate(cfg: Config) -> Config:
     _positive(pl.distance_m, f"{src}: planning.distance_m")
     _positive(pl.gsd_cm, f"{src}: planning.gsd_cm")
     if pl.distance_m is not None and pl.gsd_cm is not None:
-        raise ConfigError(f"{src}: planning.distance_m and planning.gsd_cm are both set; "
-                          "give one of them")
+        raise ConfigError(
+            f"{src}: planning.distance_m and planning.gsd_cm are both set; give one of them"
+        )
     d = pl.resolved_distance_m(cam)
     cap = SQRT2_MINUS_1_HALF * d
     if pl.distance_tolerance_m is not None:
         if pl.distance_tolerance_m <= 0:
             raise ConfigError(f"{src}: planning.distance_tolerance_m must be > 0")
         if pl.distance_tolerance_m > cap + 1e-9:
-            raise ConfigError(f"{src}: planning.distance_tolerance_m = "
-                              f"{pl.distance_tolerance_m}: above the cap (sqrt(2)-1)d/2 = "
-                              f"{cap:.3f} m for d = {d:.3f} m; lower it")
+            raise ConfigError(
+                f"{src}: planning.distance_tolerance_m = "
+                f"{pl.distance_tolerance_m}: above the cap (sqrt(2)-1)d/2 = "
+                f"{cap:.3f} m for d = {d:.3f} m; lower it"
+            )
     _positive(pl.grid_resolution_m, f"{src}: planning.grid_resolution_m")
+    _positive(pl.photo_spacing_m, f"{src}: planning.photo_spacing_m")
     if not 0.0 < pl.triangulation_min_deg < pl.triangulation_max_deg < 180.0:
-        raise ConfigError(f"{src}: planning.triangulation_min_deg must be > 0 and smaller than "
-                          f"triangulation_max_deg (< 180), got {pl.triangulation_min_deg} .. "
-                          f"{pl.triangulation_max_deg}")
+        raise ConfigError(
+            f"{src}: planning.triangulation_min_deg must be > 0 and smaller than "
+            f"triangulation_max_deg (< 180), got {pl.triangulation_min_deg} .. "
+            f"{pl.triangulation_max_deg}"
+        )
     if pl.min_views_per_face < 2:
-        raise ConfigError(f"{src}: planning.min_views_per_face = {pl.min_views_per_face}: "
-                          "must be >= 2 (a point needs two views to triangulate)")
+        raise ConfigError(
+            f"{src}: planning.min_views_per_face = {pl.min_views_per_face}: "
+            "must be >= 2 (a point needs two views to triangulate)"
+        )
     _positive(pl.quality_threshold, f"{src}: planning.quality_threshold")
     if pl.view_budget < pl.min_views_per_face:
-        raise ConfigError(f"{src}: planning.view_budget = {pl.view_budget}: smaller than "
-                          f"min_views_per_face = {pl.min_views_per_face}, so no face can be "
-                          "covered; raise the budget")
+        raise ConfigError(
+            f"{src}: planning.view_budget = {pl.view_budget}: smaller than "
+            f"min_views_per_face = {pl.min_views_per_face}, so no face can be "
+            "covered; raise the budget"
+        )
     if pl.clusters < 0:
         raise ConfigError(f"{src}: planning.clusters must be >= 0 (0 = automatic)")
     _positive(pl.clearance_m, f"{src}: planning.clearance_m", allow_zero=True)
     if pl.clearance_m >= d - pl.resolved_tolerance_m(d):
-        raise ConfigError(f"{src}: planning.clearance_m = {pl.clearance_m}: must be smaller "
-                          f"than d - eps_d = {d - pl.resolved_tolerance_m(d):.2f} m, or no "
-                          "view can be placed")
+        raise ConfigError(
+            f"{src}: planning.clearance_m = {pl.clearance_m}: must be smaller "
+            f"than d - eps_d = {d - pl.resolved_tolerance_m(d):.2f} m, or no "
+            "view can be placed"
+        )
     if pl.min_altitude_m >= pl.max_altitude_m:
         raise ConfigError(f"{src}: planning.min_altitude_m must be below max_altitude_m")
     _positive(pl.cruise_speed_m_s, f"{src}: planning.cruise_speed_m_s")
@@ -403,16 +436,19 @@ def validate(cfg: Config) -> Config:
     if not -180.0 <= site.origin_longitude_deg <= 180.0:
         raise ConfigError(f"{src}: site.origin_longitude_deg must be in [-180, 180]")
     if site.geofence_latlon_deg and site.geofence_enu_m:
-        raise ConfigError(f"{src}: site.geofence_latlon_deg and site.geofence_enu_m are both "
-                          "set; give one")
+        raise ConfigError(
+            f"{src}: site.geofence_latlon_deg and site.geofence_enu_m are both set; give one"
+        )
     for key in ("geofence_latlon_deg", "geofence_enu_m"):
         poly = getattr(site, key)
         if poly and len(poly) < 3:
             raise ConfigError(f"{src}: site.{key} needs at least 3 points")
     for i, (lat, lon) in enumerate(site.geofence_latlon_deg):
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            raise ConfigError(f"{src}: site.geofence_latlon_deg[{i}] = ({lat}, {lon}) is not "
-                              "a valid (latitude, longitude)")
+            raise ConfigError(
+                f"{src}: site.geofence_latlon_deg[{i}] = ({lat}, {lon}) is not "
+                "a valid (latitude, longitude)"
+            )
     if not -180.0 <= gim.pitch_min_deg < gim.pitch_max_deg <= 180.0:
         raise ConfigError(f"{src}: gimbal.pitch_min_deg must be below gimbal.pitch_max_deg")
     if not gim.yaw_min_deg < gim.yaw_max_deg:
@@ -466,8 +502,10 @@ def config_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Config:
     sections = {f.name for f in dataclasses.fields(Config) if f.name != "source"}
     unknown = sorted(set(raw) - sections)
     if unknown:
-        raise ConfigError(f"{source}: [{unknown[0]}]: unknown table; known tables are: "
-                          + ", ".join(sorted(sections)))
+        raise ConfigError(
+            f"{source}: [{unknown[0]}]: unknown table; known tables are: "
+            + ", ".join(sorted(sections))
+        )
     kwargs = {name: _build(hints[name], raw[name], f"{source}: {name}") for name in raw}
     return validate(Config(**kwargs, source=source))
 

@@ -38,21 +38,24 @@ _CHUNK_PAIRS = 2_000_000
 """Grid points x faces evaluated at once (bounds memory to ~100 MB)."""
 
 
-def grid_points(rect: Rectangle, r: float) -> FloatArray:
+def grid_points(rect: Rectangle, r: float, along_m: float | None = None) -> FloatArray:
     """The grid of view points on one rectangle.
 
     Parameters
     ----------
     rect : Rectangle
     r : float
-        Grid resolution in metres (largest spacing between neighbours).
+        Grid resolution in metres (largest spacing between neighbouring rows).
+    along_m : float, optional
+        Largest spacing between neighbouring points along a row (the sweep direction u);
+        default r (the paper's square grid).
 
     Returns
     -------
     (n, 3) float, ENU metres, rows along u ordered by v then u.
     """
     a, b = rect.size_m
-    nu = max(1, math.ceil(a / r - 1e-9))
+    nu = max(1, math.ceil(a / (r if along_m is None else along_m) - 1e-9))
     nv = max(1, math.ceil(b / r - 1e-9))
     su = (np.arange(nu) + 0.5) * (a / nu) - a / 2
     sv = (np.arange(nv) + 0.5) * (b / nv) - b / 2
@@ -109,6 +112,7 @@ def build_views(
     d: float,
     eps_d: float,
     r: float,
+    along_m: float | None = None,
 ) -> list[View]:
     """Views on the viewing grids of all rectangles, each aimed at its cluster's faces.
 
@@ -122,6 +126,8 @@ def build_views(
     camera : CameraConfig
     d, eps_d, r : float
         Viewing distance, its tolerance and the grid resolution, metres.
+    along_m : float, optional
+        Photo spacing along each sweep row, metres (default r).
 
     Returns
     -------
@@ -146,7 +152,7 @@ def build_views(
     for rect in rects:
         lo, hi = np.searchsorted(sorted_labels, [rect.id, rect.id + 1])
         faces = order[lo:hi]
-        pts = grid_points(rect, r)
+        pts = grid_points(rect, r, along_m)
         if len(faces) == 0:
             dropped += len(pts)
             continue

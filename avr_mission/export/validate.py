@@ -81,6 +81,12 @@ class MissionChecksFailed(MissionValidationError):
         super().__init__(text + "; nothing was written or uploaded")
 
 
+ALT_TOLERANCE_M = 0.01
+"""Altitude limits are checked to 1 cm: the planner keeps them on local ENU z, while a
+relative mission altitude is an ellipsoidal height difference from home, which differs by the
+Earth's curvature (a tenth of a millimetre over 40 m)."""
+
+
 @dataclass(frozen=True)
 class FlownPath:
     """The positions a mission flies, in ENU, with their items."""
@@ -236,7 +242,7 @@ def check_items(
     for k in np.flatnonzero(ok):
         alt = float(path.alt_above_home_m[k])
         i, wp = path.item_index[k], int(k)
-        if alt > pl.max_altitude_m + 1e-6:
+        if alt > pl.max_altitude_m + ALT_TOLERANCE_M:
             out.append(
                 Violation(
                     "altitude",
@@ -245,7 +251,7 @@ def check_items(
                     wp,
                 )
             )
-        elif alt < pl.min_altitude_m - 1e-6:
+        elif alt < pl.min_altitude_m - ALT_TOLERANCE_M:
             out.append(
                 Violation(
                     "altitude",

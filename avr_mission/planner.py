@@ -1,0 +1,464 @@
+"""The ``plan`` stage: proxy mesh -> views and a safe tour -> plan.json and mission files.
+
+Reads as the paper's pipeline: clusters, adaptive viewing rectangles, viewing grids, safety,
+budget, quality, tour, re-routing. Each step is a call into its own module.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import re
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from rich.console import Console
+from rich.table import Table
+
+from avr_mission import __version__, avr, budget, grid, mesh, quality, repair, safety, tour
+from avr_mission.config import Config, config_to_dict
+from avr_mission.errors import PlanError
+from avr_mission.fileio import StagedDir
+from avr_mission.geo import LocalFrame, Origin, geofence_enu
+from avr_mission.model import Plan, View, Waypoint
+from avr_mission.raycast import SceneIndex
+
+log = logging.getLogger(__name__)
+
+REPAIR_ROUNDS = 4
+"""Rounds of :func:`repair.repair_views` for faces the grids leave below t views or Q*."""
+
+
+@dataclass
+class PlanResult:
+    """What one planning run produced."""
+
+    plan: Plan
+    proxy: trimesh.Trimesh
+    face_quality: quality.FaceQuality
+    files: list[Path] = field(default_factory=list)
+    budget_report: dict[str, Any] = field(default_factory=dict)
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.stages: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        log.info("%s ...", name)
+        yield
+        self.stages[name] = round(time.perf_counter() - t0, 4)
+        log.info("%s done in %.2f s", name, self.stages[name])
+
+
+def resolved_params(cfg: Config) -> dict[str, float]:
+    """The paper's parameters after defaults: d, eps_d, r, Q*, theta range, t, B."""
+    pl = cfg.planning
+    d = pl.resolved_distance_m(cfg.camera)
+    return {
+        "d_m": d,
+        "eps_d_m": pl.resolved_tolerance_m(d),
+        "r_m": pl.resolved_resolution_m(d),
+        "photo_spacing_m": pl.resolved_photo_spacing_m(d),
+        "q_star": pl.resolved_quality_threshold(d),
+        "theta_min_deg": pl.triangulation_min_deg,
+        "theta_max_deg": pl.triangulation_max_deg,
+        "t": pl.min_views_per_face,
+        "budget": pl.view_budget,
+        "gsd_cm": 100.0 * cfg.camera.gsd_m(d),
+    }
+
+
+def safety_limits(cfg: Config, frame: LocalFrame) -> safety.SafetyLimits:
+    """Clearance, altitude band and geofence from the config, in the local frame."""
+    home_z = cfg.site.home_enu_m[2]
+    return safety.SafetyLimits(
+        clearance_m=cfg.planning.clearance_m,
+        min_alt_m=home_z + cfg.planning.min_altitude_m,
+        max_alt_m=home_z + cfg.planning.max_altitude_m,
+        geofence_en=geofence_enu(cfg.site, frame),
+    )
+
+
+def plan_views(
+    proxy: trimesh.Trimesh,
+    cfg: Config,
+    mesh_info: dict[str, Any] | None = None,
+    timer: _Timer | None = None,
+) -> PlanResult:
+    """Plan views and a safe tour on an already loaded proxy mesh.
+
+    Parameters
+    ----------
+    proxy
+        Proxy mesh in local ENU metres (z up), as returned by :func:`mesh.load_mesh`.
+    cfg
+        The validated mission config.
+    mesh_info
+        Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
+    """
+    timer = timer or _Timer()
+    p = resolved_params(cfg)
+    d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
+    pl = cfg.planning
+    origin = Origin.from_site(cfg.site)
+    frame = LocalFrame(origin)
+    limits = safety_limits(cfg, frame)
+    home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
+    home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
+
+    with timer.stage("remesh"):
+        edge = pl.remesh_edge_m if pl.remesh_edge_m is not None else d / 4.0
+        proxy = mesh.prepare_proxy(proxy, edge)
+    with timer.stage("index"):
+        index = SceneIndex(proxy)
+    with timer.stage("clusters"):
+        area = float(index.face_areas.sum())
+        k = pl.clusters or avr.auto_cluster_count(area, d)
+        k = min(k, len(index.face_centers))
+        labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
+    with timer.stage("rectangles"):
+        rects, labels = avr.build_rectangles(
+            index.face_centers, index.face_normals, index.face_areas, labels, d, r
+        )
+    with timer.stage("grids"):
+        views = grid.build_views(
+            rects,
+            labels,
+            index.face_centers,
+            index.face_normals,
+            index.face_areas,
+            cfg.camera,
+            d,
+            eps_d,
+            r,
+            along_m=p["photo_spacing_m"],
+        )
+    n_grid = len(views)
+    with timer.stage("safety"):
+        views, dropped = safety.check_views(index, views, limits)
+    if not views:
+        reasons = sorted({x["reason"].split(" ")[0] for x in dropped})
+        raise PlanError(
+            f"no view can be placed safely ({n_grid} grid views, all dropped: "
+            f"{', '.join(reasons) or 'none generated'}); check planning.clearance_m, "
+            "the altitude limits and the geofence"
+        )
+    with timer.stage("useful"):
+        views = [fit_gimbal(v, cfg) for v in views]
+        views, blind = drop_blind_views(index, views, cfg)
+        dropped += blind
+    if not views:
+        raise PlanError(
+            f"none of the {n_grid} grid views sees a face of the proxy from the "
+            f"distance band d +- eps_d = {d:.2f} +- {eps_d:.2f} m; check "
+            "planning.distance_m against the size of the proxy"
+        )
+    budget_report: dict[str, Any] = {}
+    if len(views) > pl.view_budget:
+        with timer.stage("budget"):
+            kept, budget_report = budget.thin_views(
+                index,
+                views,
+                rects,
+                cfg.camera,
+                d,
+                eps_d,
+                r,
+                pl.min_views_per_face,
+                p["q_star"],
+                pl.triangulation_min_deg,
+                pl.triangulation_max_deg,
+                pl.view_budget,
+            )
+            kept_ids = {v.id for v in kept}
+            dropped += [
+                {
+                    "id": v.id,
+                    "position_enu_m": list(v.position_enu_m),
+                    "reason": f"view budget B = {pl.view_budget}",
+                }
+                for v in views
+                if v.id not in kept_ids
+            ]
+            views = kept
+    with timer.stage("quality"):
+        fq, qreport = evaluate_quality(index, views, cfg)
+    n_repair = 0
+    with timer.stage("repair"):
+        open_mask = repair.open_faces(index, seed=pl.seed)
+        for round_ in range(REPAIR_ROUNDS):
+            new_views, new_rects = repair.repair_views(
+                index,
+                views,
+                fq,
+                cfg.camera,
+                d,
+                eps_d,
+                pl.min_views_per_face,
+                p["q_star"],
+                limits,
+                open_mask,
+                max_new=pl.view_budget - len(views),
+                first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
+                first_rect_id=max(rc.id for rc in rects) + 1,
+                seed=pl.seed + round_,
+            )
+            new_views = [fit_gimbal(v, cfg) for v in new_views]
+            if not new_views:
+                break
+            views, rects = views + new_views, rects + new_rects
+            n_repair += len(new_views)
+            fq, qreport = evaluate_quality(index, views, cfg)
+    with timer.stage("tour"):
+        order, report = tour.plan_tour(
+            views, rects, tuple(home_air), d, r, improve=pl.improve_tour, seed=pl.seed
+        )
+    with timer.stage("routing"):
+        by_id = {v.id: v for v in views}
+        stops = (
+            [Waypoint(_t3(home_air))]
+            + [Waypoint(by_id[i].position_enu_m, i) for i in order]
+            + [Waypoint(_t3(home_air))]
+        )
+        waypoints = safety.route_tour(index, stops, limits)
+    flown = tour.path_length(np.array([w.position_enu_m for w in waypoints]))
+    qreport["flown_path_length_m"] = flown
+    qreport["transit_waypoints"] = sum(1 for w in waypoints[1:-1] if w.view_id is None)
+    qreport["grid_views"] = n_grid
+    qreport["repair_views"] = n_repair
+    open_area = float(index.face_areas[open_mask].sum())
+    # faces that any view could see (some ray leaves the scene from them)
+    qreport["share_open"] = open_area / float(index.face_areas.sum())
+    seen_open = index.face_areas[open_mask & (np.asarray(fq.kappa) > 0)].sum()
+    qreport["share_open_seen"] = float(seen_open) / open_area if open_area > 0 else 0.0
+    params = config_to_dict(cfg)
+    params["resolved"] = p
+    params["clusters_used"] = int(k)
+    plan = Plan(
+        rectangles=rects,
+        views=[by_id[i] for i in order],
+        waypoints=waypoints,
+        tour=report,
+        origin=origin.to_json(),
+        home_enu_m=_t3(home),
+        params=params,
+        quality=qreport,
+        dropped_views=dropped,
+        mesh=dict(mesh_info or {}),
+        timings_s=timer.stages,
+        software=f"avr-mission {__version__}",
+    )
+    return PlanResult(plan=plan, proxy=proxy, face_quality=fq, budget_report=budget_report)
+
+
+def fit_gimbal(view: View, cfg: Config) -> View:
+    """Re-orient a view whose pitch the gimbal cannot reach to the nearest pitch limit.
+
+    The yaw is kept (the vehicle turns); the view is then checked for what it still sees like
+    any other view, so one that sees nothing at the reachable pitch is dropped and reported.
+    """
+    lo, hi = cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg
+    pitch = view.pitch_deg
+    if lo <= pitch <= hi:
+        return view
+    new_pitch = math.radians(min(max(pitch, lo), hi))
+    yaw = math.radians(view.yaw_deg)
+    look = (
+        math.cos(new_pitch) * math.sin(yaw),
+        math.cos(new_pitch) * math.cos(yaw),
+        math.sin(new_pitch),
+    )
+    return dataclasses.replace(view, look_enu=look)
+
+
+def drop_blind_views(
+    index: SceneIndex, views: list[View], cfg: Config
+) -> tuple[list[View], list[dict[str, Any]]]:
+    """Remove views for which Vis(f, s) = 0 on every face (occluded, or only sky in view)."""
+    p = resolved_params(cfg)
+    pos = np.array([v.position_enu_m for v in views], dtype=np.float64).reshape(-1, 3)
+    look = np.array([v.look_enu for v in views], dtype=np.float64).reshape(-1, 3)
+    vis = quality.visibility(index, pos, look, cfg.camera, p["d_m"], p["eps_d_m"])
+    seen = np.asarray(vis.sum(axis=0)).ravel()
+    kept = [v for v, n in zip(views, seen, strict=True) if n > 0]
+    blind = [
+        {
+            "id": v.id,
+            "position_enu_m": list(v.position_enu_m),
+            "reason": "sees no face (occluded or outside the distance band)",
+        }
+        for v, n in zip(views, seen, strict=True)
+        if n == 0
+    ]
+    return kept, blind
+
+
+def evaluate_quality(
+    index: SceneIndex, views: list[View], cfg: Config
+) -> tuple[quality.FaceQuality, dict[str, Any]]:
+    """Vis, kappa, Theta and Q of every face for ``views``, and the area-weighted report."""
+    p = resolved_params(cfg)
+    pos = np.array([v.position_enu_m for v in views], dtype=np.float64).reshape(-1, 3)
+    look = np.array([v.look_enu for v in views], dtype=np.float64).reshape(-1, 3)
+    vis = quality.visibility(index, pos, look, cfg.camera, p["d_m"], p["eps_d_m"])
+    fq = quality.face_quality(vis, index, pos)
+    rep = quality.quality_report(
+        fq,
+        index.face_areas,
+        cfg.planning.min_views_per_face,
+        p["q_star"],
+        cfg.planning.triangulation_min_deg,
+        cfg.planning.triangulation_max_deg,
+    )
+    rep["face_view_pairs"] = int(vis.nnz)
+    return fq, rep
+
+
+def plan_to_dir(
+    mesh_path: str | Path,
+    cfg: Config,
+    out_dir: str | Path,
+    plot: bool = True,
+    write_missions: bool = True,
+) -> PlanResult:
+    """The ``plan`` stage: load the proxy, plan, and write every artefact into ``out_dir``.
+
+    Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
+    mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
+    """
+    from avr_mission import plot as plotmod
+    from avr_mission.export import write_missions as export_missions
+
+    timer = _Timer()
+    with timer.stage("load"):
+        proxy = mesh.load_mesh(mesh_path)
+        info = mesh.mesh_facts(proxy, mesh_path)
+    result = plan_views(proxy, cfg, info, timer)
+    out = Path(out_dir)
+    with StagedDir(out) as stage:
+        with timer.stage("write"):
+            result.plan.write(stage.path / "plan.json")
+            plotmod.write_quality_ply(
+                result.proxy,
+                result.face_quality,
+                resolved_params(cfg)["q_star"],
+                stage.path / "quality.ply",
+            )
+            if write_missions:
+                index = SceneIndex(result.proxy)
+                limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+                export_missions(
+                    result.plan, cfg, stage.path, path_check=_path_checker(index, limits)
+                )
+        if plot:
+            with timer.stage("plot"):
+                plotmod.plot_plan(
+                    result.proxy,
+                    result.plan,
+                    stage.path / "plan.png",
+                    face_quality=result.face_quality,
+                )
+        result.plan.timings_s = timer.stages
+        result.plan.write(stage.path / "plan.json")
+        names = sorted(x.name for x in stage.path.iterdir())
+    result.files = [out / n for n in names]
+    return result
+
+
+def _path_checker(
+    index: SceneIndex, limits: safety.SafetyLimits
+) -> Callable[[NDArray[np.float64]], list[tuple[int, str]]]:
+    def check(enu: NDArray[np.float64]) -> list[tuple[int, str]]:
+        wps = [Waypoint(_t3(p)) for p in np.asarray(enu, dtype=np.float64)]
+        return safety.check_path(index, wps, limits)
+
+    return check
+
+
+def _t3(v: Any) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def print_summary(result: PlanResult, console: Console) -> None:
+    """The summary table a user sees after ``avr-mission plan``."""
+    plan, q = result.plan, result.plan.quality
+    t = Table(title="avr-mission plan", show_header=False, title_justify="left")
+    t.add_column("what", style="bold")
+    t.add_column("value")
+    prm = plan.params["resolved"]
+    t.add_row(
+        "proxy",
+        f"{plan.mesh.get('faces', 0):,} faces, {plan.mesh.get('area_m2', 0):,.0f} "
+        f"m², remeshed to {len(result.proxy.faces):,} faces",
+    )
+    t.add_row(
+        "parameters",
+        f"d = {prm['d_m']:.2f} m (GSD {prm['gsd_cm']:.2f} cm/px), "
+        f"eps_d = {prm['eps_d_m']:.2f} m, r = {prm['r_m']:.2f} m, t = {prm['t']}, "
+        f"Q* = {prm['q_star']:.4g}, B = {prm['budget']}",
+    )
+    t.add_row(
+        "rectangles", f"{len(plan.rectangles)} (from {plan.params['clusters_used']} clusters)"
+    )
+    t.add_row(
+        "views",
+        f"{len(plan.views)}: {len(plan.views) - q['repair_views']} of "
+        f"{q['grid_views']} grid views ({len(plan.dropped_views)} dropped) + "
+        f"{q['repair_views']} for under-covered faces",
+    )
+    tr = plan.tour
+    t.add_row(
+        "tour",
+        f"{tr.length_m:,.1f} m (paper construction {tr.paper_length_m:,.1f} m"
+        f"{', improved by ' + tr.improved_by if tr.improved_by else ''})",
+    )
+    t.add_row(
+        "l_f / LB", f"{tr.ratio:.2f}  (LB = {tr.lower_bound_m:,.1f} m, bound {tr.bound_factor:.1f})"
+    )
+    t.add_row(
+        "flown path",
+        f"{q['flown_path_length_m']:,.1f} m with {q['transit_waypoints']} safety transit points",
+    )
+    t.add_row(
+        "coverage",
+        f"seen {100 * q['share_seen']:.1f} %, |kappa| >= t "
+        f"{100 * q['share_kappa_ge_t']:.1f} %, Theta in range "
+        f"{100 * q['share_theta_in_range']:.1f} %, Q >= Q* "
+        f"{100 * q['share_q_ge_qstar']:.1f} % (area-weighted)",
+    )
+    t.add_row(
+        "visible at all",
+        f"{100 * q['share_open']:.1f} % of the area can be seen from "
+        f"outside; the plan sees {100 * q['share_open_seen']:.1f} % of that",
+    )
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items())
+    t.add_row("time (s)", stages)
+    t.add_row("files", "\n".join(str(f) for f in result.files))
+    console.print(t)
+    for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
+        console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def dropped_by_rule(dropped: list[dict[str, Any]]) -> dict[str, int]:
+    """How many dropped views broke each rule ("clearance", "below min altitude", ...).
+
+    A view breaking several rules counts once under each; the full reasons are in plan.json.
+    """
+    counts: dict[str, int] = {}
+    for dv in dropped:
+        for part in str(dv["reason"]).split(";"):
+            rule = re.sub(r"\(.*?\)|[-+]?\d[\d.]*|[<>=]", " ", part)
+            rule = " ".join(w for w in rule.split() if w not in {"m", "z", "B"})
+            counts[rule] = counts.get(rule, 0) + 1
+    return counts

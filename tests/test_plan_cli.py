@@ -1,0 +1,217 @@
+"""`avr-mission plan` end to end: real scenes in, plan.json and mission files out; bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from avr_mission import scenes
+from avr_mission.cli import main
+from avr_mission.config import load_config
+from avr_mission.model import Plan
+from avr_mission.planner import evaluate_quality, safety_limits
+from avr_mission.raycast import SceneIndex
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_SCENES = ROOT.parent / "shared" / "scenes"
+EXPECTED = {
+    "plan.json",
+    "quality.ply",
+    "plan.png",
+    "mission.plan",
+    "mission.waypoints",
+    "mission.kml",
+}
+
+
+def _write_config(tmp: Path, body: str = "") -> Path:
+    path = tmp / "m.toml"
+    path.write_text(
+        "[planning]\ndistance_m = 8.0\nview_budget = 1500\n"
+        "[site]\nhome_enu_m = [-25.0, -25.0, 0.0]\n"
+        "[mission]\nflight_time_budget_s = 5000.0\n" + body
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def village_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    tmp = tmp_path_factory.mktemp("village")
+    mesh_path = tmp / "village.ply"
+    scenes.build_scene("village", seed=1, edge_m=1.5).export(mesh_path)
+    out = tmp / "out"
+    assert (
+        main(["plan", str(mesh_path), "--config", str(_write_config(tmp)), "--out", str(out)]) == 0
+    )
+    return mesh_path, out
+
+
+def test_plan_writes_every_artefact(village_plan: tuple[Path, Path]) -> None:
+    _, out = village_plan
+    assert {p.name for p in out.iterdir()} >= EXPECTED
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    raw = json.loads((out / "plan.json").read_text())
+    for key in ("rectangles", "views", "tour", "quality", "params", "origin", "dropped_views"):
+        assert key in raw
+    assert raw["params"]["resolved"]["d_m"] == 8.0
+    ply = trimesh.load(out / "quality.ply", force="mesh")
+    assert len(ply.faces) > 0
+
+
+def test_tour_visits_every_view_once_home_to_home_within_bound(
+    village_plan: tuple[Path, Path],
+) -> None:
+    _, out = village_plan
+    plan = Plan.read(out / "plan.json")
+    order = plan.photo_order
+    assert sorted(order) == sorted(v.id for v in plan.views)
+    assert len(order) == len(set(order))
+    climb = plan.params["mission"]["takeoff_altitude_m"]
+    home_air = np.asarray(plan.home_enu_m) + np.array([0.0, 0.0, climb])
+    assert np.allclose(plan.waypoints[0].position_enu_m, home_air)
+    assert np.allclose(plan.waypoints[-1].position_enu_m, home_air)
+    tr = plan.tour
+    assert tr.length_m <= tr.paper_length_m + 1e-6
+    assert tr.length_m <= tr.bound_factor * tr.lower_bound_m
+
+
+def test_every_view_sees_faces_and_path_is_safe(village_plan: tuple[Path, Path]) -> None:
+    mesh_path, out = village_plan
+    plan = Plan.read(out / "plan.json")
+    cfg = load_config(None)
+    from avr_mission import config as cfgmod
+    from avr_mission import mesh, safety
+    from avr_mission.geo import LocalFrame, Origin
+
+    cfg = cfgmod.config_from_dict(
+        {
+            "planning": {"distance_m": 8.0, "view_budget": 1500},
+            "site": {"home_enu_m": [-25.0, -25.0, 0.0]},
+        }
+    )
+    proxy = mesh.prepare_proxy(mesh.load_mesh(mesh_path), 1.5)
+    index = SceneIndex(proxy)
+    from avr_mission import quality
+
+    pos = np.array([v.position_enu_m for v in plan.views])
+    look = np.array([v.look_enu for v in plan.views])
+    vis = quality.visibility(
+        index, pos, look, cfg.camera, 8.0, cfg.planning.resolved_tolerance_m(8.0)
+    )
+    assert (np.asarray(vis.sum(axis=0)).ravel() > 0).all(), "a view sees no face"
+    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+    assert safety.check_path(index, plan.waypoints, limits) == []
+    _, rep = evaluate_quality(index, plan.views, cfg)
+    assert rep["share_seen"] > 0.9
+
+
+REAL_SCENES = {
+    # scene: (config, least share of the outside-visible area seen by the plan)
+    "gz_gas_station": ("distance_m = 5.0\nclearance_m = 1.5\nview_budget = 600\n", 0.8),
+    # a bridge is flown close and low: under the deck, between the trusses
+    "gz_truss_bridge": (
+        "distance_m = 4.0\nclearance_m = 1.0\nmin_altitude_m = 0.5\nview_budget = 800\n",
+        0.65,
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", sorted(REAL_SCENES))
+def test_real_proxies_plan_well(scene: str, tmp_path: Path) -> None:
+    mesh_path = SHARED_SCENES / scene / "scene.ply"
+    if not mesh_path.exists():
+        pytest.skip("../shared/scenes not present")
+    body, least_seen = REAL_SCENES[scene]
+    cfg = tmp_path / "m.toml"
+    cfg.write_text(f"[planning]\n{body}[site]\nhome_enu_m = [-20.0, -30.0, 0.0]\n")
+    out = tmp_path / "out"
+    assert main(["plan", str(mesh_path), "--config", str(cfg), "--out", str(out), "--no-plot"]) == 0
+    plan = Plan.read(out / "plan.json")
+    q = plan.quality
+    assert q["share_open_seen"] >= least_seen
+    assert q["share_q_ge_qstar"] >= 0.8 * q["share_seen"]
+    assert plan.tour.length_m <= plan.tour.bound_factor * plan.tour.lower_bound_m
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def _bad_mesh_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
+    box = trimesh.creation.box((10, 10, 10))
+    nan = box.copy()
+    nan.vertices[0] = [np.nan, 0, 0]
+    nan_path = tmp / "nan.ply"
+    nan_path.write_text(_ascii_ply(nan.vertices, nan.faces))
+    mm = trimesh.creation.box((20_000, 30_000, 9_000))
+    mm_path = tmp / "mm.ply"
+    mm.export(mm_path)
+    empty = tmp / "empty.ply"
+    empty.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y"
+        "\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices"
+        "\nend_header\n"
+    )
+    garbage = tmp / "garbage.stl"
+    garbage.write_bytes(b"\x00\x01 this is not a mesh")
+    return {
+        "missing": (tmp / "nope.ply", "nope.ply"),
+        "nan": (nan_path, "nan.ply"),
+        "mm": (mm_path, "millimetres"),
+        "empty": (empty, "empty.ply"),
+        "garbage": (garbage, "garbage.stl"),
+    }
+
+
+def _ascii_ply(v: np.ndarray, f: np.ndarray) -> str:
+    head = (
+        f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y"
+        f"\nproperty float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
+        "end_header\n"
+    )
+    return (
+        head
+        + "".join(f"{a} {b} {c}\n" for a, b, c in v)
+        + "".join(f"3 {a} {b} {c}\n" for a, b, c in f)
+    )
+
+
+@pytest.mark.parametrize("case", ["missing", "nan", "mm", "empty", "garbage"])
+def test_bad_meshes_fail_in_one_line_and_write_nothing(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, needle = _bad_mesh_cases(tmp_path)[case]
+    out = tmp_path / "out"
+    assert main(["plan", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("body", "extra", "needle"),
+    [
+        ("[planning]\ndistance = 5\n", [], "planning.distance: unknown key"),
+        ("[planning]\nmin_views_per_face = 1\n", [], "min_views_per_face"),
+        ("", ["--distance", "-3"], "distance_m = -3.0"),
+        ("[planning]\ntriangulation_min_deg = 30.0\n", [], "triangulation_min_deg"),
+    ],
+)
+def test_bad_configs_fail_in_one_line(
+    body: str, extra: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mesh_path = tmp_path / "box.ply"
+    trimesh.creation.box((10, 10, 10)).export(mesh_path)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(body)
+    out = tmp_path / "out"
+    assert main(["plan", str(mesh_path), "--config", str(cfg), "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1, err
+    assert not out.exists() or not any(out.iterdir())
