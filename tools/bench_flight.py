@@ -86,15 +86,13 @@ def bench_upload(n_items: int, speed_factor: float) -> tuple[int, float]:
 
 
 def bench_flight(n_views: int, speed_factor: float, work: Path) -> dict[str, float]:
+    """Fly ``fly --sitl builtin`` (the simulator in its own process, as users run it)."""
     cfg = _cfg(speed_factor)
     plan = write_grid_mission(work / "bench.plan", *HOME, n_views=n_views, settle_s=0.5)
-    port = _port()
     log = work / "bench.mcap"
-    with SimVehicle(cfg.sim, *HOME, target_port=port) as sim:
-        t0 = time.perf_counter()
-        result = fly(plan, cfg, log, connect_url=f"udpin://127.0.0.1:{port}")
-        wall = time.perf_counter() - t0
-        sim_captures = len(sim.captures)
+    t0 = time.perf_counter()
+    result = fly(plan, cfg, log, sitl="builtin")
+    wall = time.perf_counter() - t0
     tl = load_timeline(log)
     s = summarize(tl)
     first_pass = {
@@ -106,7 +104,6 @@ def bench_flight(n_views: int, speed_factor: float, work: Path) -> dict[str, flo
         "confirmed": result.photos_confirmed,
         "lost_first_pass": s.photos_planned - len(first_pass),
         "retake_rounds": result.retake_rounds,
-        "sim_captures": sim_captures,
         "pose_hz": s.pose_rate_hz,
         "max_gap_s": s.max_pose_gap_s,
         "max_err_m": s.max_position_error_m or 0.0,
