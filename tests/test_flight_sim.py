@@ -97,6 +97,7 @@ def _assert_all_photos_within(log: Path, tol_m: float = 1.0, tol_deg: float = 2.
     return s
 
 
+@pytest.mark.slow
 def test_small_mission_end_to_end(tmp_path: Path, sim_factory: Any) -> None:
     cfg = _cfg()
     plan = _plan(tmp_path)
@@ -150,6 +151,7 @@ def test_small_mission_end_to_end(tmp_path: Path, sim_factory: Any) -> None:
     assert summary["photos_taken"] == N_VIEWS
 
 
+@pytest.mark.slow
 def test_dropped_triggers_are_reflown_before_landing(tmp_path: Path, sim_factory: Any) -> None:
     cfg = _cfg()
     plan = _plan(tmp_path)
@@ -166,6 +168,7 @@ def test_dropped_triggers_are_reflown_before_landing(tmp_path: Path, sim_factory
     assert not f.sim.armed
 
 
+@pytest.mark.slow
 def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_factory: Any) -> None:
     # The architecture's layout (no delay after a capture, the next view's gimbal item right
     # after it): PX4 triggers ~0.15 s after the capture item, while the vehicle already turns
@@ -192,11 +195,12 @@ def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_fa
     assert all(p.gimbal_error_deg is not None and p.gimbal_error_deg <= 2.0 for p in s.photos)
 
 
+@pytest.mark.slow
 def test_link_outage_mid_mission_keeps_flying(tmp_path: Path, sim_factory: Any) -> None:
-    # speed 5: the 15 s outage lasts 3 s of wall clock, longer than the telemetry timeout
-    cfg = _cfg(speed_factor=5.0)
+    # speed 10: the 20 s outage lasts 2 s of wall clock, longer than the telemetry timeout
+    cfg = _cfg(speed_factor=10.0)
     plan = _plan(tmp_path, n_views=6)
-    f = sim_factory(cfg, Faults(link_outage=(30.0, 15.0)))
+    f = sim_factory(cfg, Faults(link_outage=(30.0, 20.0)))
     log = tmp_path / "flight.mcap"
     result = fly(plan, cfg, log, connect_url=f.url)
     assert len(result.link_outages_s) == 1 and result.link_outages_s[0] > 1.0
@@ -209,12 +213,13 @@ def test_link_outage_mid_mission_keeps_flying(tmp_path: Path, sim_factory: Any) 
     assert s.link_outages == 1 and s.max_pose_gap_s < 0.2  # outside the outage
 
 
+@pytest.mark.slow
 def test_long_link_outage_returns_and_writes_the_remainder(
     tmp_path: Path, sim_factory: Any
 ) -> None:
-    cfg = _cfg(speed_factor=5.0, link_loss_timeout_s=1.0)
+    cfg = _cfg(speed_factor=10.0, link_loss_timeout_s=1.0)
     plan = _plan(tmp_path, n_views=8)
-    f = sim_factory(cfg, Faults(link_outage=(30.0, 15.0)))
+    f = sim_factory(cfg, Faults(link_outage=(30.0, 20.0)))
     log = tmp_path / "flight.mcap"
     result = fly(plan, cfg, log, connect_url=f.url)
     assert result.status == "link_lost"
@@ -227,6 +232,7 @@ def test_long_link_outage_returns_and_writes_the_remainder(
     assert not f.sim.armed
 
 
+@pytest.mark.slow
 def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factory: Any) -> None:
     cfg = _cfg()
     plan = _plan(tmp_path, n_views=8)

@@ -36,7 +36,7 @@ logger = logging.getLogger(__name__)
 POSE_LOG_MAX_HZ = 50.0
 """Poses are logged as they arrive, at most this often (wall clock)."""
 HEADING_HISTORY_LEN = 400
-TELEMETRY_STALE_S = 2.0
+TELEMETRY_STALE_S = 1.0
 """No position for this long (wall clock) counts as a lost link, like MAVSDK's heartbeat."""
 
 # NED/FRD (MAVLink) -> ENU/FLU (our log): v_enu = R_ENU_NED v_ned, body FLU = R_FRD_FLU body
