@@ -57,8 +57,12 @@ def test_forward_remainder_passes_taken_views(mission) -> None:
     assert new_wps == orig_wps[: len(new_wps)]
     assert new_wps[-1] == (photos[4].latitude_deg, photos[4].longitude_deg, photos[4].alt_m)
     # taken views are flown through: no hold, heading free
-    passed = [it for it in items if it.command == NAV_WAYPOINT
-              and it.params[4:7] == mission.items[photos[0].waypoint_index].params[4:7]]
+    passed = [
+        it
+        for it in items
+        if it.command == NAV_WAYPOINT
+        and it.params[4:7] == mission.items[photos[0].waypoint_index].params[4:7]
+    ]
     assert passed[0].params[0] == 0.0 and math.isnan(passed[0].params[3])
     check_items(tuple(items), "sub")
 
@@ -74,8 +78,10 @@ def test_reverse_retake_flies_back_from_the_end(mission) -> None:
     assert wps == list(reversed(orig[start:]))
     for p in sub:  # each retaken photo keeps its gimbal aim and heading
         src = photos[p.source_index]
-        assert (p.gimbal_pitch_deg, p.vehicle_yaw_deg) == (src.gimbal_pitch_deg,
-                                                            src.vehicle_yaw_deg)
+        assert (p.gimbal_pitch_deg, p.vehicle_yaw_deg) == (
+            src.gimbal_pitch_deg,
+            src.vehicle_yaw_deg,
+        )
         assert items[p.gimbal_index].command == 1000
 
 
@@ -87,9 +93,9 @@ def test_written_sub_mission_reads_back(mission, tmp_path: Path) -> None:
     assert again.view_ids == (103, 105, 106)
     back = planned_photos(again.items, again.view_ids)
     assert [(p.latitude_deg, p.longitude_deg, p.alt_m) for p in back] == [
-        (p.latitude_deg, p.longitude_deg, p.alt_m) for p in sub]
-    assert json.loads(out.read_text())["avrMission"]["derivedFrom"]["sourcePhotoIndex"] == [
-        3, 5, 6]
+        (p.latitude_deg, p.longitude_deg, p.alt_m) for p in sub
+    ]
+    assert json.loads(out.read_text())["avrMission"]["derivedFrom"]["sourcePhotoIndex"] == [3, 5, 6]
 
 
 def test_bad_files_are_named(tmp_path: Path) -> None:

@@ -21,8 +21,13 @@ from avr_mission.flight.schemas import CHANNELS
 
 
 def _pose(i: int) -> dict:
-    return {"frame_id": "enu", "pose": {"position": {"x": float(i), "y": 2.0 * i, "z": 10.0},
-                                        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+    return {
+        "frame_id": "enu",
+        "pose": {
+            "position": {"x": float(i), "y": 2.0 * i, "z": 10.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+        },
+    }
 
 
 def test_round_trip_every_message_and_metadata(tmp_path: Path) -> None:
@@ -31,8 +36,11 @@ def test_round_trip_every_message_and_metadata(tmp_path: Path) -> None:
         w.add_metadata("avr_mission.flight", {"mission_sha256": "ab" * 32, "origin": {"a": 1}})
         for i in range(500):
             w.write("/vehicle/pose", _pose(i), t_ns=1_000_000_000 + i * 50_000_000)
-        w.write("/link/state", {"connected": True, "reason": "start", "down_for_s": None},
-                t_ns=1_000_000_000)
+        w.write(
+            "/link/state",
+            {"connected": True, "reason": "start", "down_for_s": None},
+            t_ns=1_000_000_000,
+        )
     log = read_flight_log(path)
     assert log.complete and log.end_error == ""
     poses = log.topic("/vehicle/pose")
@@ -46,9 +54,17 @@ def test_messages_validate_against_their_schemas(tmp_path: Path) -> None:
     path = tmp_path / "f.mcap"
     with FlightLogWriter(path) as w:
         w.write("/vehicle/pose", _pose(1))
-        w.write("/vehicle/fix", {"frame_id": "wgs84", "latitude": 47.0, "longitude": 8.0,
-                                 "altitude": 500.0, "position_covariance": [0.0] * 9,
-                                 "position_covariance_type": 0})
+        w.write(
+            "/vehicle/fix",
+            {
+                "frame_id": "wgs84",
+                "latitude": 47.0,
+                "longitude": 8.0,
+                "altitude": 500.0,
+                "position_covariance": [0.0] * 9,
+                "position_covariance_type": 0,
+            },
+        )
     log = read_flight_log(path)
     for topic, msgs in log.messages.items():
         for _, payload in msgs:
@@ -73,8 +89,9 @@ while True:
 
 def test_sigkilled_writer_leaves_a_readable_log(tmp_path: Path) -> None:
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], stdout=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(path)], stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(1.5)
@@ -95,8 +112,9 @@ def test_sigkilled_writer_leaves_a_readable_log(tmp_path: Path) -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(cut=st.floats(min_value=0.0, max_value=1.0))
-def test_truncated_anywhere_keeps_a_prefix(tmp_path_factory: pytest.TempPathFactory,
-                                           cut: float) -> None:
+def test_truncated_anywhere_keeps_a_prefix(
+    tmp_path_factory: pytest.TempPathFactory, cut: float
+) -> None:
     d = tmp_path_factory.mktemp("cut")
     path = d / "f.mcap"
     with FlightLogWriter(path, flush_interval_s=0.0) as w:
