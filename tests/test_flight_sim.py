@@ -17,6 +17,7 @@ import pytest
 
 from avr_mission.config import Config, config_from_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
+from avr_mission.export.validate import validate_plan_file
 from avr_mission.flight import fly, load_timeline, replay, summarize
 from avr_mission.flight.demo import write_grid_mission
 from avr_mission.flight.items import planned_photos, read_mission
@@ -245,6 +246,7 @@ def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factor
     rest = read_mission(result.remainder_path)
     taken = {c["view_id"] for c in load_timeline(log).captures if c["status"] == "ok"}
     assert set(rest.view_ids or ()) == {100 + k for k in range(8)} - taken
+    validate_plan_file(result.remainder_path, cfg)  # flyable as it is, by the same checks
     assert not f.sim.armed and f.sim.landed_state == 1
 
 

@@ -30,7 +30,7 @@ from avr_mission import __version__
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.flight.captures import PhotoTracker
-from avr_mission.flight.executor import Executor
+from avr_mission.flight.executor import RETAKE_SETTLE_S, Executor
 from avr_mission.flight.items import (
     MissionFile,
     PlannedPhoto,
@@ -333,7 +333,9 @@ def fly(
             writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
             return result
         if taken:
-            items, sub = route_with_photos(mission.items, photos, {p.index for p in remaining})
+            items, sub = route_with_photos(
+                mission.items, photos, {p.index for p in remaining}, settle_s=RETAKE_SETTLE_S
+            )
             first = LegPlan("resume", items, sub)
         else:
             first = LegPlan("mission", list(mission.items), photos, from_file=mission_path)
@@ -409,7 +411,9 @@ def _run(
         states=report.states,
     )
     if missing:
-        items, sub = route_with_photos(mission.items, photos, set(missing))
+        items, sub = route_with_photos(
+            mission.items, photos, set(missing), settle_s=RETAKE_SETTLE_S
+        )
         kind = "retake" if status == "incomplete" else "remainder"
         out = writer.path.with_suffix(f".{kind}.plan")
         write_mission(out, mission, items, sub, kind=kind)
