@@ -183,6 +183,10 @@ class MissionConfig:
     """Waypoint acceptance radius in metres."""
     takeoff_altitude_m: float = 10.0
     """Take-off altitude above home in metres."""
+    capture_delay_s: float = 0.5
+    """Delay after each photo item before the next view's gimbal command, seconds. PX4 fires
+    the trigger 0.08-0.25 s after the item but runs the following DO items at once, so without
+    it the photo would be taken while the gimbal turns to the next view."""
     rtl_delay_s: float = 1.0
     """Delay before return to launch (PX4 drops a photo directly before RTL)."""
     flight_time_budget_s: float = 1200.0
@@ -455,6 +459,7 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"{src}: gimbal.yaw_min_deg must be below gimbal.yaw_max_deg")
     _positive(gim.slew_rate_deg_s, f"{src}: gimbal.slew_rate_deg_s")
     _positive(mis.hold_s, f"{src}: mission.hold_s", allow_zero=True)
+    _positive(mis.capture_delay_s, f"{src}: mission.capture_delay_s", allow_zero=True)
     _positive(mis.acceptance_radius_m, f"{src}: mission.acceptance_radius_m")
     _positive(mis.takeoff_altitude_m, f"{src}: mission.takeoff_altitude_m")
     _positive(mis.flight_time_budget_s, f"{src}: mission.flight_time_budget_s")

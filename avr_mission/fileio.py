@@ -25,8 +25,9 @@ def _check_parent(path: Path) -> None:
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{parent}: cannot create output folder ({exc.strerror}); "
-                          "choose a writable --out") from exc
+        raise OutputError(
+            f"{parent}: cannot create output folder ({exc.strerror}); choose a writable --out"
+        ) from exc
     if not os.access(parent, os.W_OK):
         raise OutputError(f"{parent}: output folder is not writable; choose a writable --out")
 

@@ -37,15 +37,18 @@ class Origin:
         h = site.origin_height_m
         if site.origin_height_datum == "amsl":
             h = h + site.geoid_separation_m
-        return cls(site.origin_latitude_deg, site.origin_longitude_deg, h,
-                   site.geoid_separation_m)
+        return cls(site.origin_latitude_deg, site.origin_longitude_deg, h, site.geoid_separation_m)
 
     def to_json(self) -> dict[str, Any]:
         """As recorded in plan.json's ``origin``."""
-        return {"latitude_deg": self.latitude_deg, "longitude_deg": self.longitude_deg,
-                "height_m": self.height_ellipsoid_m, "datum": "WGS84 ellipsoid",
-                "height_amsl_m": self.height_amsl_m,
-                "geoid_separation_m": self.geoid_separation_m}
+        return {
+            "latitude_deg": self.latitude_deg,
+            "longitude_deg": self.longitude_deg,
+            "height_m": self.height_ellipsoid_m,
+            "datum": "WGS84 ellipsoid",
+            "height_amsl_m": self.height_amsl_m,
+            "geoid_separation_m": self.geoid_separation_m,
+        }
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Origin:

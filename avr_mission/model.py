@@ -153,21 +153,36 @@ class Plan:
             "mesh": self.mesh,
             "params": self.params,
             "rectangles": [
-                {"id": r.id, "center_enu_m": list(r.center_enu_m), "axis_u": list(r.axis_u),
-                 "axis_v": list(r.axis_v), "normal": list(r.normal), "size_m": list(r.size_m),
-                 "area_m2": r.area_m2, "cluster_face_count": r.cluster_face_count,
-                 "cluster_area_m2": r.cluster_area_m2}
+                {
+                    "id": r.id,
+                    "center_enu_m": list(r.center_enu_m),
+                    "axis_u": list(r.axis_u),
+                    "axis_v": list(r.axis_v),
+                    "normal": list(r.normal),
+                    "size_m": list(r.size_m),
+                    "area_m2": r.area_m2,
+                    "cluster_face_count": r.cluster_face_count,
+                    "cluster_area_m2": r.cluster_area_m2,
+                }
                 for r in self.rectangles
             ],
             "views": [
-                {"id": v.id, "rect_id": v.rect_id, "position_enu_m": list(v.position_enu_m),
-                 "look_enu": list(v.look_enu), "yaw_deg": v.yaw_deg, "pitch_deg": v.pitch_deg}
+                {
+                    "id": v.id,
+                    "rect_id": v.rect_id,
+                    "position_enu_m": list(v.position_enu_m),
+                    "look_enu": list(v.look_enu),
+                    "yaw_deg": v.yaw_deg,
+                    "pitch_deg": v.pitch_deg,
+                }
                 for v in self.views
             ],
             "tour": {
                 "photo_order": self.photo_order,
-                "waypoints": [{"position_enu_m": list(w.position_enu_m), "view_id": w.view_id}
-                              for w in self.waypoints],
+                "waypoints": [
+                    {"position_enu_m": list(w.position_enu_m), "view_id": w.view_id}
+                    for w in self.waypoints
+                ],
                 "length_m": self.tour.length_m,
                 "lower_bound_m": self.tour.lower_bound_m,
                 "ratio": self.tour.ratio,
@@ -200,8 +215,10 @@ class Plan:
         if not isinstance(raw, dict) or raw.get("format") != "avr-mission-plan":
             raise MissionFormatError(f"{p}: not an avr-mission plan.json (missing 'format')")
         if raw.get("version") != PLAN_FORMAT_VERSION:
-            raise MissionFormatError(f"{p}: plan format version {raw.get('version')} is not "
-                                     f"supported (expected {PLAN_FORMAT_VERSION}); re-plan")
+            raise MissionFormatError(
+                f"{p}: plan format version {raw.get('version')} is not "
+                f"supported (expected {PLAN_FORMAT_VERSION}); re-plan"
+            )
         try:
             return cls._from_raw(raw)
         except (KeyError, TypeError, ValueError) as exc:
@@ -210,25 +227,55 @@ class Plan:
     @classmethod
     def _from_raw(cls, raw: dict[str, Any]) -> Plan:
         t = raw["tour"]
-        rects = [Rectangle(id=r["id"], center_enu_m=_t3(r["center_enu_m"]),
-                           axis_u=_t3(r["axis_u"]), axis_v=_t3(r["axis_v"]),
-                           normal=_t3(r["normal"]), size_m=(r["size_m"][0], r["size_m"][1]),
-                           cluster_face_count=r.get("cluster_face_count", 0),
-                           cluster_area_m2=r.get("cluster_area_m2", 0.0))
-                 for r in raw["rectangles"]]
-        views = [View(id=v["id"], rect_id=v["rect_id"], position_enu_m=_t3(v["position_enu_m"]),
-                      look_enu=_t3(v["look_enu"])) for v in raw["views"]]
-        wps = [Waypoint(position_enu_m=_t3(w["position_enu_m"]), view_id=w["view_id"])
-               for w in t["waypoints"]]
-        tour = TourReport(length_m=t["length_m"], lower_bound_m=t["lower_bound_m"],
-                          paper_length_m=t["paper_length_m"], bound_factor=t["bound_factor"],
-                          mst_weight_m=t["mst_weight_m"], area_bound_m=t["area_bound_m"],
-                          improved_by=t.get("improved_by", ""))
-        return cls(rectangles=rects, views=views, waypoints=wps, tour=tour,
-                   origin=raw["origin"], home_enu_m=_t3(raw["home_enu_m"]),
-                   params=raw["params"], quality=raw.get("quality", {}),
-                   dropped_views=raw.get("dropped_views", []), mesh=raw.get("mesh", {}),
-                   timings_s=raw.get("timings_s", {}), software=raw.get("software", ""))
+        rects = [
+            Rectangle(
+                id=r["id"],
+                center_enu_m=_t3(r["center_enu_m"]),
+                axis_u=_t3(r["axis_u"]),
+                axis_v=_t3(r["axis_v"]),
+                normal=_t3(r["normal"]),
+                size_m=(r["size_m"][0], r["size_m"][1]),
+                cluster_face_count=r.get("cluster_face_count", 0),
+                cluster_area_m2=r.get("cluster_area_m2", 0.0),
+            )
+            for r in raw["rectangles"]
+        ]
+        views = [
+            View(
+                id=v["id"],
+                rect_id=v["rect_id"],
+                position_enu_m=_t3(v["position_enu_m"]),
+                look_enu=_t3(v["look_enu"]),
+            )
+            for v in raw["views"]
+        ]
+        wps = [
+            Waypoint(position_enu_m=_t3(w["position_enu_m"]), view_id=w["view_id"])
+            for w in t["waypoints"]
+        ]
+        tour = TourReport(
+            length_m=t["length_m"],
+            lower_bound_m=t["lower_bound_m"],
+            paper_length_m=t["paper_length_m"],
+            bound_factor=t["bound_factor"],
+            mst_weight_m=t["mst_weight_m"],
+            area_bound_m=t["area_bound_m"],
+            improved_by=t.get("improved_by", ""),
+        )
+        return cls(
+            rectangles=rects,
+            views=views,
+            waypoints=wps,
+            tour=tour,
+            origin=raw["origin"],
+            home_enu_m=_t3(raw["home_enu_m"]),
+            params=raw["params"],
+            quality=raw.get("quality", {}),
+            dropped_views=raw.get("dropped_views", []),
+            mesh=raw.get("mesh", {}),
+            timings_s=raw.get("timings_s", {}),
+            software=raw.get("software", ""),
+        )
 
 
 def _t3(v: Any) -> tuple[float, float, float]:

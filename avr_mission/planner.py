@@ -33,6 +33,8 @@ from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
 
+Point = tuple[float, float, float]
+
 REPAIR_ROUNDS = 4
 """Rounds of :func:`repair.repair_views` for faces the grids leave below t views or Q*."""
 
@@ -312,7 +314,12 @@ def evaluate_quality(
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64).reshape(-1, 3)
     look = np.array([v.look_enu for v in views], dtype=np.float64).reshape(-1, 3)
     vis = quality.visibility(index, pos, look, cfg.camera, p["d_m"], p["eps_d_m"])
-    fq = quality.face_quality(vis, index, pos)
+    fq = quality.face_quality(
+        vis,
+        index,
+        pos,
+        theta_range_deg=(cfg.planning.triangulation_min_deg, cfg.planning.triangulation_max_deg),
+    )
     rep = quality.quality_report(
         fq,
         index.face_areas,
@@ -359,7 +366,11 @@ def plan_to_dir(
                 index = SceneIndex(result.proxy)
                 limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
                 export_missions(
-                    result.plan, cfg, stage.path, path_check=_path_checker(index, limits)
+                    result.plan,
+                    cfg,
+                    stage.path,
+                    path_check=_path_checker(index, limits),
+                    route=_leg_router(index, limits),
                 )
         if plot:
             with timer.stage("plot"):
@@ -384,6 +395,18 @@ def _path_checker(
         return safety.check_path(index, wps, limits)
 
     return check
+
+
+def _leg_router(
+    index: SceneIndex, limits: safety.SafetyLimits
+) -> Callable[[Point, Point], list[Point]]:
+    """A safe leg between two points (the intermediate transit points), by safety.route_tour."""
+
+    def route(a: Point, b: Point) -> list[Point]:
+        wps = safety.route_tour(index, [Waypoint(a), Waypoint(b)], limits)
+        return [w.position_enu_m for w in wps[1:-1]]
+
+    return route
 
 
 def _t3(v: Any) -> tuple[float, float, float]:
@@ -434,8 +457,10 @@ def print_summary(result: PlanResult, console: Console) -> None:
         "coverage",
         f"seen {100 * q['share_seen']:.1f} %, |kappa| >= t "
         f"{100 * q['share_kappa_ge_t']:.1f} %, Theta in range "
-        f"{100 * q['share_theta_in_range']:.1f} %, Q >= Q* "
-        f"{100 * q['share_q_ge_qstar']:.1f} % (area-weighted)",
+        f"{100 * q['share_theta_in_range']:.1f} % (a pair in range "
+        f"{100 * q['share_pair_in_range']:.1f} %), Q >= Q* "
+        f"{100 * q['share_q_ge_qstar']:.1f} %, all of these "
+        f"{100 * q['share_reconstructable']:.1f} % (area-weighted)",
     )
     t.add_row(
         "visible at all",

@@ -71,12 +71,18 @@ class FaceQuality:
     best_pair : (F, 2) int
         View indices (columns of the visibility matrix) of the pair giving Theta(f); -1 when
         fewer than two views see f.
+    pair_in_range : (F,) bool
+        Some pair of views that see f meets at an angle inside the useful triangulation range
+        (``theta_range_deg`` of :func:`face_quality`). Theta(f), the largest angle, leaves the
+        range as soon as views surround a face, while matching needs one pair inside it; this
+        is what a reconstruction needs, reported beside the paper's Theta.
     """
 
     kappa: IntArray
     theta_deg: FloatArray
     quality: FloatArray
     best_pair: IntArray
+    pair_in_range: NDArray[np.bool_]
 
 
 def camera_axes(looks: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -233,7 +239,11 @@ def _cull_view(
 
 
 def face_quality(
-    vis: sp.csr_matrix, index: SceneIndex, positions: ArrayLike, tol: QualityTolerances = TOLERANCES
+    vis: sp.csr_matrix,
+    index: SceneIndex,
+    positions: ArrayLike,
+    tol: QualityTolerances = TOLERANCES,
+    theta_range_deg: tuple[float, float] = (5.0, 20.0),
 ) -> FaceQuality:
     """kappa, Theta and Q of every face from a visibility matrix.
 
@@ -248,12 +258,15 @@ def face_quality(
         The proxy's :class:`SceneIndex` (face centres).
     positions
         (m, 3) float, the view positions the columns of ``vis`` refer to, ENU metres.
+    theta_range_deg
+        (theta_min, theta_max) in degrees for :attr:`FaceQuality.pair_in_range`.
     """
     return quality_of_faces(
         sp.csr_matrix(vis),
         index.face_centers,
         np.asarray(positions, dtype=np.float64).reshape(-1, 3),
         tol,
+        theta_range_deg,
     )
 
 
@@ -262,6 +275,7 @@ def quality_of_faces(
     centers: FloatArray,
     positions: FloatArray,
     tol: QualityTolerances = TOLERANCES,
+    theta_range_deg: tuple[float, float] = (5.0, 20.0),
 ) -> FaceQuality:
     """:func:`face_quality` for any set of faces: row i of ``vis`` belongs to ``centers[i]``.
 
@@ -281,6 +295,9 @@ def quality_of_faces(
     theta = np.zeros(n)
     qual = np.zeros(n)
     pair = np.full((n, 2), -1, dtype=np.int64)
+    in_range = np.zeros(n, dtype=bool)
+    cos_lo = math.cos(math.radians(theta_range_deg[0]))
+    cos_hi = math.cos(math.radians(theta_range_deg[1]))
     for k in np.unique(kappa[kappa >= 2]):
         k = int(k)
         group = np.flatnonzero(kappa == k)
@@ -293,6 +310,7 @@ def quality_of_faces(
             unit = ray / length[..., None]
             cos = np.einsum("fik,fjk->fij", unit, unit)
             cos[:, np.tril(np.ones((k, k), dtype=bool))] = np.inf
+            in_range[faces] = ((cos <= cos_lo) & (cos >= cos_hi)).any(axis=(1, 2))
             best = np.argmin(cos.reshape(len(faces), -1), axis=1)
             i, j = best // k, best % k
             rows = np.arange(len(faces))
@@ -303,7 +321,9 @@ def quality_of_faces(
             qual[faces] = np.sin(angle) / (length[rows, i] * length[rows, j])
             pair[faces, 0] = views[rows, i]
             pair[faces, 1] = views[rows, j]
-    return FaceQuality(kappa=kappa, theta_deg=theta, quality=qual, best_pair=pair)
+    return FaceQuality(
+        kappa=kappa, theta_deg=theta, quality=qual, best_pair=pair, pair_in_range=in_range
+    )
 
 
 def quality_report(
@@ -321,9 +341,12 @@ def quality_report(
     dict
         "share_seen" (kappa >= 1), "share_kappa_ge_t", "share_theta_in_range"
         (theta_min <= Theta <= theta_max), "share_q_ge_qstar", "share_all" (the last three
-        together), each a share of the total area in [0, 1]; "faces", "area_m2"; area-weighted
-        medians "kappa_median", "q_median", "theta_median_deg"; and the thresholds used ("t",
-        "q_star", "theta_min_deg", "theta_max_deg"). Plain JSON-able numbers.
+        together), "share_pair_in_range" (some pair of views inside the range),
+        "share_reconstructable" (|kappa| >= t, a pair in range and Q >= Q*: what matching
+        and triangulation need), each a share of the total area in [0, 1]; "faces",
+        "area_m2"; area-weighted medians "kappa_median", "q_median", "theta_median_deg";
+        and the thresholds used ("t", "q_star", "theta_min_deg", "theta_max_deg"). Plain
+        JSON-able numbers.
     """
     area = np.asarray(face_areas, dtype=np.float64)
     total = float(area.sum())
@@ -340,6 +363,8 @@ def quality_report(
         "share_theta_in_range": share(theta_ok),
         "share_q_ge_qstar": share(q_ok),
         "share_all": share(kappa_ok & theta_ok & q_ok),
+        "share_pair_in_range": share(fq.pair_in_range),
+        "share_reconstructable": share(kappa_ok & fq.pair_in_range & q_ok),
         "faces": len(area),
         "area_m2": total,
         "kappa_median": _weighted_median(fq.kappa.astype(np.float64), area),

@@ -509,6 +509,30 @@ def _lattice_box(
     return lo, hi
 
 
+def _cached_site_lattice(
+    index: SceneIndex, lo: FloatArray, hi: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+) -> _Lattice:
+    """The site lattice for this box, reused across calls on the same index.
+
+    Building it is the dominant cost of routing (distance queries at every lattice point); a
+    plan checks views, routes its tour and splits missions with the same index and limits, so
+    a lattice whose box holds the requested box is reused (the whole-site box usually does).
+    """
+    fence = None if limits.fence is None else limits.fence.wkb
+    key = (limits.clearance_m, limits.min_alt_m, limits.max_alt_m, fence, tol)
+    cache: list[tuple[Any, FloatArray, FloatArray, _Lattice]] = index.__dict__.setdefault(
+        "_site_lattices", []
+    )
+    for k, c_lo, c_hi, lattice in cache:
+        if k == key and bool(np.all(c_lo <= lo + 1e-9)) and bool(np.all(c_hi >= hi - 1e-9)):
+            return lattice
+    volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
+    g = max(limits.clearance_m, (volume / tol.lattice_max_nodes) ** (1 / 3))
+    lattice = _Lattice(index, lo.copy(), hi.copy(), g, limits)
+    cache.append((key, lo.copy(), hi.copy(), lattice))
+    return lattice
+
+
 class _Router:
     """Re-routes unsafe legs; the site-wide lattice is built once, on first need."""
 
@@ -520,10 +544,20 @@ class _Router:
 
     def _site_lattice(self) -> _Lattice:
         if self._site is None:
-            lo, hi = _lattice_box(self.index, self.stops, True, self.limits, self.tol)
-            volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
-            g = max(self.limits.clearance_m, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
-            self._site = _Lattice(self.index, lo, hi, g, self.limits)
+            # the proxy's own box unless a stop lies outside it, so calls with other stops on
+            # the same site share one lattice
+            site_lo, site_hi = _lattice_box(
+                self.index, self.index.bounds_m, True, self.limits, self.tol
+            )
+            inside = bool(
+                np.all(self.stops >= site_lo - 1e-9) and np.all(self.stops <= site_hi + 1e-9)
+            )
+            box = (
+                (site_lo, site_hi)
+                if inside
+                else _lattice_box(self.index, self.stops, True, self.limits, self.tol)
+            )
+            self._site = _cached_site_lattice(self.index, *box, self.limits, self.tol)
         return self._site
 
     def _local_route(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:

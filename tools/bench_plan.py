@@ -36,8 +36,10 @@ def hardware() -> str:
     except OSError:
         pass
     mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return (f"{cpu}, {os.cpu_count()} cores, {mem_gib:.0f} GiB RAM, Python "
-            f"{platform.python_version()}, {platform.system()} {platform.release()}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {mem_gib:.0f} GiB RAM, Python "
+        f"{platform.python_version()}, {platform.system()} {platform.release()}"
+    )
 
 
 def proxy_with_faces(n_faces: int, seed: int = 0) -> trimesh.Trimesh:
@@ -59,10 +61,12 @@ def run_case(n_faces: int, budget: int, distance_m: float) -> dict[str, float]:
     from avr_mission.config import config_from_dict
     from avr_mission.planner import _Timer, plan_views
 
-    cfg = config_from_dict({
-        "planning": {"distance_m": distance_m, "view_budget": budget, "remesh_edge_m": 1000.0},
-        "site": {"home_enu_m": [-60.0, -60.0, 0.0]},
-    })
+    cfg = config_from_dict(
+        {
+            "planning": {"distance_m": distance_m, "view_budget": budget, "remesh_edge_m": 1000.0},
+            "site": {"home_enu_m": [-60.0, -60.0, 0.0]},
+        }
+    )
     proxy = proxy_with_faces(n_faces)
     timer = _Timer()
     t0 = time.perf_counter()
@@ -73,11 +77,17 @@ def run_case(n_faces: int, budget: int, distance_m: float) -> dict[str, float]:
     n_views = len(result.plan.views)
     tests = len(result.proxy.faces) * n_views
     return {
-        "faces": len(result.proxy.faces), "views": n_views, "grid_views": q["grid_views"],
-        "total_s": total, "quality_s": timer.stages.get("quality", 0.0),
-        "tour_s": timer.stages.get("tour", 0.0), "budget_s": timer.stages.get("budget", 0.0),
+        "faces": len(result.proxy.faces),
+        "views": n_views,
+        "grid_views": q["grid_views"],
+        "total_s": total,
+        "quality_s": timer.stages.get("quality", 0.0),
+        "tour_s": timer.stages.get("tour", 0.0),
+        "budget_s": timer.stages.get("budget", 0.0),
         "face_view_tests_per_s": tests / max(timer.stages.get("quality", 1e-9), 1e-9),
-        "peak_gib": peak_gib, "share_q": q["share_q_ge_qstar"], "ratio": result.plan.tour.ratio,
+        "peak_gib": peak_gib,
+        "share_q": q["share_q_ge_qstar"],
+        "ratio": result.plan.tour.ratio,
         "stages": timer.stages,  # type: ignore[dict-item]
     }
 
@@ -93,28 +103,63 @@ def main() -> None:
         return
     cases = [(20_000, 300, 8.0), (50_000, 300, 8.0), (200_000, 300, 8.0)]
     if not args.quick:
-        cases += [(1_000_000, 300, 8.0), (200_000, 100, 8.0), (200_000, 1000, 8.0),
-                  (200_000, 3000, 4.0)]
+        cases += [
+            (1_000_000, 300, 8.0),
+            (200_000, 100, 8.0),
+            (200_000, 1000, 8.0),
+            (200_000, 3000, 4.0),
+        ]
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"avr-mission plan benchmark\n{hardware()}")
-    for col in ("faces", "B", "d m", "views", "total s", "quality s", "tour s", "budget s",
-                "M face-view tests/s", "peak GiB", "Q>=Q* share", "l_f/LB"):
+    for col in (
+        "faces",
+        "B",
+        "d m",
+        "views",
+        "total s",
+        "quality s",
+        "tour s",
+        "budget s",
+        "M face-view tests/s",
+        "peak GiB",
+        "Q>=Q* share",
+        "l_f/LB",
+    ):
         table.add_column(col, justify="right")
     for n_faces, budget, d in cases:
-        proc = subprocess.run([sys.executable, __file__, "--one", str(n_faces), str(budget),
-                               str(d)], capture_output=True, text=True, cwd=ROOT, check=False)
+        proc = subprocess.run(
+            [sys.executable, __file__, "--one", str(n_faces), str(budget), str(d)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            check=False,
+        )
         line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
         if proc.returncode != 0 or not line:
-            table.add_row(f"{n_faces:,}", str(budget), f"{d:g}", "failed: "
-                          + (proc.stderr.strip().splitlines() or ["?"])[-1][:60])
+            table.add_row(
+                f"{n_faces:,}",
+                str(budget),
+                f"{d:g}",
+                "failed: " + (proc.stderr.strip().splitlines() or ["?"])[-1][:60],
+            )
             continue
         r = json.loads(line[0][7:])
-        table.add_row(f"{r['faces']:,}", str(budget), f"{d:g}", f"{r['views']}",
-                      f"{r['total_s']:.1f}", f"{r['quality_s']:.1f}", f"{r['tour_s']:.2f}",
-                      f"{r['budget_s']:.1f}", f"{r['face_view_tests_per_s'] / 1e6:.1f}",
-                      f"{r['peak_gib']:.2f}", f"{r['share_q']:.2f}", f"{r['ratio']:.2f}")
+        table.add_row(
+            f"{r['faces']:,}",
+            str(budget),
+            f"{d:g}",
+            f"{r['views']}",
+            f"{r['total_s']:.1f}",
+            f"{r['quality_s']:.1f}",
+            f"{r['tour_s']:.2f}",
+            f"{r['budget_s']:.1f}",
+            f"{r['face_view_tests_per_s'] / 1e6:.1f}",
+            f"{r['peak_gib']:.2f}",
+            f"{r['share_q']:.2f}",
+            f"{r['ratio']:.2f}",
+        )
         print(json.dumps({"case": [n_faces, budget, d], **r}), file=sys.stderr)
     Console().print(table)
 

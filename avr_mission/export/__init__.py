@@ -22,7 +22,12 @@ from avr_mission.export.items import BuiltMission, tour_stops
 from avr_mission.export.kml import write_kml
 from avr_mission.export.qgc import write_plan
 from avr_mission.export.split import build_missions
-from avr_mission.export.validate import PathCheck, validate_mission, validate_plan_file
+from avr_mission.export.validate import (
+    LegRouter,
+    PathCheck,
+    validate_mission,
+    validate_plan_file,
+)
 from avr_mission.export.wpl import write_wpl
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin
@@ -102,7 +107,7 @@ def _check_site(plan: Plan, cfg: Config) -> LocalFrame:
 
 
 def prepare_missions(
-    plan: Plan, cfg: Config, path_check: PathCheck | None = None
+    plan: Plan, cfg: Config, path_check: PathCheck | None = None, route: LegRouter | None = None
 ) -> tuple[list[BuiltMission], LocalFrame]:
     """Build, split and validate the missions of a plan without writing anything.
 
@@ -119,7 +124,7 @@ def prepare_missions(
         raise MissionValidationError(
             "the plan has no view the gimbal can take; check gimbal.pitch_min_deg / pitch_max_deg"
         )
-    missions = build_missions(stops, cfg, frame, plan.home_enu_m, path_check)
+    missions = build_missions(stops, cfg, frame, plan.home_enu_m, path_check, route)
     names = mission_names(len(missions))
     for m, name in zip(missions, names, strict=True):
         m.dropped_views = dropped
@@ -139,7 +144,11 @@ def _fence_lat_lon(cfg: Config, frame: LocalFrame) -> list[tuple[float, float]] 
 
 
 def write_missions(
-    plan: Plan, cfg: Config, out_dir: str | Path, path_check: PathCheck | None = None
+    plan: Plan,
+    cfg: Config,
+    out_dir: str | Path,
+    path_check: PathCheck | None = None,
+    route: LegRouter | None = None,
 ) -> list[Path]:
     """Validate the plan's missions, then write ``.plan``, ``.waypoints`` and ``.kml`` files.
 
@@ -150,6 +159,9 @@ def write_missions(
 
     Parameters
     ----------
+    route : optional ``(a, b) -> intermediate points``, a safe leg between two points; used
+        for the legs from and to home that splitting adds (default: over the top when
+        ``path_check`` blocks the straight leg)
     path_check : optional ``(enu (n, 3) float) -> [(waypoint index, rule), ...]``
         Clearance check of the flown path on the proxy (the planner passes
         ``safety.check_path``).
@@ -165,7 +177,7 @@ def write_missions(
         A check failed; nothing is written.
     """
     out = Path(out_dir)
-    missions, frame = prepare_missions(plan, cfg, path_check)
+    missions, frame = prepare_missions(plan, cfg, path_check, route)
     sha = plan_sha256(plan)
     fence = _fence_lat_lon(cfg, frame)
     names = mission_names(len(missions))

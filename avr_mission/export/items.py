@@ -273,6 +273,17 @@ def photo_holds_s(
     return holds
 
 
+def photo_mask(stops: Sequence[Stop]) -> NDArray[np.float64]:
+    """(len(stops),) float, 1 at photo stops and 0 at transits (for per-photo time terms)."""
+    return np.array([s.view_id is not None for s in stops], dtype=np.float64)
+
+
+def capture_delay_item(delay_s: float) -> MissionItem:
+    """NAV_DELAY after a photo item: PX4 triggers 0.08-0.25 s after IMAGE_START_CAPTURE but runs
+    the DO items that follow at once, so the next view's gimbal command must wait."""
+    return MissionItem(MAV_CMD_NAV_DELAY, FRAME_MISSION, (delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0))
+
+
 def build_mission(
     stops: Sequence[Stop],
     cfg: Config,
@@ -284,7 +295,8 @@ def build_mission(
 
     Layout (docs/ARCHITECTURE.md): NAV_TAKEOFF, DO_CHANGE_SPEED, gimbal CONFIGURE (take
     control); per view DO_GIMBAL_MANAGER_PITCHYAW, NAV_WAYPOINT (hold, heading),
-    IMAGE_START_CAPTURE; per transit a NAV_WAYPOINT with NaN heading; then NAV_DELAY,
+    IMAGE_START_CAPTURE, NAV_DELAY (capture delay); per transit a NAV_WAYPOINT with NaN
+    heading; then NAV_DELAY,
     gimbal CONFIGURE (release), NAV_RETURN_TO_LAUNCH.
     """
     ref: AltReference = alt_reference or cfg.site.altitude_reference
@@ -351,6 +363,8 @@ def build_mission(
                 MAV_CMD_IMAGE_START_CAPTURE, FRAME_MISSION, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)
             )
         )
+        if mis.capture_delay_s > 0:
+            items.append(capture_delay_item(mis.capture_delay_s))
     items += [
         MissionItem(
             MAV_CMD_NAV_DELAY, FRAME_MISSION, (mis.rtl_delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0)
@@ -362,7 +376,7 @@ def build_mission(
         ),
         MissionItem(MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION, (0.0,) * 7),
     ]
-    all_holds = np.concatenate([[0.0], holds])
+    all_holds = np.concatenate([[0.0], holds + photo_mask(stops) * mis.capture_delay_s])
     t = flight_time_s(path, all_holds, cfg, home_enu_m)
     return BuiltMission(
         items=items,

@@ -4,8 +4,10 @@ The photo sequence is cut into consecutive runs, each flown as its own mission f
 back. The first run keeps the tour's own way out and the last its own way home (the planner
 routed them); the runs in between fly straight from the take-off point to their first view and
 from their last view back. When a straight leg fails ``path_check``, it goes over the top
-instead: up to the highest altitude of the tour, across, and straight down. Greedy cutting
-(each mission as long as the budget allows) gives the fewest missions for a consecutive split.
+instead: up to the highest altitude of the tour, across, and straight down; or, when a
+``route`` is given (the planner passes its obstacle router), along the route it returns.
+Greedy cutting (each mission as long as the budget allows) gives the fewest missions for a
+consecutive split.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ from avr_mission.export.items import (
     build_mission,
     home_air_enu,
     photo_holds_s,
+    photo_mask,
 )
 from avr_mission.export.timing import flight_time_s, leg_times_s
-from avr_mission.export.validate import PathCheck
+from avr_mission.export.validate import LegRouter, PathCheck
 from avr_mission.geo import LocalFrame
 
 log = logging.getLogger(__name__)
@@ -43,10 +46,17 @@ def usable_budget_s(cfg: Config) -> float:
 class _Legs:
     """Straight or over-the-top legs between the take-off point and a stop, cached."""
 
-    def __init__(self, home_air: Point, top_z: float, path_check: PathCheck | None) -> None:
+    def __init__(
+        self,
+        home_air: Point,
+        top_z: float,
+        path_check: PathCheck | None,
+        route: LegRouter | None = None,
+    ) -> None:
         self.home_air = home_air
         self.top_z = top_z
         self.path_check = path_check
+        self.route = route
         self._cache: dict[tuple[Point, bool], list[Point]] = {}
 
     def via(self, stop: Point, outbound: bool) -> list[Point]:
@@ -55,7 +65,9 @@ class _Legs:
         if key not in self._cache:
             ends = [self.home_air, stop] if outbound else [stop, self.home_air]
             via: list[Point] = []
-            if self.path_check is not None and self.path_check(np.array(ends)):
+            if self.route is not None:
+                via = self.route(ends[0], ends[1])
+            elif self.path_check is not None and self.path_check(np.array(ends)):
                 hx, hy, _ = self.home_air
                 sx, sy, _ = stop
                 via = [(hx, hy, self.top_z), (sx, sy, self.top_z)]
@@ -76,6 +88,7 @@ def split_stops(
     cfg: Config,
     home_enu_m: Sequence[float],
     path_check: PathCheck | None = None,
+    route: LegRouter | None = None,
 ) -> list[list[Stop]]:
     """Cut the tour's stops into missions; each list ends with the take-off point.
 
@@ -92,7 +105,7 @@ def split_stops(
         return [whole]
     pos = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
     top_z = min(float(pos[:, 2].max()), float(home_enu_m[2]) + cfg.planning.max_altitude_m)
-    legs = _Legs(home_air, top_z, path_check)
+    legs = _Legs(home_air, top_z, path_check, route)
     leg_in = leg_times_s(pos, cfg)  # leg_in[i]: into stop i
     cum = np.concatenate([[0.0], np.cumsum(leg_in[1:])])  # cum[i]: stop 0 -> stop i
     hold_bound = _hold_bounds(stops, cfg, leg_in)
@@ -103,11 +116,15 @@ def split_stops(
         + cfg.mission.takeoff_altitude_m / cfg.mission.descent_speed_m_s
     )
 
-    def bound(a: int, b: int) -> float:
-        """Upper bound of the time of a mission over photos a..b (indices into ``photos``)."""
+    def bound(a: int, b: int, routed: bool = True) -> float:
+        """Upper bound of the time of a mission over photos a..b (indices into ``photos``).
+
+        With ``routed`` False the way home is taken straight, which gives a lower bound of the
+        routed value, cheap enough to find the candidate cut before routing it.
+        """
         first, last = photos[a], photos[b]
         out = _approach(a, first)
-        back = _return(b, last)
+        back = _return(b, last) if routed or b == len(photos) - 1 else []
         t_out = float(
             leg_times_s(np.array([home_air, *out, stops[first].position_enu_m]), cfg).sum()
         )
@@ -116,7 +133,7 @@ def split_stops(
         )
         holds = float(hold_cum[b + 1] - hold_cum[a + 1])  # photos a+1..b as in the tour
         holds += cfg.mission.hold_s + abs(stops[first].pitch_deg) / cfg.gimbal.slew_rate_deg_s
-        holds += 0.1
+        holds += 0.1 + cfg.mission.capture_delay_s
         return fixed + t_out + float(cum[last] - cum[first]) + t_back + holds
 
     def _approach(a: int, first: int) -> list[Point]:
@@ -140,8 +157,10 @@ def split_stops(
                 f"{usable:.0f} s of mission.flight_time_budget_s; raise the budget"
             )
         b = a
-        while b + 1 < len(photos) and bound(a, b + 1) <= usable:
+        while b + 1 < len(photos) and bound(a, b + 1, routed=False) <= usable:
             b += 1
+        while b > a and bound(a, b) > usable:  # a routed way home may not fit: cut earlier
+            b -= 1
         first, last = photos[a], photos[b]
         head = (
             [s for s in stops[:first]]
@@ -167,7 +186,12 @@ def _hold_bounds(stops: Sequence[Stop], cfg: Config, leg_in_s: NDArray[np.float6
         if s.view_id is None:
             continue
         slew = abs(s.pitch_deg - prev) / cfg.gimbal.slew_rate_deg_s
-        out[i] = cfg.mission.hold_s + max(0.0, slew - float(leg_in_s[i])) + 0.1
+        out[i] = (
+            cfg.mission.hold_s
+            + max(0.0, slew - float(leg_in_s[i]))
+            + 0.1
+            + cfg.mission.capture_delay_s
+        )
         prev = s.pitch_deg
     return out
 
@@ -176,7 +200,8 @@ def _estimate(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float]) -
     """Flight time of one mission over ``stops``, exactly as :func:`build_mission` finds it."""
     home_air = home_air_enu(home_enu_m, cfg)
     path = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
-    holds = np.concatenate([[0.0], photo_holds_s(path, stops, cfg)])
+    holds = photo_holds_s(path, stops, cfg) + photo_mask(stops) * cfg.mission.capture_delay_s
+    holds = np.concatenate([[0.0], holds])
     return flight_time_s(path, holds, cfg, home_enu_m)
 
 
@@ -186,9 +211,10 @@ def build_missions(
     frame: LocalFrame,
     home_enu_m: Sequence[float],
     path_check: PathCheck | None = None,
+    route: LegRouter | None = None,
 ) -> list[BuiltMission]:
     """Split the tour for the budget and build every mission, numbered 1..n."""
-    runs = split_stops(stops, cfg, home_enu_m, path_check)
+    runs = split_stops(stops, cfg, home_enu_m, path_check, route)
     built = [build_mission(run, cfg, frame, home_enu_m) for run in runs]
     for k, m in enumerate(built, start=1):
         m.index, m.count = k, len(built)

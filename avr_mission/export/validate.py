@@ -47,6 +47,12 @@ log = logging.getLogger(__name__)
 PathCheck = Callable[[NDArray[np.float64]], list[tuple[int, str]]]
 """``(enu (n, 3) float) -> [(waypoint index, violated rule), ...]``, e.g. safety.check_path."""
 
+LegRouter = Callable[
+    [tuple[float, float, float], tuple[float, float, float]], list[tuple[float, float, float]]
+]
+"""``(a, b) -> intermediate points`` of a safe leg from a to b (empty when the straight leg is
+safe), e.g. the planner's wrapper of safety.route_tour."""
+
 MAX_LISTED = 8
 HOME_TOLERANCE_M = 1.0
 GEOFENCE_TOLERANCE_M = 1e-3
