@@ -115,8 +115,22 @@ def _register_commands() -> None:
 _register_commands()
 
 
+SITL_KINDS = ("builtin", "px4")
+
+
+def _bare_sitl(argv: list[str]) -> list[str]:
+    """``fly ... --sitl`` without a kind means ``--sitl builtin`` (typer has no optional values)."""
+    out: list[str] = []
+    for i, arg in enumerate(argv):
+        out.append(arg)
+        if arg == "--sitl" and (i + 1 == len(argv) or argv[i + 1] not in SITL_KINDS):
+            out.append("builtin")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    argv = _bare_sitl(list(sys.argv[1:] if argv is None else argv))
     try:
         # standalone mode: typer prints usage errors itself and exits 2
         app(args=argv, prog_name="avr-mission")

@@ -213,15 +213,18 @@ class SceneIndex:
         return self._center_tree
 
     def distance_to_surface(
-        self, points: ArrayLike, exact_below_m: float | None = None
+        self, points: ArrayLike, exact_below_m: float | None = None, exact_above_m: float = 0.0
     ) -> FloatArray:
         """Distance from each point to the proxy surface, never over-estimated.
 
         The k-d tree distance to the nearest surface sample, minus :attr:`sample_error_m`, is
         a lower bound that is at most ``sample_error_m`` below the true distance. Where that
         bound is below ``exact_below_m``, the exact distance (closest point over every face
-        that can be nearest) replaces it. So for a threshold ``c <= exact_below_m``,
-        ``result >= c`` holds exactly when the true distance is ``>= c``.
+        that can be nearest) replaces it. So for a threshold ``exact_above_m <= c <=
+        exact_below_m``, ``result >= c`` holds exactly when the true distance is ``>= c``.
+        Points whose nearest sample is closer than ``exact_above_m`` are surely closer than
+        every such threshold (samples lie on the surface) and keep the bound: a caller that
+        only compares with thresholds at or above it saves the exact queries.
 
         Parameters
         ----------
@@ -229,6 +232,8 @@ class SceneIndex:
             (n, 3) float, ENU metres.
         exact_below_m
             Refine to exact distances where the bound is below this (metres); None: never.
+        exact_above_m
+            ... but only where the nearest sample is at least this far (metres).
 
         Returns
         -------
@@ -241,7 +246,7 @@ class SceneIndex:
         dk, _ = ds.tree.query(p, workers=-1)
         out = np.maximum(dk - ds.error_m, 0.0)
         if exact_below_m is not None:
-            near = np.flatnonzero(out < exact_below_m)
+            near = np.flatnonzero((out < exact_below_m) & (dk >= exact_above_m))
             if len(near):
                 out[near] = self._exact_distance(p[near], dk[near] + ds.error_m)[0]
         return out
@@ -298,7 +303,9 @@ class SceneIndex:
         for level in range(levels):
             if len(todo) == 0:
                 break
-            min_dist = self._sampled_min_distance(a[todo], b[todo], step, clearance_m + step / 2)
+            min_dist = self._sampled_min_distance(
+                a[todo], b[todo], step, clearance_m + step / 2, clearance_m
+            )
             ok[todo[min_dist < clearance_m]] = False
             undecided = (min_dist >= clearance_m) & (min_dist < clearance_m + step / 2)
             if level == levels - 1:
@@ -308,7 +315,12 @@ class SceneIndex:
         return ok
 
     def _sampled_min_distance(
-        self, a: FloatArray, b: FloatArray, step_max: float, exact_below_m: float
+        self,
+        a: FloatArray,
+        b: FloatArray,
+        step_max: float,
+        exact_below_m: float,
+        exact_above_m: float = 0.0,
     ) -> FloatArray:
         """Smallest sampled distance (exact below ``exact_below_m``) along each segment."""
         length = np.linalg.norm(b - a, axis=1)
@@ -324,7 +336,9 @@ class SceneIndex:
             k = np.arange(len(owner)) - (np.cumsum(cnt) - cnt)[owner]
             t = k / n_steps[seg][owner]
             pts = a[seg][owner] + (b[seg] - a[seg])[owner] * t[:, None]
-            dist = self.distance_to_surface(pts, exact_below_m=exact_below_m)
+            dist = self.distance_to_surface(
+                pts, exact_below_m=exact_below_m, exact_above_m=exact_above_m
+            )
             local = np.full(len(seg), np.inf)
             np.minimum.at(local, owner, dist)
             out[seg] = local

@@ -415,7 +415,9 @@ class _Lattice:
         axes = [lo[k] + g * np.arange(self.shape[k]) for k in range(3)]
         self.points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         need = c + g * math.sqrt(3.0) / 2.0 + c / 8.0
-        valid = index.distance_to_surface(self.points, exact_below_m=need) >= need
+        valid = (
+            index.distance_to_surface(self.points, exact_below_m=need, exact_above_m=need) >= need
+        )
         if limits.fence is not None:
             inner = limits.fence.buffer(-g / math.sqrt(2.0))
             valid &= (not inner.is_empty) & shapely.contains_xy(

@@ -43,8 +43,10 @@ def test_defaults_are_the_papers() -> None:
         ({"planning": {"distance_m": "far"}}, "planning.distance_m: expected a number"),
         ({"planning": {"distance_m": 0}}, "planning.distance_m = 0"),
         ({"planning": {"distance_m": -2.0}}, "must be > 0"),
-        ({"planning": {"triangulation_min_deg": 20, "triangulation_max_deg": 5}},
-         "triangulation_min_deg"),
+        (
+            {"planning": {"triangulation_min_deg": 20, "triangulation_max_deg": 5}},
+            "triangulation_min_deg",
+        ),
         ({"planning": {"min_views_per_face": 1}}, "min_views_per_face = 1"),
         ({"planning": {"view_budget": 2}}, "view_budget = 2"),
         ({"planning": {"distance_m": 10, "distance_tolerance_m": 5}}, "above the cap"),

@@ -39,10 +39,11 @@ def test_altitude_above_max_names_item_waypoint_and_rule(tmp_path: Path) -> None
     err = _fails(plan, cfg, tmp_path / "out")
     (v,) = err.violations
     assert v.rule == "altitude"
-    # view 3 is the 4th photo: take-off, speed, gimbal, then 3 items per view -> item 13
-    assert (v.item_index, v.waypoint_index) == (13, 4)
+    # view 3 is the 4th photo: take-off, speed, gimbal, then 4 items per view (pitch/yaw,
+    # waypoint, photo, capture delay) -> its waypoint is item 3 + 3 * 4 + 1 = 16
+    assert (v.item_index, v.waypoint_index) == (16, 4)
     assert re.search(
-        r"mission\.plan item 13 \(waypoint 4\): altitude 130\.0 m above "
+        r"mission\.plan item 16 \(waypoint 4\): altitude 130\.0 m above "
         r"max_altitude_m 120\.0",
         str(err),
     )
@@ -177,7 +178,7 @@ def test_layout_photo_before_rtl_and_gimbal_without_control(tmp_path: Path) -> N
     paths = write_missions(ring_plan(cfg, n_views=6), cfg, tmp_path)
 
     def edit(items, _doc):
-        del items[-4:-1]  # no way home, delay or release: the last photo is right before RTL
+        del items[-5:-1]  # no capture delay, way home, delay or release: photo right before RTL
         del items[2]  # no gimbal control taken
 
     with pytest.raises(MissionChecksFailed) as info:

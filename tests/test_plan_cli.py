@@ -18,14 +18,8 @@ from avr_mission.raycast import SceneIndex
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_SCENES = ROOT.parent / "shared" / "scenes"
-EXPECTED = {
-    "plan.json",
-    "quality.ply",
-    "plan.png",
-    "mission.plan",
-    "mission.waypoints",
-    "mission.kml",
-}
+EXPECTED = {"plan.json", "quality.ply", "plan.png"}
+MISSION_FILES = (".plan", ".waypoints", ".kml")
 
 
 def _write_config(tmp: Path, body: str = "") -> Path:
@@ -52,7 +46,11 @@ def village_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 def test_plan_writes_every_artefact(village_plan: tuple[Path, Path]) -> None:
     _, out = village_plan
-    assert {p.name for p in out.iterdir()} >= EXPECTED
+    names = {p.name for p in out.iterdir()}
+    assert names >= EXPECTED
+    missions = sorted(n[: -len(".plan")] for n in names if n.endswith(".plan"))
+    assert missions in (["mission"], [f"mission_{i}" for i in range(1, len(missions) + 1)])
+    assert all(m + ext in names for m in missions for ext in MISSION_FILES)
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
     raw = json.loads((out / "plan.json").read_text())
     for key in ("rectangles", "views", "tour", "quality", "params", "origin", "dropped_views"):

@@ -154,13 +154,16 @@ def test_face_quality_matches_the_definition(index: SceneIndex) -> None:
             continue
         rays = index.face_centers[f] - pos[views]
         best, arg = -1.0, (0, 0)
+        in_range = False
         for i in range(len(views)):
             for j in range(i + 1, len(views)):
                 cosang = rays[i] @ rays[j] / np.linalg.norm(rays[i]) / np.linalg.norm(rays[j])
                 ang = math.degrees(math.acos(max(-1.0, min(1.0, cosang))))
+                in_range |= 5.0 <= ang <= 20.0
                 if ang > best:
                     best, arg = ang, (i, j)
         assert fq.theta_deg[f] == pytest.approx(best, abs=1e-6)
+        assert bool(fq.pair_in_range[f]) == in_range
         i, j = arg
         q = math.sin(math.radians(best)) / (np.linalg.norm(rays[i]) * np.linalg.norm(rays[j]))
         assert fq.quality[f] == pytest.approx(q, rel=1e-6)
@@ -172,6 +175,7 @@ def test_quality_report_is_area_weighted() -> None:
         theta_deg=np.array([0.0, 0.0, 10.0, 30.0]),
         quality=np.array([0.0, 0.0, 0.02, 0.01]),
         best_pair=np.full((4, 2), -1),
+        pair_in_range=np.array([False, False, True, True]),
     )
     area = np.array([1.0, 2.0, 3.0, 4.0])
     rep = quality.quality_report(fq, area, 3, 0.015, 5.0, 20.0)
@@ -180,6 +184,8 @@ def test_quality_report_is_area_weighted() -> None:
     assert rep["share_theta_in_range"] == pytest.approx(0.3)
     assert rep["share_q_ge_qstar"] == pytest.approx(0.3)
     assert rep["share_all"] == pytest.approx(0.3)
+    assert rep["share_pair_in_range"] == pytest.approx(0.7)
+    assert rep["share_reconstructable"] == pytest.approx(0.3)
     assert rep["kappa_median"] == 3.0
     assert rep["faces"] == 4 and rep["area_m2"] == 10.0
     assert all(isinstance(v, int | float) for v in rep.values())

@@ -18,8 +18,9 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option(
                 "--sitl",
-                help="Fly a simulated vehicle: 'builtin' starts ours at the planned home; 'px4' "
-                "starts PX4 SITL from $PX4_DIR (sitl/px4_sitl.sh), or connects to a running one.",
+                help="Fly a simulated vehicle: '--sitl' alone or 'builtin' starts ours at the "
+                "planned home; 'px4' starts PX4 SITL from $PX4_DIR (sitl/px4_sitl.sh), or "
+                "connects to a running one.",
             ),
         ] = None,
         connect: Annotated[
