@@ -23,7 +23,18 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
-from avr_mission import __version__, avr, budget, grid, mesh, quality, repair, safety, tour
+from avr_mission import (
+    __version__,
+    avr,
+    budget,
+    grid,
+    mesh,
+    quality,
+    repair,
+    routing,
+    safety,
+    tour,
+)
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
@@ -233,7 +244,7 @@ def plan_views(
             + [Waypoint(by_id[i].position_enu_m, i) for i in order]
             + [Waypoint(_t3(home_air))]
         )
-        waypoints = safety.route_tour(index, stops, limits)
+        waypoints = routing.route_tour(index, stops, limits)
     flown = tour.path_length(np.array([w.position_enu_m for w in waypoints]))
     qreport["flown_path_length_m"] = flown
     qreport["transit_waypoints"] = sum(1 for w in waypoints[1:-1] if w.view_id is None)
@@ -400,10 +411,10 @@ def _path_checker(
 def _leg_router(
     index: SceneIndex, limits: safety.SafetyLimits
 ) -> Callable[[Point, Point], list[Point]]:
-    """A safe leg between two points (the intermediate transit points), by safety.route_tour."""
+    """A safe leg between two points (the intermediate transit points), by routing.route_tour."""
 
     def route(a: Point, b: Point) -> list[Point]:
-        wps = safety.route_tour(index, [Waypoint(a), Waypoint(b)], limits)
+        wps = routing.route_tour(index, [Waypoint(a), Waypoint(b)], limits)
         return [w.position_enu_m for w in wps[1:-1]]
 
     return route

@@ -20,7 +20,7 @@ Beyond the paper, on the same views and the same home: 2-opt with neighbour list
 :data:`LKH_MAX_NODES` nodes LKH through ``elkai``. The shortest tour is kept; an improvement is
 only reported when it is strictly shorter than the paper's tour, so the kept tour is never
 longer. Lengths are straight lines; obstacle-safe routing happens later
-(``safety.route_tour``).
+(``routing.route_tour``).
 
 The MST uses ``scipy.sparse.csgraph`` (the same tree as networkx's, 20x faster on the dense
 grid-distance graph); the Euler circuit uses networkx.

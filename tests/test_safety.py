@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from avr_mission import safety
+from avr_mission import routing, safety
 from avr_mission.errors import ConfigError, PlanError
 from avr_mission.mesh import prepare_proxy
 from avr_mission.model import View, Waypoint
@@ -95,7 +95,7 @@ def test_route_tour_keeps_order_and_makes_every_segment_safe(
 ) -> None:
     lim = safety.SafetyLimits(C, 1.0, max_alt)
     assert safety.check_path(index, STOPS, lim), "the straight tour is unsafe"
-    route = safety.route_tour(index, STOPS, lim)
+    route = routing.route_tour(index, STOPS, lim)
     assert [w for w in route if w.view_id is not None] == [w for w in STOPS if w.view_id]
     assert route[0] == STOPS[0] and route[-1] == STOPS[-1]
     assert all(w.view_id is None for w in route if w not in STOPS)
@@ -107,7 +107,7 @@ def test_route_tour_keeps_order_and_makes_every_segment_safe(
 def test_safe_legs_are_left_alone(index: SceneIndex) -> None:
     lim = safety.SafetyLimits(C, 1.0, 40.0)
     stops = [Waypoint((-10, -10, 5)), Waypoint((-10, 10, 5), 7), Waypoint((-10, -10, 5))]
-    assert safety.route_tour(index, stops, lim) == stops
+    assert routing.route_tour(index, stops, lim) == stops
 
 
 def test_geofence_and_ceiling_leave_no_route(index: SceneIndex) -> None:
@@ -115,7 +115,7 @@ def test_geofence_and_ceiling_leave_no_route(index: SceneIndex) -> None:
     lim = safety.SafetyLimits(C, 1.0, 11.0, geofence_en=fence)
     stops = [Waypoint((-8, 0, 5), 1), Waypoint((8, 0, 8), 2)]
     with pytest.raises(PlanError) as info:
-        safety.route_tour(index, stops, lim)
+        routing.route_tour(index, stops, lim)
     msg = str(info.value)
     assert "stop 0 (view 1)" in msg and "stop 1 (view 2)" in msg and "\n" not in msg
 
@@ -123,7 +123,7 @@ def test_geofence_and_ceiling_leave_no_route(index: SceneIndex) -> None:
 def test_route_tour_rejects_an_unsafe_stop(index: SceneIndex) -> None:
     lim = safety.SafetyLimits(C, 1.0, 40.0)
     with pytest.raises(PlanError, match=r"tour stop 1 \(view 9\).*clearance"):
-        safety.route_tour(index, [Waypoint((-10, 0, 5)), Waypoint((-6, 0, 5), 9)], lim)
+        routing.route_tour(index, [Waypoint((-10, 0, 5)), Waypoint((-6, 0, 5), 9)], lim)
 
 
 def test_check_path_names_waypoint_and_rule(index: SceneIndex) -> None:
@@ -152,7 +152,7 @@ def test_non_convex_geofence_segment_check(index: SceneIndex) -> None:
     lim = safety.SafetyLimits(C, 1.0, 40.0, geofence_en=u_shape)
     wps = [Waypoint((-35, 35, 20)), Waypoint((35, 35, 20))]
     assert safety.check_path(index, wps, lim) == [(0, "segment 0->1: leaves the geofence")]
-    route = safety.route_tour(index, wps, lim)
+    route = routing.route_tour(index, wps, lim)
     assert safety.check_path(index, route, lim) == []
 
 

@@ -51,7 +51,7 @@ LegRouter = Callable[
     [tuple[float, float, float], tuple[float, float, float]], list[tuple[float, float, float]]
 ]
 """``(a, b) -> intermediate points`` of a safe leg from a to b (empty when the straight leg is
-safe), e.g. the planner's wrapper of safety.route_tour."""
+safe), e.g. the planner's wrapper of routing.route_tour."""
 
 MAX_LISTED = 8
 HOME_TOLERANCE_M = 1.0
