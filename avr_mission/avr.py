@@ -175,7 +175,7 @@ class _Rect:
         return np.array([self.c - hu - hv, self.c + hu - hv, self.c + hu + hv, self.c - hu + hv])
 
 
-def _plane_basis(n: FloatArray) -> tuple[FloatArray, FloatArray]:
+def plane_basis(n: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Two unit vectors spanning the plane with normal ``n`` (u horizontal when possible)."""
     ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     u = np.cross(ref, n)
@@ -208,7 +208,7 @@ def _fit_rect(
     n = n / np.linalg.norm(n)
     if n @ mean_n < 0:
         n = -n
-    bu, bv = _plane_basis(n)
+    bu, bv = plane_basis(n)
     uv = np.stack([x @ bu, x @ bv], 1)
     box = shapely.minimum_rotated_rectangle(shapely.MultiPoint(uv))
     if isinstance(box, shapely.Polygon) and box.area > 1e-12:

@@ -199,7 +199,7 @@ class Plan:
 
     def write(self, path: str | Path) -> Path:
         """Write ``plan.json`` atomically."""
-        text = json.dumps(self.to_json_dict(), indent=1, allow_nan=False, default=_jsonable)
+        text = json.dumps(self.to_json_dict(), indent=1, allow_nan=False, default=jsonable)
         return atomic_write_text(path, text + "\n")
 
     @classmethod
@@ -284,7 +284,8 @@ def _t3(v: Any) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """``json.dumps`` default for numpy scalars and arrays."""
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.floating):

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from sklearn.cluster import KMeans
 
 from avr_mission import quality, safety
+from avr_mission.avr import plane_basis
 from avr_mission.config import CameraConfig
 from avr_mission.model import Rectangle, View
 from avr_mission.raycast import SceneIndex
@@ -80,13 +81,6 @@ def deficient_faces(fq: quality.FaceQuality, t: int, q_star: float) -> NDArray[n
     return (np.asarray(fq.kappa) < t) | (np.asarray(fq.quality) < q_star)
 
 
-def _perpendicular(n: FloatArray) -> tuple[FloatArray, FloatArray]:
-    helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    a = np.cross(n, helper)
-    a /= np.linalg.norm(a)
-    return a, np.cross(n, a)
-
-
 def candidate_fans(
     centers: FloatArray,
     normals: FloatArray,
@@ -129,7 +123,7 @@ def candidate_fans(
             continue
         n /= norm
         target = (centers[members] * w[:, None]).sum(axis=0) / w.sum()
-        a, b = _perpendicular(n)
+        a, b = plane_basis(n)
         dirs = [n]
         for tilt_deg in SETTINGS.fan_tilts_deg:
             if tilt_deg <= 0:
@@ -238,7 +232,7 @@ def _as_rect_views(
     for v, f in zip(chosen, fan_ids, strict=True):
         if f not in rect_of_fan:
             target, n, positions = fans[f]
-            a, b = _perpendicular(n)
+            a, b = plane_basis(n)
             rel = positions - (target + d * n)
             size_u = float(np.ptp(rel @ a)) or 1e-3
             size_v = float(np.ptp(rel @ b)) or 1e-3

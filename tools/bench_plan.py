@@ -2,7 +2,9 @@
 
 Each case runs in its own process so its peak memory (ru_maxrss) is its own. Prints a table with
 the hardware it ran on. Targets (issue 2, on a 2-core machine): a 200k-face proxy end to end in
-<= 20 s, a 1M-face proxy in <= 90 s with < 4 GiB peak, visibility >= 2 M face-view tests/s.
+<= 20 s, a 1M-face proxy in <= 90 s with < 4 GiB peak. "face x view pairs/s" is faces times
+views over the quality stage's time (every pair is decided, most by culling); the rate of
+pairs actually tested is in tools/bench_visibility.py.
 
     .venv/bin/python tools/bench_plan.py            # the standard cases
     .venv/bin/python tools/bench_plan.py --quick    # small cases only
@@ -12,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -24,22 +24,8 @@ import numpy as np
 import trimesh
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def hardware() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return (
-        f"{cpu}, {os.cpu_count()} cores, {mem_gib:.0f} GiB RAM, Python "
-        f"{platform.python_version()}, {platform.system()} {platform.release()}"
-    )
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hardware import hardware  # noqa: E402
 
 
 def proxy_with_faces(n_faces: int, seed: int = 0) -> trimesh.Trimesh:
@@ -57,38 +43,44 @@ def proxy_with_faces(n_faces: int, seed: int = 0) -> trimesh.Trimesh:
     return mesh
 
 
-def run_case(n_faces: int, budget: int, distance_m: float) -> dict[str, float]:
+def run_case(n_faces: int, budget: int, distance_m: float) -> dict[str, object]:
+    """Plan one proxy end to end (load, plan, quality report, plan.json, quality.ply, mission
+    files; no plot) in a temporary folder."""
+    import tempfile
+
     from avr_mission.config import config_from_dict
-    from avr_mission.planner import _Timer, plan_views
+    from avr_mission.planner import plan_to_dir
 
     cfg = config_from_dict(
         {
-            "planning": {"distance_m": distance_m, "view_budget": budget, "remesh_edge_m": 1000.0},
+            "planning": {"distance_m": distance_m, "view_budget": budget},
             "site": {"home_enu_m": [-60.0, -60.0, 0.0]},
+            "mission": {"flight_time_budget_s": 7200.0},
         }
     )
-    proxy = proxy_with_faces(n_faces)
-    timer = _Timer()
-    t0 = time.perf_counter()
-    result = plan_views(proxy, cfg, {}, timer)
-    total = time.perf_counter() - t0
-    q = result.plan.quality
+    with tempfile.TemporaryDirectory() as tmp:
+        mesh_path = Path(tmp) / "proxy.ply"
+        proxy_with_faces(n_faces).export(mesh_path)
+        t0 = time.perf_counter()
+        result = plan_to_dir(mesh_path, cfg, Path(tmp) / "out", plot=False)
+        total = time.perf_counter() - t0
+    plan = result.plan
+    q = plan.quality
+    stages = plan.timings_s
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    n_views = len(result.plan.views)
-    tests = len(result.proxy.faces) * n_views
+    n_views = len(plan.views)
+    top = sorted(stages.items(), key=lambda kv: -kv[1])[:3]
     return {
         "faces": len(result.proxy.faces),
         "views": n_views,
-        "grid_views": q["grid_views"],
         "total_s": total,
-        "quality_s": timer.stages.get("quality", 0.0),
-        "tour_s": timer.stages.get("tour", 0.0),
-        "budget_s": timer.stages.get("budget", 0.0),
-        "face_view_tests_per_s": tests / max(timer.stages.get("quality", 1e-9), 1e-9),
+        "quality_s": stages.get("quality", 0.0),
+        "pairs_per_s": len(result.proxy.faces) * n_views / max(stages.get("quality", 0.0), 1e-9),
         "peak_gib": peak_gib,
-        "share_q": q["share_q_ge_qstar"],
-        "ratio": result.plan.tour.ratio,
-        "stages": timer.stages,  # type: ignore[dict-item]
+        "share_rec": q["share_reconstructable"],
+        "ratio": plan.tour.ratio,
+        "top": ", ".join(f"{k} {v:.1f}" for k, v in top),
+        "stages": stages,
     }
 
 
@@ -112,19 +104,18 @@ def main() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"avr-mission plan benchmark\n{hardware()}")
+    table = Table(title=f"avr-mission plan benchmark (end to end, no plot)\n{hardware()}")
     for col in (
         "faces",
         "B",
         "d m",
         "views",
         "total s",
+        "slowest stages s",
         "quality s",
-        "tour s",
-        "budget s",
-        "M face-view tests/s",
+        "M face x view pairs/s",
         "peak GiB",
-        "Q>=Q* share",
+        "reconstructable share",
         "l_f/LB",
     ):
         table.add_column(col, justify="right")
@@ -152,16 +143,15 @@ def main() -> None:
             f"{d:g}",
             f"{r['views']}",
             f"{r['total_s']:.1f}",
-            f"{r['quality_s']:.1f}",
-            f"{r['tour_s']:.2f}",
-            f"{r['budget_s']:.1f}",
-            f"{r['face_view_tests_per_s'] / 1e6:.1f}",
+            r["top"],
+            f"{r['quality_s']:.2f}",
+            f"{r['pairs_per_s'] / 1e6:.0f}",
             f"{r['peak_gib']:.2f}",
-            f"{r['share_q']:.2f}",
+            f"{r['share_rec']:.2f}",
             f"{r['ratio']:.2f}",
         )
         print(json.dumps({"case": [n_faces, budget, d], **r}), file=sys.stderr)
-    Console().print(table)
+    Console(width=200).print(table)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -37,26 +35,13 @@ from avr_mission.config import CameraConfig  # noqa: E402
 from avr_mission.mesh import prepare_proxy  # noqa: E402
 from avr_mission.raycast import SceneIndex  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hardware import hardware  # noqa: E402
+
 D = 8.0
 EPS = (math.sqrt(2.0) - 1.0) / 2.0 * D
 FACES = (10_000, 100_000, 1_000_000)
 VIEWS = (50, 100, 200, 500)
-
-
-def hardware() -> str:
-    """CPU model, cores and RAM of this machine."""
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    ram_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return (
-        f"{cpu}, {os.cpu_count()} cores, {ram_gib:.1f} GiB RAM, Python {platform.python_version()}"
-    )
 
 
 def site() -> trimesh.Trimesh:

@@ -12,7 +12,6 @@ import json
 import logging
 import re
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -31,7 +30,7 @@ from avr_mission.export.validate import (
 from avr_mission.export.wpl import write_wpl
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin
-from avr_mission.model import Plan
+from avr_mission.model import Plan, jsonable
 
 __all__ = [
     "gimbal_drops",
@@ -57,20 +56,8 @@ def plan_sha256(plan: Plan) -> str:
     """
     doc = plan.to_json_dict()
     doc.pop("timings_s", None)
-    text = json.dumps(
-        doc, sort_keys=True, separators=(",", ":"), allow_nan=False, default=_jsonable
-    )
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False, default=jsonable)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def mission_names(count: int) -> list[str]:

@@ -365,12 +365,20 @@ def plot_flight(tl: Timeline, path: Path) -> Path:
         top.plot(en[:, 0], en[:, 1], "o", mfc="none", color="tab:green", label="planned photo")
     cp = tl.capture_position_enu_m
     if len(cp):
-        ok = np.array([c.get("status") == "ok" for c in tl.captures])
+        status = np.array([str(c.get("status")) for c in tl.captures])
+        ok, off = status == "ok", status == "off"
         top.plot(cp[ok, 0], cp[ok, 1], "x", color="tab:red", label="photo taken")
-        if (~ok).any():
+        if off.any():
             top.plot(
-                cp[~ok, 0], cp[~ok, 1], "s", mfc="none", color="tab:orange", label="photo off/extra"
+                cp[off, 0],
+                cp[off, 1],
+                "s",
+                mfc="none",
+                color="tab:orange",
+                label="photo off its pose (re-flown)",
             )
+        # "extra": a second report of a photo already matched (the camera component's own
+        # CAMERA_IMAGE_CAPTURED beside the autopilot's), not drawn
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("east (m)")
     top.set_ylabel("north (m)")
