@@ -56,6 +56,8 @@ class PlanResult:
 
     plan: Plan
     proxy: trimesh.Trimesh
+    index: SceneIndex
+    """Ray and distance index of the (remeshed) proxy, with the routing lattice it cached."""
     face_quality: quality.FaceQuality
     files: list[Path] = field(default_factory=list)
     budget_report: dict[str, Any] = field(default_factory=dict)
@@ -272,7 +274,9 @@ def plan_views(
         timings_s=timer.stages,
         software=f"avr-mission {__version__}",
     )
-    return PlanResult(plan=plan, proxy=proxy, face_quality=fq, budget_report=budget_report)
+    return PlanResult(
+        plan=plan, proxy=proxy, index=index, face_quality=fq, budget_report=budget_report
+    )
 
 
 def fit_gimbal(view: View, cfg: Config) -> View:
@@ -374,7 +378,7 @@ def plan_to_dir(
                 stage.path / "quality.ply",
             )
             if write_missions:
-                index = SceneIndex(result.proxy)
+                index = result.index
                 limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
                 export_missions(
                     result.plan,

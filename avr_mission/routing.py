@@ -306,8 +306,10 @@ class _Router:
             site_lo, site_hi = _lattice_box(
                 self.index, self.index.bounds_m, True, self.limits, self.tol
             )
+            # (the box keeps band_margin_m inside the altitude band; stops may sit on its edge)
+            slack = self.tol.band_margin_m + 1e-9
             inside = bool(
-                np.all(self.stops >= site_lo - 1e-9) and np.all(self.stops <= site_hi + 1e-9)
+                np.all(self.stops >= site_lo - slack) and np.all(self.stops <= site_hi + slack)
             )
             box = (
                 (site_lo, site_hi)
