@@ -87,8 +87,7 @@ def plan(
     ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
 ) -> None:
-    """Plan views and a tour on a proxy mesh; write plan.json, quality.ply, plan.png and the
-    mission files (.plan, .waypoints, .kml)."""
+    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
     from avr_mission import config as cfgmod
     from avr_mission.planner import plan_to_dir, print_summary
 
