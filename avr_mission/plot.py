@@ -15,7 +15,7 @@ from avr_mission.model import Plan
 if TYPE_CHECKING:
     from avr_mission.quality import FaceQuality
 
-MAX_PLOT_FACES = 40_000
+MAX_PLOT_FACES = 100_000
 """Faces drawn in plan.png; larger proxies are subsampled (largest faces first)."""
 
 UNSEEN_RGBA = np.array([200, 40, 40, 255], dtype=np.uint8)
