@@ -90,6 +90,25 @@ class CaptureSink(Protocol):
     def __call__(self, capture: Capture) -> str | None: ...
 
 
+def captured_message(
+    pose: Pose, q: tuple[float, float, float, float], camera_id: int, index: int, url: str = ""
+) -> mavlink.MAVLink_message:
+    """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it)."""
+    return mavlink.MAVLink_camera_image_captured_message(
+        pose.time_boot_ms,
+        int(time.time() * 1e6),
+        camera_id,
+        round(pose.lat_deg * 1e7),
+        round(pose.lon_deg * 1e7),
+        round(pose.alt_amsl_m * 1000),
+        round(pose.alt_rel_m * 1000),
+        q,
+        index,
+        1,
+        url.encode()[:205],
+    )
+
+
 def _chars(text: str, size: int) -> list[int]:
     return list(text.encode()[:size].ljust(size, b"\0"))
 
@@ -198,21 +217,7 @@ class SimCamera:
             if url:
                 capture = Capture(capture.image_index, capture.compid, pose, q, url)
         self.captures.append(capture)
-        self._send(
-            mavlink.MAVLink_camera_image_captured_message(
-                pose.time_boot_ms,
-                int(time.time() * 1e6),
-                0,
-                round(pose.lat_deg * 1e7),
-                round(pose.lon_deg * 1e7),
-                round(pose.alt_amsl_m * 1000),
-                round(pose.alt_rel_m * 1000),
-                q,
-                capture.image_index,
-                1,
-                capture.file_url.encode()[:205],
-            )
-        )
+        self._send(captured_message(pose, q, 0, capture.image_index, capture.file_url))
         return capture
 
     # ----------------------------------------------------------------- messages

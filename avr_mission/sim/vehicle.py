@@ -33,7 +33,14 @@ from avr_mission.config import CameraConfig, SimConfig
 from avr_mission.errors import VehicleError
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.sim import telemetry
-from avr_mission.sim.camera import CAMERA_COMPID, Capture, CaptureSink, Pose, SimCamera
+from avr_mission.sim.camera import (
+    CAMERA_COMPID,
+    Capture,
+    CaptureSink,
+    Pose,
+    SimCamera,
+    captured_message,
+)
 from avr_mission.sim.dynamics import Multicopter
 from avr_mission.sim.faults import Faults, LinkGate
 from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
@@ -413,21 +420,7 @@ class SimVehicle:
         self._emit(forward)
         q = euler_to_quaternion(0.0, pose.commanded_pitch_deg, pose.commanded_yaw_deg)
         self.captures_log.append(Capture(index, 1, pose, q))
-        self._emit(
-            mavlink.MAVLink_camera_image_captured_message(
-                pose.time_boot_ms,
-                int(time.time() * 1e6),
-                1,
-                round(pose.lat_deg * 1e7),
-                round(pose.lon_deg * 1e7),
-                round(pose.alt_amsl_m * 1000),
-                round(pose.alt_rel_m * 1000),
-                q,
-                index,
-                1,
-                b"",
-            )
-        )
+        self._emit(captured_message(pose, q, 1, index))
         # PX4 routes the forwarded command to the camera's link; here it is in-process.
         self.camera.handle_command(forward, (1, 1), ack=False)
 
