@@ -137,6 +137,7 @@ def plan_views(
         proxy = mesh.prepare_proxy(proxy, edge)
     with timer.stage("index"):
         index = SceneIndex(proxy)
+    check_takeoff_column(index, home, home_air, limits, cfg)
     with timer.stage("clusters"):
         area = float(index.face_areas.sum())
         k = pl.clusters or avr.auto_cluster_count(area, d)
@@ -277,6 +278,39 @@ def plan_views(
     return PlanResult(
         plan=plan, proxy=proxy, index=index, face_quality=fq, budget_report=budget_report
     )
+
+
+def check_takeoff_column(
+    index: SceneIndex,
+    home: NDArray[np.float64],
+    home_air: NDArray[np.float64],
+    limits: safety.SafetyLimits,
+    cfg: Config,
+) -> None:
+    """Raise :class:`PlanError` when the vertical take-off (and RTL landing) column at home
+    comes closer than the clearance to the proxy: home under a roof, a canopy or a tree.
+
+    The column is checked from the height where the altitude band and the clearance start to
+    apply (the vehicle is on the ground below that) up to the take-off altitude.
+    """
+    lo = home.copy()
+    lo[2] = max(limits.min_alt_m, home[2] + limits.clearance_m)
+    if lo[2] >= home_air[2]:
+        return
+    ok = safety.segments_ok(index, lo[None, :], home_air[None, :], limits)
+    if not bool(ok[0]):
+        face, dist = index.first_hit(lo[None, :], np.array([[0.0, 0.0, 1.0]]))
+        over = (
+            f"; the proxy is {lo[2] - home[2] + dist[0]:.1f} m above home"
+            if face[0] >= 0 and lo[2] + dist[0] <= home_air[2] + limits.clearance_m
+            else ""
+        )
+        raise PlanError(
+            f"{cfg.source}: site.home_enu_m = {list(cfg.site.home_enu_m)}: the vertical take-off "
+            f"to mission.takeoff_altitude_m = {cfg.mission.takeoff_altitude_m} m comes closer "
+            f"than planning.clearance_m = {cfg.planning.clearance_m} m to the proxy{over}; move "
+            "home to open ground"
+        )
 
 
 def fit_gimbal(view: View, cfg: Config) -> View:

@@ -213,3 +213,19 @@ def test_bad_configs_fail_in_one_line(
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1, err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_home_under_a_roof_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ground = trimesh.creation.box((40.0, 40.0, 0.2))
+    canopy = trimesh.creation.box((10.0, 10.0, 0.3))
+    canopy.apply_translation((0.0, 0.0, 4.0))
+    mesh_path = tmp_path / "canopy.ply"
+    trimesh.util.concatenate([ground, canopy]).export(mesh_path)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[site]\nhome_enu_m = [0.0, 0.0, 0.1]\n")
+    out = tmp_path / "out"
+    assert main(["plan", str(mesh_path), "--config", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "site.home_enu_m" in err and "move home to open ground" in err, err
+    assert len(err.splitlines()) == 1
+    assert not out.exists() or not any(out.iterdir())
