@@ -290,11 +290,12 @@ def check_takeoff_column(
     """Raise :class:`PlanError` when the vertical take-off (and RTL landing) column at home
     comes closer than the clearance to the proxy: home under a roof, a canopy or a tree.
 
-    The column is checked from the height where the altitude band and the clearance start to
-    apply (the vehicle is on the ground below that) up to the take-off altitude.
+    The column is checked from a quarter clearance above the height where both the altitude
+    band and the clearance from the ground under home apply (below that the vehicle is still
+    leaving the ground) up to the take-off altitude.
     """
     lo = home.copy()
-    lo[2] = max(limits.min_alt_m, home[2] + limits.clearance_m)
+    lo[2] = max(limits.min_alt_m, home[2] + limits.clearance_m) + 0.25 * limits.clearance_m
     if lo[2] >= home_air[2]:
         return
     ok = safety.segments_ok(index, lo[None, :], home_air[None, :], limits)
@@ -518,10 +519,29 @@ def print_summary(result: PlanResult, console: Console) -> None:
     )
     stages = ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items())
     t.add_row("time (s)", stages)
+    missions = mission_summaries(result.files)
+    if missions:
+        t.add_row("missions", "\n".join(missions))
     t.add_row("files", "\n".join(str(f) for f in result.files))
     console.print(t)
     for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
         console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def mission_summaries(files: list[Path]) -> list[str]:
+    """One line per written mission file: name, photos, items, estimated flight time."""
+    from avr_mission.export.qgc import read_plan
+
+    out = []
+    for path in files:
+        if path.suffix != ".plan":
+            continue
+        m = read_plan(path)
+        minutes = float(m.meta.get("estimatedFlightTime_s", 0.0)) / 60.0
+        out.append(
+            f"{path.name}: {len(m.photos)} photos, {len(m.items)} items, about {minutes:.1f} min"
+        )
+    return out
 
 
 def dropped_by_rule(dropped: list[dict[str, Any]]) -> dict[str, int]:
