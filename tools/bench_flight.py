@@ -1,8 +1,9 @@
 """Benchmark the executor against the simulated vehicle (real MAVSDK over UDP on 127.0.0.1).
 
 Measures: the upload of a 2,000-item mission (target <= 10 s), the simulated flight of a
-200-view plan (target <= 60 s wall), the pose log rate and its largest gap (target >= 10 Hz, no
-gaps), and captures lost (target 0). Prints a table with the hardware it ran on.
+200-view plan of the bundled village scene (target <= 60 s wall), the pose log rate and its
+largest gap (target >= 10 Hz, no gaps), and captures lost (target 0). Prints a table with the
+hardware it ran on.
 
     .venv/bin/python tools/bench_flight.py [--views 200] [--items 2000] [--speed-factor 30]
 """
@@ -22,12 +23,13 @@ import mavsdk
 
 from avr_mission.config import Config, config_from_dict
 from avr_mission.flight import fly, load_timeline, summarize
-from avr_mission.flight.demo import grid_mission_items, write_grid_mission
+from avr_mission.flight.demo import grid_mission_items
 from avr_mission.flight.link import Link
 from avr_mission.flight.mavitems import to_mavsdk
 from avr_mission.sim.vehicle import SimVehicle
 
 HOME = (47.3977419, 8.5455938, 488.0)
+SCENE = Path(__file__).resolve().parents[1] / "missions" / "scenes" / "village.ply"
 
 
 def _cfg(speed_factor: float) -> Config:
@@ -37,9 +39,11 @@ def _cfg(speed_factor: float) -> Config:
                 "origin_latitude_deg": HOME[0],
                 "origin_longitude_deg": HOME[1],
                 "origin_height_m": HOME[2],
+                "home_enu_m": [-30.0, -30.0, 0.0],
             },
             "sim": {"speed_factor": speed_factor},
             "mission": {"flight_time_budget_s": 7200.0},
+            "planning": {"distance_m": 8.0},
             "flight": {
                 "connect_timeout_s": 20.0,
                 "health_timeout_s": 60.0,
@@ -86,9 +90,17 @@ def bench_upload(n_items: int, speed_factor: float) -> tuple[int, float]:
 
 
 def bench_flight(n_views: int, speed_factor: float, work: Path) -> dict[str, float]:
-    """Fly ``fly --sitl builtin`` (the simulator in its own process, as users run it)."""
-    cfg = _cfg(speed_factor)
-    plan = write_grid_mission(work / "bench.plan", *HOME, n_views=n_views, settle_s=0.5)
+    """Plan the bundled village scene with B = ``n_views`` and fly the mission with
+    ``fly --sitl builtin`` (the simulator in its own process, as users run it)."""
+    from avr_mission.config import replace
+    from avr_mission.planner import plan_to_dir
+
+    cfg = replace(_cfg(speed_factor), "planning", view_budget=n_views)
+    planned = plan_to_dir(SCENE, cfg, work / "plan", plot=False)
+    missions = [f for f in planned.files if f.suffix == ".plan"]
+    if len(missions) != 1:
+        raise SystemExit(f"expected one mission for the benchmark, the plan wrote {missions}")
+    plan = missions[0]
     log = work / "bench.mcap"
     t0 = time.perf_counter()
     result = fly(plan, cfg, log, sitl="builtin")
