@@ -198,11 +198,20 @@ def read_plan(path: str | Path) -> QgcMission:
     """
     p = Path(path)
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
+        data = p.read_bytes()
     except FileNotFoundError:
-        raise MissionFormatError(f"{p}: mission file not found") from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise MissionFormatError(f"{p}: not a readable QGroundControl .plan ({exc})") from None
+        raise MissionFormatError(f"{p}: mission file not found; pass an existing .plan") from None
+    except OSError as exc:
+        raise MissionFormatError(f"{p}: cannot read mission ({exc.strerror})") from None
+    return parse_plan(p, data)
+
+
+def parse_plan(p: Path, data: bytes) -> QgcMission:
+    """:func:`read_plan` on the bytes of ``p`` (already read)."""
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise MissionFormatError(f"{p}: not a JSON .plan file ({exc})") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan" or doc.get("version") != 1:
         raise MissionFormatError(
             f"{p}: not a QGroundControl .plan (fileType 'Plan', version 1 expected)"
@@ -215,9 +224,13 @@ def read_plan(path: str | Path) -> QgcMission:
         raise MissionFormatError(f"{p}: mission.items is not a list")
     items: list[MissionItem] = []
     for i, d in enumerate(raw_items):
-        where = f"{p}: mission item {i}"
+        where = f"{p}: mission.items[{i}]"
         if not isinstance(d, dict) or d.get("type") != "SimpleItem":
-            raise MissionFormatError(f"{where}: only SimpleItem is supported")
+            kind = d.get("type") if isinstance(d, dict) else type(d).__name__
+            raise MissionFormatError(
+                f"{where}: item type {kind!r} is not supported; only SimpleItems "
+                "(export with avr-mission export)"
+            )
         params = d.get("params")
         if not isinstance(params, list) or len(params) != 7:
             raise MissionFormatError(f"{where}: 'params' must be a list of 7 numbers")

@@ -153,22 +153,19 @@ class MissionFile:
     """The parsed JSON, to copy into sub-missions."""
 
 
-def _num(v: Any, where: str) -> float:
-    if v is None:
-        return math.nan
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise MissionFormatError(f"{where}: expected a number or null, got {v!r}")
-    return float(v)
-
-
 def read_mission(path: str | Path) -> MissionFile:
-    """Read a QGroundControl ``.plan`` (format version 1, SimpleItems only).
+    """Read a QGroundControl ``.plan`` (format version 1, SimpleItems only) for flying.
+
+    Parsing and its checks are :func:`avr_mission.export.qgc.parse_plan`'s; this adds what the
+    executor needs: numbered raw items, the file's hash, the site origin, the parsed JSON.
 
     Raises
     ------
     MissionFormatError
         When the file is missing, not JSON, not a plan, or holds items this executor cannot fly.
     """
+    from avr_mission.export.qgc import parse_plan
+
     p = Path(path)
     try:
         data = p.read_bytes()
@@ -176,70 +173,38 @@ def read_mission(path: str | Path) -> MissionFile:
         raise MissionFormatError(f"{p}: mission file not found; pass an existing .plan") from None
     except OSError as exc:
         raise MissionFormatError(f"{p}: cannot read mission ({exc.strerror})") from None
-    try:
-        raw = json.loads(data)
-    except ValueError as exc:
-        raise MissionFormatError(f"{p}: not a JSON .plan file ({exc})") from None
-    if not isinstance(raw, dict) or raw.get("fileType") != "Plan":
-        raise MissionFormatError(f"{p}: not a QGroundControl plan (fileType is not 'Plan')")
-    mission = raw.get("mission")
-    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
-        raise MissionFormatError(f"{p}: mission.items missing; export the mission again")
-    items = []
-    for i, it in enumerate(mission["items"]):
-        where = f"{p}: mission.items[{i}]"
-        if not isinstance(it, dict) or it.get("type") != "SimpleItem":
-            kind = it.get("type") if isinstance(it, dict) else type(it).__name__
-            raise MissionFormatError(
-                f"{where}: item type {kind!r} is not supported; only "
-                "SimpleItems (export with avr-mission export)"
-            )
-        params = it.get("params")
-        if not isinstance(params, list) or len(params) != 7:
-            raise MissionFormatError(f"{where}: params must be a list of 7 values")
-        try:
-            command, frame = int(it["command"]), int(it["frame"])
-        except (KeyError, TypeError, ValueError):
-            raise MissionFormatError(f"{where}: command and frame must be integers") from None
-        vals = tuple(_num(v, f"{where}.params[{j}]") for j, v in enumerate(params))
-        items.append(
-            RawItem(
-                seq=i,
-                frame=frame,
-                command=command,
-                params=vals,  # type: ignore[arg-type]
-                autocontinue=bool(it.get("autoContinue", True)),
-            )
+    qgc = parse_plan(p, data)
+    items = tuple(
+        RawItem(
+            seq=i,
+            frame=it.frame,
+            command=it.command,
+            params=it.params,
+            autocontinue=it.autocontinue,
         )
-    home = mission.get("plannedHomePosition")
-    if (
-        not isinstance(home, list)
-        or len(home) != 3
-        or not all(isinstance(v, int | float) for v in home)
-    ):
-        raise MissionFormatError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt_amsl]")
-    avr_raw = raw.get("avrMission")
-    avr: dict[str, Any] = avr_raw if isinstance(avr_raw, dict) else {}
-    view_ids = avr.get("photoViewIds")
-    origin_json = avr.get("origin")
+        for i, it in enumerate(qgc.items)
+    )
+    lat, lon, alt = qgc.home_lat_lon_amsl
+    view_ids = qgc.meta.get("photoViewIds")
+    origin_json = qgc.meta.get("origin")
     try:
         origin = (
             Origin.from_json(origin_json)
             if isinstance(origin_json, dict)
-            else Origin(float(home[0]), float(home[1]), float(home[2]))
+            else Origin(lat, lon, alt)
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise MissionFormatError(f"{p}: avrMission.origin is malformed ({exc!r})") from None
     return MissionFile(
         path=p,
         sha256=hashlib.sha256(data).hexdigest(),
-        items=tuple(items),
-        home_lat_deg=float(home[0]),
-        home_lon_deg=float(home[1]),
-        home_alt_amsl_m=float(home[2]),
+        items=items,
+        home_lat_deg=lat,
+        home_lon_deg=lon,
+        home_alt_amsl_m=alt,
         origin=origin,
         view_ids=tuple(int(v) for v in view_ids) if isinstance(view_ids, list) else None,
-        raw=raw,
+        raw=json.loads(data),
     )
 
 
