@@ -18,7 +18,8 @@ from avr_mission.errors import MeshError
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "scenes"
 
 
-def _ascii_ply(v: np.ndarray, f: np.ndarray) -> str:
+def ascii_ply(v: np.ndarray, f: np.ndarray) -> str:
+    """A triangle mesh as ASCII PLY text, written by hand so it can hold NaN and empty meshes."""
     head = (
         f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y"
         f"\nproperty float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
@@ -93,13 +94,13 @@ def test_bad_inputs_raise_one_line_mesh_errors(tmp_path: Path) -> None:
         "format": (_write(tmp_path, "mesh.xyz", "1 2 3\n"), "unknown mesh format"),
         "garbage": (_write(tmp_path, "garbage.stl", b"\x00\x01 not a mesh"), "no triangles"),
         "empty": (
-            _write(tmp_path, "empty.ply", _ascii_ply(np.zeros((0, 3)), np.zeros((0, 3), int))),
+            _write(tmp_path, "empty.ply", ascii_ply(np.zeros((0, 3)), np.zeros((0, 3), int))),
             "no triangles",
         ),
-        "nan": (_write(tmp_path, "nan.ply", _ascii_ply(nan_v, box.faces)), "NaN or infinite"),
-        "inf": (_write(tmp_path, "inf.ply", _ascii_ply(inf_v, box.faces)), "NaN or infinite"),
+        "nan": (_write(tmp_path, "nan.ply", ascii_ply(nan_v, box.faces)), "NaN or infinite"),
+        "inf": (_write(tmp_path, "inf.ply", ascii_ply(inf_v, box.faces)), "NaN or infinite"),
         "degenerate": (
-            _write(tmp_path, "flat.ply", _ascii_ply(flat, np.array([[0, 1, 2]]))),
+            _write(tmp_path, "flat.ply", ascii_ply(flat, np.array([[0, 1, 2]]))),
             "degenerate",
         ),
         "mm": (tmp_path / "mm.stl", "looks like millimetres; scale the mesh by 0.001"),
@@ -120,7 +121,7 @@ def test_degenerate_and_duplicate_faces_are_dropped_with_counts(
     box = trimesh.creation.box((10, 10, 10))
     v = np.vstack([box.vertices, [[0, 0, 50], [1, 0, 50], [2, 0, 50]]])
     f = np.vstack([box.faces, box.faces[:2][:, ::-1], [[8, 9, 10], [0, 0, 1]]])
-    path = _write(tmp_path, "dirty.ply", _ascii_ply(v, f))
+    path = _write(tmp_path, "dirty.ply", ascii_ply(v, f))
     with caplog.at_level(logging.WARNING, logger="avr_mission.mesh"):
         loaded = mesh.load_mesh(path)
     assert len(loaded.faces) == 12

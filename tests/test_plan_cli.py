@@ -15,6 +15,7 @@ from avr_mission.config import load_config
 from avr_mission.model import Plan
 from avr_mission.planner import evaluate_quality, safety_limits
 from avr_mission.raycast import SceneIndex
+from tests.test_mesh import ascii_ply
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_SCENES = ROOT.parent / "shared" / "scenes"
@@ -144,7 +145,7 @@ def _bad_mesh_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
     nan = box.copy()
     nan.vertices[0] = [np.nan, 0, 0]
     nan_path = tmp / "nan.ply"
-    nan_path.write_text(_ascii_ply(nan.vertices, nan.faces))
+    nan_path.write_text(ascii_ply(nan.vertices, nan.faces))
     mm = trimesh.creation.box((20_000, 30_000, 9_000))
     mm_path = tmp / "mm.ply"
     mm.export(mm_path)
@@ -163,19 +164,6 @@ def _bad_mesh_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
         "empty": (empty, "empty.ply"),
         "garbage": (garbage, "garbage.stl"),
     }
-
-
-def _ascii_ply(v: np.ndarray, f: np.ndarray) -> str:
-    head = (
-        f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y"
-        f"\nproperty float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
-        "end_header\n"
-    )
-    return (
-        head
-        + "".join(f"{a} {b} {c}\n" for a, b, c in v)
-        + "".join(f"3 {a} {b} {c}\n" for a, b, c in f)
-    )
 
 
 @pytest.mark.parametrize("case", ["missing", "nan", "mm", "empty", "garbage"])
