@@ -197,13 +197,17 @@ def read_plan(path: str | Path) -> QgcMission:
         Naming the file and the item when the file is missing, not JSON, or malformed.
     """
     p = Path(path)
+    return parse_plan(p, read_plan_bytes(p))
+
+
+def read_plan_bytes(p: Path) -> bytes:
+    """The bytes of a ``.plan``; :class:`MissionFormatError` when it cannot be read."""
     try:
-        data = p.read_bytes()
+        return p.read_bytes()
     except FileNotFoundError:
         raise MissionFormatError(f"{p}: mission file not found; pass an existing .plan") from None
     except OSError as exc:
         raise MissionFormatError(f"{p}: cannot read mission ({exc.strerror})") from None
-    return parse_plan(p, data)
 
 
 def parse_plan(p: Path, data: bytes) -> QgcMission:

@@ -164,15 +164,10 @@ def read_mission(path: str | Path) -> MissionFile:
     MissionFormatError
         When the file is missing, not JSON, not a plan, or holds items this executor cannot fly.
     """
-    from avr_mission.export.qgc import parse_plan
+    from avr_mission.export.qgc import parse_plan, read_plan_bytes
 
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise MissionFormatError(f"{p}: mission file not found; pass an existing .plan") from None
-    except OSError as exc:
-        raise MissionFormatError(f"{p}: cannot read mission ({exc.strerror})") from None
+    data = read_plan_bytes(p)
     qgc = parse_plan(p, data)
     items = tuple(
         RawItem(
