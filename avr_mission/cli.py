@@ -89,7 +89,7 @@ def plan(
 ) -> None:
     """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
     from avr_mission import config as cfgmod
-    from avr_mission.planner import plan_to_dir, print_summary
+    from avr_mission.plan.pipeline import plan_to_dir, print_summary
 
     cfg = cfgmod.load_config(config)
     changes: dict[str, object] = {}

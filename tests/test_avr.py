@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from avr_mission import avr, scenes
+from avr_mission import scenes
 from avr_mission.errors import PlanError
+from avr_mission.plan import avr
 
 
 def _faces(mesh: trimesh.Trimesh):

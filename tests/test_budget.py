@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from avr_mission import budget
 from avr_mission.config import CameraConfig
 from avr_mission.errors import PlanError
 from avr_mission.mesh import prepare_proxy
 from avr_mission.model import Rectangle, View
+from avr_mission.plan import budget
 from avr_mission.quality import face_quality, quality_report, visibility
 from avr_mission.raycast import SceneIndex
 

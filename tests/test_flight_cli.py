@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 
 from avr_mission.flight import load_timeline
-from avr_mission.flight.demo import write_grid_mission
 from avr_mission.flight.items import read_mission
 from avr_mission.flight.log import read_flight_log
 from avr_mission.flight.schemas import METADATA_NAME
+from avr_mission.flight.synthetic import write_grid_mission
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 from avr_mission.errors import MissionFormatError, MissionValidationError
-from avr_mission.flight.demo import write_grid_mission
 from avr_mission.flight.items import (
     IMAGE_START_CAPTURE,
     NAV_RETURN_TO_LAUNCH,
@@ -21,6 +20,7 @@ from avr_mission.flight.items import (
     route_with_photos,
     write_mission,
 )
+from avr_mission.flight.synthetic import write_grid_mission
 
 
 @pytest.fixture

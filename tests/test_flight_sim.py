@@ -19,10 +19,10 @@ from avr_mission.config import Config, config_from_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.export.validate import validate_plan_file
 from avr_mission.flight import fly, load_timeline, replay, summarize
-from avr_mission.flight.demo import write_grid_mission
 from avr_mission.flight.items import planned_photos, read_mission
 from avr_mission.flight.log import read_flight_log
 from avr_mission.flight.schemas import METADATA_NAME
+from avr_mission.flight.synthetic import write_grid_mission
 from avr_mission.sim.faults import Faults
 from avr_mission.sim.vehicle import SimVehicle
 

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from avr_mission import avr, grid, scenes
+from avr_mission import scenes
 from avr_mission.config import CameraConfig
 from avr_mission.model import Rectangle
+from avr_mission.plan import avr, grid
 
 CAM = CameraConfig()
 EPS = (math.sqrt(2.0) - 1.0) / 2.0

@@ -13,7 +13,7 @@ from avr_mission import scenes
 from avr_mission.cli import main
 from avr_mission.config import load_config
 from avr_mission.model import Plan
-from avr_mission.planner import evaluate_quality, safety_limits
+from avr_mission.plan.pipeline import evaluate_quality, safety_limits
 from avr_mission.raycast import SceneIndex
 from tests.test_mesh import ascii_ply
 
@@ -83,8 +83,9 @@ def test_every_view_sees_faces_and_path_is_safe(village_plan: tuple[Path, Path])
     plan = Plan.read(out / "plan.json")
     cfg = load_config(None)
     from avr_mission import config as cfgmod
-    from avr_mission import mesh, safety
+    from avr_mission import mesh
     from avr_mission.geo import LocalFrame, Origin
+    from avr_mission.plan import safety
 
     cfg = cfgmod.config_from_dict(
         {

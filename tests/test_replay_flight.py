@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from avr_mission.flight.demo import write_grid_mission
 from avr_mission.flight.items import planned_photos, read_mission
 from avr_mission.flight.log import FlightLogWriter
 from avr_mission.flight.replay import load_timeline, replay, summarize
 from avr_mission.flight.schemas import METADATA_NAME, RESULT_METADATA_NAME
+from avr_mission.flight.synthetic import write_grid_mission
 from avr_mission.geo import LocalFrame, Origin
 
 HOME = (47.3977419, 8.5455938, 488.0)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from avr_mission import routing, safety
 from avr_mission.errors import ConfigError, PlanError
 from avr_mission.mesh import prepare_proxy
 from avr_mission.model import View, Waypoint
+from avr_mission.plan import routing, safety
 from avr_mission.raycast import SceneIndex
 
 C = 2.0

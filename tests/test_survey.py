@@ -20,7 +20,7 @@ from avr_mission.export import prepare_missions
 from avr_mission.export.validate import validate_plan_file
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan
-from avr_mission.survey import plan_survey, read_area_en, survey_to_dir
+from avr_mission.plan.survey import plan_survey, read_area_en, survey_to_dir
 from tests.test_export_fixtures import make_config
 
 AREA = np.array([[20.0, 10.0], [140.0, 10.0], [150.0, 90.0], [30.0, 100.0]])

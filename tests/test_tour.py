@@ -11,10 +11,11 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from avr_mission import avr, grid, scenes, tour
+from avr_mission import scenes
 from avr_mission.config import CameraConfig
 from avr_mission.errors import PlanError
 from avr_mission.model import Rectangle, View
+from avr_mission.plan import avr, grid, tour
 
 
 def _random_rects(seed: int, n_rect: int, d: float, r: float):

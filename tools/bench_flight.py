@@ -23,9 +23,9 @@ import mavsdk
 
 from avr_mission.config import Config, config_from_dict
 from avr_mission.flight import fly, load_timeline, summarize
-from avr_mission.flight.demo import grid_mission_items
 from avr_mission.flight.link import Link
 from avr_mission.flight.mavitems import to_mavsdk
+from avr_mission.flight.synthetic import grid_mission_items
 from avr_mission.sim.vehicle import SimVehicle
 
 HOME = (47.3977419, 8.5455938, 488.0)
@@ -93,7 +93,7 @@ def bench_flight(n_views: int, speed_factor: float, work: Path) -> dict[str, flo
     """Plan the bundled village scene with B = ``n_views`` and fly the mission with
     ``fly --sitl builtin`` (the simulator in its own process, as users run it)."""
     from avr_mission.config import replace
-    from avr_mission.planner import plan_to_dir
+    from avr_mission.plan.pipeline import plan_to_dir
 
     cfg = replace(_cfg(speed_factor), "planning", view_budget=n_views)
     planned = plan_to_dir(SCENE, cfg, work / "plan", plot=False)

@@ -49,7 +49,7 @@ def run_case(n_faces: int, budget: int, distance_m: float) -> dict[str, object]:
     import tempfile
 
     from avr_mission.config import config_from_dict
-    from avr_mission.planner import plan_to_dir
+    from avr_mission.plan.pipeline import plan_to_dir
 
     cfg = config_from_dict(
         {

@@ -47,9 +47,10 @@ def _length_m(q: QgcMission) -> float:
 
 def proxy_path_check(mesh_path: Path, cfg: Config) -> PathCheck:
     """The planner's clearance check (safety.check_path) on a proxy mesh, as a path check."""
-    from avr_mission import mesh, safety
+    from avr_mission import mesh
     from avr_mission.model import Waypoint
-    from avr_mission.planner import safety_limits
+    from avr_mission.plan import safety
+    from avr_mission.plan.pipeline import safety_limits
     from avr_mission.raycast import SceneIndex
 
     index = SceneIndex(mesh.load_mesh(mesh_path))
@@ -101,7 +102,7 @@ def register(app: typer.Typer) -> None:
         (.plan, .waypoints, .kml)."""
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
-        from avr_mission.survey import survey_to_dir
+        from avr_mission.plan.survey import survey_to_dir
 
         cfg = load_config(config)
         changes: dict[str, object] = {}

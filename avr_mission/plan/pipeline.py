@@ -23,23 +23,13 @@ from numpy.typing import NDArray
 from rich.console import Console
 from rich.table import Table
 
-from avr_mission import (
-    __version__,
-    avr,
-    budget,
-    grid,
-    mesh,
-    quality,
-    repair,
-    routing,
-    safety,
-    tour,
-)
+from avr_mission import __version__, mesh, quality
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
 from avr_mission.model import Plan, View, Waypoint
+from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
@@ -394,8 +384,8 @@ def plan_to_dir(
     Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
     mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
     """
-    from avr_mission import plot as plotmod
     from avr_mission.export import write_missions as export_missions
+    from avr_mission.plan import plot as plotmod
 
     timer = _Timer()
     with timer.stage("load"):

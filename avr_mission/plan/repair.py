@@ -24,10 +24,11 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.cluster import KMeans
 
-from avr_mission import quality, safety
-from avr_mission.avr import plane_basis
+from avr_mission import quality
 from avr_mission.config import CameraConfig
 from avr_mission.model import Rectangle, View
+from avr_mission.plan import safety
+from avr_mission.plan.avr import plane_basis
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)

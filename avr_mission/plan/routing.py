@@ -3,7 +3,7 @@
 A transit that would come too close to the proxy (or leave the altitude band or the geofence)
 is re-routed, first over the obstacles (climb, cross, descend), else through a search over a
 lattice of free-space points (which finds lateral detours and ways out from under overhangs).
-Every new segment is verified with :func:`avr_mission.safety.segments_ok`. The site-wide
+Every new segment is verified with :func:`avr_mission.plan.safety.segments_ok`. The site-wide
 lattice is built once per proxy index and reused by every call.
 """
 
@@ -22,8 +22,7 @@ from scipy.spatial import cKDTree
 
 from avr_mission.errors import PlanError
 from avr_mission.model import Waypoint
-from avr_mission.raycast import SceneIndex
-from avr_mission.safety import (
+from avr_mission.plan.safety import (
     TOLERANCES,
     BoolArray,
     FloatArray,
@@ -32,6 +31,7 @@ from avr_mission.safety import (
     point_violations,
     segments_ok,
 )
+from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
 

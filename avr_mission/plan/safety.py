@@ -3,7 +3,7 @@
 Every view and every straight segment between consecutive waypoints must keep
 ``clearance_m`` from the proxy, stay inside the altitude band and the geofence. Unsafe views
 are dropped and reported (never silently kept). Re-routing the transits that break these
-rules is :mod:`avr_mission.routing`.
+rules is :mod:`avr_mission.plan.routing`.
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def check_views(
     reasons = point_violations(index, pos, limits)
     safe = np.array([not r for r in reasons])
     if safe.any():
-        from avr_mission.routing import reachable  # routing builds on this module
+        from avr_mission.plan.routing import reachable  # routing builds on this module
 
         reach = reachable(index, pos[safe], limits)
         for i in np.flatnonzero(safe)[~reach]:
