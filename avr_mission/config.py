@@ -280,6 +280,44 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class RenderConfig:
+    """Photos rendered in simulation from the site's true mesh (``avr_mission.render``).
+
+    The detail texture is a simulation choice: the models' own textures are too coarse for
+    SIFT, so a deterministic 3D noise attached to the surface multiplies their colour.
+    """
+
+    width_px: int = 1024
+    """Rendered image width in pixels (the camera's field of view at a resolution of its own)."""
+    height_px: int = 768
+    """Rendered image height in pixels (pixels are square: the vertical field of view follows)."""
+    jpeg_quality: int = 92
+    """JPEG quality of the photos, 1-95."""
+    detail_amplitude: float = 0.3
+    """Strength of the multiplicative detail texture: colour x (1 +- this); 0 turns it off."""
+    detail_wavelength_m: float = 0.06
+    """Finest wavelength of the detail noise in metres (about 3 pixels at the usual distance)."""
+    detail_octaves: int = 4
+    """Noise octaves; each one 2.5 times coarser than the previous."""
+    detail_seed: int = 0
+    """Seed of the detail noise (the same seed gives the same surface everywhere)."""
+    base_rgb: tuple[float, float, float] = (0.62, 0.6, 0.56)
+    """Colour of faces without texture or colour, in [0, 1]."""
+    sun_azimuth_deg: float = 135.0
+    """Sun direction, degrees clockwise from north."""
+    sun_elevation_deg: float = 50.0
+    """Sun elevation above the horizon in degrees."""
+    ambient: float = 0.4
+    """Share of the light that is ambient (sky), in [0, 1]; the rest comes from the sun."""
+    shadows: bool = True
+    """Cast sun shadows (one more ray per lit pixel)."""
+    preview_width_px: int = 320
+    """Width of the downscaled photos in the MCAP for Foxglove, pixels."""
+    workers: int = 2
+    """Threads that render tiles of one image in parallel."""
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole mission config: one field per TOML table."""
 
@@ -291,6 +329,7 @@ class Config:
     survey: SurveyConfig = field(default_factory=SurveyConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -476,7 +515,25 @@ def validate(cfg: Config) -> Config:
     if not -90.0 <= sv.pitch_deg <= 0.0:
         raise ConfigError(f"{src}: survey.pitch_deg must be in [-90, 0]")
     _positive(cfg.sim.speed_factor, f"{src}: sim.speed_factor")
+    _check_render(cfg.render, src)
     return cfg
+
+
+def _check_render(rc: RenderConfig, src: str) -> None:
+    for key in ("width_px", "height_px", "preview_width_px", "workers", "detail_octaves"):
+        if getattr(rc, key) < 1:
+            raise ConfigError(f"{src}: render.{key} must be >= 1")
+    if not 1 <= rc.jpeg_quality <= 95:
+        raise ConfigError(f"{src}: render.jpeg_quality must be in 1..95")
+    if not 0.0 <= rc.detail_amplitude < 1.0:
+        raise ConfigError(f"{src}: render.detail_amplitude must be in [0, 1)")
+    _positive(rc.detail_wavelength_m, f"{src}: render.detail_wavelength_m")
+    if not 0.0 <= rc.ambient <= 1.0:
+        raise ConfigError(f"{src}: render.ambient must be in [0, 1]")
+    if not -90.0 <= rc.sun_elevation_deg <= 90.0:
+        raise ConfigError(f"{src}: render.sun_elevation_deg must be in [-90, 90]")
+    if not all(0.0 <= c <= 1.0 for c in rc.base_rgb):
+        raise ConfigError(f"{src}: render.base_rgb values must be in [0, 1]")
 
 
 def load_config(path: str | Path | None) -> Config:

@@ -100,7 +100,7 @@ def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Tri
             "repair or re-export the mesh"
         )
     mesh = clean_mesh(vertices, faces, str(p), tol)
-    _check_units(mesh, str(p), tol)
+    check_units(mesh, str(p), tol)
     return mesh
 
 
@@ -110,7 +110,17 @@ def clean_mesh(
     name: str,
     tol: MeshTolerances = TOLERANCES,
 ) -> trimesh.Trimesh:
-    """Merge vertices and drop degenerate and duplicate faces.
+    """Merge vertices and drop degenerate and duplicate faces (see :func:`clean_mesh_kept`)."""
+    return clean_mesh_kept(vertices, faces, name, tol)[0]
+
+
+def clean_mesh_kept(
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    name: str,
+    tol: MeshTolerances = TOLERANCES,
+) -> tuple[trimesh.Trimesh, NDArray[np.int64]]:
+    """Merge vertices and drop degenerate and duplicate faces; also say which faces stayed.
 
     Parameters
     ----------
@@ -125,6 +135,13 @@ def clean_mesh(
     ------
     MeshError
         When no face is left.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+    kept : (F',) int
+        For each face of ``mesh``, the index of the input face it is (face order is kept), so
+        per-face data (colours, UVs) can follow.
     """
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
@@ -165,10 +182,10 @@ def clean_mesh(
         )
     mesh.update_faces(unique)
     mesh.remove_unreferenced_vertices()
-    return mesh
+    return mesh, np.flatnonzero(unique)
 
 
-def _check_units(mesh: trimesh.Trimesh, name: str, tol: MeshTolerances) -> None:
+def check_units(mesh: trimesh.Trimesh, name: str, tol: MeshTolerances) -> None:
     extent = float(np.max(mesh.extents))
     if extent > tol.max_extent_m:
         raise MeshError(
@@ -182,18 +199,22 @@ def _check_units(mesh: trimesh.Trimesh, name: str, tol: MeshTolerances) -> None:
         )
 
 
-def _flatten(loaded: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Vertices and faces of whatever trimesh loaded, scenes flattened with node transforms."""
+def flatten_parts(loaded: Any) -> list[trimesh.Trimesh]:
+    """The triangle meshes of whatever trimesh loaded (scene nodes with their transforms)."""
     if isinstance(loaded, trimesh.Scene):
-        parts = [
+        return [
             g
             for g in loaded.dump(concatenate=False)
             if isinstance(g, trimesh.Trimesh) and len(g.faces)
         ]
-    elif isinstance(loaded, trimesh.Trimesh):
-        parts = [loaded] if len(loaded.faces) else []
-    else:  # point clouds, paths
-        parts = []
+    if isinstance(loaded, trimesh.Trimesh):
+        return [loaded] if len(loaded.faces) else []
+    return []  # point clouds, paths
+
+
+def _flatten(loaded: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Vertices and faces of whatever trimesh loaded, scenes flattened with node transforms."""
+    parts = flatten_parts(loaded)
     if not parts:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
     offsets = np.cumsum([0] + [len(g.vertices) for g in parts[:-1]])

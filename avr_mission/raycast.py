@@ -141,6 +141,77 @@ class SceneIndex:
             dist[s] = np.where(hit, np.asarray(res["tfar"], dtype=np.float64), np.inf)
         return face, dist
 
+    def hits_from_point(
+        self, origin: ArrayLike, unit_dirs: NDArray[np.float32]
+    ) -> tuple[NDArray[np.int32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+        """First hits of many rays from one point, with Embree's barycentric coordinates.
+
+        The fast path for rendering: no per-ray checks, directions already unit float32.
+
+        Parameters
+        ----------
+        origin
+            (3,) float, ENU metres.
+        unit_dirs
+            (n, 3) float32 unit directions, C-contiguous.
+
+        Returns
+        -------
+        face : (n,) int32
+            Face hit first, -1 for a miss.
+        dist_m : (n,) float32
+            Distance to the hit (undefined for a miss).
+        u, v : (n,) float32
+            Barycentric coordinates of the hit: p = (1 - u - v) A + u B + v C.
+        """
+        o = np.asarray(origin, dtype=np.float64).reshape(3) - self._shift
+        n = len(unit_dirs)
+        face = np.empty(n, np.int32)
+        dist = np.empty(n, np.float32)
+        u = np.empty(n, np.float32)
+        v = np.empty(n, np.float32)
+        origins = np.empty((min(n, self.tol.ray_batch), 3), np.float32)
+        origins[:] = o.astype(np.float32)
+        for s in _batches(n, self.tol.ray_batch):
+            res = self._scene.run(
+                origins[: s.stop - s.start], np.ascontiguousarray(unit_dirs[s]), output=1
+            )
+            face[s] = res["primID"]
+            dist[s] = res["tfar"]
+            u[s] = res["u"]
+            v[s] = res["v"]
+        return face, dist, u, v
+
+    def blocked_toward(
+        self, points: ArrayLike, unit_dir: ArrayLike, max_dist_m: float
+    ) -> BoolArray:
+        """Whether rays from many points along one unit direction hit the surface (shadows).
+
+        Parameters
+        ----------
+        points
+            (n, 3) float, ENU metres.
+        unit_dir
+            (3,) unit direction.
+        max_dist_m
+            Hits at or beyond this distance are ignored.
+
+        Returns
+        -------
+        (n,) bool
+        """
+        p = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self._shift).astype(np.float32)
+        n = len(p)
+        blocked = np.zeros(n, dtype=bool)
+        dirs = np.empty((min(n, self.tol.ray_batch), 3), np.float32)
+        dirs[:] = np.asarray(unit_dir, dtype=np.float32).reshape(3)
+        far = np.full(len(dirs), max_dist_m, np.float32)
+        for s in _batches(n, self.tol.ray_batch):
+            k = s.stop - s.start
+            res = self._scene.run(p[s], dirs[:k], dists=far[:k], query="OCCLUDED")
+            blocked[s] = np.asarray(res) != -1
+        return blocked
+
     def rays_blocked(self, origins: ArrayLike, dirs: ArrayLike, max_dist_m: ArrayLike) -> BoolArray:
         """Whether each ray hits the surface before ``max_dist_m`` (Embree occlusion query).
 

@@ -51,6 +51,34 @@ def axis_angle_deg(
     return math.degrees(math.acos(c))
 
 
+def camera_report_fields(
+    system_id: int, component_id: int, fields: dict[str, Any]
+) -> dict[str, Any] | None:
+    """One CAMERA_IMAGE_CAPTURED as ``/camera/image_captured`` logs it (values as transmitted).
+
+    None when the decoded message lacks a position or its quaternion.
+    """
+    try:
+        q = [float(v) for v in fields["q"]]
+        return {
+            "system_id": int(system_id),
+            "component_id": int(component_id),
+            "image_index": int(fields.get("image_index", -1)),
+            "camera_id": int(fields.get("camera_id", 0)),
+            "time_boot_ms": int(fields.get("time_boot_ms", 0)),
+            "time_utc_us": int(fields.get("time_utc", 0)),
+            "lat_e7": int(fields["lat"]),
+            "lon_e7": int(fields["lon"]),
+            "alt_mm": int(fields["alt"]),
+            "relative_alt_mm": int(fields.get("relative_alt", 0)),
+            "q": q,
+            "capture_result": int(fields.get("capture_result", 1)),
+            "file_url": str(fields.get("file_url") or ""),
+        }
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 @dataclass
 class Capture:
     """One confirmed photo, as written to ``/camera/capture``."""

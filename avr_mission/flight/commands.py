@@ -54,6 +54,14 @@ def register(app: typer.Typer) -> None:
         progress: Annotated[
             bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")
         ] = True,
+        scene: Annotated[
+            Path | None,
+            typer.Option(
+                "--scene",
+                help="Simulation: the site's true mesh; photos are rendered into the --log "
+                "folder (photos/, truth/, photos.json), by the simulated camera with --sitl.",
+            ),
+        ] = None,
     ) -> None:
         """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP."""
         from avr_mission.cli import console
@@ -74,6 +82,7 @@ def register(app: typer.Typer) -> None:
             sitl=sitl,  # type: ignore[arg-type]
             resume_log=resume,
             progress=progress,
+            scene=scene,
         )
         console.print(
             f"flight {result.status}: {result.photos_confirmed} of "
@@ -85,6 +94,8 @@ def register(app: typer.Typer) -> None:
         ):
             if path is not None:
                 console.print(f"{label}: {path}")
+        if result.photos_manifest is not None:
+            console.print(f"photos: {result.photos_manifest}")
         if result.status == "interrupted":
             raise typer.Exit(130)
 

@@ -26,7 +26,7 @@ from mavsdk.asyncio import MavsdkError
 
 from avr_mission.config import Config
 from avr_mission.errors import MissionValidationError, VehicleError
-from avr_mission.flight.captures import Leg, PhotoTracker
+from avr_mission.flight.captures import Leg, PhotoTracker, camera_report_fields
 from avr_mission.flight.items import (
     NAV_RETURN_TO_LAUNCH,
     MissionFile,
@@ -175,6 +175,9 @@ class Executor:
     # ------------------------------------------------------------ captures
 
     async def on_capture(self, system_id: int, component_id: int, fields: dict[str, Any]) -> None:
+        report = camera_report_fields(system_id, component_id, fields)
+        if report is not None:
+            self.log.write("/camera/image_captured", report)
         if self.tracker.is_duplicate(component_id, int(fields.get("image_index", -1))):
             return
         g = self.vs.gimbal_at(time.time_ns())

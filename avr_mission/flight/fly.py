@@ -48,6 +48,8 @@ from avr_mission.geo import LocalFrame, Origin
 logger = logging.getLogger(__name__)
 
 SIM_READY_TIMEOUT_S = 30.0
+RENDER_DRAIN_TIMEOUT_S = 3600.0
+"""How long the simulator may take after the flight to finish its queued photo renders."""
 PR_SET_PDEATHSIG = 1
 
 
@@ -70,6 +72,8 @@ class FlightResult:
     upload_s: list[float] = field(default_factory=list)
     duration_s: float = 0.0
     states: list[str] = field(default_factory=list)
+    photos_manifest: Path | None = None
+    """The visit folder's photos.json, when photos were rendered (``scene``)."""
 
 
 def default_log_path(mission_path: str | Path) -> Path:
@@ -137,11 +141,16 @@ def _die_with_parent() -> None:  # pragma: no cover (runs in the child)
 
 
 def start_builtin_sim(
-    mission: MissionFile, cfg: Config, faults: Any = None, output: Path | None = None
+    mission: MissionFile,
+    cfg: Config,
+    faults: Any = None,
+    output: Path | None = None,
+    render_job: Path | None = None,
 ) -> tuple[subprocess.Popen[bytes], str]:
     """Start ``avr-mission sim`` at the mission's planned home on a free port.
 
-    Its output goes to ``output`` (default a temporary file). Returns the process and the
+    Its output goes to ``output`` (default a temporary file). ``render_job``: the simulated
+    camera renders its photos (``avr_mission.render.sink``). Returns the process and the
     MAVSDK URL to connect to.
 
     Raises
@@ -165,6 +174,8 @@ def start_builtin_sim(
     ]
     for spec in _faults_to_specs(faults):
         cmd += ["--fault", spec]
+    if render_job is not None:
+        cmd += ["--render-job", str(render_job)]
     logger.info("starting the simulated vehicle: %s", " ".join(cmd))
     out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
     with open(out, "wb") as sink:
@@ -191,11 +202,12 @@ def start_builtin_sim(
     )
 
 
-def stop_sim(proc: subprocess.Popen[Any]) -> None:
+def stop_sim(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL after ``timeout_s`` (longer while it finishes photo renders)."""
     if proc.poll() is None:
         proc.terminate()
         try:
-            proc.wait(timeout=10)
+            proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
@@ -250,6 +262,7 @@ def fly(
     resume_log: str | Path | None = None,
     faults: Any = None,
     progress: bool = False,
+    scene: str | Path | None = None,
 ) -> FlightResult:
     """Fly a ``.plan`` and write its flight log.
 
@@ -272,6 +285,11 @@ def fly(
         :class:`avr_mission.sim.faults.Faults` for the builtin simulator (tests).
     progress
         Show a rich progress bar on stderr.
+    scene
+        The site's true mesh (simulation): photos are rendered into the log's folder, which
+        becomes a visit folder (``avr_mission.render``). With ``sitl="builtin"`` the simulated
+        camera renders each photo as it is taken; otherwise they are rendered from the log
+        after the flight. Both give the same files.
 
     Raises
     ------
@@ -301,6 +319,10 @@ def fly(
             "read, a new one is written)"
         )
     remaining = [p for p in photos if p.index not in taken]
+    if scene is not None:
+        from avr_mission.render.scene import load_scene
+
+        load_scene(scene, cfg.render.base_rgb)  # a bad scene fails before anything flies
     writer = FlightLogWriter(log_path)
     t0 = time.monotonic()
     try:
@@ -340,13 +362,27 @@ def fly(
         else:
             first = LegPlan("mission", list(mission.items), photos, from_file=mission_path)
         result = _run(
-            mission, photos, first, cfg, writer, connect_url, sitl, faults, taken, progress
+            mission,
+            photos,
+            first,
+            cfg,
+            writer,
+            connect_url,
+            sitl,
+            faults,
+            taken,
+            progress,
+            Path(scene) if scene is not None else None,
         )
         result.duration_s = time.monotonic() - t0
         writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
-        return result
     finally:
         writer.close()
+    if scene is not None:
+        from avr_mission.render.visit import finish_visit
+
+        result.photos_manifest = finish_visit(log_path, scene, cfg)
+    return result
 
 
 def _run(
@@ -360,13 +396,27 @@ def _run(
     faults: Any,
     taken: set[int],
     progress: bool,
+    scene: Path | None = None,
 ) -> FlightResult:
     sim_proc: subprocess.Popen[Any] | None = None
     url = connect_url or cfg.flight.connect_url
     speed = 1.0
+    sim_stop_s = 10.0
     if sitl == "builtin":
+        job = None
+        if scene is not None:
+            from avr_mission.render.sink import write_render_job
+
+            job = write_render_job(
+                writer.path.with_suffix(".render-job.json"),
+                scene,
+                writer.path.parent,
+                mission.origin,
+                cfg,
+            )
+            sim_stop_s = RENDER_DRAIN_TIMEOUT_S
         sim_proc, url = start_builtin_sim(
-            mission, cfg, faults, output=writer.path.with_suffix(".sim.log")
+            mission, cfg, faults, output=writer.path.with_suffix(".sim.log"), render_job=job
         )
         speed = cfg.sim.speed_factor
     elif sitl == "px4" and os.environ.get("PX4_DIR"):
@@ -394,7 +444,7 @@ def _run(
         if bar is not None:
             bar.bar.stop()
         if sim_proc is not None:
-            stop_sim(sim_proc)
+            stop_sim(sim_proc, sim_stop_s)
     missing = tracker.missing
     status = report.outcome
     if status in ("photos_done", "landed"):

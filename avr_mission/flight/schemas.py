@@ -126,6 +126,31 @@ CAMERA_CAPTURE: dict[str, Any] = {
     "required": ["timestamp", "capture_index", "image_index", "status"],
 }
 
+CAMERA_REPORT: dict[str, Any] = {
+    "title": "avr_mission.CameraImageCaptured",
+    "description": "Every CAMERA_IMAGE_CAPTURED as received, quantised as transmitted (lat/lon "
+    "1e-7 deg, altitudes mm, q float32): the autopilot's (compid 1) and a camera "
+    "component's (compid 100-105, q = the camera's attitude in the NED earth frame)",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "system_id": {"type": "integer"},
+        "component_id": {"type": "integer"},
+        "image_index": {"type": "integer"},
+        "camera_id": {"type": "integer"},
+        "time_boot_ms": {"type": "integer"},
+        "time_utc_us": {"type": "integer"},
+        "lat_e7": {"type": "integer"},
+        "lon_e7": {"type": "integer"},
+        "alt_mm": {"type": "integer", "description": "AMSL"},
+        "relative_alt_mm": {"type": "integer"},
+        "q": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+        "capture_result": {"type": "integer"},
+        "file_url": {"type": "string"},
+    },
+    "required": ["timestamp", "component_id", "image_index", "lat_e7", "lon_e7", "alt_mm", "q"],
+}
+
 MISSION_PROGRESS: dict[str, Any] = {
     "title": "avr_mission.MissionProgress",
     "type": "object",
@@ -190,6 +215,7 @@ CHANNELS: dict[str, dict[str, Any]] = {
     "/vehicle/fix": LOCATION_FIX,
     "/gimbal/attitude": GIMBAL_ATTITUDE,
     "/camera/capture": CAMERA_CAPTURE,
+    "/camera/image_captured": CAMERA_REPORT,
     "/mission/progress": MISSION_PROGRESS,
     "/vehicle/flight_mode": FLIGHT_MODE,
     "/vehicle/battery": BATTERY,

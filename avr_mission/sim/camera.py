@@ -5,7 +5,8 @@ camera acks it, records the pose at that instant, hands the record to every
 :class:`CaptureSink` (the hook where rendering the photo from the scene mesh plugs in: a sink
 returns the image's path or URL) and answers with its own CAMERA_IMAGE_CAPTURED (compid 100,
 ``image_index`` counting its own photos, ``q`` the camera's attitude in the NED earth frame,
-unlike the autopilot's copy whose ``q`` is the commanded gimbal angle). It also answers the
+unlike the autopilot's copy whose ``q`` is the commanded gimbal angle; its position is the
+true one, :func:`camera_reported_pose`, where the autopilot's is the estimate). It also answers the
 camera protocol's requests (CAMERA_INFORMATION, CAMERA_SETTINGS, CAMERA_CAPTURE_STATUS,
 STORAGE_INFORMATION) so MAVSDK's Camera plugin lists it.
 """
@@ -16,7 +17,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from pymavlink.dialects.v20 import development as mavlink
@@ -60,6 +61,8 @@ class Pose:
     commanded_yaw_deg: float
     mission_seq: int | None
     """Mission item that asked for the photo, when one did."""
+    true_geodetic: tuple[float, float, float] | None = None
+    """True (latitude_deg, longitude_deg, alt_amsl_m); the camera component reports it."""
 
     @property
     def camera_yaw_deg(self) -> float:
@@ -79,6 +82,34 @@ class Capture:
     q: tuple[float, float, float, float]
     """(w, x, y, z) as sent in CAMERA_IMAGE_CAPTURED."""
     file_url: str = ""
+    time_utc_us: int = 0
+    """``time_utc`` sent in CAMERA_IMAGE_CAPTURED (0: the time of sending)."""
+
+
+def camera_reported_pose(pose: Pose) -> Pose:
+    """The pose the camera component reports: its true position where the vehicle knows it.
+
+    The simulated camera carries its own precise positioning (like an RTK camera), so its
+    CAMERA_IMAGE_CAPTURED is where the photo was really taken; the autopilot's copy (compid 1)
+    carries the estimator's position, the prior a real flight log has.
+    """
+    if pose.true_geodetic is None:
+        return pose
+    lat, lon, amsl = pose.true_geodetic
+    rel = pose.alt_rel_m + (amsl - pose.alt_amsl_m)
+    return replace(pose, lat_deg=lat, lon_deg=lon, alt_amsl_m=amsl, alt_rel_m=rel)
+
+
+def camera_captured_message(capture: Capture, url: str = "") -> mavlink.MAVLink_message:
+    """The camera component's CAMERA_IMAGE_CAPTURED for ``capture`` (what a sink can rebuild)."""
+    return captured_message(
+        camera_reported_pose(capture.pose),
+        capture.q,
+        0,
+        capture.image_index,
+        url,
+        time_utc_us=capture.time_utc_us or None,
+    )
 
 
 class CaptureSink(Protocol):
@@ -91,12 +122,17 @@ class CaptureSink(Protocol):
 
 
 def captured_message(
-    pose: Pose, q: tuple[float, float, float, float], camera_id: int, index: int, url: str = ""
+    pose: Pose,
+    q: tuple[float, float, float, float],
+    camera_id: int,
+    index: int,
+    url: str = "",
+    time_utc_us: int | None = None,
 ) -> mavlink.MAVLink_message:
     """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it)."""
     return mavlink.MAVLink_camera_image_captured_message(
         pose.time_boot_ms,
-        int(time.time() * 1e6),
+        int(time.time() * 1e6) if time_utc_us is None else time_utc_us,
         camera_id,
         round(pose.lat_deg * 1e7),
         round(pose.lon_deg * 1e7),
@@ -211,13 +247,19 @@ class SimCamera:
         pose = self._pose_source()
         # The gimbal holds roll level and pitch earth-relative; yaw adds to the heading.
         q = euler_to_quaternion(0.0, pose.gimbal_pitch_deg, pose.camera_yaw_deg)
-        capture = Capture(image_index=len(self.captures), compid=CAMERA_COMPID, pose=pose, q=q)
+        capture = Capture(
+            image_index=len(self.captures),
+            compid=CAMERA_COMPID,
+            pose=pose,
+            q=q,
+            time_utc_us=int(time.time() * 1e6),  # fixed before the sinks, so they know it
+        )
         for sink in self.sinks:
             url = sink(capture)
             if url:
-                capture = Capture(capture.image_index, capture.compid, pose, q, url)
+                capture = replace(capture, file_url=url)
         self.captures.append(capture)
-        self._send(captured_message(pose, q, 0, capture.image_index, capture.file_url))
+        self._send(camera_captured_message(capture, capture.file_url))
         return capture
 
     # ----------------------------------------------------------------- messages

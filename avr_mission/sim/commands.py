@@ -84,6 +84,14 @@ def register(app: typer.Typer) -> None:
                 "--config", "-c", help="Mission config TOML (its [sim] and [camera] tables)."
             ),
         ] = None,
+        render_job: Annotated[
+            Path | None,
+            typer.Option(
+                "--render-job",
+                help="Render every photo of the camera from the true mesh (a job file written "
+                "by 'fly --scene'); the renders finish before the simulator exits.",
+            ),
+        ] = None,
     ) -> None:
         """Run the simulated PX4 vehicle and camera until Ctrl-C or SIGTERM.
 
@@ -100,6 +108,11 @@ def register(app: typer.Typer) -> None:
         if not 0 < port < 65536 or not 0 <= bind_port < 65536:
             raise ConfigError(f"--port {port} / --bind-port {bind_port}: not a UDP port")
         faults = parse_faults(fault or [])
+        sinks = []
+        if render_job is not None:
+            from avr_mission.render.sink import sink_from_job
+
+            sinks.append(sink_from_job(render_job))
         stop = threading.Event()
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         vehicle = SimVehicle(
@@ -113,6 +126,7 @@ def register(app: typer.Typer) -> None:
             ekf_ready_s=ekf_ready_s,
             trigger_latency_s=trigger_latency_s,
             camera=cfg.camera,
+            capture_sinks=sinks,
         )
         try:
             vehicle.start()
@@ -127,6 +141,9 @@ def register(app: typer.Typer) -> None:
             pass
         finally:
             vehicle.stop()
+            for sink in sinks:
+                typer.echo(f"sim: finishing {sink.pending} queued photo render(s)")
+                sink.close()
             signal.signal(signal.SIGTERM, previous)
         if vehicle.error is not None:
             raise vehicle.error

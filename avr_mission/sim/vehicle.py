@@ -369,6 +369,7 @@ class SimVehicle:
         lat, lon, amsl = self.geodetic()
         b, g = self.body, self.gimbal
         t = b.pos_enu_m
+        tlat, tlon, tamsl = self.frame.enu_to_latlon_amsl((t[0], t[1], t[2]))[0]
         return Pose(
             self.t_s,
             self.time_boot_ms,
@@ -386,6 +387,7 @@ class SimVehicle:
             g.commanded_pitch_deg,
             g.commanded_yaw_deg,
             mission_seq,
+            (float(tlat), float(tlon), float(tamsl)),
         )
 
     def _trigger_photo(self, mission_seq: int | None) -> None:
