@@ -53,6 +53,8 @@ LOG_NAME = "flight.mcap"
 PHOTOS_DIR = "photos"
 TRUTH_DIR = "truth"
 MANIFEST = "photos.json"
+POOL_MIN_SHOTS_PER_WORKER = 4
+"""Below this many photos per worker, render in this process."""
 DETAIL_NOTE = (
     "simulation choice: every surface colour is multiplied by a deterministic 3D value noise "
     "attached to the surface (1 +- render.detail_amplitude), because the models' own textures "
@@ -260,7 +262,9 @@ def _render_all(
         return
     from rich.progress import Progress
 
-    workers = min(max(1, setup.render.workers), len(shots))
+    workers = max(1, setup.render.workers)
+    if len(shots) < POOL_MIN_SHOTS_PER_WORKER * workers:
+        workers = 1  # starting worker processes costs more than it saves
     with Progress(disable=not progress, transient=False) as bar:
         task = bar.add_task("render", total=len(shots))
         if workers == 1:
