@@ -66,6 +66,10 @@ class Renderer:
         )
         self.sun = sun_direction_enu(cfg)
         self._any_texture = bool((scene.face_texture >= 0).any())
+        corners = scene.corner_rgb
+        self._face_rgb = np.ascontiguousarray(corners[:, 0])
+        self._blended = ~(corners == corners[:, :1]).all(axis=(1, 2))
+        """Faces whose corners differ in colour (vertex colours), blended per pixel."""
         self._normals32 = self.index.face_normals.astype(np.float32)
         self._sun32 = self.sun.astype(np.float32)
         self._rays_for: Intrinsics | None = None
@@ -143,11 +147,18 @@ class Renderer:
         b2: NDArray[np.float32],
     ) -> NDArray[np.float32]:
         """(m, 3) shaded colour of surface hits (Embree's barycentrics ``b1``, ``b2``)."""
-        points = origin + unit.astype(np.float64) * dist.astype(np.float64)[:, None]
+        points = unit.astype(np.float64)
+        points *= dist[:, None]
+        points += origin
         b0 = 1.0 - b1 - b2
         scene = self.scene
-        c = scene.corner_rgb[face]
-        albedo = c[:, 0] * b0[:, None] + c[:, 1] * b1[:, None] + c[:, 2] * b2[:, None]
+        albedo = self._face_rgb[face]
+        smooth = np.flatnonzero(self._blended[face])
+        if len(smooth):  # vertex colours: blend the corners
+            c = scene.corner_rgb[face[smooth]]
+            albedo[smooth] = (
+                c[:, 0] * b0[smooth, None] + c[:, 1] * b1[smooth, None] + c[:, 2] * b2[smooth, None]
+            )
         if self._any_texture:
             tex_ids = scene.face_texture[face]
             for t, image in enumerate(scene.textures):

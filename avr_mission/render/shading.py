@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import map_coordinates
 from scipy.spatial.transform import Rotation
 
 from avr_mission.config import RenderConfig
@@ -27,8 +26,8 @@ from avr_mission.config import RenderConfig
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
-NOISE_TABLE_SIZE = 61
-"""Lattice size of the noise table per axis (prime, so octaves do not line up)."""
+NOISE_TABLE_SIZE = 64
+"""Lattice size of the noise table per axis (a power of two: indices wrap with a mask)."""
 OCTAVE_RATIO = 2.5
 """Each noise octave's wavelength is this many times the previous one's."""
 SKY_ZENITH_RGB = (0.45, 0.62, 0.85)
@@ -37,6 +36,10 @@ SKY_HORIZON_RGB = (0.78, 0.85, 0.92)
 
 class DetailTexture:
     """Deterministic multi-octave 3D value noise attached to the surface (see module doc).
+
+    Each octave looks up a periodic lattice of random values (:data:`NOISE_TABLE_SIZE` cells
+    a side) with smoothed trilinear interpolation, in a frame rotated and shifted at random
+    per octave, so neither the lattice axes nor its period line up between octaves.
 
     Parameters
     ----------
@@ -54,29 +57,57 @@ class DetailTexture:
         self.amplitude = amplitude
         rng = np.random.default_rng(seed)
         n = NOISE_TABLE_SIZE
-        self._table = (rng.random((n, n, n)) * 2.0 - 1.0).astype(np.float32)
-        self._wavelengths = [wavelength_m * OCTAVE_RATIO**k for k in range(octaves)]
-        # a random rotation and offset per octave keep the lattice axes out of sight
-        self._rotations = Rotation.random(octaves, random_state=seed).as_matrix()
+        self._table = (rng.random(n**3) * 2.0 - 1.0).astype(np.float32)
+        wavelengths = np.array([wavelength_m * OCTAVE_RATIO**k for k in range(octaves)])
+        rotations = Rotation.random(octaves, random_state=seed).as_matrix()
+        # lattice coordinates = points @ (R / lambda).T + offset
+        self._maps = rotations / wavelengths[:, None, None]
         self._offsets = rng.random((octaves, 3)) * n
         sample = rng.random((4096, 3)) * 50.0
-        raw = self._raw(sample)
-        self._scale = 1.0 / max(2.0 * float(np.std(raw)), 1e-6)
+        self._scale = 1.0
+        self._scale = 1.0 / max(2.0 * float(np.std(self._raw(sample))), 1e-6)
         """Normalises the summed octaves to a standard deviation of 0.5."""
 
-    def _raw(self, points_enu: F64) -> F64:
-        total = np.zeros(len(points_enu))
-        for lam, rot, off in zip(self._wavelengths, self._rotations, self._offsets, strict=True):
-            coords = (points_enu @ rot.T) / lam + off
-            total += map_coordinates(self._table, coords.T, order=1, mode="grid-wrap")
-        return total
+    def _raw(self, points_enu: F64) -> F32:
+        total = np.zeros(len(points_enu), np.float32)
+        for m, off in zip(self._maps, self._offsets, strict=True):
+            total += self._octave(points_enu, m, off)
+        return total * np.float32(self._scale)
+
+    def _octave(self, p: F64, m: F64, off: F64) -> F32:
+        mask = NOISE_TABLE_SIZE - 1
+        idx, w = [], []
+        for axis in range(3):
+            c = p[:, 0] * m[axis, 0] + p[:, 1] * m[axis, 1] + p[:, 2] * m[axis, 2] + off[axis]
+            f = np.floor(c)
+            t = (c - f).astype(np.float32)
+            w.append(t * t * (3.0 - 2.0 * t))  # smoothstep
+            idx.append(f.astype(np.int64) & mask)
+        ix, iy, iz = idx
+        ix1, iy1, iz1 = (ix + 1) & mask, (iy + 1) & mask, (iz + 1) & mask
+        n = NOISE_TABLE_SIZE
+        table = self._table
+        wx, wy, wz = w
+
+        def lerp_z(a: NDArray[np.int64], b: NDArray[np.int64]) -> F32:
+            row = (a * n + b) * n
+            lo = table[row + iz]
+            return lo + (table[row + iz1] - lo) * wz
+
+        y0 = lerp_z(ix, iy)
+        y0 += (lerp_z(ix, iy1) - y0) * wy
+        y1 = lerp_z(ix1, iy)
+        y1 += (lerp_z(ix1, iy1) - y1) * wy
+        return y0 + (y1 - y0) * wx
 
     def factor(self, points_enu: F64) -> F32:
         """(n,) float32 multiplicative factor in ``[1 - a, 1 + a]`` at world points (n, 3)."""
         if self.amplitude == 0.0 or len(points_enu) == 0:
             return np.ones(len(points_enu), np.float32)
-        n = np.clip(self._raw(points_enu) * self._scale, -1.0, 1.0)
-        return (1.0 + self.amplitude * n).astype(np.float32)
+        n = np.clip(self._raw(points_enu), -1.0, 1.0)
+        n *= np.float32(self.amplitude)
+        n += 1.0
+        return n
 
 
 def sample_texture(image: F32, uv: NDArray[np.floating]) -> F32:
@@ -85,14 +116,21 @@ def sample_texture(image: F32, uv: NDArray[np.floating]) -> F32:
     OpenGL convention: v = 0 is the bottom row of the image.
     """
     h, w = image.shape[:2]
+    flat = image.reshape(-1, 3)
     uv = np.asarray(uv, dtype=np.float64)
     col = uv[:, 0] * w - 0.5
     row = (1.0 - uv[:, 1]) * h - 0.5
-    coords = np.vstack([row, col])
-    out = np.empty((len(uv), 3), np.float32)
-    for c in range(3):
-        out[:, c] = map_coordinates(image[:, :, c], coords, order=1, mode="grid-wrap")
-    return out
+    c0, r0 = np.floor(col), np.floor(row)
+    fc = (col - c0).astype(np.float32)[:, None]
+    fr = (row - r0).astype(np.float32)[:, None]
+    c0i, r0i = c0.astype(np.int64) % w, r0.astype(np.int64) % h
+    c1i, r1i = (c0i + 1) % w, (r0i + 1) % h
+    top = flat[r0i * w + c0i]
+    top += (flat[r0i * w + c1i] - top) * fc
+    bottom = flat[r1i * w + c0i]
+    bottom += (flat[r1i * w + c1i] - bottom) * fc
+    top += (bottom - top) * fr
+    return top
 
 
 def sun_direction_enu(cfg: RenderConfig) -> F64:
