@@ -70,6 +70,12 @@ class Renderer:
         self._face_rgb = np.ascontiguousarray(corners[:, 0])
         self._blended = ~(corners == corners[:, :1]).all(axis=(1, 2))
         """Faces whose corners differ in colour (vertex colours), blended per pixel."""
+        self._any_blended = bool(self._blended.any())
+        self._single_texture = (
+            scene.textures[0]
+            if len(scene.textures) == 1 and bool((scene.face_texture == 0).all())
+            else None
+        )
         self._normals32 = self.index.face_normals.astype(np.float32)
         self._sun32 = self.sun.astype(np.float32)
         self._rays_for: Intrinsics | None = None
@@ -137,6 +143,17 @@ class Renderer:
         np.clip(colour, 0.0, 255.0, out=colour)
         return colour.astype(np.uint8), depth, face
 
+    def _uv(
+        self, face: NDArray[np.int32], b1: NDArray[np.float32], b2: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """(m, 2) texture coordinates of hits: the corners' UVs blended barycentrically."""
+        cuv = self.scene.corner_uv[face]
+        uv = cuv[:, 1] - cuv[:, 0]
+        uv *= b1[:, None]
+        uv += cuv[:, 0]
+        uv += (cuv[:, 2] - cuv[:, 0]) * b2[:, None]
+        return uv
+
     def _surface(
         self,
         origin: NDArray[np.float64],
@@ -150,37 +167,39 @@ class Renderer:
         points = unit.astype(np.float64)
         points *= dist[:, None]
         points += origin
-        b0 = 1.0 - b1 - b2
         scene = self.scene
-        albedo = self._face_rgb[face]
-        smooth = np.flatnonzero(self._blended[face])
-        if len(smooth):  # vertex colours: blend the corners
-            c = scene.corner_rgb[face[smooth]]
-            albedo[smooth] = (
-                c[:, 0] * b0[smooth, None] + c[:, 1] * b1[smooth, None] + c[:, 2] * b2[smooth, None]
-            )
-        if self._any_texture:
-            tex_ids = scene.face_texture[face]
-            for t, image in enumerate(scene.textures):
-                sel = np.flatnonzero(tex_ids == t)
-                if len(sel):
-                    cuv = scene.corner_uv[face[sel]]
-                    uv = (
-                        cuv[:, 0] * b0[sel, None]
-                        + cuv[:, 1] * b1[sel, None]
-                        + cuv[:, 2] * b2[sel, None]
+        if self._single_texture is not None:  # every face textured by the same image
+            albedo = sample_texture(self._single_texture, self._uv(face, b1, b2))
+        else:
+            albedo = self._face_rgb[face]
+            if self._any_blended:
+                smooth = np.flatnonzero(self._blended[face])
+                if len(smooth):  # vertex colours: blend the corners
+                    c = scene.corner_rgb[face[smooth]]
+                    b0 = 1.0 - b1[smooth] - b2[smooth]
+                    albedo[smooth] = (
+                        c[:, 0] * b0[:, None]
+                        + c[:, 1] * b1[smooth, None]
+                        + c[:, 2] * b2[smooth, None]
                     )
-                    albedo[sel] = sample_texture(image, uv)
+            if self._any_texture:
+                tex_ids = scene.face_texture[face]
+                for t, image in enumerate(scene.textures):
+                    sel = np.flatnonzero(tex_ids == t)
+                    if len(sel):
+                        albedo[sel] = sample_texture(image, self._uv(face[sel], b1[sel], b2[sel]))
         albedo *= self.detail.factor(points)[:, None]
         normals = self._normals32[face]
-        back = np.einsum("ij,ij->i", normals, unit) > 0
-        normals[back] *= -1.0
+        # light the side that faces the camera: flip normals that point away from it
+        facing = np.where(np.einsum("ij,ij->i", normals, unit) > 0, np.float32(-1), np.float32(1))
         cos_sun = normals @ self._sun32
+        cos_sun *= facing
         light = np.clip(cos_sun, 0.0, 1.0)
         if self.cfg.shadows:
             sel = np.flatnonzero(cos_sun > 0)
             if len(sel):
-                start = points[sel] + normals[sel].astype(np.float64) * SHADOW_OFFSET_M
+                offset = normals[sel] * (facing[sel] * np.float32(SHADOW_OFFSET_M))[:, None]
+                start = points[sel] + offset
                 light[sel[self.index.blocked_toward(start, self.sun, SHADOW_FAR_M)]] = 0.0
         light *= 1.0 - self.cfg.ambient
         light += self.cfg.ambient

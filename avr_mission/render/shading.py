@@ -57,7 +57,9 @@ class DetailTexture:
         self.amplitude = amplitude
         rng = np.random.default_rng(seed)
         n = NOISE_TABLE_SIZE
-        self._table = (rng.random(n**3) * 2.0 - 1.0).astype(np.float32)
+        table = (rng.random((n, n, n)) * 2.0 - 1.0).astype(np.float32)
+        self._z_pairs = (table + 1j * np.roll(table, -1, axis=2)).astype(np.complex64).ravel()
+        """Each lattice value with its +z neighbour (real, imag): one gather fetches both."""
         wavelengths = np.array([wavelength_m * OCTAVE_RATIO**k for k in range(octaves)])
         rotations = Rotation.random(octaves, random_state=seed).as_matrix()
         # lattice coordinates = points @ (R / lambda).T + offset
@@ -69,36 +71,52 @@ class DetailTexture:
         """Normalises the summed octaves to a standard deviation of 0.5."""
 
     def _raw(self, points_enu: F64) -> F32:
+        # lattice coordinates relative to an anchor in float32 (the anchor's own part, reduced
+        # modulo the period in float64, is a constant per octave): half the cost of float64
+        anchor = np.round(points_enu[0]) if len(points_enu) else np.zeros(3)
+        rel = (points_enu - anchor).astype(np.float32)
         total = np.zeros(len(points_enu), np.float32)
+        period = float(NOISE_TABLE_SIZE)
         for m, off in zip(self._maps, self._offsets, strict=True):
-            total += self._octave(points_enu, m, off)
+            const = np.mod(m @ anchor + off, period).astype(np.float32)
+            total += self._octave(rel, m.astype(np.float32), const)
         return total * np.float32(self._scale)
 
-    def _octave(self, p: F64, m: F64, off: F64) -> F32:
-        mask = NOISE_TABLE_SIZE - 1
+    def _octave(self, p: F32, m: F32, const: F32) -> F32:
+        n = NOISE_TABLE_SIZE
+        mask = n - 1
         idx, w = [], []
         for axis in range(3):
-            c = p[:, 0] * m[axis, 0] + p[:, 1] * m[axis, 1] + p[:, 2] * m[axis, 2] + off[axis]
+            c = p[:, 0] * m[axis, 0]
+            c += p[:, 1] * m[axis, 1]
+            c += p[:, 2] * m[axis, 2]
+            c += const[axis]
             f = np.floor(c)
-            t = (c - f).astype(np.float32)
-            w.append(t * t * (3.0 - 2.0 * t))  # smoothstep
-            idx.append(f.astype(np.int64) & mask)
+            c -= f
+            c *= c * (3.0 - 2.0 * c)  # smoothstep of the fraction
+            w.append(c)
+            idx.append(f.astype(np.int32) & mask)
         ix, iy, iz = idx
-        ix1, iy1, iz1 = (ix + 1) & mask, (iy + 1) & mask, (iz + 1) & mask
-        n = NOISE_TABLE_SIZE
-        table = self._table
         wx, wy, wz = w
+        ix0, ix1 = ix * (n * n), ((ix + 1) & mask) * (n * n)
+        iy0, iy1 = iy * n, ((iy + 1) & mask) * n
+        pairs = self._z_pairs
+        row_z = iz
 
-        def lerp_z(a: NDArray[np.int64], b: NDArray[np.int64]) -> F32:
-            row = (a * n + b) * n
-            lo = table[row + iz]
-            return lo + (table[row + iz1] - lo) * wz
+        def lerp_z(row: NDArray[np.int32]) -> F32:
+            g = pairs[row + row_z]  # both z neighbours in one gather
+            lo = g.real.copy()
+            lo += (g.imag - lo) * wz
+            return lo
 
-        y0 = lerp_z(ix, iy)
-        y0 += (lerp_z(ix, iy1) - y0) * wy
-        y1 = lerp_z(ix1, iy)
-        y1 += (lerp_z(ix1, iy1) - y1) * wy
-        return y0 + (y1 - y0) * wx
+        y0 = lerp_z(ix0 + iy0)
+        y0 += (lerp_z(ix0 + iy1) - y0) * wy
+        y1 = lerp_z(ix1 + iy0)
+        y1 += (lerp_z(ix1 + iy1) - y1) * wy
+        y1 -= y0
+        y1 *= wx
+        y1 += y0
+        return y1
 
     def factor(self, points_enu: F64) -> F32:
         """(n,) float32 multiplicative factor in ``[1 - a, 1 + a]`` at world points (n, 3)."""
@@ -117,19 +135,33 @@ def sample_texture(image: F32, uv: NDArray[np.floating]) -> F32:
     """
     h, w = image.shape[:2]
     flat = image.reshape(-1, 3)
-    uv = np.asarray(uv, dtype=np.float64)
-    col = uv[:, 0] * w - 0.5
-    row = (1.0 - uv[:, 1]) * h - 0.5
+    uv = np.asarray(uv, dtype=np.float32)
+    col = uv[:, 0] - np.floor(uv[:, 0])  # wrap into [0, 1) first: small numbers below
+    col *= w
+    col -= 0.5
+    row = uv[:, 1] - np.floor(uv[:, 1])
+    row = (1.0 - row) * h - 0.5
     c0, r0 = np.floor(col), np.floor(row)
-    fc = (col - c0).astype(np.float32)[:, None]
-    fr = (row - r0).astype(np.float32)[:, None]
-    c0i, r0i = c0.astype(np.int64) % w, r0.astype(np.int64) % h
-    c1i, r1i = (c0i + 1) % w, (r0i + 1) % h
-    top = flat[r0i * w + c0i]
-    top += (flat[r0i * w + c1i] - top) * fc
-    bottom = flat[r1i * w + c0i]
-    bottom += (flat[r1i * w + c1i] - bottom) * fc
-    top += (bottom - top) * fr
+    col -= c0
+    row -= r0
+    c0i, r0i = c0.astype(np.int32), r0.astype(np.int32)
+    c0i[c0i < 0] += w
+    r0i[r0i < 0] += h
+    c1i, r1i = c0i + 1, r0i + 1
+    c0i[c0i >= w] -= w
+    c1i[c1i >= w] -= w
+    r0i[r0i >= h] -= h
+    r1i[r1i >= h] -= h
+    r0i *= w
+    r1i *= w
+    fc, fr = col[:, None], row[:, None]
+    top = flat[r0i + c0i]
+    top += (flat[r0i + c1i] - top) * fc
+    bottom = flat[r1i + c0i]
+    bottom += (flat[r1i + c1i] - bottom) * fc
+    bottom -= top
+    bottom *= fr
+    top += bottom
     return top
 
 
