@@ -101,3 +101,43 @@ def test_hook_and_log_render_give_identical_photos(tmp_path: Path) -> None:
         assert photo["view_id"] is not None
     assert len(log.topic("/camera/image_captured")) >= 6
     assert frame is not None
+
+
+@pytest.mark.slow
+def test_fly_sitl_scene_renders_through_the_simulated_camera(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    scene = site_scene(tmp_path / "true.ply")
+    plan = write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=2, settle_s=0.5)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        f"[site]\norigin_latitude_deg = {HOME[0]}\norigin_longitude_deg = {HOME[1]}\n"
+        f"origin_height_m = {HOME[2]}\n[sim]\nspeed_factor = 20.0\n"
+        "[flight]\nconnect_timeout_s = 10.0\nhealth_timeout_s = 30.0\n"
+        "[render]\nwidth_px = 64\nheight_px = 48\n"
+    )
+    env = dict(os.environ, MAVLINK20="1", MPLBACKEND="Agg")
+
+    def cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "avr_mission.cli", *map(str, args)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+
+    visit = tmp_path / "visit"
+    r = cli("fly", plan, "--sitl", "-c", cfg, "--scene", scene, "--log", visit / "flight.mcap",
+            "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "finishing" in (visit / "flight.sim.log").read_text()  # the hook rendered them
+    m = json.loads((visit / "photos.json").read_text())
+    assert [p["name"] for p in m["photos"]] == ["IMG_00001.jpg", "IMG_00002.jpg"]
+    assert sorted(p.name for p in (visit / "photos").iterdir()) == [
+        "IMG_00001.jpg",
+        "IMG_00002.jpg",
+    ]
+    assert (visit / "flight-photos.mcap").is_file()
+    r = cli("render", visit / "flight.mcap", "--scene", scene, "-o", tmp_path / "again")
+    assert r.returncode == 0, r.stderr
+    for p in m["photos"]:
+        for rel in (f"photos/{p['name']}", p["depth"], p["faces"]):
+            assert (visit / rel).read_bytes() == (tmp_path / "again" / rel).read_bytes(), rel

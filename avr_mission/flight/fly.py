@@ -445,6 +445,8 @@ def _run(
             bar.bar.stop()
         if sim_proc is not None:
             stop_sim(sim_proc, sim_stop_s)
+        if sitl == "builtin" and scene is not None:
+            writer.path.with_suffix(".render-job.json").unlink(missing_ok=True)
     missing = tracker.missing
     status = report.outcome
     if status in ("photos_done", "landed"):

@@ -72,6 +72,7 @@ class PhotoSink:
         self.visit = Path(visit)
         self.setup = RenderSetup(str(scene_path), cfg.camera, cfg.render, origin.to_json())
         self._pool = render_pool(self.setup, 1)
+        self._pool.submit(int)  # start the worker now: it loads the scene while the drone flies
         self._futures: list[Future[str]] = []
         self.errors: list[str] = []
 

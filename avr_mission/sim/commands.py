@@ -5,7 +5,7 @@ from __future__ import annotations
 import signal
 import threading
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -108,11 +108,7 @@ def register(app: typer.Typer) -> None:
         if not 0 < port < 65536 or not 0 <= bind_port < 65536:
             raise ConfigError(f"--port {port} / --bind-port {bind_port}: not a UDP port")
         faults = parse_faults(fault or [])
-        sinks = []
-        if render_job is not None:
-            from avr_mission.render.sink import sink_from_job
-
-            sinks.append(sink_from_job(render_job))
+        sinks: list[Any] = []
         stop = threading.Event()
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         vehicle = SimVehicle(
@@ -126,7 +122,6 @@ def register(app: typer.Typer) -> None:
             ekf_ready_s=ekf_ready_s,
             trigger_latency_s=trigger_latency_s,
             camera=cfg.camera,
-            capture_sinks=sinks,
         )
         try:
             vehicle.start()
@@ -134,6 +129,14 @@ def register(app: typer.Typer) -> None:
                 f"sim ready port={vehicle.port} target=127.0.0.1:{port} "
                 f"home={lat!r},{lon!r},{alt!r} speed_factor={cfg.sim.speed_factor:g}"
             )
+            if render_job is not None:
+                # attached once the vehicle is up (the renderer's imports take seconds); no
+                # mission photo can come before: a mission needs an upload first
+                from avr_mission.render.sink import sink_from_job
+
+                sinks.append(sink_from_job(render_job))
+                vehicle.camera.sinks.extend(sinks)
+                typer.echo("sim: photo rendering on (the true mesh)")
             while not stop.wait(0.2):
                 if vehicle.error is not None:
                     break
