@@ -21,6 +21,7 @@ import trimesh
 from mcap.reader import make_reader
 
 from avr_mission.flight.captures import camera_report_fields
+from avr_mission.flight.link import camera_matrix_enu, matrix_to_quat
 from avr_mission.flight.log import FlightLogWriter
 from avr_mission.flight.schemas import METADATA_NAME
 from avr_mission.geo import LocalFrame, Origin
@@ -47,8 +48,12 @@ def _fields(msg: object) -> dict[str, object]:
     return d
 
 
-def write_log(path: Path, views: list = VIEWS, captures: bool = True) -> Path:
-    """A flight log with what the executor logs for each photo of ``views``."""
+def write_log(path: Path, views: list = VIEWS, captures: bool = True, raw: bool = True) -> Path:
+    """A flight log with what the executor logs for each photo of ``views``.
+
+    ``raw=False``: no ``/camera/image_captured`` (a PX4 SITL without camera component, or a
+    log from before that channel), only the executor's matched captures.
+    """
     origin = Origin(*HOME)
     frame = LocalFrame(origin)
     with FlightLogWriter(path) as w:
@@ -64,8 +69,9 @@ def write_log(path: Path, views: list = VIEWS, captures: bool = True) -> Path:
             t = 1_797_000_000_000_000_000 + i * 5_000_000_000
             ap = captured_message(pose, euler_to_quaternion(0, pitch, 0), 1, i)
             cam = captured_message(pose, euler_to_quaternion(0, pitch, yaw), 0, i, "", t // 1000)
-            for compid, msg in ((1, ap), (100, cam)):
+            for compid, msg in ((1, ap), (100, cam)) if raw else ():
                 w.write("/camera/image_captured", camera_report_fields(1, compid, _fields(msg)), t)
+            cw, cx, cy, cz = matrix_to_quat(camera_matrix_enu(yaw, pitch))
             w.write(
                 "/camera/capture",
                 {
@@ -81,6 +87,7 @@ def write_log(path: Path, views: list = VIEWS, captures: bool = True) -> Path:
                     "position_enu_m": [float(v) for v in enu],
                     "camera_yaw_deg": yaw,
                     "gimbal_pitch_deg": pitch,
+                    "camera_orientation_enu": {"w": cw, "x": cx, "y": cy, "z": cz},
                     "status": "ok",
                 },
                 t,
@@ -199,3 +206,16 @@ def test_bad_input_exits_2_naming_the_file(
     assert code == 2 and "missing.mcap" in err
     assert not (tmp_path / "v2" / "photos.json").exists()
     assert not (tmp_path / "v3" / "photos.json").exists()
+
+
+def test_log_without_camera_component_renders_from_the_matched_captures(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = write_log(tmp_path / "flight.mcap", raw=False)
+    args = ("--scene", _scene(tmp_path / "t.ply"), "--width", "32", "--height", "24")
+    code, err = _main(capsys, "render", log, *args, "--no-progress")
+    assert code == 0, err
+    m = json.loads((tmp_path / "photos.json").read_text())
+    assert [p["render_source"] for p in m["photos"]] == ["autopilot"] * 3
+    for p, (_, yaw, pitch) in zip(m["photos"], VIEWS, strict=True):
+        assert np.allclose(p["render_yaw_pitch_roll_deg"][:2], [yaw % 360, pitch], atol=1e-6)

@@ -58,6 +58,9 @@ class CameraReport:
     relative_alt_mm: int
     q: tuple[float, float, float, float]
     """(w, x, y, z) float32 values."""
+    q_is_earth: bool = False
+    """``q`` is the camera's attitude in NED (a camera component's, or one rebuilt from the
+    executor's ``/camera/capture`` with the heading); else PX4's commanded gimbal angles."""
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> CameraReport:
@@ -73,6 +76,7 @@ class CameraReport:
             int(d["alt_mm"]),
             int(d.get("relative_alt_mm") or 0),
             q,  # type: ignore[arg-type]
+            CAMERA_COMPIDS[0] <= int(d["component_id"]) <= CAMERA_COMPIDS[1],
         )
 
     @classmethod
@@ -89,6 +93,7 @@ class CameraReport:
             int(msg.alt),
             int(msg.relative_alt),
             (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            CAMERA_COMPIDS[0] <= component_id <= CAMERA_COMPIDS[1],
         )
 
     @property
@@ -118,7 +123,7 @@ class Shot:
     def pose(self, frame: LocalFrame) -> CameraPose:
         """The camera pose the photo is rendered from (ENU of ``frame``)."""
         position = frame.latlon_amsl_to_enu(self.render.latlon_amsl)[0]
-        if self.render.is_camera:
+        if self.render.q_is_earth:
             r = quat_ned_to_r_enu_from_cam(self.render.q)
         else:
             r = _r_from_autopilot(self.render)
@@ -130,7 +135,7 @@ class Shot:
         lat, lon, amsl = gps.latlon_amsl
         yaw, pitch, roll = yaw_pitch_roll_deg(self.pose(frame).rotation)
         flight_yaw = None
-        if self.prior is not None and self.render.is_camera:
+        if self.prior is not None and self.render.is_camera and not self.prior.q_is_earth:
             # PX4's q carries the gimbal yaw relative to the nose (DEPENDENCIES.md)
             rel_yaw = quat_to_euler_deg(*self.prior.q)[2]
             flight_yaw = (yaw - rel_yaw) % 360.0
@@ -177,6 +182,7 @@ def report_from_capture_entry(entry: dict[str, Any]) -> CameraReport:
         alt_mm=round(float(entry["alt_amsl_m"]) * 1000),
         relative_alt_mm=round(float(entry["alt_rel_m"]) * 1000),
         q=(q[0], q[1], q[2], q[3]),
+        q_is_earth=True,
     )
 
 

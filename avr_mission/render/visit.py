@@ -161,7 +161,9 @@ def read_captures(log_path: Path) -> LogCaptures:
         )
     reports = [CameraReport.from_json(m) for _, m in flight.topic("/camera/image_captured")]
     entries = flight.topic("/camera/capture")
-    if not reports:  # a log from before the raw channel: rebuild from the matched captures
+    if not any(r.is_camera for r in reports) and entries:
+        # no camera component (PX4 SITL, a log from before the raw channel): the executor's
+        # matched captures carry the camera heading (vehicle heading + gimbal yaw)
         reports = [report_from_capture_entry(m) for _, m in entries]
     shots = pair_reports(reports)
     if not shots:
