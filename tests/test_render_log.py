@@ -219,3 +219,20 @@ def test_log_without_camera_component_renders_from_the_matched_captures(
     assert [p["render_source"] for p in m["photos"]] == ["autopilot"] * 3
     for p, (_, yaw, pitch) in zip(m["photos"], VIEWS, strict=True):
         assert np.allclose(p["render_yaw_pitch_roll_deg"][:2], [yaw % 360, pitch], atol=1e-6)
+
+
+def test_rendering_again_leaves_only_this_logs_photos(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scene = _scene(tmp_path / "t.ply")
+    visit = tmp_path / "visit"
+    small = ("--width", "16", "--height", "12", "--no-progress", "-o", visit)
+    assert _main(capsys, "render", write_log(tmp_path / "a.mcap"), "--scene", scene, *small)[0] == 0
+    b = write_log(tmp_path / "b.mcap", views=VIEWS[:2])
+    assert _main(capsys, "render", b, "--scene", scene, *small)[0] == 0
+    assert sorted(p.name for p in (visit / "photos").iterdir()) == [
+        "IMG_00001.jpg",
+        "IMG_00002.jpg",
+    ]
+    assert len(list((visit / "truth").iterdir())) == 4
+    assert len(json.loads((visit / "photos.json").read_text())["photos"]) == 2

@@ -323,6 +323,12 @@ def fly(
         from avr_mission.render.scene import load_scene
 
         load_scene(scene, cfg.render.base_rgb)  # a bad scene fails before anything flies
+        photos_dir = log_path.parent / "photos"
+        if photos_dir.is_dir() and any(photos_dir.iterdir()):
+            raise FlightLogError(
+                f"{photos_dir}: already holds photos; with --scene the --log folder becomes "
+                "the visit folder, so give each flight a folder of its own"
+            )
     writer = FlightLogWriter(log_path)
     t0 = time.monotonic()
     try:

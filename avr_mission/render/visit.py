@@ -233,6 +233,7 @@ def render_visit(
         cfg.render.width_px,
         cfg.render.height_px,
     )
+    _remove_stale(visit, {s.name for s in caps.shots})
     _render_all(scene, setup, todo, visit, progress)
     local_log = visit / LOG_NAME
     if not local_log.exists() or not local_log.samefile(log_path):
@@ -250,6 +251,17 @@ def finish_visit(log_path: str | Path, scene_path: str | Path, cfg: Config) -> P
     """After ``fly --scene``: the visit folder is the log's folder; keep the hook's photos."""
     log_path = Path(log_path)
     return render_visit(log_path, scene_path, log_path.parent, cfg, keep_existing=True)
+
+
+def _remove_stale(visit: Path, names: set[str]) -> None:
+    """Delete photos and truth maps of an earlier render that this log does not have."""
+    stems = {Path(n).stem for n in names}
+    stale = [p for p in (visit / PHOTOS_DIR).glob("IMG_*.jpg") if p.name not in names]
+    stale += [p for p in (visit / TRUTH_DIR).glob("IMG_*.npy") if p.name.split(".")[0] not in stems]
+    if stale:
+        log.warning("%s: removing %d files of an earlier render not in this log", visit, len(stale))
+    for p in stale:
+        p.unlink()
 
 
 def _shot_complete(visit: Path, name: str) -> bool:
