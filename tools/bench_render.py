@@ -48,7 +48,14 @@ from avr_mission.render.visit import RenderSetup, render_pool  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hardware import hardware  # noqa: E402
 
-GAS_STATION = ROOT.parent / "shared" / "scenes" / "gz_gas_station" / "scene.json"
+GAS_STATION = next(
+    (
+        p / "shared" / "scenes" / "gz_gas_station" / "scene.json"
+        for p in (ROOT.parent, ROOT.parent.parent)  # beside the checkout, or a worktree's
+        if (p / "shared" / "scenes" / "gz_gas_station" / "scene.json").exists()
+    ),
+    ROOT.parent / "shared" / "scenes" / "gz_gas_station" / "scene.json",
+)
 RESOLUTIONS = ((1024, 768), (800, 600))
 
 
@@ -134,6 +141,7 @@ def run_pool(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--scene", choices=("all", "synthetic", "gas-station"), default="all")
     args = ap.parse_args()
     n_views = 6 if args.quick else 12
     resolutions = RESOLUTIONS[1:] if args.quick else RESOLUTIONS
@@ -145,9 +153,11 @@ def main() -> None:
     for col in cols:
         table.add_column(col, justify="left" if col == "scene" else "right")
     with tempfile.TemporaryDirectory() as tmp:
-        scenes = [("synthetic", synthetic_site(Path(tmp)), np.zeros(3), 20.0)]
-        if GAS_STATION.exists():
-            scenes.append(("gas station", GAS_STATION, np.array([0, -9, 3]), 16))
+        scenes = []
+        if args.scene in ("all", "synthetic"):
+            scenes.append(("synthetic", synthetic_site(Path(tmp)), np.zeros(3), 20.0))
+        if args.scene in ("all", "gas-station") and GAS_STATION.exists():
+            scenes.append(("gas station", GAS_STATION, np.array([0, -9, 3]), 16.0))
         for name, path, center, radius in scenes:
             scene = load_scene(path)
             poses = views(center, radius, n_views)
