@@ -387,7 +387,10 @@ def fly(
     if scene is not None:
         from avr_mission.render.visit import finish_visit
 
-        result.photos_manifest = finish_visit(log_path, scene, cfg)
+        try:
+            result.photos_manifest = finish_visit(log_path, scene, cfg)
+        except FlightLogError as exc:  # e.g. the flight ended before its first photo
+            logger.warning("no photos rendered: %s", exc)
     return result
 
 
@@ -450,6 +453,8 @@ def _run(
         if bar is not None:
             bar.bar.stop()
         if sim_proc is not None:
+            if scene is not None:
+                logger.info("the simulated camera finishes its queued photo renders ...")
             stop_sim(sim_proc, sim_stop_s)
         if sitl == "builtin" and scene is not None:
             writer.path.with_suffix(".render-job.json").unlink(missing_ok=True)

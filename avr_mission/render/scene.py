@@ -17,10 +17,12 @@ the same order, as ``load_mesh(p)``: the face ids of ``truth/*.faces.npy`` index
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,7 +125,8 @@ def load_scene(
             "file, or a scene.json"
         )
     try:
-        loaded = trimesh.load(str(model), file_type=suffix[1:], process=False)
+        with _quiet_trimesh():
+            loaded = trimesh.load(str(model), file_type=suffix[1:], process=False)
     except Exception as exc:  # trimesh and pycollada raise many kinds for corrupt files
         text = str(exc).strip().splitlines()
         raise MeshError(
@@ -183,6 +186,18 @@ def load_scene(
         100 * scene.textured_share,
     )
     return scene
+
+
+@contextlib.contextmanager
+def _quiet_trimesh() -> Iterator[None]:
+    """Hide trimesh's tracebacks for images a model names but does not ship (bump maps)."""
+    logger = logging.getLogger("trimesh")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def _read_scene_json(p: Path) -> tuple[Path, NDArray[np.float64] | None]:
