@@ -243,3 +243,26 @@ def test_exif_and_xmp_read_back_with_pillow() -> None:
     assert float(desc.attrib[dji + "FlightYawDegree"]) == pytest.approx(-108.5)
     assert float(desc.attrib[dji + "AbsoluteAltitude"]) == pytest.approx(512.345)
     assert float(desc.attrib[dji + "GpsLongitude"]) == pytest.approx(-8.5455938)
+
+
+def _shared_scenes() -> Path | None:
+    here = Path(__file__).resolve().parents[1]
+    for base in (here.parent, here.parent.parent):  # a checkout, or a worktree of one
+        if (base / "shared" / "scenes").is_dir():
+            return base / "shared" / "scenes"
+    return None
+
+
+@pytest.mark.parametrize("name", ["gz_gas_station", "gz_truss_bridge"])
+def test_gazebo_scene_faces_are_the_scene_ply_faces(name: str) -> None:
+    """Rendering the textured DAE, face ids index scene.ply (what evaluate is given)."""
+    scenes = _shared_scenes()
+    if scenes is None:
+        pytest.skip("../shared/scenes not present")
+    from avr_mission.mesh import load_mesh
+
+    textured = load_scene(scenes / name / "scene.json")
+    plain = load_mesh(scenes / name / "scene.ply")
+    assert textured.textured_share == 1.0
+    assert len(textured.mesh.faces) == len(plain.faces)
+    assert np.abs(textured.mesh.triangles - plain.triangles).max() < 1e-5
