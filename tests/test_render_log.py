@@ -166,7 +166,12 @@ def test_log_with_photos_opens_in_mcaps_reader(
         summary = reader.get_summary()
         assert summary is not None
         names = {s.name for s in summary.schemas.values()}
-        assert {"foxglove.CompressedImage", "foxglove.PoseInFrame"} <= names
+        assert {
+            "foxglove.CompressedImage",
+            "foxglove.PoseInFrame",
+            "foxglove.CameraCalibration",
+            "foxglove.FrameTransform",
+        } <= names
         photos = [
             json.loads(msg.data)
             for schema, ch, msg in reader.iter_messages(topics=["/camera/photo"])

@@ -11,7 +11,10 @@ and, at each photo's capture time, on
   ``camera``), the photo downscaled to ``render.preview_width_px``, so Foxglove's Image panel
   shows the photos along the track;
 - ``/camera/photo_pose``: ``foxglove.PoseInFrame`` in ``enu``, where the photo was rendered
-  from (camera frame: x right, y down, z forward), for the 3D panel.
+  from (camera frame: x right, y down, z forward);
+- ``/tf`` (``foxglove.FrameTransform`` enu -> camera) and ``/camera/calibration``
+  (``foxglove.CameraCalibration`` of the downscaled photo), so the 3D panel shows each photo
+  in its frustum along the track.
 
 ``flight.mcap`` stays the executor's own record, readable and unchanged.
 """
@@ -39,6 +42,7 @@ from avr_mission.flight.schemas import POSE_IN_FRAME
 from avr_mission.geo import LocalFrame, Origin
 
 if TYPE_CHECKING:
+    from avr_mission.render.camera import Intrinsics
     from avr_mission.render.visit import LogCaptures
 
 log = logging.getLogger(__name__)
@@ -82,6 +86,38 @@ COMPRESSED_IMAGE = {
 }
 """Foxglove's CompressedImage JSON schema (foxglove/schemas)."""
 
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+CAMERA_CALIBRATION = {
+    "title": "foxglove.CameraCalibration",
+    "description": "Camera calibration parameters",
+    "type": "object",
+    "properties": {
+        "timestamp": COMPRESSED_IMAGE["properties"]["timestamp"],  # type: ignore[index]
+        "frame_id": {"type": "string"},
+        "width": {"type": "integer", "minimum": 0},
+        "height": {"type": "integer", "minimum": 0},
+        "distortion_model": {"type": "string"},
+        "D": _NUMBERS,
+        "K": {**_NUMBERS, "minItems": 9, "maxItems": 9},
+        "R": {**_NUMBERS, "minItems": 9, "maxItems": 9},
+        "P": {**_NUMBERS, "minItems": 12, "maxItems": 12},
+    },
+}
+"""Foxglove's CameraCalibration JSON schema: with it and ``/tf`` the 3D panel shows each
+photo in its frustum along the track."""
+FRAME_TRANSFORM = {
+    "title": "foxglove.FrameTransform",
+    "description": "A transform between two reference frames in 3D space",
+    "type": "object",
+    "properties": {
+        "timestamp": COMPRESSED_IMAGE["properties"]["timestamp"],  # type: ignore[index]
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": POSE_IN_FRAME["properties"]["pose"]["properties"]["position"],
+        "rotation": POSE_IN_FRAME["properties"]["pose"]["properties"]["orientation"],
+    },
+}
+
 
 def preview_from_photo(photo: Path, width_px: int) -> bytes:
     """The photo file decoded and downscaled to ``width_px`` (JPEG, no tags)."""
@@ -100,7 +136,7 @@ def _stamp(t_ns: int) -> dict[str, int]:
 
 
 def write_log_with_photos(
-    log_path: Path, visit: Path, caps: LogCaptures, preview_width_px: int
+    log_path: Path, visit: Path, caps: LogCaptures, preview_width_px: int, intr: Intrinsics
 ) -> Path:
     """Write ``visit/flight-photos.mcap``: the log's records plus the photos (see module)."""
     from avr_mission.render.visit import PHOTOS_DIR, capture_entry
@@ -123,6 +159,17 @@ def write_log_with_photos(
         )
         img_ch = writer.register_channel(PHOTO_TOPIC, "json", img_sid)
         pose_ch = writer.register_channel(PHOTO_POSE_TOPIC, "json", pose_sid)
+        extra = {}
+        for topic, schema in (
+            ("/camera/calibration", CAMERA_CALIBRATION),
+            ("/tf", FRAME_TRANSFORM),
+        ):
+            sid = writer.register_schema(
+                name=str(schema["title"]), encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            extra[topic] = writer.register_channel(topic, "json", sid)
+        small = intr.scaled(min(preview_width_px, intr.width_px))
+        fx, fy, cx, cy = small.fx_px, small.fy_px, small.cx_px, small.cy_px
         for seq, shot in enumerate(caps.shots):
             photo = visit / PHOTOS_DIR / shot.name
             if not photo.is_file():
@@ -148,7 +195,30 @@ def write_log_with_photos(
                     "orientation": {"x": x, "y": y, "z": z, "w": w},
                 },
             }
-            for ch, body in ((img_ch, image), (pose_ch, pose_msg)):
+            calibration = {
+                "timestamp": _stamp(t_ns),
+                "frame_id": "camera",
+                "width": small.width_px,
+                "height": small.height_px,
+                "distortion_model": "plumb_bob",
+                "D": [0.0] * 5,
+                "K": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+                "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                "P": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            }
+            tf = {
+                "timestamp": _stamp(t_ns),
+                "parent_frame_id": "enu",
+                "child_frame_id": "camera",
+                "translation": pose_msg["pose"]["position"],  # type: ignore[index]
+                "rotation": pose_msg["pose"]["orientation"],  # type: ignore[index]
+            }
+            for ch, body in (
+                (extra["/tf"], tf),
+                (extra["/camera/calibration"], calibration),
+                (img_ch, image),
+                (pose_ch, pose_msg),
+            ):
                 writer.add_message(ch, t_ns, json.dumps(body).encode(), t_ns, seq)
         writer.finish()
     return out

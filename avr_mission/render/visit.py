@@ -241,7 +241,7 @@ def render_visit(
             shutil.copyfileobj(src, dst)
     from avr_mission.render.foxglove import write_log_with_photos
 
-    write_log_with_photos(local_log, visit, caps, cfg.render.preview_width_px)
+    write_log_with_photos(local_log, visit, caps, cfg.render.preview_width_px, setup.intrinsics)
     manifest = visit / MANIFEST
     atomic_write_text(manifest, json.dumps(_manifest(caps, setup, scene, visit), indent=1))
     return manifest
