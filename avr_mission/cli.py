@@ -86,12 +86,31 @@ def plan(
         int | None, typer.Option("--budget", help="Override planning.view_budget (B).")
     ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
+    scale: Annotated[
+        float | None,
+        typer.Option(
+            "--scale",
+            help="Metres per mesh unit (0.001 for mm, 0.0254 for inches); sets mesh.scale.",
+        ),
+    ] = None,
+    tile_m: Annotated[
+        float | None,
+        typer.Option("--tile-m", help="Plan the site in square tiles of this side (metres)."),
+    ] = None,
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", "-j", help="Tiles planned in parallel (tiles.jobs).")
+    ] = None,
 ) -> None:
-    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
+    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml); large sites in tiles (tiles/NN/)."""  # noqa: E501
     from avr_mission import config as cfgmod
-    from avr_mission.plan.pipeline import plan_to_dir, print_summary
+    from avr_mission.plan import tiles
+    from avr_mission.plan.pipeline import print_summary
 
     cfg = cfgmod.load_config(config)
+    if scale is not None:
+        cfg = cfgmod.replace(cfg, "mesh", scale=scale)
+    if jobs is not None:
+        cfg = cfgmod.replace(cfg, "tiles", jobs=jobs)
     changes: dict[str, object] = {}
     if distance_m is not None:
         changes["distance_m"] = distance_m
@@ -100,8 +119,11 @@ def plan(
         changes["view_budget"] = budget
     if changes:
         cfg = cfgmod.replace(cfg, "planning", **changes)
-    result = plan_to_dir(mesh, cfg, out, plot=not no_plot)
-    print_summary(result, console)
+    result = tiles.plan_site(mesh, cfg, out, tile_m=tile_m, plot=not no_plot, console=err_console)
+    if isinstance(result, tiles.TiledResult):
+        tiles.print_tiled_summary(result, console)
+    else:
+        print_summary(result, console)
 
 
 def _register_commands() -> None:

@@ -92,6 +92,10 @@ class PlanningConfig:
     """Try 2-opt/Or-opt (and LKH through elkai) on the tour; keep it only when shorter."""
     remesh_edge_m: float | None = None
     """Target edge length for remeshing the proxy in metres; default d/4."""
+    memory_limit_gib: float | None = None
+    """Most memory one plan (or all tiles planned at once) may take, GiB; default 80 % of the
+    memory available when planning starts. A plan estimated above it is refused before the
+    memory is spent."""
     seed: int = 0
     """Seed for k-means and every other random choice, so a plan is reproducible."""
 
@@ -126,6 +130,45 @@ class PlanningConfig:
             return self.quality_threshold
         eps = self.resolved_tolerance_m(d)
         return math.sin(math.radians(self.triangulation_min_deg)) / (d + eps) ** 2
+
+
+@dataclass(frozen=True)
+class MeshConfig:
+    """The proxy mesh file."""
+
+    unit: Literal["auto", "m", "cm", "mm", "in", "ft"] = "auto"
+    """Length unit of the mesh file; "auto" requires the geometry to read as metres and
+    refuses one that looks like another unit (naming it and the scale factor)."""
+    scale: float | None = None
+    """Metres per file unit, when the unit is none of the above (overrides ``unit``)."""
+
+    def scale_to_m(self) -> float | None:
+        """Metres per file unit, or None when the unit is to be judged from the geometry."""
+        if self.scale is not None:
+            return self.scale
+        return None if self.unit == "auto" else UNIT_TO_M[self.unit]
+
+
+UNIT_TO_M: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+"""Metres per unit of the length units in :attr:`MeshConfig.unit`."""
+
+
+@dataclass(frozen=True)
+class TilesConfig:
+    """Planning a large site in tiles, each planned on its own."""
+
+    size_m: float | None = None
+    """Side of a square tile in metres; default: no tiles, unless the site is wider than
+    ``auto_above_m`` (then 250 m)."""
+    auto_above_m: float = 600.0
+    """Sites whose footprint (longest horizontal side) is wider than this are tiled."""
+    overlap_m: float | None = None
+    """Each tile's proxy reaches this far into its neighbours, metres; default and minimum d."""
+    home: Literal["per-tile", "site"] = "per-tile"
+    """Take-off for each tile's missions: a clear spot in each tile ("per-tile", found on
+    the proxy's ground), or site.home_enu_m for every tile ("site")."""
+    jobs: int = 1
+    """Tiles planned at once in parallel processes (fewer when memory does not allow)."""
 
 
 @dataclass(frozen=True)
@@ -285,6 +328,8 @@ class Config:
 
     camera: CameraConfig = field(default_factory=CameraConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
+    mesh: MeshConfig = field(default_factory=MeshConfig)
+    tiles: TilesConfig = field(default_factory=TilesConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
     gimbal: GimbalConfig = field(default_factory=GimbalConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -435,6 +480,16 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"{src}: planning.min_altitude_m must be below max_altitude_m")
     _positive(pl.cruise_speed_m_s, f"{src}: planning.cruise_speed_m_s")
     _positive(pl.remesh_edge_m, f"{src}: planning.remesh_edge_m")
+    _positive(pl.memory_limit_gib, f"{src}: planning.memory_limit_gib")
+    _positive(cfg.mesh.scale, f"{src}: mesh.scale")
+    _positive(cfg.tiles.size_m, f"{src}: tiles.size_m")
+    _positive(cfg.tiles.auto_above_m, f"{src}: tiles.auto_above_m")
+    if cfg.tiles.overlap_m is not None and cfg.tiles.overlap_m < d:
+        raise ConfigError(
+            f"{src}: tiles.overlap_m = {cfg.tiles.overlap_m}: must be at least d = {d:.2f} m"
+        )
+    if cfg.tiles.jobs < 1:
+        raise ConfigError(f"{src}: tiles.jobs = {cfg.tiles.jobs}: must be >= 1")
     if not -90.0 <= site.origin_latitude_deg <= 90.0:
         raise ConfigError(f"{src}: site.origin_latitude_deg must be in [-90, 90]")
     if not -180.0 <= site.origin_longitude_deg <= 180.0:

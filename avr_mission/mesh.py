@@ -20,6 +20,7 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from avr_mission import units
 from avr_mission.errors import MeshError
 
 log = logging.getLogger(__name__)
@@ -32,8 +33,6 @@ SUPPORTED_SUFFIXES = (".ply", ".obj", ".stl", ".glb")
 class MeshTolerances:
     """Every threshold used when loading and remeshing a proxy, in one place."""
 
-    max_extent_m: float = 20_000.0
-    """A largest bounding-box side above this (metres) means the file is in millimetres."""
     min_extent_m: float = 0.5
     """A largest bounding-box side below this (metres) means the file is in kilometres."""
     degenerate_area_m2: float = 1e-10
@@ -47,7 +46,12 @@ class MeshTolerances:
 TOLERANCES = MeshTolerances()
 
 
-def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Trimesh:
+def load_mesh(
+    path: str | Path,
+    tol: MeshTolerances = TOLERANCES,
+    scale: float | None = None,
+    georeferenced: bool = False,
+) -> trimesh.Trimesh:
     """Load and validate a proxy mesh.
 
     Parameters
@@ -57,6 +61,12 @@ def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Tri
         OBJ) is flattened with its node transforms into one mesh.
     tol
         Thresholds for units, degenerate faces and vertex merging.
+    scale
+        Metres per file unit (0.001 for millimetres, see :data:`units.UNIT_TO_M`). When
+        given the vertices are scaled by it and the unit is not judged; when None the
+        geometry must read as metres (:func:`units.check_units`).
+    georeferenced
+        The mesh is in a projected CRS (metres): the unit judgement then trusts metres.
 
     Returns
     -------
@@ -68,7 +78,8 @@ def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Tri
     ------
     MeshError
         Missing file, unknown or unreadable format, no faces, NaN/inf vertices, nothing left
-        after dropping degenerate faces, or a size that says millimetres or kilometres.
+        after dropping degenerate faces, or a geometry that says another unit
+        (:class:`units.MeshUnitsError`, with the scale factor).
     """
     p = Path(path)
     if not p.exists():
@@ -99,8 +110,14 @@ def load_mesh(path: str | Path, tol: MeshTolerances = TOLERANCES) -> trimesh.Tri
             f"{p}: {int(bad.sum())} vertices have NaN or infinite coordinates; "
             "repair or re-export the mesh"
         )
+    if scale is not None:
+        if not (scale > 0 and math.isfinite(scale)):
+            raise MeshError(f"{p}: scale {scale!r} must be a positive number (metres per unit)")
+        vertices = vertices * scale
     mesh = clean_mesh(vertices, faces, str(p), tol)
-    _check_units(mesh, str(p), tol)
+    if scale is None:
+        _check_units(mesh, str(p), tol)
+        units.check_units(mesh, str(p), georeferenced or _has_crs(p))
     return mesh
 
 
@@ -170,16 +187,25 @@ def clean_mesh(
 
 def _check_units(mesh: trimesh.Trimesh, name: str, tol: MeshTolerances) -> None:
     extent = float(np.max(mesh.extents))
-    if extent > tol.max_extent_m:
-        raise MeshError(
-            f"{name}: largest extent {extent:,.0f} m looks like millimetres; scale "
-            "the mesh by 0.001 (metres, ENU, z up)"
-        )
     if extent < tol.min_extent_m:
         raise MeshError(
             f"{name}: largest extent {extent:.3g} m looks like kilometres; scale "
             "the mesh by 1000 (metres, ENU, z up)"
         )
+
+
+def _has_crs(path: Path) -> bool:
+    """Whether the file's header names a CRS (a PLY comment "crs EPSG:..." or similar)."""
+    if path.suffix.lower() != ".ply":
+        return False
+    with path.open("rb") as handle:
+        head = handle.read(4096)
+    end = head.find(b"end_header")
+    header = head[: end if end >= 0 else len(head)].lower()
+    return any(
+        line.startswith((b"comment", b"obj_info")) and (b"epsg:" in line or b"crs" in line)
+        for line in header.splitlines()
+    )
 
 
 def _flatten(loaded: Any) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -332,14 +358,22 @@ def _rotate(
 # --------------------------------------------------------------------------- facts
 
 
-def mesh_facts(mesh: trimesh.Trimesh, path: str | Path) -> dict[str, Any]:
+def mesh_facts(
+    mesh: trimesh.Trimesh, path: str | Path, unit: str = "m", scale_to_m: float = 1.0
+) -> dict[str, Any]:
     """What plan.json records about the proxy file planned on.
+
+    Parameters
+    ----------
+    unit, scale_to_m
+        The file's length unit and the factor (metres per unit) it was scaled by on loading.
 
     Returns
     -------
     dict
-        {"path", "sha256" (of the file bytes), "faces", "vertices", "area_m2",
-        "bounds_m" [[min x, y, z], [max x, y, z]], "watertight"}, all JSON-able.
+        {"path", "sha256" (of the file bytes), "unit", "scale_to_m", "faces", "vertices",
+        "area_m2", "bounds_m" [[min x, y, z], [max x, y, z]], "watertight"}, all JSON-able,
+        in metres after scaling.
     """
     p = Path(path)
     digest = hashlib.sha256()
@@ -349,6 +383,8 @@ def mesh_facts(mesh: trimesh.Trimesh, path: str | Path) -> dict[str, Any]:
     return {
         "path": str(p),
         "sha256": digest.hexdigest(),
+        "unit": unit,
+        "scale_to_m": float(scale_to_m),
         "faces": len(mesh.faces),
         "vertices": len(mesh.vertices),
         "area_m2": float(mesh.area),

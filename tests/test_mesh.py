@@ -103,7 +103,7 @@ def test_bad_inputs_raise_one_line_mesh_errors(tmp_path: Path) -> None:
             _write(tmp_path, "flat.ply", ascii_ply(flat, np.array([[0, 1, 2]]))),
             "degenerate",
         ),
-        "mm": (tmp_path / "mm.stl", "looks like millimetres; scale the mesh by 0.001"),
+        "mm": (tmp_path / "mm.stl", "look like millimetres"),
         "km": (tmp_path / "km.ply", "looks like kilometres"),
     }
     for name, (path, needle) in cases.items():

@@ -29,7 +29,7 @@ from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
 from avr_mission.model import Plan, View, Waypoint
-from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
+from avr_mission.plan import avr, budget, grid, memory, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
@@ -54,14 +54,23 @@ class PlanResult:
 
 
 class _Timer:
-    def __init__(self) -> None:
+    def __init__(self, progress: Callable[[str], None] | None = None) -> None:
         self.stages: dict[str, float] = {}
+        self.progress = progress
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
         t0 = time.perf_counter()
         log.info("%s ...", name)
-        yield
+        if self.progress is not None:
+            self.progress(name)
+        try:
+            yield
+        except MemoryError:
+            raise memory.PlanMemoryError(
+                f"ran out of memory in the {name} stage; set planning.memory_limit_gib to "
+                "what this machine can give, or plan in tiles (plan --tile-m)"
+            ) from None
         self.stages[name] = round(time.perf_counter() - t0, 4)
         log.info("%s done in %.2f s", name, self.stages[name])
 
@@ -113,6 +122,7 @@ def plan_views(
         Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
     """
     timer = timer or _Timer()
+    mesh_info = dict(mesh_info or {})
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
@@ -122,8 +132,9 @@ def plan_views(
     home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
     home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
 
+    edge = pl.remesh_edge_m if pl.remesh_edge_m is not None else d / 4.0
+    estimate = memory.check_plan_memory(proxy, cfg, edge, name=str(mesh_info.get("path", "proxy")))
     with timer.stage("remesh"):
-        edge = pl.remesh_edge_m if pl.remesh_edge_m is not None else d / 4.0
         proxy = mesh.prepare_proxy(proxy, edge)
     with timer.stage("index"):
         index = SceneIndex(proxy)
@@ -261,7 +272,7 @@ def plan_views(
         params=params,
         quality=qreport,
         dropped_views=dropped,
-        mesh=dict(mesh_info or {}),
+        mesh=mesh_info | {"memory_estimate_gib": round(estimate.peak_gib, 3)},
         timings_s=timer.stages,
         software=f"avr-mission {__version__}",
     )
@@ -378,19 +389,22 @@ def plan_to_dir(
     out_dir: str | Path,
     plot: bool = True,
     write_missions: bool = True,
+    loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> PlanResult:
     """The ``plan`` stage: load the proxy, plan, and write every artefact into ``out_dir``.
 
+    ``loaded`` is the proxy and its facts when already loaded (:func:`memory.load_proxy`);
+    ``progress(stage)`` is called as each stage starts.
     Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
     mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
     """
     from avr_mission.export import write_missions as export_missions
     from avr_mission.plan import plot as plotmod
 
-    timer = _Timer()
+    timer = _Timer(progress)
     with timer.stage("load"):
-        proxy = mesh.load_mesh(mesh_path)
-        info = mesh.mesh_facts(proxy, mesh_path)
+        proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     result = plan_views(proxy, cfg, info, timer)
     out = Path(out_dir)
     with StagedDir(out) as stage:

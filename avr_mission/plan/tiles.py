@@ -1,0 +1,626 @@
+"""Large sites planned in tiles: cut the proxy, plan every tile on its own, one site summary.
+
+A site wider than one plan can hold in memory (or than ``tiles.auto_above_m``) is cut into
+square tiles. Each tile has
+
+- a *core*: the tiles' cores partition the site's ground plan, so every face's centroid lies
+  in exactly one core (coverage is counted there, once);
+- a *planned box*: the core grown by the overlap (at least d) into its neighbours, so the
+  surfaces at a tile edge are seen from both sides;
+- a *geofence*: the planned box grown by d + eps_d, which keeps every view and transit of the
+  tile inside it; and the tile's proxy is the site proxy clipped to the geofence grown by the
+  clearance, so every obstacle near the flown paths is in the tile's proxy.
+
+Each tile is one task with file inputs and outputs, ``OUT/tiles/NN/``: ``task.json`` (the
+tile's config, core, boxes) and ``proxy.ply`` in, the ordinary ``plan`` outputs (plan.json,
+mission files, quality.ply, plan.png) and ``tile.json`` (its core coverage) out;
+:func:`plan_tile` runs one task from its folder, so any engine that can run a function over
+folders can run them. Here ``concurrent.futures.ProcessPoolExecutor`` runs ``tiles.jobs`` at a
+time. ``OUT/plan.json`` (format ``avr-mission-tiled-plan``) lists the tiles, the flights in
+battery-swap order and the site coverage. Everything is staged: an interrupted run leaves
+nothing in OUT.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+import trimesh
+
+from avr_mission import __version__
+from avr_mission.config import Config, config_from_dict, config_to_dict
+from avr_mission.errors import PlanError
+from avr_mission.fileio import StagedDir, atomic_write_text
+from avr_mission.geo import LocalFrame, Origin, geofence_enu
+from avr_mission.plan import memory
+
+log = logging.getLogger(__name__)
+
+TILED_FORMAT = "avr-mission-tiled-plan"
+TILED_VERSION = 1
+DEFAULT_AUTO_TILE_M = 250.0
+"""Tile side when a site is tiled because of its size and no tile size is given."""
+SHARE_KEYS = (
+    "share_seen",
+    "share_kappa_ge_t",
+    "share_reconstructable",
+    "share_q_ge_qstar",
+    "share_open",
+    "share_open_seen",
+)
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One tile's rectangles in the ground plan (east, north metres)."""
+
+    id: int
+    ij: tuple[int, int]
+    core: tuple[float, float, float, float]
+    """x0, y0, x1, y1 of the core (the tiles' cores partition the site)."""
+    planned: tuple[float, float, float, float]
+    """The core grown by the overlap."""
+    fence: tuple[float, float, float, float]
+    """The planned box grown by d + eps_d: the tile's geofence."""
+
+    @property
+    def name(self) -> str:
+        """Folder name under OUT/tiles/."""
+        return f"{self.id:03d}"
+
+
+def tile_size_m(cfg: Config, footprint_m: float, tile_m: float | None) -> float | None:
+    """The tile side to use: ``--tile-m``, else tiles.size_m, else the auto size above
+    tiles.auto_above_m, else None (no tiles)."""
+    if tile_m is not None:
+        if not (tile_m > 0 and math.isfinite(tile_m)):
+            raise PlanError(f"--tile-m {tile_m}: must be a positive number of metres")
+        return tile_m
+    if cfg.tiles.size_m is not None:
+        return cfg.tiles.size_m
+    if footprint_m > cfg.tiles.auto_above_m:
+        return DEFAULT_AUTO_TILE_M
+    return None
+
+
+def layout(bounds_xy: np.ndarray, tile_m: float, overlap_m: float, fence_m: float) -> list[Tile]:
+    """Tiles over the (2, 2) ground-plan bounds [[x0, y0], [x1, y1]], in serpentine order.
+
+    The site is cut into ceil(width / tile_m) x ceil(depth / tile_m) equal cores; the order
+    runs along rows, alternating direction, so consecutive tiles are neighbours.
+    """
+    lo, hi = np.asarray(bounds_xy[0], float), np.asarray(bounds_xy[1], float)
+    n = np.maximum(np.ceil((hi - lo) / tile_m - 1e-9).astype(int), 1)
+    step = (hi - lo) / n
+    tiles: list[Tile] = []
+    for j in range(int(n[1])):
+        cols = range(int(n[0])) if j % 2 == 0 else range(int(n[0]) - 1, -1, -1)
+        for i in cols:
+            x0, y0 = lo[0] + i * step[0], lo[1] + j * step[1]
+            x1 = hi[0] if i == n[0] - 1 else x0 + step[0]
+            y1 = hi[1] if j == n[1] - 1 else y0 + step[1]
+            core = (float(x0), float(y0), float(x1), float(y1))
+            tiles.append(
+                Tile(
+                    id=len(tiles),
+                    ij=(i, j),
+                    core=core,
+                    planned=_grow(core, overlap_m),
+                    fence=_grow(core, overlap_m + fence_m),
+                )
+            )
+    return tiles
+
+
+def _grow(box: tuple[float, float, float, float], m: float) -> tuple[float, float, float, float]:
+    return (box[0] - m, box[1] - m, box[2] + m, box[3] + m)
+
+
+def clip_mesh(
+    mesh: trimesh.Trimesh, box: tuple[float, float, float, float]
+) -> trimesh.Trimesh | None:
+    """The part of ``mesh`` inside the vertical prism over ``box`` (faces cut at its sides)."""
+    tri = np.asarray(mesh.triangles)
+    lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+    x0, y0, x1, y1 = box
+    touch = (hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1)
+    if not touch.any():
+        return None
+    part = mesh.submesh([np.flatnonzero(touch)], append=True, repair=False)
+    assert isinstance(part, trimesh.Trimesh)  # append=True gives one mesh
+    inside = (lo[touch, 0] >= x0) & (hi[touch, 0] <= x1) & (lo[touch, 1] >= y0)
+    inside &= hi[touch, 1] <= y1
+    if not inside.all():
+        for origin, normal in (
+            ((x0, 0, 0), (1, 0, 0)),
+            ((x1, 0, 0), (-1, 0, 0)),
+            ((0, y0, 0), (0, 1, 0)),
+            ((0, y1, 0), (0, -1, 0)),
+        ):
+            part = trimesh.intersections.slice_mesh_plane(part, normal, origin, cap=False)
+            if part is None or len(part.faces) == 0:
+                return None
+    keep = np.asarray(part.area_faces) > 1e-10
+    if not keep.any():
+        return None
+    part.update_faces(keep)
+    part.remove_unreferenced_vertices()
+    return part
+
+
+def tile_config(cfg: Config, tile: Tile, home_enu_m: tuple[float, float, float] | None) -> Config:
+    """The tile's config: geofence = the tile's fence (inside the site's), its home, the
+    proxy already in metres, no further tiling, one job."""
+    frame = LocalFrame(Origin.from_site(cfg.site))
+    x0, y0, x1, y1 = tile.fence
+    fence = shapely.box(x0, y0, x1, y1)
+    site_fence = geofence_enu(cfg.site, frame)
+    if site_fence is not None:
+        inter = fence.intersection(shapely.Polygon(site_fence))
+        if isinstance(inter, shapely.MultiPolygon):
+            inter = max(inter.geoms, key=lambda g: g.area)
+        if not isinstance(inter, shapely.Polygon) or inter.is_empty:
+            raise PlanError(f"tile {tile.name}: outside the site geofence")
+        fence = inter
+    coords = tuple((float(x), float(y)) for x, y in list(fence.exterior.coords)[:-1])
+    site = dataclasses.replace(
+        cfg.site,
+        geofence_enu_m=coords,
+        geofence_latlon_deg=(),
+        home_enu_m=home_enu_m or cfg.site.home_enu_m,
+    )
+    return dataclasses.replace(
+        cfg,
+        site=site,
+        mesh=dataclasses.replace(cfg.mesh, unit="m", scale=None),
+        tiles=dataclasses.replace(cfg.tiles, size_m=None, auto_above_m=1e12, jobs=1),
+    )
+
+
+def find_home(
+    proxy: trimesh.Trimesh, cfg: Config, core: tuple[float, float, float, float]
+) -> tuple[float, float, float]:
+    """A clear take-off spot on the ground of the tile's core, nearest its centre.
+
+    Candidates on a grid over the core are dropped onto the proxy from above; those that land
+    on the lowest ground (within 1 m of the 5th percentile of landing heights, so not on a
+    roof) are tried nearest-first with the planner's own take-off column check.
+    """
+    from avr_mission.plan.pipeline import check_takeoff_column, safety_limits
+    from avr_mission.raycast import SceneIndex
+
+    index = SceneIndex(proxy)
+    x0, y0, x1, y1 = core
+    step = max(cfg.planning.clearance_m, min(x1 - x0, y1 - y0) / 24.0)
+    gx, gy = np.meshgrid(np.arange(x0 + step / 2, x1, step), np.arange(y0 + step / 2, y1, step))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    top = float(index.bounds_m[1, 2]) + 10.0
+    face, dist = index.first_hit(
+        np.column_stack([xy, np.full(len(xy), top)]), np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+    )
+    hit = face >= 0
+    if not hit.any():
+        raise PlanError(f"tile core {core}: no ground under the tile to take off from")
+    z = top - dist
+    ground = float(np.percentile(z[hit], 5))
+    ok = hit & (z <= ground + 1.0)
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    order = np.flatnonzero(ok)[np.argsort(np.linalg.norm(xy[ok] - centre, axis=1))]
+    for k in order[:200]:
+        home = np.array([xy[k, 0], xy[k, 1], z[k]])
+        c = dataclasses.replace(cfg, site=dataclasses.replace(cfg.site, home_enu_m=_t3(home)))
+        limits = safety_limits(c, LocalFrame(Origin.from_site(c.site)))
+        air = home + np.array([0.0, 0.0, c.mission.takeoff_altitude_m])
+        if limits.fence is not None and not limits.fence.contains(shapely.Point(home[:2])):
+            continue
+        try:
+            check_takeoff_column(index, home, air, limits, c)
+        except PlanError:
+            continue
+        clear = index.distance_to_surface(air[None, :])[0] >= 1.5 * limits.clearance_m
+        if clear:
+            return _t3(home)
+    raise PlanError(
+        f"tile core {tuple(round(v) for v in core)}: no clear take-off spot on the ground; "
+        'use tiles.home = "site" or a larger tile (--tile-m)'
+    )
+
+
+def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
+    """Run one tile task: ``folder/task.json`` + ``folder/proxy.ply`` -> the plan outputs and
+    ``folder/tile.json``. Returns what tile.json holds."""
+    from avr_mission import quality
+    from avr_mission.plan import repair
+    from avr_mission.plan.pipeline import plan_to_dir, resolved_params
+
+    folder = Path(folder)
+    task = json.loads((folder / "task.json").read_text(encoding="utf-8"))
+    cfg = config_from_dict(task["config"], source=str(folder / "task.json"))
+    core = tuple(task["core_enu_m"])
+    t0 = time.perf_counter()
+    if task["home"] == "per-tile":
+        proxy = trimesh.load(str(folder / "proxy.ply"), process=False)
+        home = find_home(proxy, cfg, core)  # type: ignore[arg-type]
+        cfg = dataclasses.replace(cfg, site=dataclasses.replace(cfg.site, home_enu_m=home))
+    result = plan_to_dir(folder / "proxy.ply", cfg, folder, plot=plot)
+    index, fq = result.index, result.face_quality
+    c = index.face_centers
+    in_core = (c[:, 0] >= core[0]) & (c[:, 0] < core[2]) & (c[:, 1] >= core[1])
+    in_core &= c[:, 1] < core[3]
+    area = index.face_areas * in_core
+    p = resolved_params(cfg)
+    rep: dict[str, Any] = dict(
+        quality.quality_report(
+            fq,
+            area,
+            cfg.planning.min_views_per_face,
+            p["q_star"],
+            cfg.planning.triangulation_min_deg,
+            cfg.planning.triangulation_max_deg,
+        )
+    )
+    open_mask = repair.open_faces(index, seed=cfg.planning.seed)
+    open_area = float(area[open_mask].sum())
+    rep["share_open"] = open_area / float(area.sum()) if area.sum() > 0 else 0.0
+    seen_open = float(area[open_mask & (np.asarray(fq.kappa) > 0)].sum())
+    rep["share_open_seen"] = seen_open / open_area if open_area > 0 else 0.0
+    missions = sorted(f.name for f in result.files if f.suffix == ".plan")
+    summary = {
+        "id": task["id"],
+        "core_area_m2": float(area.sum()),
+        "coverage": {k: rep[k] for k in SHARE_KEYS},
+        "views": len(result.plan.views),
+        "home_enu_m": list(cfg.site.home_enu_m),
+        "missions": missions,
+        "flight_time_s": _flight_times(folder, missions),
+        "faces": len(index.face_areas),
+        "memory_estimate_gib": result.plan.mesh.get("memory_estimate_gib"),
+        "time_s": round(time.perf_counter() - t0, 2),
+    }
+    atomic_write_text(folder / "tile.json", json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _flight_times(folder: Path, missions: list[str]) -> list[float]:
+    from avr_mission.export.qgc import read_plan
+
+    return [float(read_plan(folder / m).meta.get("estimatedFlightTime_s", 0.0)) for m in missions]
+
+
+@dataclass
+class TiledResult:
+    """What a tiled plan wrote."""
+
+    manifest: dict[str, Any]
+    out: Path
+    files: list[Path]
+
+
+def plan_tiled_to_dir(
+    mesh_path: str | Path,
+    cfg: Config,
+    out_dir: str | Path,
+    tile_m: float,
+    jobs: int | None = None,
+    plot: bool = True,
+    loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> TiledResult:
+    """Plan the site of ``mesh_path`` in tiles of ``tile_m`` metres into ``out_dir``.
+
+    ``progress(text, done, total)`` is called as tiles start and finish. Raises
+    :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
+    limit (with a smaller tile size to use).
+    """
+    from avr_mission.plan.pipeline import resolved_params
+
+    t0 = time.perf_counter()
+    proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
+    p = resolved_params(cfg)
+    d, eps_d = p["d_m"], p["eps_d_m"]
+    overlap = max(cfg.tiles.overlap_m or d, d)
+    tiles = layout(proxy.bounds[:, :2], tile_m, overlap, d + eps_d)
+    limit = memory.memory_limit_bytes(cfg)
+    edge = cfg.planning.remesh_edge_m or d / 4.0
+    site_home = cfg.tiles.home == "site"
+    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
+    for tile in tiles:
+        tcfg = tile_config(cfg, tile, None)
+        box = _grow(tile.fence, cfg.planning.clearance_m + 1.0)
+        if site_home:  # the tile's proxy and fence must hold the way from home
+            hx, hy = cfg.site.home_enu_m[0], cfg.site.home_enu_m[1]
+            m = 2.0 * cfg.planning.clearance_m + d
+            box = (
+                min(box[0], hx - m),
+                min(box[1], hy - m),
+                max(box[2], hx + m),
+                max(box[3], hy + m),
+            )
+            fence = (box[0] + 1.0, box[1] + 1.0, box[2] - 1.0, box[3] - 1.0)
+            tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), None)
+        part = clip_mesh(proxy, box)
+        if part is None or not _has_core_faces(part, tile.core):
+            log.info("tile %s holds no surface; skipped", tile.name)
+            continue
+        est = memory.estimate_plan(part, tcfg, edge)
+        parts.append((tile, part, tcfg, est))
+    if not parts:
+        raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
+    worst = max(parts, key=lambda x: x[3].peak_bytes)
+    if worst[3].peak_bytes > limit:
+        smaller = memory.suggest_tile_m(worst[3], tile_m, limit)
+        raise memory.PlanMemoryError(
+            f"{mesh_path}: tile {worst[0].name} of {tile_m:,.0f} m needs {worst[3].describe()}, "
+            f"above the limit of {limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); use "
+            f"smaller tiles (plan --tile-m {min(smaller, 0.7 * tile_m):,.0f}) or a coarser "
+            "planning.remesh_edge_m"
+        )
+    want = jobs or cfg.tiles.jobs
+    fit = max(1, int(limit // worst[3].peak_bytes))
+    n_jobs = max(1, min(want, fit, len(parts)))
+    if n_jobs < want:
+        log.warning(
+            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB limit",
+            n_jobs,
+            want,
+            worst[3].peak_gib,
+            limit / memory.GIB,
+        )
+    out = Path(out_dir)
+    with StagedDir(out) as stage:
+        folders = []
+        for tile, part, tcfg, _ in parts:
+            folder = stage.path / "tiles" / tile.name
+            folder.mkdir(parents=True)
+            part.export(folder / "proxy.ply")
+            raw = config_to_dict(
+                dataclasses.replace(
+                    tcfg,
+                    planning=dataclasses.replace(
+                        tcfg.planning, memory_limit_gib=limit / n_jobs / memory.GIB
+                    ),
+                )
+            )
+            task = {
+                "format": "avr-mission-tile-task",
+                "id": tile.id,
+                "core_enu_m": list(tile.core),
+                "home": "site" if site_home else "per-tile",
+                "config": raw,
+                "inputs": ["proxy.ply", "task.json"],
+                "outputs": ["plan.json", "tile.json", "quality.ply", "mission*.plan"],
+            }
+            atomic_write_text(folder / "task.json", json.dumps(task, indent=1) + "\n")
+            folders.append(folder)
+        del parts
+        summaries = _run_tasks(folders, n_jobs, plot, progress)
+        manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
+        manifest["timings_s"] = {"total": round(time.perf_counter() - t0, 2)}
+        atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
+        names = sorted(x.name for x in stage.path.iterdir())
+    return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def _has_core_faces(part: trimesh.Trimesh, core: tuple[float, float, float, float]) -> bool:
+    c = np.asarray(part.triangles_center)
+    return bool(
+        (
+            (c[:, 0] >= core[0]) & (c[:, 0] < core[2]) & (c[:, 1] >= core[1]) & (c[:, 1] < core[3])
+        ).any()
+    )
+
+
+def _run_tasks(
+    folders: list[Path],
+    jobs: int,
+    plot: bool,
+    progress: Callable[[str, int, int], None] | None,
+) -> list[dict[str, Any]]:
+    total = len(folders)
+    report = progress or (lambda text, done, n: None)
+    if jobs == 1:
+        out = []
+        for k, folder in enumerate(folders):
+            report(f"tile {folder.name}", k, total)
+            out.append(plan_tile(folder, plot))
+        report("tiles done", total, total)
+        return out
+    ctx = multiprocessing.get_context("spawn")
+    results: dict[str, dict[str, Any]] = {}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(plan_tile, str(f), plot): f for f in folders}
+        report(f"{jobs} tiles at a time", 0, total)
+        try:
+            for fut in as_completed(futures):
+                results[futures[fut].name] = fut.result()
+                report(f"tile {futures[fut].name} done", len(results), total)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+    return [results[f.name] for f in folders]
+
+
+def _manifest(
+    tiles: list[Tile],
+    summaries: list[dict[str, Any]],
+    cfg: Config,
+    info: dict[str, Any],
+    tile_m: float,
+    overlap: float,
+    jobs: int,
+) -> dict[str, Any]:
+    by_id = {t.id: t for t in tiles}
+    rows: list[dict[str, Any]] = []
+    flights: list[dict[str, Any]] = []
+    for s in summaries:
+        t = by_id[s["id"]]
+        rows.append(
+            {
+                "id": t.id,
+                "ij": list(t.ij),
+                "folder": f"tiles/{t.name}",
+                "plan": f"tiles/{t.name}/plan.json",
+                "core_enu_m": list(t.core),
+                "planned_enu_m": list(t.planned),
+                "fence_enu_m": list(t.fence),
+                **{k: s[k] for k in s if k not in {"id"}},
+            }
+        )
+        for name, secs in zip(s["missions"], s["flight_time_s"], strict=True):
+            flights.append(
+                {
+                    "order": len(flights) + 1,
+                    "tile": t.id,
+                    "mission": f"tiles/{t.name}/{name}",
+                    "home_enu_m": s["home_enu_m"],
+                    "estimated_flight_time_s": secs,
+                }
+            )
+    area = np.array([s["core_area_m2"] for s in summaries])
+    total = float(area.sum())
+    coverage = {
+        k: float(sum(s["coverage"][k] * a for s, a in zip(summaries, area, strict=True)) / total)
+        if total > 0
+        else 0.0
+        for k in SHARE_KEYS
+    }
+    # share_open_seen is a share of the open area, not of all the area
+    open_area = np.array(
+        [s["coverage"]["share_open"] * a for s, a in zip(summaries, area, strict=True)]
+    )
+    if open_area.sum() > 0:
+        seen = [s["coverage"]["share_open_seen"] for s in summaries]
+        coverage["share_open_seen"] = float(np.dot(seen, open_area) / open_area.sum())
+    return {
+        "format": TILED_FORMAT,
+        "version": TILED_VERSION,
+        "software": f"avr-mission {__version__}",
+        "tile_m": tile_m,
+        "overlap_m": overlap,
+        "home": cfg.tiles.home,
+        "jobs": jobs,
+        "origin": Origin.from_site(cfg.site).to_json(),
+        "mesh": info,
+        "params": config_to_dict(cfg),
+        "area_m2": total,
+        "views": int(sum(s["views"] for s in summaries)),
+        "coverage": coverage,
+        "tiles": rows,
+        "flights": flights,
+    }
+
+
+def _t3(v: Any) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def plan_site(
+    mesh_path: str | Path,
+    cfg: Config,
+    out_dir: str | Path,
+    tile_m: float | None = None,
+    plot: bool = True,
+    console: Any = None,
+) -> Any:
+    """The ``plan`` command: one plan, or tiles when asked or when the site is wide.
+
+    Returns a :class:`pipeline.PlanResult` or a :class:`TiledResult`. Shows rich progress
+    (per stage, per tile) on ``console`` when given.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from avr_mission.plan.pipeline import plan_to_dir
+
+    loaded = memory.load_proxy(mesh_path, cfg)
+    ext = np.asarray(loaded[0].extents)
+    size = tile_size_m(cfg, float(max(ext[0], ext[1])), tile_m)
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, transient=True, disable=console is None) as bar:
+        if size is None:
+            task = bar.add_task("plan", total=None)
+            return plan_to_dir(
+                mesh_path,
+                cfg,
+                out_dir,
+                plot=plot,
+                loaded=loaded,
+                progress=lambda stage: bar.update(task, description=f"plan: {stage}"),
+            )
+        task = bar.add_task("tiles", total=None)
+
+        def report(text: str, done: int, total: int) -> None:
+            bar.update(task, description=text, completed=done, total=total)
+
+        return plan_tiled_to_dir(
+            mesh_path, cfg, out_dir, size, plot=plot, loaded=loaded, progress=report
+        )
+
+
+def print_tiled_summary(result: TiledResult, console: Any) -> None:
+    """The table a user sees after a tiled ``avr-mission plan``: per tile and the site."""
+    from rich.table import Table
+
+    m = result.manifest
+    t = Table(
+        title=f"avr-mission plan: {len(m['tiles'])} tiles of {m['tile_m']:,.0f} m "
+        f"(overlap {m['overlap_m']:.1f} m, homes {m['home']}, {m['jobs']} at a time)",
+        title_justify="left",
+    )
+    for col in (
+        "tile",
+        "core (E, N m)",
+        "views",
+        "missions",
+        "seen %",
+        "reconstructable %",
+        "open seen %",
+        "time s",
+    ):
+        t.add_column(col)
+    for row in m["tiles"]:
+        c, cov = row["core_enu_m"], row["coverage"]
+        t.add_row(
+            row["folder"],
+            f"{c[0]:,.0f}..{c[2]:,.0f}, {c[1]:,.0f}..{c[3]:,.0f}",
+            str(row["views"]),
+            str(len(row["missions"])),
+            f"{100 * cov['share_seen']:.1f}",
+            f"{100 * cov['share_reconstructable']:.1f}",
+            f"{100 * cov['share_open_seen']:.1f}",
+            f"{row['time_s']:.1f}",
+        )
+    cov = m["coverage"]
+    t.add_row(
+        "site",
+        f"{m['area_m2']:,.0f} m²",
+        str(m["views"]),
+        str(len(m["flights"])),
+        f"{100 * cov['share_seen']:.1f}",
+        f"{100 * cov['share_reconstructable']:.1f}",
+        f"{100 * cov['share_open_seen']:.1f}",
+        f"{m['timings_s']['total']:.1f}",
+        style="bold",
+    )
+    console.print(t)
+    minutes = sum(f["estimated_flight_time_s"] for f in m["flights"]) / 60.0
+    console.print(
+        f"{len(m['flights'])} flights in battery-swap order (plan.json 'flights'), about "
+        f"{minutes:.0f} min in the air; files in {result.out}"
+    )
