@@ -23,6 +23,7 @@ raises :class:`MeshUnitsError` with the scale factor when metres is not the best
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -76,6 +77,11 @@ class UnitTolerances:
     """Range of typical storey heights."""
     storey_levels: int = 3
     """Upward-facing levels needed before storeys are judged (ground + 2 floors)."""
+    prior: dict[str, float] = dataclasses.field(
+        default_factory=lambda: {"m": 1.0, "mm": 0.3, "in": 0.2, "cm": 0.1, "ft": 0.1}
+    )
+    """Points for each unit before the facts: metres are the norm, then what CAD exports most
+    (millimetres, inches); they only break ties between readings the facts leave open."""
     dense_mesh_faces: int = 20_000
     """Meshes with more faces than this are judged by their face density."""
     faces_per_m2: tuple[float, float] = (1e-3, 1e5)
@@ -141,7 +147,7 @@ def judge_units(
     reasons: dict[str, list[str]] = {}
     for unit, s in UNIT_TO_M.items():
         why: list[str] = []
-        score = 1.0 if unit == "m" else 0.0
+        score = tol.prior[unit]
         f_m, h_m = footprint * s, height * s
         ratio = h_m / f_m if f_m > 0 else math.inf
         if f_m > tol.max_footprint_m:
