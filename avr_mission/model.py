@@ -212,6 +212,11 @@ class Plan:
             raise MissionFormatError(f"{p}: plan file not found") from None
         except (OSError, ValueError) as exc:
             raise MissionFormatError(f"{p}: not a readable plan.json ({exc})") from None
+        if isinstance(raw, dict) and raw.get("format") == "avr-mission-tiled-plan":
+            raise MissionFormatError(
+                f"{p}: is a tiled site plan; each tile's plan is in its folder, "
+                "tiles/NNN/plan.json (listed under 'tiles')"
+            )
         if not isinstance(raw, dict) or raw.get("format") != "avr-mission-plan":
             raise MissionFormatError(f"{p}: not an avr-mission plan.json (missing 'format')")
         if raw.get("version") != PLAN_FORMAT_VERSION:

@@ -308,31 +308,17 @@ class TiledResult:
     files: list[Path]
 
 
-def plan_tiled_to_dir(
-    mesh_path: str | Path,
-    cfg: Config,
-    out_dir: str | Path,
-    tile_m: float,
-    jobs: int | None = None,
-    plot: bool = True,
-    loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
-) -> TiledResult:
-    """Plan the site of ``mesh_path`` in tiles of ``tile_m`` metres into ``out_dir``.
-
-    ``progress(text, done, total)`` is called as tiles start and finish. Raises
-    :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
-    limit (with a smaller tile size to use).
-    """
+def cut_site(
+    proxy: trimesh.Trimesh, cfg: Config, tile_m: float
+) -> tuple[list[Tile], list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]], float]:
+    """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
+    (clipped to its fence + clearance), its config and its memory estimate; and the overlap."""
     from avr_mission.plan.pipeline import resolved_params
 
-    t0 = time.perf_counter()
-    proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     p = resolved_params(cfg)
     d, eps_d = p["d_m"], p["eps_d_m"]
     overlap = max(cfg.tiles.overlap_m or d, d)
     tiles = layout(proxy.bounds[:, :2], tile_m, overlap, d + eps_d)
-    limit = memory.memory_limit_bytes(cfg)
     edge = cfg.planning.remesh_edge_m or d / 4.0
     site_home = cfg.tiles.home == "site"
     parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
@@ -356,8 +342,33 @@ def plan_tiled_to_dir(
             continue
         est = memory.estimate_plan(part, tcfg, edge)
         parts.append((tile, part, tcfg, est))
+    return tiles, parts, overlap
+
+
+def plan_tiled_to_dir(
+    mesh_path: str | Path,
+    cfg: Config,
+    out_dir: str | Path,
+    tile_m: float,
+    jobs: int | None = None,
+    plot: bool = True,
+    loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> TiledResult:
+    """Plan the site of ``mesh_path`` in tiles of ``tile_m`` metres into ``out_dir``.
+
+    ``progress(text, done, total)`` is called as tiles start and finish. Raises
+    :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
+    limit (with a smaller tile size to use).
+    """
+
+    t0 = time.perf_counter()
+    proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
+    tiles, parts, overlap = cut_site(proxy, cfg, tile_m)
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
+    limit = memory.memory_limit_bytes(cfg)
+    site_home = cfg.tiles.home == "site"
     worst = max(parts, key=lambda x: x[3].peak_bytes)
     if worst[3].peak_bytes > limit:
         smaller = memory.suggest_tile_m(worst[3], tile_m, limit)
@@ -380,30 +391,7 @@ def plan_tiled_to_dir(
         )
     out = Path(out_dir)
     with StagedDir(out) as stage:
-        folders = []
-        for tile, part, tcfg, _ in parts:
-            folder = stage.path / "tiles" / tile.name
-            folder.mkdir(parents=True)
-            part.export(folder / "proxy.ply")
-            raw = config_to_dict(
-                dataclasses.replace(
-                    tcfg,
-                    planning=dataclasses.replace(
-                        tcfg.planning, memory_limit_gib=limit / n_jobs / memory.GIB
-                    ),
-                )
-            )
-            task = {
-                "format": "avr-mission-tile-task",
-                "id": tile.id,
-                "core_enu_m": list(tile.core),
-                "home": "site" if site_home else "per-tile",
-                "config": raw,
-                "inputs": ["proxy.ply", "task.json"],
-                "outputs": ["plan.json", "tile.json", "quality.ply", "mission*.plan"],
-            }
-            atomic_write_text(folder / "task.json", json.dumps(task, indent=1) + "\n")
-            folders.append(folder)
+        folders = write_tasks(parts, stage.path, limit / n_jobs, site_home)
         del parts
         summaries = _run_tasks(folders, n_jobs, plot, progress)
         manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
@@ -411,6 +399,35 @@ def plan_tiled_to_dir(
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def write_tasks(
+    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]],
+    root: Path,
+    limit_per_tile_bytes: float,
+    site_home: bool,
+) -> list[Path]:
+    """Write each tile's task folder ``root/tiles/NNN/`` (task.json + proxy.ply)."""
+    folders = []
+    for tile, part, tcfg, _ in parts:
+        folder = root / "tiles" / tile.name
+        folder.mkdir(parents=True)
+        part.export(folder / "proxy.ply")
+        limited = dataclasses.replace(
+            tcfg.planning, memory_limit_gib=limit_per_tile_bytes / memory.GIB
+        )
+        task = {
+            "format": "avr-mission-tile-task",
+            "id": tile.id,
+            "core_enu_m": list(tile.core),
+            "home": "site" if site_home else "per-tile",
+            "config": config_to_dict(dataclasses.replace(tcfg, planning=limited)),
+            "inputs": ["proxy.ply", "task.json"],
+            "outputs": ["plan.json", "tile.json", "quality.ply", "mission*.plan"],
+        }
+        atomic_write_text(folder / "task.json", json.dumps(task, indent=1) + "\n")
+        folders.append(folder)
+    return folders
 
 
 def _has_core_faces(part: trimesh.Trimesh, core: tuple[float, float, float, float]) -> bool:

@@ -1,0 +1,198 @@
+"""Benchmark of tiled planning on synthetic cities: time, peak memory, views per hectare.
+
+Case "city" plans an 800 m x 700 m synthetic city (the size of a real city tile) in tiles with
+``avr-mission plan --tile-m`` and reports the wall time, the peak resident memory of the
+largest process (ru_maxrss of the children), views per hectare and the site coverage.
+
+Case "5km" builds a 5 km x 5 km synthetic city and checks that planning it stays bounded:
+the whole site is loaded and cut into tile tasks in one process (its peak is measured), every
+tile's memory estimate is computed, and ``--plan-tiles K`` of the tasks are planned, each in
+its own process, to compare the estimate with the measured peak. Planning all 100+ tiles
+takes hours on 2 cores; the report says how many were planned.
+
+    .venv/bin/python tools/bench_tiles.py --case city --jobs 2
+    .venv/bin/python tools/bench_tiles.py --case 5km --plan-tiles 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hardware import hardware  # noqa: E402
+
+CONFIG = """[planning]
+distance_m = {d}
+view_budget = {budget}
+improve_tour = false
+[mission]
+flight_time_budget_s = 1500.0
+"""
+
+
+def _child_peak_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
+
+
+def bench_city(tmp: Path, d: float, budget: int, tile_m: float, jobs: int) -> dict[str, object]:
+    """Plan the 800 m x 700 m city in tiles through the CLI, in a child process."""
+    from avr_mission.city import city
+
+    mesh_path = tmp / "city_800x700.ply"
+    city((800.0, 700.0), seed=11).export(mesh_path)
+    cfg = tmp / "city.toml"
+    cfg.write_text(CONFIG.format(d=d, budget=budget))
+    out = tmp / "city_plan"
+    cmd = [sys.executable, "-m", "avr_mission.cli", "plan", str(mesh_path), "-c", str(cfg)]
+    cmd += ["--out", str(out), "--tile-m", str(tile_m), "--jobs", str(jobs), "--no-plot"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    site = json.loads((out / "plan.json").read_text())
+    hectares = site["area_m2"] / 1e4
+    footprint_ha = 800 * 700 / 1e4
+    return {
+        "case": "city 800 m x 700 m",
+        "d_m": d,
+        "tiles": len(site["tiles"]),
+        "jobs": site["jobs"],
+        "views": site["views"],
+        "views_per_ha": site["views"] / footprint_ha,
+        "surface_ha": hectares,
+        "flights": len(site["flights"]),
+        "seen": site["coverage"]["share_seen"],
+        "open_seen": site["coverage"]["share_open_seen"],
+        "reconstructable": site["coverage"]["share_reconstructable"],
+        "wall_s": wall,
+        "peak_gib": _child_peak_gib(),
+        "estimate_gib": max(t["memory_estimate_gib"] for t in site["tiles"]),
+    }
+
+
+CUT = """
+import json, resource, sys
+from pathlib import Path
+from avr_mission.config import load_config
+from avr_mission.plan import memory, tiles
+cfg = load_config(sys.argv[2])
+proxy, info = memory.load_proxy(sys.argv[1], cfg)
+tl, parts, overlap = tiles.cut_site(proxy, cfg, float(sys.argv[4]))
+order = sorted(range(len(parts)), key=lambda k: -parts[k][3].peak_bytes)
+pick = [parts[k] for k in order[: int(sys.argv[5])]]
+folders = tiles.write_tasks(pick, Path(sys.argv[3]), memory.memory_limit_bytes(cfg), False)
+print(json.dumps({
+    "faces_in": len(proxy.faces), "tiles": len(tl), "tiles_with_surface": len(parts),
+    "estimates_gib": {f.name: p[3].peak_gib for f, p in zip(folders, pick)},
+    "max_estimate_gib": max(p[3].peak_gib for p in parts),
+    "cut_peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+}))
+"""
+
+TILE = """
+import json, resource, sys
+from avr_mission.plan import tiles
+s = tiles.plan_tile(sys.argv[1], plot=False)
+s["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+print(json.dumps(s))
+"""
+
+
+def bench_5km(tmp: Path, d: float, budget: int, tile_m: float, plan_tiles: int) -> list[dict]:
+    """Cut the 5 km city into tile tasks (one process), then plan the K largest tasks."""
+    from avr_mission.city import city
+
+    mesh_path = tmp / "city_5km.ply"
+    t0 = time.perf_counter()
+    city((5000.0, 5000.0), seed=12, cell_m=10.0).export(mesh_path)
+    build_s = time.perf_counter() - t0
+    cfg = tmp / "5km.toml"
+    cfg.write_text(CONFIG.format(d=d, budget=budget))
+    t0 = time.perf_counter()
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            CUT,
+            str(mesh_path),
+            str(cfg),
+            str(tmp / "5km"),
+            str(tile_m),
+            str(plan_tiles),
+        ],
+        check=True,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    cut = json.loads(res.stdout.strip().splitlines()[-1])
+    rows = [
+        {
+            "case": f"5 km: build {build_s:.0f} s, load + cut {time.perf_counter() - t0:.0f} s "
+            f"into {cut['tiles']} tiles ({cut['tiles_with_surface']} with surface), "
+            f"{cut['faces_in']:,} input faces",
+            "estimate_gib": cut["max_estimate_gib"],
+            "peak_gib": cut["cut_peak_gib"],
+        }
+    ]
+    for name, est in cut["estimates_gib"].items():
+        t0 = time.perf_counter()
+        res = subprocess.run(
+            [sys.executable, "-c", TILE, str(tmp / "5km" / "tiles" / name)],
+            check=True,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        s = json.loads(res.stdout.strip().splitlines()[-1])
+        rows.append(
+            {
+                "case": f"5 km tile {name}: {s['faces']:,} faces, {s['views']} views, "
+                f"seen {100 * s['coverage']['share_seen']:.1f} %",
+                "estimate_gib": est,
+                "peak_gib": s["peak_gib"],
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", choices=["city", "5km", "all"], default="all")
+    ap.add_argument("--distance", type=float, default=30.0, help="d in metres")
+    ap.add_argument("--budget", type=int, default=600, help="views per tile")
+    ap.add_argument("--tile-m", type=float, default=270.0)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--plan-tiles", type=int, default=2, help="5 km tiles actually planned")
+    args = ap.parse_args()
+    print(hardware())
+    print("(shared machine, loaded by other developers: times are upper bounds)")
+    with tempfile.TemporaryDirectory(prefix="bench_tiles_") as tmp_s:
+        tmp = Path(tmp_s)
+        if args.case in ("city", "all"):
+            r = bench_city(tmp, args.distance, args.budget, args.tile_m, args.jobs)
+            print(
+                f"{r['case']}: d = {r['d_m']} m, {r['tiles']} tiles of {args.tile_m:.0f} m, "
+                f"{r['jobs']} jobs: {r['wall_s']:.0f} s, peak {r['peak_gib']:.2f} GiB per process "
+                f"(tile estimate {r['estimate_gib']:.2f} GiB), {r['views']} views = "
+                f"{r['views_per_ha']:.1f} views/ha of site, {r['flights']} flights, seen "
+                f"{100 * r['seen']:.1f} %, open area seen {100 * r['open_seen']:.1f} %, "
+                f"reconstructable {100 * r['reconstructable']:.1f} %"
+            )
+        if args.case in ("5km", "all"):
+            print(f"{'5 km x 5 km city':<80} {'estimate GiB':>12} {'peak GiB':>9} {'wall s':>7}")
+            for r in bench_5km(tmp, args.distance, args.budget, 500.0, args.plan_tiles):
+                wall = f"{r['wall_s']:.0f}" if "wall_s" in r else ""
+                print(f"{r['case']:<80} {r['estimate_gib']:>12.2f} {r['peak_gib']:>9.2f} {wall:>7}")
+
+
+if __name__ == "__main__":
+    main()
