@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +62,7 @@ def test_tiles_cover_every_face_with_no_gap() -> None:
 
 @pytest.mark.slow
 def test_a_tiled_plan_covers_a_small_site_like_the_untiled_one(tmp_path: Path) -> None:
-    site = city((80.0, 40.0), seed=5, cell_m=5.0, block_cells=6)
+    site = city((90.0, 45.0), seed=5, cell_m=5.0, block_cells=6)
     mesh_path = tmp_path / "city.ply"
     site.export(mesh_path)
     cfg = tmp_path / "c.toml"
@@ -116,3 +120,22 @@ def test_tile_size_choice() -> None:
     assert tiles.tile_size_m(cfg, 800.0, None) == tiles.DEFAULT_AUTO_TILE_M
     assert tiles.tile_size_m(cfg, 100.0, 30.0) == 30.0
     assert tiles.tile_size_m(config_from_dict({"tiles": {"size_m": 70.0}}), 100.0, None) == 70.0
+
+
+@pytest.mark.slow
+def test_ctrl_c_leaves_nothing_half_written(tmp_path: Path) -> None:
+    site = city((90.0, 45.0), seed=6, cell_m=5.0, block_cells=6)
+    mesh_path = tmp_path / "city.ply"
+    site.export(mesh_path)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "avr_mission.cli", "plan", str(mesh_path), "--out", str(out)]
+    proc = subprocess.Popen([*cmd, "--tile-m", "45", "--no-plot"], stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120.0
+    # interrupt once the first tile's task folder is staged (planning has begun)
+    while not list(out.glob(".stage-*/tiles/*/task.json")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert not out.exists() or not any(out.iterdir()), list(out.rglob("*"))

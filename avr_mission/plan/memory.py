@@ -10,9 +10,9 @@ The big allocations of a plan grow with three counts, each known before the work
 - the routing lattice's nodes: the free-space box over the site inside the altitude band at
   the clearance spacing, capped by ``RoutingTolerances.lattice_max_nodes``.
 
-The bytes per face, per pair and per node were measured on synthetic cities (peak resident
-memory of whole ``plan`` runs, tools/bench_tiles.py prints estimate against measured); the
-estimate is meant to err high. :func:`check_plan_memory` refuses a plan whose estimate is
+The bytes per face were measured as peak resident memory of whole ``plan`` runs
+(tools/bench_plan.py; tools/bench_tiles.py prints the estimate against the measured peak);
+the estimate is meant to err high. :func:`check_plan_memory` refuses a plan whose estimate is
 above the limit, with one line that says how to bring it down.
 """
 
@@ -44,12 +44,13 @@ class PlanMemoryError(PlanError):
 class MemoryModel:
     """Bytes per counted thing, measured on whole plan runs (peak RSS), with a margin."""
 
-    base_bytes: float = 450e6
-    """Interpreter, numpy/scipy/sklearn/embree and the loaded modules."""
+    base_bytes: float = 300e6
+    """Interpreter, numpy/scipy/sklearn/embree and the loaded modules (measured ~240 MB)."""
     input_face_bytes: float = 400.0
     """Per face of the loaded (not yet remeshed) proxy, trimesh caches included."""
-    face_bytes: float = 2600.0
-    """Per face after remeshing: remesh rounds, index, distance samples, quality, outputs."""
+    face_bytes: float = 1300.0
+    """Per face after remeshing: remesh rounds, index, distance samples, quality, outputs
+    (measured 1,070 B from 215k to 1M faces: 0.44 and 1.22 GiB peaks, tools/bench_plan.py)."""
     pair_bytes: float = 40.0
     """Per face-view pair of a visibility matrix (COO build, CSR, ray batches)."""
     view_bytes: float = 2000.0
