@@ -83,7 +83,7 @@ def test_a_tiled_plan_covers_a_small_site_like_the_untiled_one(tmp_path: Path) -
                 str(tiled),
                 "--no-plot",
                 "--tile-m",
-                "40",
+                "45",
                 "--jobs",
                 "2",
             ]
