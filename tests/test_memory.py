@@ -93,3 +93,15 @@ def test_an_ordinary_plan_fits_and_a_small_limit_refuses() -> None:
         memory.check_plan_memory(box, small, 2.0)
     assert memory.available_bytes() > 0
     assert np.isfinite(memory.memory_limit_bytes(config_from_dict({})))
+
+
+def test_huge_budgets_and_cluster_counts_count_too() -> None:
+    box = trimesh.creation.box((20.0, 20.0, 9.0))
+    base = load_config(None)
+
+    def peak(edge: float, **planning: int) -> float:
+        cfg = dataclasses.replace(base, planning=dataclasses.replace(base.planning, **planning))
+        return memory.estimate_plan(box, cfg, edge).peak_bytes
+
+    assert peak(2.0, view_budget=10_000_000) > 10 * peak(2.0)
+    assert peak(0.02, clusters=1_000_000) - peak(0.02) > 3 * memory.GIB

@@ -7,6 +7,7 @@ The big allocations of a plan grow with three counts, each known before the work
   the remesh edge length (:func:`remeshed_faces`);
 - the face-view pairs of the visibility matrices: the grid views (surface area over the
   grid cell r x photo spacing) times the faces in one photo's footprint at d;
+- the k-means label assignment: chunks of 256 faces x k cluster distances per thread;
 - the routing lattice's nodes: the free-space box over the site inside the altitude band at
   the clearance spacing, capped by ``RoutingTolerances.lattice_max_nodes``.
 
@@ -29,6 +30,7 @@ import trimesh
 
 from avr_mission.config import Config
 from avr_mission.errors import PlanError
+from avr_mission.plan.avr import MAX_AUTO_CLUSTERS
 from avr_mission.plan.safety import TOLERANCES as ROUTING
 
 log = logging.getLogger(__name__)
@@ -156,6 +158,7 @@ def estimate_plan(
     faces = remeshed_faces(mesh, edge_m, model)
     area = float(mesh.area)
     grid_views = int(min(model.grid_view_factor * area / (r * spacing), 1e18))
+    views = max(grid_views, cfg.planning.view_budget)
     cam = cfg.camera
     footprint = (
         4.0
@@ -166,15 +169,19 @@ def estimate_plan(
     )
     mean_face = area / max(faces, 1)
     per_view = min(float(faces), footprint / max(mean_face, 1e-12))
-    pairs = int(min(grid_views * per_view, 1e18))
+    pairs = int(min(views * per_view, 1e18))
     nodes = lattice_nodes(mesh, cfg)
+    # k-means: sklearn assigns labels in chunks of 256 samples x k distances per thread
+    k = min(cfg.planning.clusters or MAX_AUTO_CLUSTERS, faces)
+    kmeans = 256.0 * k * 8.0 * (os.cpu_count() or 1) + 64.0 * k
     peak = (
         model.base_bytes
         + len(mesh.faces) * model.input_face_bytes
         + faces * model.face_bytes
         + pairs * model.pair_bytes
-        + grid_views * model.view_bytes
+        + views * model.view_bytes
         + nodes * model.node_bytes
+        + kmeans
     )
     return MemoryEstimate(
         faces_in=len(mesh.faces),
