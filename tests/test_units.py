@@ -54,6 +54,8 @@ def test_a_12_m_building_in_cad_units_is_refused_with_its_scale_factor(
     proxy, facts = memory.load_proxy(path, cfg)
     assert np.allclose(proxy.extents[:2], [30.0, 30.0]) and proxy.extents[2] == pytest.approx(12.2)
     assert (facts["unit"], facts["scale_to_m"]) == (unit, factor)
+    _, facts = memory.load_proxy(path, config_from_dict({"mesh": {"scale": factor}}))  # --scale
+    assert (facts["unit"], facts["scale_to_m"]) == (unit, factor)
 
 
 def test_the_issues_20_m_building_in_mm_is_caught() -> None:

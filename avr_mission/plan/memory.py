@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from avr_mission.config import Config
+from avr_mission.config import UNIT_TO_M, Config
 from avr_mission.errors import PlanError
 from avr_mission.plan.avr import MAX_AUTO_CLUSTERS
 from avr_mission.plan.safety import TOLERANCES as ROUTING
@@ -274,10 +274,9 @@ def load_proxy(path: str | Path, cfg: Config) -> tuple[trimesh.Trimesh, dict[str
         )
     scale = cfg.mesh.scale_to_m()
     proxy = meshmod.load_mesh(path, scale=scale, georeferenced=bool(cfg.site.crs))
-    unit = (
-        "m"
-        if scale is None
-        else (cfg.mesh.unit if cfg.mesh.scale is None and cfg.mesh.unit != "auto" else "custom")
-    )
+    unit = "m" if scale is None else "custom"
+    for name, factor in UNIT_TO_M.items():
+        if scale is not None and math.isclose(scale, factor, rel_tol=1e-9):
+            unit = name
     info = meshmod.mesh_facts(proxy, path, unit=unit, scale_to_m=1.0 if scale is None else scale)
     return proxy, info
