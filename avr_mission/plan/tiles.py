@@ -452,28 +452,20 @@ def print_tiled_summary(result: TiledResult, console: Any) -> None:
         f"(overlap {m['overlap_m']:.1f} m, homes {m['home']}, {m['jobs']} at a time)",
         title_justify="left",
     )
-    for col in (
-        "tile",
-        "core (E, N m)",
-        "views",
-        "missions",
-        "seen %",
-        "reconstructable %",
-        "open seen %",
-        "time s",
-    ):
-        t.add_column(col)
+    for col in ("tile", "core E, N (m)", "views", "flights", "seen %", "recon %", "open seen %"):
+        t.add_column(col, overflow="fold")
+    t.add_column("s", justify="right")
     for row in m["tiles"]:
         c, cov = row["core_enu_m"], row["coverage"]
         t.add_row(
-            row["folder"],
+            row["folder"].removeprefix("tiles/"),
             f"{c[0]:,.0f}..{c[2]:,.0f}, {c[1]:,.0f}..{c[3]:,.0f}",
             str(row["views"]),
             str(len(row["missions"])),
             f"{100 * cov['share_seen']:.1f}",
             f"{100 * cov['share_reconstructable']:.1f}",
             f"{100 * cov['share_open_seen']:.1f}",
-            f"{row['time_s']:.1f}",
+            f"{row['time_s']:.0f}",
         )
     cov = m["coverage"]
     t.add_row(
@@ -484,7 +476,7 @@ def print_tiled_summary(result: TiledResult, console: Any) -> None:
         f"{100 * cov['share_seen']:.1f}",
         f"{100 * cov['share_reconstructable']:.1f}",
         f"{100 * cov['share_open_seen']:.1f}",
-        f"{m['timings_s']['total']:.1f}",
+        f"{m['timings_s']['total']:.0f}",
         style="bold",
     )
     console.print(t)
