@@ -161,10 +161,17 @@ class TiledResult:
 
 
 def cut_site(
-    proxy: trimesh.Trimesh, cfg: Config, tile_m: float
+    proxy: trimesh.Trimesh,
+    cfg: Config,
+    tile_m: float,
+    limit_bytes: float | None = None,
+    name: str = "the proxy",
 ) -> tuple[list[Tile], list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
-    (clipped to its fence + clearance), its config and its memory estimate; and the overlap."""
+    (clipped to its fence + clearance), its config and its memory estimate; and the overlap.
+
+    With ``limit_bytes``, raise :class:`memory.PlanMemoryError` at the first tile estimated
+    above it (before cutting the rest)."""
     from avr_mission.plan.pipeline import resolved_params
 
     p = resolved_params(cfg)
@@ -193,8 +200,22 @@ def cut_site(
             log.info("tile %s holds no surface; skipped", tile.name)
             continue
         est = memory.estimate_plan(part, tcfg, edge)
+        if limit_bytes is not None and est.peak_bytes > limit_bytes:
+            _refuse_tile(name, tile, tile_m, est, limit_bytes)
         parts.append((tile, part, tcfg, est))
     return tiles, parts, overlap
+
+
+def _refuse_tile(
+    name: str, tile: Tile, tile_m: float, est: memory.MemoryEstimate, limit: float
+) -> None:
+    smaller = memory.suggest_tile_m(est, tile_m, limit)
+    raise memory.PlanMemoryError(
+        f"{name}: tile {tile.name} of {tile_m:,.0f} m needs {est.describe()}, above the limit "
+        f"of {limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); if the mesh is not in "
+        f"metres scale it (plan --scale, mesh.unit), or use smaller tiles (plan --tile-m "
+        f"{min(smaller, 0.7 * tile_m):,.0f}) or a coarser planning.remesh_edge_m"
+    )
 
 
 def plan_tiled_to_dir(
@@ -216,20 +237,12 @@ def plan_tiled_to_dir(
 
     t0 = time.perf_counter()
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
-    tiles, parts, overlap = cut_site(proxy, cfg, tile_m)
+    limit = memory.memory_limit_bytes(cfg)
+    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path))
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
-    limit = memory.memory_limit_bytes(cfg)
     site_home = cfg.tiles.home == "site"
     worst = max(parts, key=lambda x: x[3].peak_bytes)
-    if worst[3].peak_bytes > limit:
-        smaller = memory.suggest_tile_m(worst[3], tile_m, limit)
-        raise memory.PlanMemoryError(
-            f"{mesh_path}: tile {worst[0].name} of {tile_m:,.0f} m needs {worst[3].describe()}, "
-            f"above the limit of {limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); use "
-            f"smaller tiles (plan --tile-m {min(smaller, 0.7 * tile_m):,.0f}) or a coarser "
-            "planning.remesh_edge_m"
-        )
     want = jobs or cfg.tiles.jobs
     fit = max(1, int(limit // worst[3].peak_bytes))
     n_jobs = max(1, min(want, fit, len(parts)))
