@@ -247,6 +247,9 @@ class FlightConfig:
     """At or below this remaining battery the executor returns to launch."""
     capture_tolerance_m: float = 1.0
     """A capture further than this from its planned position counts as missed."""
+    home_mismatch_limit_m: float = 10.0
+    """The executor refuses to fly when the home the vehicle reports is further than this
+    (horizontally, metres) from the mission's plannedHomePosition."""
     retake: bool = True
     """Re-fly missing or misplaced photos before landing."""
     pose_log_rate_hz: float = 10.0
@@ -273,10 +276,18 @@ class SimConfig:
     """Hover endurance on a full battery in seconds."""
     wind_m_s: tuple[float, float] = (0.0, 0.0)
     """Steady wind (east, north) in m/s."""
-    gps_noise_m: float = 0.0
-    """Standard deviation of position noise in metres."""
+    gps_noise_m: float = 0.2
+    """Standard deviation of the estimator's position error in metres (a Gauss-Markov process,
+    5 s correlation; the vehicle flies its estimate). 0.2 spreads the horizontal error at the
+    trigger as recorded with PX4 SIH (std 0.12 m around a median of 0.28 m)."""
+    home_alt_noise_m: float = 0.5
+    """Standard deviation of the home altitude PX4 sets (continually while disarmed, then at
+    arming and at take-off) from its noisy GPS altitude, metres; 0.5 as recorded with PX4 SIH.
+    Relative-altitude items are flown against that home."""
+    home_horizontal_noise_m: float = 0.2
+    """Standard deviation of the home's horizontal position, metres (0.2 as recorded)."""
     seed: int = 0
-    """Seed of the simulator's noise."""
+    """Seed of the simulator's noise (position, home, trigger timing)."""
 
 
 @dataclass(frozen=True)

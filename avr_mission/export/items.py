@@ -294,8 +294,9 @@ def build_mission(
     """Lay out the items of one mission flying ``stops`` (which should end above home).
 
     Layout (docs/ARCHITECTURE.md): NAV_TAKEOFF, DO_CHANGE_SPEED, gimbal CONFIGURE (take
-    control); per view DO_GIMBAL_MANAGER_PITCHYAW, NAV_WAYPOINT (hold, heading),
-    IMAGE_START_CAPTURE, NAV_DELAY (capture delay); per transit a NAV_WAYPOINT with NaN
+    control); per view DO_GIMBAL_MANAGER_PITCHYAW, NAV_WAYPOINT (arrive: no hold, heading),
+    NAV_WAYPOINT (settle: same place, hold, heading), IMAGE_START_CAPTURE, NAV_DELAY (capture
+    delay); per transit a NAV_WAYPOINT with NaN
     heading; then NAV_DELAY,
     gimbal CONFIGURE (release), NAV_RETURN_TO_LAUNCH.
     """
@@ -344,6 +345,18 @@ def build_mission(
                 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 FRAME_MISSION,
                 (s.pitch_deg, 0.0, nan, nan, float(GIMBAL_FLAGS_ROLL_PITCH_LOCK), 0.0, dev),
+            )
+        )
+        # Arrive, then settle: PX4 v1.15 runs a waypoint's hold from the moment the position
+        # is reached, and accepts its heading within MIS_YAW_ERR (12 deg), so after a long
+        # turn the photo would fire while still turning (30 photos > 5 deg off in the
+        # recorded flight). A second waypoint at the same place starts its hold only when the
+        # first is accepted: heading and gimbal settle for the full hold before the photo.
+        items.append(
+            MissionItem(
+                MAV_CMD_NAV_WAYPOINT,
+                nav_frame,
+                (0.0, mis.acceptance_radius_m, 0.0, s.yaw_deg, lat, lon, alt),
             )
         )
         path_item_index.append(len(items))

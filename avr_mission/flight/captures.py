@@ -3,9 +3,16 @@
 A capture is matched within the mission leg being flown (the mission, a retake, a resume) to
 the not yet photographed planned photo that is nearest to where it was taken, preferring those
 whose capture item the mission is at (``MISSION_CURRENT``), so a dropped trigger does not shift
-the photos after it. Its position error is measured in the mission's own altitude reference
-(relative to home, or AMSL); its gimbal error is the angle between the planned and the flown
-optical axes. A photo further than the tolerance from its pose counts as missed.
+the photos after it. Its gimbal error is the angle between the planned and the flown optical
+axes. A photo further than the tolerance from its pose counts as missed.
+
+Its position error is measured in the mission's own frame. For relative-altitude items that is
+the height above the home the vehicle flies them against: the captured AMSL altitude minus the
+home the vehicle reports (HOME_POSITION, :attr:`PhotoTracker.home_amsl_m`, kept current by the
+executor). PX4 sets that home from its GPS at arming and again at take-off, and it wanders by
++-0.5 m from the planned home (the recorded flight: 487.55 m against 488.0 m planned), so a
+photo judged against the plan's home reads 0.45 m low although PX4 flew it right. The message's
+own ``relative_alt`` is not used: PX4 v1.15 puts its distance to the ground there.
 
 Two kinds of source report photos. PX4 itself (compid 1) puts the commanded gimbal angles into
 the capture's quaternion and applies the yaw relative to the vehicle (``DEPENDENCIES.md``), so
@@ -104,7 +111,8 @@ class PhotoTracker:
     frame
         The local frame of the flight log.
     planned_home_amsl_m
-        Planned home altitude, used until the vehicle reports its home.
+        Planned home altitude, used until the vehicle reports its home (then set
+        :attr:`home_amsl_m` to the reported one).
     tolerance_m, gimbal_tolerance_deg
         A capture further than this from its pose, or aimed further off, is "off".
     already_taken
@@ -122,7 +130,7 @@ class PhotoTracker:
     ) -> None:
         self.photos = photos
         self.frame = frame
-        self.home_amsl_m = planned_home_amsl_m
+        self._home_amsl_m = float(planned_home_amsl_m)
         self.tolerance_m = tolerance_m
         self.gimbal_tolerance_deg = gimbal_tolerance_deg
         self.previously_taken = set(already_taken or ())
@@ -132,10 +140,42 @@ class PhotoTracker:
         self.leg = Leg("mission", photos)
         self._leg_done: set[int] = set()
         self._seen: set[tuple[int, int]] = set()
+        self._planned_cache: tuple[float, str, np.ndarray] | None = None
+
+    @property
+    def home_amsl_m(self) -> float:
+        """Home altitude AMSL that relative altitudes are measured from, metres."""
+        return self._home_amsl_m
+
+    @home_amsl_m.setter
+    def home_amsl_m(self, value: float) -> None:
+        self._home_amsl_m = float(value)
+        self._planned_cache = None
 
     def start_leg(self, leg: Leg) -> None:
         self.leg = leg
         self._leg_done = set()
+        self._planned_cache = None
+
+    def _leg_planned_enu(self) -> np.ndarray:
+        """(n, 3) float, ENU metres: the current leg's planned photo positions (cached, so a
+        capture costs one vectorised conversion, not one per photo)."""
+        key = (self._home_amsl_m, self.leg.name)
+        if self._planned_cache is None or self._planned_cache[:2] != key:
+            lla = np.array(
+                [
+                    [
+                        p.latitude_deg,
+                        p.longitude_deg,
+                        p.alt_m + (self._home_amsl_m if p.alt_reference == "relative" else 0.0),
+                    ]
+                    for p in self.leg.photos
+                ],
+                dtype=np.float64,
+            ).reshape(-1, 3)
+            enu = self.frame.latlon_amsl_to_enu(lla) if len(lla) else np.zeros((0, 3))
+            self._planned_cache = (*key, enu)
+        return self._planned_cache[2]
 
     @property
     def confirmed(self) -> set[int]:
@@ -164,10 +204,6 @@ class PhotoTracker:
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
 
-    def _planned_enu(self, p: PlannedPhoto) -> np.ndarray:
-        alt = p.alt_m + (self.home_amsl_m if p.alt_reference == "relative" else 0.0)
-        return self.frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, alt])[0]
-
     def add(
         self,
         t_ns: int,
@@ -189,7 +225,7 @@ class PhotoTracker:
         lat = float(fields["lat"]) / 1e7
         lon = float(fields["lon"]) / 1e7
         alt_amsl = float(fields["alt"]) / 1000.0
-        alt_rel = float(fields["relative_alt"]) / 1000.0
+        alt_rel = alt_amsl - self._home_amsl_m  # not fields["relative_alt"] (see the module)
         q = fields.get("q") or [math.nan] * 4
         if all(isinstance(v, int | float) and math.isfinite(v) for v in q) and any(q):
             _, g_pitch, g_yaw = quat_to_euler_deg(*[float(v) for v in q])
@@ -215,10 +251,9 @@ class PhotoTracker:
         cw, cx, cy, cz = matrix_to_quat(r)
         best, best_err, best_score = None, math.inf, math.inf
         dup, dup_err = None, math.inf
-        for p in self.leg.photos:
-            alt = alt_rel + self.home_amsl_m if p.alt_reference == "relative" else alt_amsl
-            flown = self.frame.latlon_amsl_to_enu([lat, lon, alt])[0]
-            err = float(np.linalg.norm(flown - self._planned_enu(p)))
+        errs = np.linalg.norm(self._leg_planned_enu() - pos_enu, axis=1)
+        for p, err_np in zip(self.leg.photos, errs, strict=True):
+            err = float(err_np)
             if p.index in self._leg_done:
                 if err < dup_err:
                     dup, dup_err = p, err

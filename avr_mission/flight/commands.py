@@ -55,10 +55,17 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")
         ] = True,
     ) -> None:
-        """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP."""
+        """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP.
+
+        Exit status: 0 every planned photo confirmed; 3 the flight ended with photos missing
+        (the retake or remainder mission file is printed); 130 interrupted (Ctrl-C); 2 bad
+        input or a refusal (one line on stderr); 1 an unexpected error. Without --config the
+        site (origin, home) comes from the .plan itself.
+        """
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
         from avr_mission.errors import ConfigError
+        from avr_mission.flight.fly import EXIT_INCOMPLETE
         from avr_mission.flight.fly import fly as fly_stage
 
         if sitl not in (None, "builtin", "px4"):
@@ -85,8 +92,17 @@ def register(app: typer.Typer) -> None:
         ):
             if path is not None:
                 console.print(f"{label}: {path}")
+        if result.callback_drops:
+            console.print(f"MAVSDK dropped {result.callback_drops} telemetry callbacks")
         if result.status == "interrupted":
             raise typer.Exit(130)
+        if result.photos_confirmed < result.photos_planned:
+            missing = result.photos_planned - result.photos_confirmed
+            where = result.retake_path or result.remainder_path
+            console.print(
+                f"{missing} photo(s) missing: fly {where} to take them (exit {EXIT_INCOMPLETE})"
+            )
+            raise typer.Exit(EXIT_INCOMPLETE)
 
     @app.command()
     def replay(

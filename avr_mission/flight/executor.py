@@ -34,7 +34,7 @@ from avr_mission.flight.items import (
     planned_photos,
     route_with_photos,
 )
-from avr_mission.flight.link import Link, VehicleState
+from avr_mission.flight.link import MAVSDK_DROPS, Link, VehicleState
 from avr_mission.flight.log import FlightLogWriter
 from avr_mission.flight.mavitems import (
     ExecutorReport,
@@ -53,8 +53,6 @@ T = TypeVar("T")
 
 CAPTURE_GRACE_S = 2.0
 """After the last capture item, wait this long (wall clock) for late capture messages."""
-HOME_MISMATCH_LIMIT_M = 50.0
-"""The vehicle's home may be at most this far (horizontally) from the planned home."""
 RETAKE_START_LIMIT_M = 5.0
 """A retake is flown in the air only when the vehicle holds this close to the last view."""
 RETAKE_SETTLE_S = 1.0
@@ -174,9 +172,24 @@ class Executor:
 
     # ------------------------------------------------------------ captures
 
+    def _follow_home(self) -> None:
+        """Judge photos against the home the vehicle reports (PX4 sets it at arming and again
+        at take-off, from GPS: it wanders from the planned home by +-0.5 m)."""
+        home = self.vs.home
+        if home is None or home[2] == self.tracker.home_amsl_m:
+            return
+        old = self.tracker.home_amsl_m
+        self.tracker.home_amsl_m = home[2]
+        self._event(
+            "home",
+            f"relative altitudes are judged against the vehicle's home at {home[2]:.2f} m AMSL "
+            f"(was {old:.2f} m; planned {self.mission.home_alt_amsl_m:.2f} m)",
+        )
+
     async def on_capture(self, system_id: int, component_id: int, fields: dict[str, Any]) -> None:
         if self.tracker.is_duplicate(component_id, int(fields.get("image_index", -1))):
             return
+        self._follow_home()
         g = self.vs.gimbal_at(time.time_ns())
         boot = fields.get("time_boot_ms")
         heading = self.vs.heading_at(int(boot) if isinstance(boot, int | float) else None)
@@ -208,6 +221,7 @@ class Executor:
         self._goto(State.CONNECT, self.url)
         link = await Link.connect(self.url, self.cfg.flight.connect_timeout_s)
         self._link = link
+        drops0 = MAVSDK_DROPS.total
         try:
             async with asyncio.TaskGroup() as tg:
                 tasks = [
@@ -215,6 +229,7 @@ class Executor:
                     for c in link.stream_coroutines(self.vs, self.log, self.on_capture)
                 ]
                 tasks.append(tg.create_task(self._flusher()))
+                await link.set_rates(self.cfg.flight.pose_log_rate_hz, self._event)
                 try:
                     await self._fly(link)
                 finally:
@@ -223,6 +238,15 @@ class Executor:
         except BaseExceptionGroup as group:
             raise first_error(group) from None
         finally:
+            self.report.callback_drops = MAVSDK_DROPS.total - drops0
+            self.log.write(
+                "/events",
+                {
+                    "kind": "client",
+                    "text": f"MAVSDK dropped {self.report.callback_drops} telemetry callbacks",
+                    "state": self.state.value,
+                },
+            )
             link.close()
         return self.report
 
@@ -300,10 +324,14 @@ class Executor:
             [self.mission.home_lat_deg, self.mission.home_lon_deg, self.mission.home_alt_amsl_m]
         )[0]
         dist = float(np.hypot(*(home_enu - planned)[:2]))
-        if dist > HOME_MISMATCH_LIMIT_M:
+        limit = self.cfg.flight.home_mismatch_limit_m
+        if dist > limit:
+            m = self.mission
             raise VehicleError(
-                f"the vehicle's home is {dist:.0f} m from the mission's planned "
-                f"home ({self.mission.path}); take off from the planned home"
+                f"the vehicle's home ({vs.home[0]:.7f}, {vs.home[1]:.7f}) is {dist:.1f} m from "
+                f"{m.path.name}'s plannedHomePosition ({m.home_lat_deg:.7f}, "
+                f"{m.home_lon_deg:.7f}), more than flight.home_mismatch_limit_m = {limit:g}; "
+                "take off from the planned home"
             )
         self.tracker.home_amsl_m = vs.home[2]
         if vs.battery_percent is not None and vs.battery_percent <= (

@@ -70,6 +70,10 @@ class FlightResult:
     upload_s: list[float] = field(default_factory=list)
     duration_s: float = 0.0
     states: list[str] = field(default_factory=list)
+    callback_drops: int = 0
+    """Telemetry callbacks MAVSDK dropped ("Dropping subscription callbacks")."""
+    home_amsl_m: float | None = None
+    """The home altitude the vehicle flew relative altitudes against (HOME_POSITION)."""
 
 
 def default_log_path(mission_path: str | Path) -> Path:
@@ -241,6 +245,36 @@ class _Progress:
         self.bar.update(self.photos, completed=confirmed, total=planned)
 
 
+EXIT_INCOMPLETE = 3
+"""Exit status of ``fly`` when the flight ended with planned photos still missing (the retake
+or remainder mission file is named on stdout and in the log's result metadata)."""
+
+
+def config_for_plan(cfg: Config, mission: MissionFile) -> Config:
+    """``cfg`` with its site taken from the mission file itself: origin ``avrMission.origin``
+    (else the planned home) and home at ``plannedHomePosition``. For ``fly PLAN`` without
+    ``--config``: the file is the truth about where it was planned."""
+    import dataclasses as dc
+
+    from avr_mission.config import validate
+
+    o = mission.origin
+    frame = LocalFrame(o)
+    home = frame.latlon_amsl_to_enu(
+        [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m]
+    )[0]
+    site = dc.replace(
+        cfg.site,
+        origin_latitude_deg=o.latitude_deg,
+        origin_longitude_deg=o.longitude_deg,
+        origin_height_m=o.height_ellipsoid_m,
+        origin_height_datum="ellipsoid",
+        geoid_separation_m=o.geoid_separation_m,
+        home_enu_m=(float(home[0]), float(home[1]), float(home[2])),
+    )
+    return validate(dc.replace(cfg, site=site, source=f"{mission.path} (no --config)"))
+
+
 def fly(
     mission_path: str | Path,
     cfg: Config,
@@ -258,7 +292,8 @@ def fly(
     mission_path
         QGroundControl ``.plan`` in the layout of ``docs/ARCHITECTURE.md``.
     cfg
-        The mission config the plan was made with (site, limits, flight, sim sections).
+        The mission config the plan was made with (site, limits, flight, sim sections); the
+        defaults (no ``--config``) take the site from the file (:func:`config_for_plan`).
     log_path
         The ``.mcap`` to write; default :func:`default_log_path`.
     connect_url
@@ -284,6 +319,8 @@ def fly(
     """
     mission_path = Path(mission_path)
     mission = read_mission(mission_path)
+    if cfg.source == "<defaults>":
+        cfg = config_for_plan(cfg, mission)
     photos = planned_photos(mission.items, mission.view_ids, where=str(mission_path))
     check_items(mission.items, str(mission_path), cfg.mission.max_items)
     _validate(mission_path, cfg)
@@ -409,6 +446,8 @@ def _run(
         link_outages_s=report.link_outages,
         upload_s=[u[2] for u in report.uploads],
         states=report.states,
+        callback_drops=report.callback_drops,
+        home_amsl_m=tracker.home_amsl_m,
     )
     if missing:
         items, sub = route_with_photos(
@@ -459,4 +498,6 @@ def _result_meta(r: FlightResult) -> dict[str, Any]:
         "link_outages_s": r.link_outages_s,
         "duration_s": r.duration_s,
         "states": r.states,
+        "callback_drops": r.callback_drops,
+        "home_amsl_m": r.home_amsl_m,
     }

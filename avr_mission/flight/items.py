@@ -318,6 +318,19 @@ def _pass_through(it: RawItem) -> RawItem:
     return replace(it, params=(0.0, p[1], p[2], math.nan, p[4], p[5], p[6]))
 
 
+def _is_arrive(it: RawItem, waypoint: RawItem) -> bool:
+    """``it`` is the arrive waypoint of ``waypoint``: the same place and heading, no hold."""
+    return (
+        it.command == NAV_WAYPOINT
+        and it.frame == waypoint.frame
+        and (math.isnan(it.params[0]) or it.params[0] == 0.0)
+        and all(
+            abs(a - b) <= 1e-9 or (math.isnan(a) and math.isnan(b))
+            for a, b in zip(it.params[3:], waypoint.params[3:], strict=True)
+        )
+    )
+
+
 def _split(
     items: tuple[RawItem, ...], photos: list[PlannedPhoto]
 ) -> tuple[list[RawItem], list[RawItem], list[RawItem]]:
@@ -359,9 +372,11 @@ def route_with_photos(
         vehicle is at the end of the route), else forwards from the start to the last wanted
         photo (remainder, resume).
     settle_s
-        When > 0, every wanted photo without a NAV_DELAY right after its capture gets one of
-        this many seconds: PX4 fires the trigger ~0.2 s after the capture item while already
-        heading for the next item, so without it the photo is taken turning away.
+        When > 0, every wanted photo is made to settle: one without a NAV_DELAY right after its
+        capture gets one of this many seconds (PX4 fires the trigger up to 0.36 s after the
+        capture item while already heading for the next item), and one whose waypoint has no
+        arrive waypoint before it (an older export) gets one, a copy without hold, so the
+        waypoint's hold runs after the turn (docs/ARCHITECTURE.md: arrive, then settle).
 
     Returns
     -------
@@ -376,10 +391,15 @@ def route_with_photos(
         header = [it for it in header if it.command != NAV_TAKEOFF]
     owner_of: dict[int, PlannedPhoto] = {}
     settle_of: dict[int, int] = {}
+    arrive_of: dict[int, int] = {}
     for ph in photos:
         for seq in (ph.gimbal_index, ph.waypoint_index, ph.item_index):
             if seq is not None:
                 owner_of[seq] = ph
+        before = ph.waypoint_index - 1
+        if before >= 0 and _is_arrive(items[before], items[ph.waypoint_index]):
+            owner_of[before] = ph
+            arrive_of[ph.index] = before
         nxt = ph.item_index + 1
         if nxt < len(items) and items[nxt].command == NAV_DELAY and nxt < photos[-1].item_index:
             owner_of[nxt] = ph  # the settle delay after the capture belongs to the photo
@@ -407,17 +427,28 @@ def route_with_photos(
         if ph is None:
             return blk
         if ph.index in wanted:
-            if settle_s <= 0 or ph.index in settle_of:
+            if settle_s <= 0:
                 return blk
-            at = next(i for i, it in enumerate(blk) if it.seq == ph.item_index) + 1
-            delay = RawItem(
-                seq=-1,
-                frame=FRAME_MISSION,
-                command=NAV_DELAY,
-                params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0),
-            )
-            return [*blk[:at], delay, *blk[at:]]
-        own = {ph.gimbal_index, ph.item_index, settle_of.get(ph.index)}
+            out = list(blk)
+            if ph.index not in settle_of:
+                at = next(i for i, it in enumerate(out) if it.seq == ph.item_index) + 1
+                delay = RawItem(
+                    seq=-1,
+                    frame=FRAME_MISSION,
+                    command=NAV_DELAY,
+                    params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0),
+                )
+                out.insert(at, delay)
+            if ph.index not in arrive_of:
+                at = next(i for i, it in enumerate(out) if it.seq == ph.waypoint_index)
+                wp = out[at]
+                p = wp.params
+                arrive = replace(wp, seq=-1, params=(0.0, *p[1:]))
+                out.insert(at, arrive)
+                if not (math.isfinite(p[0]) and p[0] >= settle_s):
+                    out[at + 1] = replace(wp, params=(settle_s, *p[1:]))
+            return out
+        own = {ph.gimbal_index, ph.item_index, settle_of.get(ph.index), arrive_of.get(ph.index)}
         return [
             _pass_through(it) if it.seq == ph.waypoint_index else it
             for it in blk

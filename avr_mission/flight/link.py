@@ -12,6 +12,7 @@ import asyncio
 import json
 import logging
 import math
+import re
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Coroutine
@@ -19,7 +20,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
+from mavsdk.asyncio import (
+    ComponentType,
+    Configuration,
+    Mavsdk,
+    MavsdkConnectionError,
+    MavsdkError,
+)
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.camera import CameraAsync
 from mavsdk.asyncio.plugins.gimbal import GimbalAsync
@@ -185,14 +192,40 @@ class VehicleState:
 
 _MAVSDK_LEVELS = {0: logging.DEBUG, 1: logging.DEBUG, 2: logging.INFO, 3: logging.WARNING}
 _mavsdk_logger = logging.getLogger("mavsdk")
+_DROP_RE = re.compile(r"Dropping subscription callbacks \((\d+) so far\)")
+
+
+@dataclass
+class DropCounter:
+    """Callbacks MAVSDK dropped because a subscriber did not keep up, from its log lines
+    ("Dropping subscription callbacks (N so far): a subscriber is not keeping up")."""
+
+    total: int = 0
+    """The latest running total MAVSDK reported."""
+    warnings: int = 0
+
+    def feed(self, message: str) -> None:
+        m = _DROP_RE.search(message)
+        if m is not None:
+            self.warnings += 1
+            self.total = max(self.total, int(m.group(1)))
+        elif "Dropping subscription callbacks" in message:
+            self.warnings += 1
+            self.total += 1
+
+
+MAVSDK_DROPS = DropCounter()
+"""Process-wide: MAVSDK's log callback is global (one native library per process)."""
 
 
 def route_mavsdk_logs() -> None:
     """Send the native MAVSDK library's log lines to Python logging (logger ``mavsdk``)
-    instead of stderr, so the CLI's output stays ours (``--debug`` shows them)."""
+    instead of stderr, so the CLI's output stays ours (``--debug`` shows them), and count the
+    callbacks it drops (:data:`MAVSDK_DROPS`)."""
     from mavsdk.logging import log_subscribe
 
     def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        MAVSDK_DROPS.feed(message)
         _mavsdk_logger.log(_MAVSDK_LEVELS.get(int(level), logging.INFO), "%s", message.strip())
         return True
 
@@ -259,6 +292,26 @@ class Link:
         self.mavsdk.destroy()
 
     # ------------------------------------------------------------ streams
+
+    async def set_rates(self, pose_rate_hz: float, event: Callable[[str, str], None]) -> None:
+        """Ask for the telemetry streams at the rates the executor uses (vehicle time), so
+        MAVSDK does not queue callbacks nobody needs: position and attitude at ``pose_rate_hz``
+        (at least 10 Hz: the heading at a capture is interpolated between attitude samples),
+        battery and home at 1 Hz. A refusal is logged, not fatal (the defaults still work)."""
+        rate = max(10.0, pose_rate_hz)
+        tel = self.telemetry
+        for name, setter, hz in (
+            ("position", tel.set_rate_position, rate),
+            ("attitude", tel.set_rate_attitude_quaternion, rate),
+            ("battery", tel.set_rate_battery, 1.0),
+            ("home", tel.set_rate_home, 1.0),
+        ):
+            try:
+                async with asyncio.timeout(5.0):
+                    await setter(hz)
+                event("command", f"telemetry {name} at {hz:g} Hz")
+            except (TimeoutError, MavsdkError) as exc:
+                event("warning", f"could not set the {name} rate to {hz:g} Hz ({exc!r})")
 
     def stream_coroutines(
         self,

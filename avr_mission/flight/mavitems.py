@@ -47,6 +47,9 @@ class ExecutorReport:
     """Length of every link outage, seconds (wall clock)."""
     uploads: list[tuple[str, int, float]] = field(default_factory=list)
     """(leg, item count, upload seconds)."""
+    callback_drops: int = 0
+    """Telemetry callbacks MAVSDK dropped during the flight (its "Dropping subscription
+    callbacks" warnings)."""
 
 
 def to_mavsdk(items: list[RawItem]) -> list[MavMissionItem]:

@@ -91,9 +91,19 @@ class CaptureSink(Protocol):
 
 
 def captured_message(
-    pose: Pose, q: tuple[float, float, float, float], camera_id: int, index: int, url: str = ""
+    pose: Pose,
+    q: tuple[float, float, float, float],
+    camera_id: int,
+    index: int,
+    url: str = "",
+    relative_alt_m: float | None = None,
 ) -> mavlink.MAVLink_message:
-    """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it)."""
+    """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it).
+
+    ``relative_alt_m`` overrides the pose's height above home: PX4 v1.15 puts its distance to
+    the ground there (``camera_capture.ground_distance`` in the recording, 9.34 m for a photo
+    8.2 m above home), not the height above home.
+    """
     return mavlink.MAVLink_camera_image_captured_message(
         pose.time_boot_ms,
         int(time.time() * 1e6),
@@ -101,7 +111,7 @@ def captured_message(
         round(pose.lat_deg * 1e7),
         round(pose.lon_deg * 1e7),
         round(pose.alt_amsl_m * 1000),
-        round(pose.alt_rel_m * 1000),
+        round((pose.alt_rel_m if relative_alt_m is None else relative_alt_m) * 1000),
         q,
         index,
         1,

@@ -72,12 +72,13 @@ def register(app: typer.Typer) -> None:
             typer.Option("--ekf-ready", help="Sim seconds until position and home are valid."),
         ] = 20.0,
         trigger_latency_s: Annotated[
-            float,
+            float | None,
             typer.Option(
                 "--trigger-latency",
-                help="Sim seconds from a photo item to the trigger (PX4: 0.08-0.25).",
+                help="Sim seconds from a photo item to the trigger (default: PX4's recorded "
+                "latencies, 4-52 ms, and its rare double trigger).",
             ),
-        ] = 0.15,
+        ] = None,
         config: Annotated[
             Path | None,
             typer.Option(

@@ -7,6 +7,18 @@ the vehicle until the controller's wind estimate catches up, the battery drains 
 and air speed, and the estimator's position error (what GPS noise does to PX4's EKF) is a
 seeded first-order Gauss-Markov process: the vehicle flies its *estimated* position to the
 setpoint, so its true position is off by that error.
+
+With a PX4 parameter table (:class:`~avr_mission.sim.params.Params`) the limits are PX4's, as
+measured in ``px4-reference/project-mission-flight`` (PX4 v1.15.4 SIH, our 254-photo mission):
+
+- horizontal acceleration MPC_ACC_HOR (3 m/s^2) with its rate of change limited by
+  MPC_JERK_AUTO (4 m/s^3), cruise MPC_XY_CRUISE;
+- the last metres before a stop are flown at MPC_XY_TRAJ_P (0.5 /s) times the distance: the
+  recording approaches a photo waypoint at 0.45 m/s from 1 m and 0.25 m/s at the trigger, so
+  after a 0.5 m acceptance radius and a 1 s hold the vehicle is still 0.27 m (median) short;
+- the yaw setpoint turns at MPC_YAWRAUTO_MAX (45 deg/s) and stops at the target, and the
+  vehicle follows it with a limited yaw acceleration (``_YAW_ACCEL_DEG_S2``) that overshoots
+  by 14 deg after a long turn, as ``vehicle_attitude`` shows at the photos taken off heading.
 """
 
 from __future__ import annotations
@@ -14,8 +26,12 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from avr_mission.config import SimConfig
+
+if TYPE_CHECKING:
+    from avr_mission.sim.params import Params
 
 GRAVITY_M_S2 = 9.80665
 _POSITION_GAIN_1_S = 1.8
@@ -28,6 +44,14 @@ _DRAG_1_S = 0.12
 """Linear drag: tilt needed to hold an air speed, as acceleration per m/s."""
 _NOISE_TAU_S = 5.0
 """Correlation time of the estimator position error."""
+_YAW_GAIN_1_S = 4.0
+"""Yaw error to yaw-rate gain of the attitude loop (fitted to the recorded yaw traces)."""
+_YAW_RATE_TAU_S = 0.1
+"""Time constant of the yaw rate following its command."""
+_YAW_ACCEL_DEG_S2 = 72.0
+"""Largest change of the yaw rate: a 45 deg/s turn overshoots its target by 14 deg, peaks
+0.5 s after crossing it and is back within 2 deg 0.8 s later, as ``vehicle_attitude`` shows
+in the recording (fitted; PX4's MPC_YAWRAUTO_ACC is 60)."""
 
 
 @dataclass
@@ -61,10 +85,14 @@ class Multicopter:
     ----------
     cfg
         Limits, wind, noise and battery of the simulation.
+    params
+        PX4 parameters (MPC_ACC_HOR, MPC_JERK_AUTO, MPC_XY_TRAJ_P, MPC_YAWRAUTO_MAX), read at
+        every step so a PARAM_SET takes effect at once; None: the limits of ``cfg`` alone.
     """
 
-    def __init__(self, cfg: SimConfig) -> None:
+    def __init__(self, cfg: SimConfig, params: Params | None = None) -> None:
         self.cfg = cfg
+        self.params = params
         self.pos_enu_m = [0.0, 0.0, 0.0]
         """True position, ENU metres from home."""
         self.vel_enu_m_s = [0.0, 0.0, 0.0]
@@ -80,6 +108,8 @@ class Multicopter:
         self.on_ground = True
         self.battery_fraction = 1.0
         """Remaining charge, 0..1."""
+        self.yaw_sp_deg: float | None = None
+        """The yaw setpoint after PX4's rate limit (None: none yet)."""
         self._wind_est = [0.0, 0.0]
         self._est_error_m = [0.0, 0.0, 0.0]
         self._rng = random.Random(cfg.seed)
@@ -95,6 +125,20 @@ class Multicopter:
     def ground_speed_m_s(self) -> float:
         return math.hypot(self.vel_enu_m_s[0], self.vel_enu_m_s[1])
 
+    def _param(self, name: str, fallback: float) -> float:
+        return self.params[name] if self.params is not None else fallback
+
+    @property
+    def accel_limit_m_s2(self) -> float:
+        """Horizontal acceleration limit: MPC_ACC_HOR, at most ``cfg.max_accel_m_s2``."""
+        return min(self.cfg.max_accel_m_s2, self._param("MPC_ACC_HOR", self.cfg.max_accel_m_s2))
+
+    @property
+    def yaw_rate_limit_deg_s(self) -> float:
+        """Yaw rate of the setpoint: MPC_YAWRAUTO_MAX, at most ``cfg.max_yaw_rate_deg_s``."""
+        cfg_max = self.cfg.max_yaw_rate_deg_s
+        return min(cfg_max, self._param("MPC_YAWRAUTO_MAX", cfg_max))
+
     # ------------------------------------------------------------------ stepping
     def step(self, dt_s: float, sp: Setpoint | None, armed: bool) -> None:
         """Advance by ``dt_s`` simulated seconds towards ``sp`` (None = stay / idle)."""
@@ -106,12 +150,13 @@ class Multicopter:
         self.on_ground = False
         ex, ey, ez = (sp.pos_enu_m[0] - est[0], sp.pos_enu_m[1] - est[1], sp.pos_enu_m[2] - est[2])
         cfg = self.cfg
-        brake = 0.7 * cfg.max_accel_m_s2
+        acc_max = self.accel_limit_m_s2
+        brake = 0.7 * acc_max
         dist_h = math.hypot(ex, ey)
         speed_h = min(sp.speed_m_s, cfg.max_speed_m_s)
         v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
         if sp.arrive_speed_m_s <= 0.0:
-            v_h = min(v_h, _POSITION_GAIN_1_S * dist_h)
+            v_h = min(v_h, self._param("MPC_XY_TRAJ_P", _POSITION_GAIN_1_S) * dist_h)
         vdx, vdy = (ex / dist_h * v_h, ey / dist_h * v_h) if dist_h > 1e-9 else (0.0, 0.0)
         v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
         vdz = (
@@ -125,9 +170,16 @@ class Multicopter:
         air_cmd = [vdx - self._wind_est[0], vdy - self._wind_est[1], vdz]
         acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, air, strict=True)]
         acc_h = math.hypot(acc[0], acc[1])
-        if acc_h > cfg.max_accel_m_s2:
-            acc[0] *= cfg.max_accel_m_s2 / acc_h
-            acc[1] *= cfg.max_accel_m_s2 / acc_h
+        if acc_h > acc_max:
+            acc[0] *= acc_max / acc_h
+            acc[1] *= acc_max / acc_h
+        jerk = self._param("MPC_JERK_AUTO", math.inf)
+        if math.isfinite(jerk) and jerk > 0 and dt_s > 0:
+            dax, day = acc[0] - self.accel_enu_m_s2[0], acc[1] - self.accel_enu_m_s2[1]
+            d = math.hypot(dax, day)
+            if d > jerk * dt_s:
+                acc[0] = self.accel_enu_m_s2[0] + dax * jerk * dt_s / d
+                acc[1] = self.accel_enu_m_s2[1] + day * jerk * dt_s / d
         acc[2] = max(-cfg.max_accel_m_s2, min(cfg.max_accel_m_s2, acc[2]))
         air = [a + da * dt_s for a, da in zip(air, acc, strict=True)]
         self.vel_enu_m_s = [air[0] + wind_e, air[1] + wind_n, air[2]]
@@ -152,6 +204,7 @@ class Multicopter:
         self.vel_enu_m_s = [0.0, 0.0, 0.0]
         self.accel_enu_m_s2 = [0.0, 0.0, 0.0]
         self.yaw_rate_deg_s = 0.0
+        self.yaw_sp_deg = None
         self.roll_deg = self.pitch_deg = 0.0
         if armed:
             self._drain(dt_s, in_air=False, air_speed_m_s=0.0)
@@ -163,13 +216,27 @@ class Multicopter:
         if target is None and track_speed_m_s > 1.0:
             target = math.degrees(math.atan2(track[0], track[1]))
         if target is None:
-            self.yaw_rate_deg_s = 0.0
+            target = self.yaw_sp_deg if self.yaw_sp_deg is not None else self.yaw_deg
+        if self.params is None:  # an ideal rate-limited yaw
+            err = wrap_180(target - self.yaw_deg)
+            max_step = self.cfg.max_yaw_rate_deg_s * dt_s
+            step = max(-max_step, min(max_step, err))
+            self.yaw_deg = (self.yaw_deg + step) % 360.0
+            self.yaw_rate_deg_s = step / dt_s if dt_s > 0 else 0.0
             return
-        err = wrap_180(target - self.yaw_deg)
-        max_step = self.cfg.max_yaw_rate_deg_s * dt_s
-        step = max(-max_step, min(max_step, err))
-        self.yaw_deg = (self.yaw_deg + step) % 360.0
-        self.yaw_rate_deg_s = step / dt_s if dt_s > 0 else 0.0
+        # PX4: the setpoint turns at MPC_YAWRAUTO_MAX; the vehicle follows with a lag.
+        if self.yaw_sp_deg is None:
+            self.yaw_sp_deg = self.yaw_deg
+        err_sp = wrap_180(target - self.yaw_sp_deg)
+        max_step = self.yaw_rate_limit_deg_s * dt_s
+        step = max(-max_step, min(max_step, err_sp))
+        self.yaw_sp_deg = (self.yaw_sp_deg + step) % 360.0
+        sp_rate = step / dt_s if dt_s > 0 else 0.0
+        cmd = sp_rate + _YAW_GAIN_1_S * wrap_180(self.yaw_sp_deg - self.yaw_deg)
+        d_rate = (cmd - self.yaw_rate_deg_s) * min(1.0, dt_s / _YAW_RATE_TAU_S)
+        limit = _YAW_ACCEL_DEG_S2 * dt_s
+        self.yaw_rate_deg_s += max(-limit, min(limit, d_rate))
+        self.yaw_deg = (self.yaw_deg + self.yaw_rate_deg_s * dt_s) % 360.0
 
     def _set_tilt(self, acc: list[float], air: list[float]) -> None:
         """Roll and pitch that produce the horizontal acceleration plus drag compensation."""

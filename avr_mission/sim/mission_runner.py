@@ -50,7 +50,8 @@ class MissionRunner:
     reached_seq: int | None
     reached_repeats_left: int
     t_s: float
-    trigger_latency_s: float
+    trigger_latency_s: float | None
+    trigger_delays_s: Callable[[], list[float]]
     _emit: Callable[[mavlink.MAVLink_message], None]
     _say: Callable[[str, int], None]
     _photo: Callable[[int | None], None]
@@ -195,9 +196,14 @@ class MissionRunner:
         sp = self._guarded(
             Setpoint(target, self.cruise_m_s, arrive_speed_m_s=arrive, yaw_deg=yaw, **base)
         )
-        if self._item_reached_t is None and self._position_reached(it, target, yaw):
+        # PX4 v1.15 (MissionBlock::is_mission_item_reached): the hold time runs from the moment
+        # the position is reached; the heading must then also be within MIS_YAW_ERR (given up
+        # after MIS_YAW_TMT when > 0). A long turn thus eats the hold, and the item completes as
+        # soon as the heading comes within 12 deg, still turning: the recording's photos up to
+        # 14 deg off heading.
+        if self._item_reached_t is None and self._position_reached(it, target):
             self._item_reached_t = self.t_s
-        if self._item_reached_t is not None:
+        if self._item_reached_t is not None and self._yaw_reached(yaw):
             wait = it.param1 if it.command in (16, 19, 93) and math.isfinite(it.param1) else 0.0
             if it.command == 17:
                 wait = math.inf
@@ -205,9 +211,19 @@ class MissionRunner:
                 self._complete_item(seq)
         return sp
 
-    def _position_reached(
-        self, it: StoredItem, target: tuple[float, float, float], yaw: float | None
-    ) -> bool:
+    def _yaw_reached(self, yaw: float | None) -> bool:
+        if yaw is None:
+            return True
+        timeout = self.params["MIS_YAW_TMT"]
+        if (
+            timeout > 0
+            and self._item_reached_t is not None
+            and self.t_s - self._item_reached_t >= timeout
+        ):
+            return True
+        return abs(wrap_180(yaw - self.body.yaw_deg)) < self.params["MIS_YAW_ERR"]
+
+    def _position_reached(self, it: StoredItem, target: tuple[float, float, float]) -> bool:
         if it.command == 93:
             return True
         est = self.body.est_pos_enu_m
@@ -218,11 +234,7 @@ class MissionRunner:
         )
         if math.hypot(target[0] - est[0], target[1] - est[1]) > acc:
             return False
-        if abs(target[2] - est[2]) > self.params["NAV_MC_ALT_RAD"]:
-            return False
-        if yaw is not None:
-            return abs(wrap_180(yaw - self.body.yaw_deg)) < self.params["MIS_YAW_ERR"]
-        return True
+        return abs(target[2] - est[2]) <= self.params["NAV_MC_ALT_RAD"]
 
     def _pass_through_speed(self, seq: int) -> float:
         """Speed allowed at a waypoint with no hold: slower the sharper the turn after it."""
@@ -299,10 +311,12 @@ class MissionRunner:
                         1, 100, modes.CMD_DIGICAM, 0, 0, 0, 0, 0, 1, 0, 0
                     )
                 )
-                if self.trigger_latency_s <= 0.0:
-                    self._photo(it.seq)  # an ideal trigger: this very instant
-                else:
-                    self._pending_triggers.append((self.t_s + self.trigger_latency_s, it.seq))
+                for delay in self.trigger_delays_s():
+                    if delay <= 0.0:
+                        self._photo(it.seq)  # an ideal trigger: this very instant
+                    else:
+                        self._pending_triggers.append((self.t_s + delay, it.seq))
+                self._pending_triggers.sort(key=lambda p: p[0])
         else:
             log.debug("mission item %d: DO command %d not simulated", it.seq, it.command)
         if it.command in (modes.CMD_CHANGE_SPEED, modes.CMD_CONFIGURE, modes.CMD_PITCHYAW):

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import development as mavlink
 
 from avr_mission.geo import LocalFrame
-from avr_mission.sim import modes
+from avr_mission.sim import modes, recorded
 from avr_mission.sim.battery import CRITICAL, EMERGENCY, LOW, WARNINGS, battery_level
 from avr_mission.sim.dynamics import Multicopter, Setpoint
 from avr_mission.sim.gimbal import Gimbal
@@ -48,7 +49,8 @@ class Navigator(MissionRunner):
     photo
         Fires one camera trigger for the given mission seq (None outside a mission).
     trigger_latency_s
-        Sim seconds from a photo item to its trigger.
+        Sim seconds from a photo item to its trigger; None: PX4's recorded latencies and its
+        occasional double trigger (:mod:`avr_mission.sim.recorded`).
     """
 
     def __init__(
@@ -60,7 +62,7 @@ class Navigator(MissionRunner):
         emit: Callable[[mavlink.MAVLink_message], None],
         say: Callable[[str, int], None],
         photo: Callable[[int | None], None],
-        trigger_latency_s: float,
+        trigger_latency_s: float | None,
     ) -> None:
         self.body, self.gimbal, self.params, self.frame = body, gimbal, params, frame
         self._emit, self._say, self._photo = emit, say, photo
@@ -94,6 +96,10 @@ class Navigator(MissionRunner):
         self._mission_takeoff_target = (0.0, 0.0, 0.0)
         self.setpoint: Setpoint | None = None
         """The position controller's current setpoint (None = idle)."""
+        self.home_updates: list[tuple[float, str, float]] = []
+        """(sim time s, why, home altitude AMSL m) of every home set at arming or take-off."""
+        self._rng = random.Random(body.cfg.seed + 7919)
+        self._next_home_t = 0.0
 
     # ------------------------------------------------------------------ queries
     @property
@@ -112,8 +118,7 @@ class Navigator(MissionRunner):
             )
         if self.landed_state != modes.ON_GROUND and not force:
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Arming denied: not landed"
-        self.home_enu_m = self.body.est_pos_enu_m  # PX4 sets home where it arms
-        self._convert_targets()
+        self._set_home("arming")  # PX4 sets home where it arms (and again at take-off)
         self.armed = True
         self._armed_t = self.t_s
         self._took_off = False
@@ -227,10 +232,37 @@ class Navigator(MissionRunner):
             self.landed_state = modes.LANDING
             self._say("Landing at current position", mavlink.MAV_SEVERITY_INFO)
 
+    # ------------------------------------------------------------------ home
+    def _set_home(self, why: str) -> None:
+        """Home from the current estimate plus PX4's GPS noise (``home_position``: 0.5 m in
+        altitude while disarmed; set at arming and again at take-off, update_count 2953/2954
+        in the recording). Mission targets in relative altitude follow the new home."""
+        cfg = self.body.cfg
+        est = self.body.est_pos_enu_m
+        g = self._rng.gauss
+        self.home_enu_m = (
+            est[0] + g(0.0, cfg.home_horizontal_noise_m),
+            est[1] + g(0.0, cfg.home_horizontal_noise_m),
+            est[2] + g(0.0, cfg.home_alt_noise_m),
+        )
+        if why:  # the wander while disarmed converts nothing; arming does
+            self.home_updates.append((self.t_s, why, self.home_alt_amsl_m))
+            log.info("home set at %s: %.2f m AMSL", why, self.home_alt_amsl_m)
+            self._convert_targets()
+
+    def trigger_delays_s(self) -> list[float]:
+        """Delays of the trigger(s) of one photo item (see :mod:`avr_mission.sim.recorded`)."""
+        if self.trigger_latency_s is None:
+            return recorded.trigger_delays_s(self._rng)
+        return [self.trigger_latency_s]
+
     # ------------------------------------------------------------------ stepping
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance navigation, kinematics and the gimbal by ``dt_s`` to sim time ``t_s``."""
         self.t_s = t_s
+        if not self.armed and self.landed_state == modes.ON_GROUND and t_s >= self._next_home_t:
+            self._next_home_t = t_s + recorded.HOME_UPDATE_S  # PX4 re-sets home while disarmed
+            self._set_home("")
         self._fire_due_triggers()
         sp = self._setpoint() if self.armed else None
         self.setpoint = sp
@@ -348,6 +380,7 @@ class Navigator(MissionRunner):
         body = self.body
         if self.armed and was_on_ground and not body.on_ground:
             self._took_off = True
+            self._set_home("take-off")
             if self.landed_state == modes.ON_GROUND:
                 self.landed_state = modes.TAKEOFF
                 self._say("Takeoff detected", mavlink.MAV_SEVERITY_INFO)

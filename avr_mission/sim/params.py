@@ -1,9 +1,12 @@
 """The PX4 parameters the simulated vehicle uses, and the MAVLink parameter protocol.
 
-Values are PX4 v1.15.4 SIH defaults as recorded (``px4-reference/params.json``) plus the
-camera/gimbal settings of ``sitl/px4_params.txt``. The autopilot announces
-MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as PX4 does, so an INT32 parameter travels
-as its four bytes inside the float ``param_value``.
+Values are PX4 v1.15.4 SIH defaults as recorded (``px4-reference/params.json`` and
+``px4-reference/project-mission-flight/ulog/params.json``) plus the camera/gimbal settings of
+``sitl/px4_params.txt``. The simulated vehicle reads its behaviour from this table: waypoint
+acceptance (NAV_ACC_RAD, NAV_MC_ALT_RAD, MIS_YAW_ERR, MIS_YAW_TMT), speed and its limits
+(MPC_XY_CRUISE, MPC_ACC_HOR, MPC_JERK_AUTO, MPC_XY_TRAJ_P) and the yaw rate
+(MPC_YAWRAUTO_MAX). The autopilot announces MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as
+PX4 does, so an INT32 parameter travels as its four bytes inside the float ``param_value``.
 """
 
 from __future__ import annotations
@@ -32,12 +35,16 @@ DEFAULTS: dict[str, tuple[float, int]] = {
     "MIS_YAW_TMT": (-1.0, REAL32),
     "MNT_MODE_IN": (4, INT32),
     "MNT_MODE_OUT": (0, INT32),
+    "MPC_ACC_HOR": (3.0, REAL32),
+    "MPC_JERK_AUTO": (4.0, REAL32),
     "MPC_LAND_ALT1": (10.0, REAL32),
     "MPC_LAND_ALT2": (5.0, REAL32),
     "MPC_LAND_SPEED": (0.7, REAL32),
     "MPC_TKO_SPEED": (1.5, REAL32),
     "MPC_XY_CRUISE": (5.0, REAL32),
+    "MPC_XY_TRAJ_P": (0.5, REAL32),
     "MPC_XY_VEL_MAX": (12.0, REAL32),
+    "MPC_YAWRAUTO_MAX": (45.0, REAL32),
     "MPC_Z_VEL_MAX_DN": (1.5, REAL32),
     "MPC_Z_VEL_MAX_UP": (3.0, REAL32),
     "NAV_ACC_RAD": (2.0, REAL32),

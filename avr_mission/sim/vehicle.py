@@ -78,7 +78,9 @@ class SimVehicle:
         Sim seconds until attitude/position are valid and home is set (health all OK);
         real PX4 SIH takes about 34 s.
     trigger_latency_s
-        Sim seconds from a mission photo item to the trigger (PX4: 0.08-0.25 s).
+        Sim seconds from a mission photo item to the trigger; None (default): PX4's recorded
+        latencies (4-52 ms, rarely 0.36 s) and its rare double trigger, seeded by
+        ``cfg.seed``.
     camera
         The camera model reported by component 100.
     capture_sinks
@@ -100,7 +102,7 @@ class SimVehicle:
         faults: Faults | None = None,
         *,
         ekf_ready_s: float = 20.0,
-        trigger_latency_s: float = 0.15,
+        trigger_latency_s: float | None = None,
         camera: CameraConfig | None = None,
         capture_sinks: Sequence[CaptureSink] = (),
         params: dict[str, float] | None = None,
@@ -123,7 +125,7 @@ class SimVehicle:
             raise VehicleError(
                 f"simulated vehicle has no parameter {exc}; known: see avr_mission/sim/params.py"
             ) from None
-        self.body = Multicopter(cfg)
+        self.body = Multicopter(cfg, self.params)
         self.gimbal = Gimbal(cfg.gimbal_slew_deg_s)
         self.nav = Navigator(
             self.body,
@@ -420,7 +422,8 @@ class SimVehicle:
         self._emit(forward)
         q = euler_to_quaternion(0.0, pose.commanded_pitch_deg, pose.commanded_yaw_deg)
         self.captures_log.append(Capture(index, 1, pose, q))
-        self._emit(captured_message(pose, q, 1, index))
+        ground_m = pose.pos_enu_m[2]  # flat ground at the boot home: PX4's ground distance
+        self._emit(captured_message(pose, q, 1, index, relative_alt_m=ground_m))
         # PX4 routes the forwarded command to the camera's link; here it is in-process.
         self.camera.handle_command(forward, (1, 1), ack=False)
 

@@ -1,0 +1,139 @@
+"""The simulated vehicle flies our 254-photo mission as real PX4 v1.15.4 did (no kinder).
+
+The recorded flight (../shared/px4-reference/project-mission-flight/) is the reference. The raw
+vehicle flies the recorded ``mission.plan`` as uploaded, over pymavlink and UDP, with no help
+from our executor (no settle waypoint, photos judged per PX4 capture), and the distributions at
+the trigger must match the recording within the margins below:
+
+- horizontal error from the planned position: PX4 accepts the photo waypoint at 0.5 m and
+  creeps in at MPC_XY_TRAJ_P, so after the 1 s hold it is ~0.28 m short (p90 0.43 m);
+- heading error: the hold runs from position arrival and the heading is accepted within
+  MIS_YAW_ERR (12 deg), so photos after a long turn are taken still turning (p90 8.6 deg);
+- the share of photos outside the executor's tolerance (1 m, 2 deg) when judged right;
+- the vertical offset mechanism: the photos sit at relative altitude above the home PX4 set
+  (at arming, again at take-off) from noisy GPS, not above the plannedHomePosition.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avr_mission.config import SimConfig
+from avr_mission.flight.items import GLOBAL_FRAMES, planned_photos, read_mission
+from avr_mission.geo import LocalFrame
+from avr_mission.sim import modes
+from avr_mission.sim.vehicle import SimVehicle
+from tests.px4_recording import FLIGHT, describe, recorded_figures, simulated_figures
+from tests.test_sim_support import Gcs, MissionItemSpec, arm_and_start
+
+SPEED = 60.0
+"""Simulated seconds per wall second: the raw vehicle alone keeps up with this."""
+SEED = 3
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.timeout(300),
+    pytest.mark.skipif(not FLIGHT.exists(), reason="../shared/px4-reference not present"),
+]
+
+
+def _specs() -> list[MissionItemSpec]:
+    mission = read_mission(FLIGHT / "mission.plan")
+    out = []
+    for it in mission.items:
+        p = it.params
+        if it.frame in GLOBAL_FRAMES:
+            x, y = round(p[4] * 1e7), round(p[5] * 1e7)
+        else:
+            x = 0 if math.isnan(p[4]) else int(p[4])
+            y = 0 if math.isnan(p[5]) else int(p[5])
+        out.append(MissionItemSpec(it.frame, it.command, p[0], p[1], p[2], p[3], x, y, p[6]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def raw_flight() -> tuple[SimVehicle, list[object]]:
+    return fly_raw(SEED)
+
+
+def fly_raw(seed: int) -> tuple[SimVehicle, list[object]]:
+    """Fly the recorded mission.plan on the bare simulated vehicle; (vehicle, its captures)."""
+    mission = read_mission(FLIGHT / "mission.plan")
+    gcs = Gcs()
+    sim = SimVehicle(
+        SimConfig(speed_factor=SPEED, seed=seed),
+        mission.home_lat_deg,
+        mission.home_lon_deg,
+        mission.home_alt_amsl_m,
+        target_port=gcs.port,
+        ekf_ready_s=2.0,
+    )
+    try:
+        with sim:
+            gcs.pump(0.3)
+            assert gcs.upload(_specs(), timeout_s=30.0) == 0
+            arm_and_start(gcs)
+            done = gcs.pump_until(
+                lambda: sim.nav.mission_finished or sim.nav.mode == modes.RTL_MODE, 240.0
+            )
+            assert done, f"mission not finished at item {sim.current_seq}"
+            return sim, sim.captures  # type: ignore[return-value]
+    finally:
+        gcs.close()
+
+
+def test_raw_vehicle_matches_the_recording(raw_flight: tuple[SimVehicle, list[object]]) -> None:
+    sim, captures = raw_flight
+    mission = read_mission(FLIGHT / "mission.plan")
+    photos = planned_photos(mission.items, mission.view_ids)
+    takeoff_home = [h for h in sim.nav.home_updates if h[1] == "take-off"][-1][2]
+    got = simulated_figures(
+        captures,  # type: ignore[arg-type]
+        photos,
+        LocalFrame(mission.origin),
+        mission.home_alt_amsl_m,
+        takeoff_home,
+    )
+    ref = recorded_figures()
+    print("recorded :", describe(ref))
+    print("simulated:", describe(got))
+    assert len(got.horizontal_m) >= 250  # every photo item fired (a trigger can be dropped)
+    # horizontal error at the trigger: median 0.28 m, p90 0.43 m recorded
+    assert abs(np.median(got.horizontal_m) - np.median(ref.horizontal_m)) <= 0.1
+    assert abs(np.percentile(got.horizontal_m, 90) - np.percentile(ref.horizontal_m, 90)) <= 0.15
+    # heading error at the trigger: p90 7.6 deg, 27 of 251 photos > 5 deg recorded
+    assert abs(np.percentile(got.heading_deg, 90) - np.percentile(ref.heading_deg, 90)) <= 4.0
+    assert abs((got.heading_deg > 5).mean() - (ref.heading_deg > 5).mean()) <= 0.08
+    assert got.heading_deg.max() <= 20.0  # accepted within MIS_YAW_ERR plus the overshoot
+    # share outside the executor's tolerance (judged against the vehicle's home)
+    assert abs(got.outside_tolerance() - ref.outside_tolerance()) <= 0.1
+
+
+def test_vertical_offset_is_the_home_set_from_noisy_gps(
+    raw_flight: tuple[SimVehicle, list[object]],
+) -> None:
+    sim, captures = raw_flight
+    mission = read_mission(FLIGHT / "mission.plan")
+    photos = planned_photos(mission.items, mission.view_ids)
+    updates = sim.nav.home_updates
+    assert [why for _, why, _ in updates][:2] == ["arming", "take-off"]  # as PX4 (2953, 2954)
+    arming, takeoff = updates[0][2], updates[1][2]
+    planned = mission.home_alt_amsl_m
+    assert arming != takeoff
+    assert abs(arming - planned) < 2.0 and abs(takeoff - planned) < 2.0  # sigma 0.5 m
+    got = simulated_figures(
+        captures,  # type: ignore[arg-type]
+        photos,
+        LocalFrame(mission.origin),
+        planned,
+        takeoff,
+    )
+    ref = recorded_figures()
+    # recorded: -0.45 m against the plan, ~0 against the home at take-off
+    assert abs(ref.vertical_vs_plan_m.mean() - (ref.home_amsl_m - planned)) <= 0.1
+    assert abs(got.vertical_vs_plan_m.mean() - (takeoff - planned)) <= 0.1
+    assert abs(got.vertical_vs_home_m.mean()) <= 0.1
+    assert abs(got.vertical_vs_home_m.std() - ref.vertical_vs_home_m.std()) <= 0.15
