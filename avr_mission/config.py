@@ -277,9 +277,9 @@ class SimConfig:
     wind_m_s: tuple[float, float] = (0.0, 0.0)
     """Steady wind (east, north) in m/s."""
     gps_noise_m: float = 0.2
-    """Standard deviation of the estimator's position error in metres (a Gauss-Markov process,
-    5 s correlation; the vehicle flies its estimate). 0.2 spreads the horizontal error at the
-    trigger as recorded with PX4 SIH (std 0.12 m around a median of 0.28 m)."""
+    """Standard deviation of the estimator's horizontal position error in metres (a
+    Gauss-Markov process, 5 s correlation; the vehicle flies its estimate). 0.2 spreads the
+    horizontal error at the trigger as recorded with PX4 SIH (p90 0.43 m, median 0.28 m)."""
     home_alt_noise_m: float = 0.5
     """Standard deviation of the home altitude PX4 sets (continually while disarmed, then at
     arming and at take-off) from its noisy GPS altitude, metres; 0.5 as recorded with PX4 SIH.

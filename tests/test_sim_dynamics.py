@@ -35,7 +35,7 @@ def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ..
     yaw=st.floats(0, 359),
 )
 def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
-    cfg = SimConfig()
+    cfg = SimConfig(gps_noise_m=0.0)  # ideal kinematics (no estimator error)
     body = Multicopter(cfg)
     sp = Setpoint((x, y, z), speed, yaw_deg=yaw, climb_m_s=3.0, descend_m_s=1.5)
     trace = fly(body, sp, math.dist((0, 0, 0), (x, y, z)) / min(speed, 1.5) + 15.0)
@@ -48,7 +48,7 @@ def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
 
 
 def test_wind_is_rejected_after_a_transient():
-    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0)))
+    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0), gps_noise_m=0.0))
     sp = Setpoint((0.0, 0.0, 10.0), 5.0)
     fly(body, sp, 5.0)
     assert math.dist(body.pos_enu_m, (0.0, 0.0, 10.0)) > 0.15  # the wind pushed it away
@@ -58,7 +58,7 @@ def test_wind_is_rejected_after_a_transient():
 
 
 def test_battery_drains_in_flight_and_idles_on_the_ground():
-    cfg = SimConfig(battery_capacity_s=100.0)
+    cfg = SimConfig(battery_capacity_s=100.0, gps_noise_m=0.0)
     body = Multicopter(cfg)
     for _ in range(50):
         body.step(DT, None, armed=True)

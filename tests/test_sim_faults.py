@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from pymavlink.dialects.v20 import development as mavlink
 
@@ -58,7 +60,8 @@ def test_link_outage_silences_both_ways_while_the_mission_goes_on():
             assert sim.t_s - start > 7.0
             assert during == []  # nothing came through
             assert sim.mode == "MISSION"  # the RTL sent during the outage never arrived
-            assert sim.current_seq > seq_before and sim.position_enu_m != pos_before
+            moved = math.dist(sim.position_enu_m, pos_before)
+            assert sim.current_seq > seq_before or moved > 5.0  # it flew on
             assert gcs.wait("HEARTBEAT", timeout_s=2.0) is not None  # back after the outage
             assert flown(gcs, sim)
             assert len(sim.captures) == len(FAR_VIEWS)

@@ -60,11 +60,11 @@ def test_heartbeat_is_px4_and_status_goes_uninit_to_standby(gcs):
         status = gcs.wait("SYS_STATUS")
         assert status is not None and status.onboard_control_sensors_health & 0x10000020
         home = gcs.wait("HOME_POSITION", timeout_s=3.0)
-        assert home is not None and (home.latitude, home.longitude) == (
-            round(HOME[0] * 1e7),
-            round(HOME[1] * 1e7),
-        )
-        assert home.altitude == round(HOME[2] * 1000)
+        # PX4 sets home from its noisy GPS (recorded: 0.2 m horizontally, 0.5 m in altitude)
+        assert home is not None
+        assert abs(home.latitude - round(HOME[0] * 1e7)) < 100  # ~1 m
+        assert abs(home.longitude - round(HOME[1] * 1e7)) < 150
+        assert abs(home.altitude - round(HOME[2] * 1000)) < 2500
         cam = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 100)
         assert cam is not None and cam.type == M.MAV_TYPE_CAMERA
 

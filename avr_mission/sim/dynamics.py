@@ -4,7 +4,7 @@ Positions are ENU metres relative to home (x east, y north, z up); yaw is degree
 from north. The position controller turns a :class:`Setpoint` into a velocity demand with a
 braking profile, tracks it under acceleration limits, and yaws under a rate limit. Wind pushes
 the vehicle until the controller's wind estimate catches up, the battery drains with time
-and air speed, and the estimator's position error (what GPS noise does to PX4's EKF) is a
+and air speed, and the estimator's horizontal position error (what GPS noise does to PX4's EKF) is a
 seeded first-order Gauss-Markov process: the vehicle flies its *estimated* position to the
 setpoint, so its true position is off by that error.
 
@@ -14,8 +14,9 @@ measured in ``px4-reference/project-mission-flight`` (PX4 v1.15.4 SIH, our 254-p
 - horizontal acceleration MPC_ACC_HOR (3 m/s^2) with its rate of change limited by
   MPC_JERK_AUTO (4 m/s^3), cruise MPC_XY_CRUISE;
 - the last metres before a stop are flown at MPC_XY_TRAJ_P (0.5 /s) times the distance: the
-  recording approaches a photo waypoint at 0.45 m/s from 1 m and 0.25 m/s at the trigger, so
+  recording approaches a photo waypoint at 0.5 m/s from 0.9 m and 0.25 m/s at the trigger, so
   after a 0.5 m acceptance radius and a 1 s hold the vehicle is still 0.27 m (median) short;
+  it sets off ``_START_DELAY_S`` after the setpoint moves on;
 - the yaw setpoint turns at MPC_YAWRAUTO_MAX (45 deg/s) and stops at the target, and the
   vehicle follows it with a limited yaw acceleration (``_YAW_ACCEL_DEG_S2``) that overshoots
   by 14 deg after a long turn, as ``vehicle_attitude`` shows at the photos taken off heading.
@@ -44,6 +45,11 @@ _DRAG_1_S = 0.12
 """Linear drag: tilt needed to hold an air speed, as acceleration per m/s."""
 _NOISE_TAU_S = 5.0
 """Correlation time of the estimator position error."""
+_START_DELAY_S = 0.5
+"""After the setpoint moves to a new waypoint the vehicle only coasts this long before it
+accelerates: the recorded legs between photo waypoints take 0.5 s longer than a vehicle that
+sets off at once (median 4.3 s from item start to the trigger for 1-2 m legs), and the
+recorded speed in the first 0.5 s after a new setpoint stays at the arrival crawl (0.2 m/s)."""
 _YAW_GAIN_1_S = 4.0
 """Yaw error to yaw-rate gain of the attitude loop (fitted to the recorded yaw traces)."""
 _YAW_RATE_TAU_S = 0.1
@@ -108,6 +114,8 @@ class Multicopter:
         self.on_ground = True
         self.battery_fraction = 1.0
         """Remaining charge, 0..1."""
+        self._last_target: tuple[float, float, float] | None = None
+        self._since_target_s = 0.0
         self.yaw_sp_deg: float | None = None
         """The yaw setpoint after PX4's rate limit (None: none yet)."""
         self._wind_est = [0.0, 0.0]
@@ -157,6 +165,13 @@ class Multicopter:
         v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
         if sp.arrive_speed_m_s <= 0.0:
             v_h = min(v_h, self._param("MPC_XY_TRAJ_P", _POSITION_GAIN_1_S) * dist_h)
+        if self.params is not None:
+            if self._last_target != sp.pos_enu_m:
+                self._last_target = sp.pos_enu_m
+                self._since_target_s = 0.0
+            self._since_target_s += dt_s
+            if self._since_target_s < _START_DELAY_S:  # PX4 is still re-planning: coast
+                v_h = min(v_h, self.ground_speed_m_s)
         vdx, vdy = (ex / dist_h * v_h, ey / dist_h * v_h) if dist_h > 1e-9 else (0.0, 0.0)
         v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
         vdz = (
@@ -262,5 +277,5 @@ class Multicopter:
             return
         a = dt_s / _NOISE_TAU_S
         k = sigma * math.sqrt(2.0 * a)
-        for i in range(3):
+        for i in range(2):  # horizontal; the altitude's GPS noise shows in the home instead
             self._est_error_m[i] += -self._est_error_m[i] * a + k * self._rng.gauss(0.0, 1.0)
