@@ -92,6 +92,10 @@ def register(app: typer.Typer) -> None:
         ):
             if path is not None:
                 console.print(f"{label}: {path}")
+        for name, (before, value) in result.parameters_set.items():
+            console.print(
+                f"vehicle parameter {name}: {before:g} -> {value:g} for the flight (restored)"
+            )
         if result.callback_drops:
             console.print(f"MAVSDK dropped {result.callback_drops} telemetry callbacks")
         if result.status == "interrupted":

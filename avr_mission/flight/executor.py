@@ -233,6 +233,8 @@ class Executor:
                 try:
                     await self._fly(link)
                 finally:
+                    if self.report.parameters_set and self.vs.link_up:
+                        await self._restore_params(link)
                     for t in tasks:
                         t.cancel()
         except BaseExceptionGroup as group:
@@ -271,6 +273,7 @@ class Executor:
                 "wait for a GPS fix and home, check the estimator" + self._status_hint(),
             )
             self._check_ready()
+            await self._set_params(link)
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)
             try:
@@ -391,6 +394,42 @@ class Executor:
         self._event("command", f"uploaded {len(mav_items)} items in {dt:.2f} s ({leg.name})")
         self.tracker.start_leg(Leg(leg.name, leg.photos))
         self._leg = leg
+
+    async def _set_params(self, link: Link) -> None:
+        """Set ``flight.vehicle_params`` openly: each change is an event, kept in the report,
+        and undone by :meth:`_restore_params` after the flight."""
+        for name, value in self.cfg.flight.vehicle_params:
+            try:
+                before = await self._bounded(
+                    f"reading {name}", COMMAND_TIMEOUT_S, link.param.get_param_float(name)
+                )
+                if before == value:
+                    self._event("param", f"{name} is already {value:g}")
+                    continue
+                await self._bounded(
+                    f"setting {name}", COMMAND_TIMEOUT_S, link.param.set_param_float(name, value)
+                )
+            except MavsdkError as exc:
+                raise VehicleError(
+                    f"flight.vehicle_params: the vehicle refused {name} = {value:g} "
+                    f"({result_name(exc)}); remove it from the config or check its name"
+                ) from None
+            self.report.parameters_set[name] = (float(before), float(value))
+            self._event(
+                "param", f"{name} {before:g} -> {value:g} for this flight (restored afterwards)"
+            )
+
+    async def _restore_params(self, link: Link) -> None:
+        for name, (before, value) in self.report.parameters_set.items():
+            try:
+                await self._bounded(
+                    f"restoring {name}", COMMAND_TIMEOUT_S, link.param.set_param_float(name, before)
+                )
+                self._event("param", f"{name} {value:g} -> {before:g} (restored)")
+            except (MavsdkError, VehicleError) as exc:
+                self._event(
+                    "warning", f"could not restore {name} to {before:g} ({exc}); set it by hand"
+                )
 
     async def _disarm_if_on_ground(self, link: Link) -> None:
         if self.vs.armed and not self.vs.in_air:

@@ -72,6 +72,9 @@ class FlightResult:
     states: list[str] = field(default_factory=list)
     callback_drops: int = 0
     """Telemetry callbacks MAVSDK dropped ("Dropping subscription callbacks")."""
+    parameters_set: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Vehicle parameters the executor changed for the flight: name -> (before, flown with);
+    each was restored afterwards (see the log's /events)."""
     home_amsl_m: float | None = None
     """The home altitude the vehicle flew relative altitudes against (HOME_POSITION)."""
 
@@ -167,6 +170,8 @@ def start_builtin_sim(
         "--speed-factor",
         repr(cfg.sim.speed_factor),
     ]
+    if Path(cfg.source).is_file():  # its [sim] and [camera] tables
+        cmd += ["--config", cfg.source]
     for spec in _faults_to_specs(faults):
         cmd += ["--fault", spec]
     logger.info("starting the simulated vehicle: %s", " ".join(cmd))
@@ -447,6 +452,7 @@ def _run(
         upload_s=[u[2] for u in report.uploads],
         states=report.states,
         callback_drops=report.callback_drops,
+        parameters_set=dict(report.parameters_set),
         home_amsl_m=tracker.home_amsl_m,
     )
     if missing:
@@ -499,5 +505,6 @@ def _result_meta(r: FlightResult) -> dict[str, Any]:
         "duration_s": r.duration_s,
         "states": r.states,
         "callback_drops": r.callback_drops,
+        "parameters_set": {k: list(v) for k, v in r.parameters_set.items()},
         "home_amsl_m": r.home_amsl_m,
     }

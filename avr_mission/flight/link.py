@@ -32,6 +32,7 @@ from mavsdk.asyncio.plugins.camera import CameraAsync
 from mavsdk.asyncio.plugins.gimbal import GimbalAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from avr_mission.errors import VehicleError
@@ -245,6 +246,7 @@ class Link:
         self.gimbal = GimbalAsync(system)
         self.camera = CameraAsync(system)
         self.direct = MavlinkDirectAsync(system)
+        self.param = ParamAsync(system)
 
     @classmethod
     async def connect(cls, url: str, timeout_s: float) -> Link:
@@ -284,6 +286,7 @@ class Link:
             self.gimbal,
             self.camera,
             self.direct,
+            self.param,
         ):
             try:
                 plugin.destroy()

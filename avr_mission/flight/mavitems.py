@@ -47,6 +47,8 @@ class ExecutorReport:
     """Length of every link outage, seconds (wall clock)."""
     uploads: list[tuple[str, int, float]] = field(default_factory=list)
     """(leg, item count, upload seconds)."""
+    parameters_set: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Vehicle parameters the executor changed: name -> (value before, value flown with)."""
     callback_drops: int = 0
     """Telemetry callbacks MAVSDK dropped during the flight (its "Dropping subscription
     callbacks" warnings)."""
