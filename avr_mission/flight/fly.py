@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import dataclasses
 import datetime as dt
+import json
 import logging
 import os
 import signal
@@ -29,6 +30,7 @@ from typing import Any, Literal
 from avr_mission import __version__
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
+from avr_mission.fileio import atomic_write_text
 from avr_mission.flight.captures import PhotoTracker
 from avr_mission.flight.executor import RETAKE_SETTLE_S, Executor
 from avr_mission.flight.items import (
@@ -170,12 +172,13 @@ def start_builtin_sim(
         "--speed-factor",
         repr(cfg.sim.speed_factor),
     ]
-    if Path(cfg.source).is_file():  # its [sim] and [camera] tables
-        cmd += ["--config", cfg.source]
+    out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
+    sim_toml = out.with_suffix(".toml")
+    atomic_write_text(sim_toml, _sim_tables_toml(cfg))  # the config's [sim] and [camera]
+    cmd += ["--config", str(sim_toml)]
     for spec in _faults_to_specs(faults):
         cmd += ["--fault", spec]
     logger.info("starting the simulated vehicle: %s", " ".join(cmd))
-    out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
     with open(out, "wb") as sink:
         proc = subprocess.Popen(
             cmd,
@@ -198,6 +201,18 @@ def start_builtin_sim(
     raise VehicleError(
         f"the simulated vehicle printed no 'sim ready' within {SIM_READY_TIMEOUT_S:g} s (see {out})"
     )
+
+
+def _sim_tables_toml(cfg: Config) -> str:
+    """The [sim] and [camera] tables of ``cfg`` as TOML (numbers, booleans, strings, lists)."""
+    lines: list[str] = []
+    for table in ("sim", "camera"):
+        lines.append(f"[{table}]")
+        for f in dataclasses.fields(getattr(cfg, table)):
+            value = getattr(getattr(cfg, table), f.name)
+            if value is not None:
+                lines.append(f"{f.name} = {json.dumps(value)}")
+    return "\n".join(lines) + "\n"
 
 
 def stop_sim(proc: subprocess.Popen[Any]) -> None:
