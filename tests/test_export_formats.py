@@ -97,10 +97,14 @@ def test_item_layout_follows_architecture(written) -> None:
     captures = [i for i, c in enumerate(cmds) if c == MAV_CMD_IMAGE_START_CAPTURE]
     assert len(captures) == len(plan.views)
     for i in captures:
-        assert cmds[i - 1] == MAV_CMD_NAV_WAYPOINT and cmds[i - 2] == (
-            MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
-        )
-        wp, gimbal, cap = q.items[i - 1], q.items[i - 2], q.items[i]
+        # gimbal, arrive waypoint (no hold), settle waypoint (same place and heading, hold)
+        assert cmds[i - 3 : i] == [
+            MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+            MAV_CMD_NAV_WAYPOINT,
+            MAV_CMD_NAV_WAYPOINT,
+        ]
+        wp, arrive, gimbal, cap = q.items[i - 1], q.items[i - 2], q.items[i - 3], q.items[i]
+        assert arrive.params[0] == 0.0 and arrive.params[1:] == wp.params[1:]
         assert wp.frame == nav and wp.params[0] >= cfg.mission.hold_s
         assert wp.params[1] == cfg.mission.acceptance_radius_m and math.isfinite(wp.params[3])
         assert gimbal.params[1] == 0.0 and gimbal.params[4] == 12.0
@@ -181,7 +185,8 @@ def test_kml_parses_with_fastkml(written) -> None:
     line, mode, photos = read_kml(paths[2])
     want_mode = "relativeToGround" if cfg.site.altitude_reference == "relative" else "absolute"
     assert mode == want_mode
-    n_positions = sum(it.is_position for it in q.items)
+    pos = [it.params[4:7] for it in q.items if it.is_position]
+    n_positions = sum(a != b for a, b in zip([None, *pos], pos, strict=False))  # arrive+settle: 1
     assert len(line) == n_positions + 2  # up from home ... down to home
     assert line[0][:2] == pytest.approx((q.home_lat_lon_amsl[1], q.home_lat_lon_amsl[0]))
     assert line[-1] == line[0]
@@ -331,8 +336,8 @@ def test_hold_covers_gimbal_slew_left_after_a_short_leg(tmp_path: Path) -> None:
     holds = [
         it.params[0]
         for it in items
-        if it.command == MAV_CMD_NAV_WAYPOINT and math.isfinite(it.params[3])
-    ]
+        if it.command == MAV_CMD_NAV_WAYPOINT and math.isfinite(it.params[3]) and it.params[0] > 0
+    ]  # the settle waypoints (the arrive waypoint before each has no hold)
     # 90 deg at 10 deg/s = 9 s; the 0.5 m leg takes ~1 s, so ~8 s more than hold_s
     assert holds[1] > 7.5 and holds[1] < 9.6
     assert holds[1] == pytest.approx(round(holds[1], 1))

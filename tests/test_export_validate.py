@@ -37,13 +37,15 @@ def test_altitude_above_max_names_item_waypoint_and_rule(tmp_path: Path) -> None
     plan = ring_plan(cfg, n_views=8)
     _move_view(plan, 3, 130.0)
     err = _fails(plan, cfg, tmp_path / "out")
-    (v,) = err.violations
-    assert v.rule == "altitude"
-    # view 3 is the 4th photo: take-off, speed, gimbal, then 4 items per view (pitch/yaw,
-    # waypoint, photo, capture delay) -> its waypoint is item 3 + 3 * 4 + 1 = 16
-    assert (v.item_index, v.waypoint_index) == (16, 4)
+    arrive, settle = err.violations
+    assert arrive.rule == settle.rule == "altitude"
+    # view 3 is the 4th photo: take-off, speed, gimbal, then 5 items per view (pitch/yaw,
+    # arrive and settle waypoints, photo, capture delay) -> its waypoints are items
+    # 3 + 3 * 5 + 1 = 19 and 20, path rows 7 and 8 (take-off, then two per view)
+    assert (arrive.item_index, arrive.waypoint_index) == (19, 7)
+    assert (settle.item_index, settle.waypoint_index) == (20, 8)
     assert re.search(
-        r"mission\.plan item 16 \(waypoint 4\): altitude 130\.0 m above "
+        r"mission\.plan item 19 \(waypoint 7\): altitude 130\.0 m above "
         r"max_altitude_m 120\.0",
         str(err),
     )
@@ -55,7 +57,7 @@ def test_altitude_below_min(tmp_path: Path) -> None:
     plan.waypoints.insert(2, Waypoint((30.0, 10.0, 2.0)))
     err = _fails(plan, cfg, tmp_path / "out")
     assert [v.rule for v in err.violations] == ["altitude"]
-    assert "below min_altitude_m 5.0" in str(err) and "(waypoint 2)" in str(err)
+    assert "below min_altitude_m 5.0" in str(err) and "(waypoint 3)" in str(err)
 
 
 def test_waypoint_outside_geofence(tmp_path: Path) -> None:
@@ -64,7 +66,7 @@ def test_waypoint_outside_geofence(tmp_path: Path) -> None:
     plan.waypoints.insert(3, Waypoint((140.0, 30.0, 12.0)))
     err = _fails(plan, cfg, tmp_path / "out")
     rules = {(v.rule, v.waypoint_index) for v in err.violations}
-    assert ("geofence", 3) in rules
+    assert ("geofence", 5) in rules  # take-off, two waypoints per view, then the transit
     assert "outside the geofence (40.0 m beyond its edge)" in str(err)
 
 
