@@ -298,17 +298,6 @@ class PhotoTracker:
                 else duplicate_of.index
             )
             view_id = duplicate_of.view_id
-            # another report of a photo this leg already has (PX4 and a camera component both
-            # report each trigger, or PX4 fired twice): it confirms the photo when it is good
-            if duplicate_of.gimbal_pitch_deg is not None and not math.isnan(g_pitch):
-                gimbal_err = axis_angle_deg(
-                    duplicate_of.camera_yaw_deg, duplicate_of.gimbal_pitch_deg, cam_yaw, g_pitch
-                )
-            good = gimbal_err is None or gimbal_err <= self.gimbal_tolerance_deg
-            if good and int(fields.get("capture_result", 1)) == 1 and source not in self.ok:
-                status = "ok"
-                self.ok.add(source)
-                self.off.discard(source)
         boot = fields.get("time_boot_ms")
         cap = Capture(
             t_ns=t_ns,
