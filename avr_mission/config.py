@@ -185,8 +185,8 @@ class MissionConfig:
     """Take-off altitude above home in metres."""
     capture_delay_s: float = 0.5
     """Delay after each photo item before the next view's gimbal command, seconds. PX4 fires
-    the trigger 0.08-0.25 s after the item but runs the following DO items at once, so without
-    it the photo would be taken while the gimbal turns to the next view."""
+    the trigger 4-52 ms (rarely 0.36 s) after the item but runs the following DO items at
+    once, so without it the photo would be taken while the gimbal turns to the next view."""
     rtl_delay_s: float = 1.0
     """Delay before return to launch (PX4 drops a photo directly before RTL)."""
     flight_time_budget_s: float = 1200.0

@@ -279,8 +279,9 @@ def photo_mask(stops: Sequence[Stop]) -> NDArray[np.float64]:
 
 
 def capture_delay_item(delay_s: float) -> MissionItem:
-    """NAV_DELAY after a photo item: PX4 triggers 0.08-0.25 s after IMAGE_START_CAPTURE but runs
-    the DO items that follow at once, so the next view's gimbal command must wait."""
+    """NAV_DELAY after a photo item: PX4 triggers 4-52 ms (rarely 0.36 s) after
+    IMAGE_START_CAPTURE but runs the DO items that follow at once, so the next view's gimbal
+    command must wait."""
     return MissionItem(MAV_CMD_NAV_DELAY, FRAME_MISSION, (delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0))
 
 

@@ -2,7 +2,10 @@
 
 A NAV item is current (MISSION_CURRENT) until it is reached: position within the acceptance
 radius (param2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD, heading within MIS_YAW_ERR when param4
-gives one, then the hold time (param1). The DO items after it then run at once and
+gives one (given up after MIS_YAW_TMT when > 0), and the hold time (param1) counted from the
+moment the position was reached, as PX4 v1.15 does (``navigator_mission_item`` and
+``vehicle_attitude`` of the recorded flight: after a long turn the photo fires as the heading
+comes within 12 deg). The DO items after it then run at once and
 MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to the next NAV item.
 A photo item commands the trigger, which fires ``trigger_latency_s`` later. A waypoint with
 no hold is flown through, slower the sharper the turn after it. When the last item is done

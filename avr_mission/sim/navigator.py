@@ -6,10 +6,11 @@ altitude, flies home and lands, Land descends where it is; a landed vehicle disa
 after COM_DISARM_LAND and the mode returns to Hold, as PX4 does.
 
 Mission execution lives in :mod:`avr_mission.sim.mission_runner`. A photo item commands
-the trigger, which fires
-``trigger_latency_s`` later (PX4 fires at its trigger module's next cycle, 0.08-0.25 s in the
-recorded flight); a trigger still pending when the mission ends or RTL / Land starts is lost,
-which is why PX4 drops a photo directly before an RTL item.
+the trigger, which fires ``trigger_latency_s`` later, or by default after a latency drawn from
+the recorded flight (4-52 ms, rarely 0.36 s; one item in 345 fires twice, see
+:mod:`avr_mission.sim.recorded`); a trigger still pending when the mission ends or RTL / Land
+starts is lost, which is why PX4 drops a photo directly before an RTL item. Home is set from
+the estimate plus PX4's GPS noise continually while disarmed, at arming and at take-off.
 """
 
 from __future__ import annotations
