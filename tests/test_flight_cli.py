@@ -243,3 +243,17 @@ def test_sigterm_returns_to_launch_with_a_clean_log(tmp_path: Path) -> None:
     taken = set(_ok_photos(log))
     assert rest.is_file() and 2 <= len(taken) < n
     assert set(read_mission(rest).view_ids or ()) == {100 + k for k in range(n) if k not in taken}
+
+
+@pytest.mark.slow
+def test_an_incomplete_flight_exits_3_and_names_the_retake_mission(tmp_path: Path) -> None:
+    plan = write_grid_mission(tmp_path / "m.plan", *HOME, n_views=3, settle_s=0.5)
+    cfg = _config(tmp_path / "m.toml", speed_factor=20.0)
+    # photos cannot be within 1 cm of their pose, and no retake in the air: photos stay missing
+    cfg.write_text(cfg.read_text() + "capture_tolerance_m = 0.01\nretake = false\n")
+    log = tmp_path / "f.mcap"
+    r = _run("fly", plan, "--sitl", "--log", log, "-c", cfg, "--no-progress")
+    assert r.returncode == 3, (r.stdout, r.stderr)
+    retake = log.with_suffix(".retake.plan")
+    assert retake.is_file()
+    assert "flight incomplete" in r.stdout and f"fly {retake}" in " ".join(r.stdout.split())

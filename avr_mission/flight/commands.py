@@ -57,10 +57,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP.
 
-        Exit status: 0 every planned photo confirmed; 3 the flight ended with photos missing
-        (the retake or remainder mission file is printed); 130 interrupted (Ctrl-C); 2 bad
-        input or a refusal (one line on stderr); 1 an unexpected error. Without --config the
-        site (origin, home) comes from the .plan itself.
+        Without --config the site (origin, home) comes from the .plan itself.
+
+        Exit status:
+        0 every planned photo confirmed;
+        3 photos still missing (the retake or remainder .plan to fly next is printed);
+        130 interrupted (Ctrl-C);
+        2 bad input or a refusal (one line on stderr);
+        1 an unexpected error.
         """
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
