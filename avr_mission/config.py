@@ -247,7 +247,7 @@ class FlightConfig:
     """At or below this remaining battery the executor returns to launch."""
     capture_tolerance_m: float = 1.0
     """A capture further than this from its planned position counts as missed."""
-    vehicle_params: tuple[tuple[str, float], ...] = (("MIS_YAW_ERR", 2.0), ("MIS_YAW_TMT", 10.0))
+    vehicle_params: tuple[tuple[str, float], ...] = (("MIS_YAW_ERR", 1.0), ("MIS_YAW_TMT", 10.0))
     """PX4 parameters the executor sets for the flight and restores afterwards, as [name, value]
     pairs (REAL32 parameters). The defaults make PX4 v1.15 settle the heading before a photo:
     it accepts a waypoint's heading within MIS_YAW_ERR (12 deg by default, which the recorded
