@@ -228,8 +228,8 @@ class MissionConfig:
     """Take-off altitude above home in metres."""
     capture_delay_s: float = 0.5
     """Delay after each photo item before the next view's gimbal command, seconds. PX4 fires
-    the trigger 0.08-0.25 s after the item but runs the following DO items at once, so without
-    it the photo would be taken while the gimbal turns to the next view."""
+    the trigger 4-52 ms (rarely 0.36 s) after the item but runs the following DO items at
+    once, so without it the photo would be taken while the gimbal turns to the next view."""
     rtl_delay_s: float = 1.0
     """Delay before return to launch (PX4 drops a photo directly before RTL)."""
     flight_time_budget_s: float = 1200.0
@@ -290,6 +290,16 @@ class FlightConfig:
     """At or below this remaining battery the executor returns to launch."""
     capture_tolerance_m: float = 1.0
     """A capture further than this from its planned position counts as missed."""
+    vehicle_params: tuple[tuple[str, float], ...] = (("MIS_YAW_ERR", 1.0), ("MIS_YAW_TMT", 10.0))
+    """PX4 parameters the executor sets for the flight and restores afterwards, as [name, value]
+    pairs (REAL32 parameters). The defaults make PX4 v1.15 settle the heading before a photo:
+    it accepts a waypoint's heading within MIS_YAW_ERR (12 deg by default, which the recorded
+    flight shows photos taken up to 14 deg off, still turning), and MIS_YAW_TMT gives up
+    waiting for the heading after that many seconds so a gusty day cannot stall the mission.
+    Every change is logged in /events and listed in the summary. Empty: change nothing."""
+    home_mismatch_limit_m: float = 10.0
+    """The executor refuses to fly when the home the vehicle reports is further than this
+    (horizontally, metres) from the mission's plannedHomePosition."""
     retake: bool = True
     """Re-fly missing or misplaced photos before landing."""
     pose_log_rate_hz: float = 10.0
@@ -316,10 +326,18 @@ class SimConfig:
     """Hover endurance on a full battery in seconds."""
     wind_m_s: tuple[float, float] = (0.0, 0.0)
     """Steady wind (east, north) in m/s."""
-    gps_noise_m: float = 0.0
-    """Standard deviation of position noise in metres."""
+    gps_noise_m: float = 0.2
+    """Standard deviation of the estimator's horizontal position error in metres (a
+    Gauss-Markov process, 5 s correlation; the vehicle flies its estimate). 0.2 spreads the
+    horizontal error at the trigger as recorded with PX4 SIH (p90 0.43 m, median 0.28 m)."""
+    home_alt_noise_m: float = 0.5
+    """Standard deviation of the home altitude PX4 sets (continually while disarmed, then at
+    arming and at take-off) from its noisy GPS altitude, metres; 0.5 as recorded with PX4 SIH.
+    Relative-altitude items are flown against that home."""
+    home_horizontal_noise_m: float = 0.2
+    """Standard deviation of the home's horizontal position, metres (0.2 as recorded)."""
     seed: int = 0
-    """Seed of the simulator's noise."""
+    """Seed of the simulator's noise (position, home, trigger timing)."""
 
 
 @dataclass(frozen=True)

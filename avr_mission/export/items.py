@@ -279,8 +279,9 @@ def photo_mask(stops: Sequence[Stop]) -> NDArray[np.float64]:
 
 
 def capture_delay_item(delay_s: float) -> MissionItem:
-    """NAV_DELAY after a photo item: PX4 triggers 0.08-0.25 s after IMAGE_START_CAPTURE but runs
-    the DO items that follow at once, so the next view's gimbal command must wait."""
+    """NAV_DELAY after a photo item: PX4 triggers 4-52 ms (rarely 0.36 s) after
+    IMAGE_START_CAPTURE but runs the DO items that follow at once, so the next view's gimbal
+    command must wait."""
     return MissionItem(MAV_CMD_NAV_DELAY, FRAME_MISSION, (delay_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0))
 
 
@@ -294,8 +295,9 @@ def build_mission(
     """Lay out the items of one mission flying ``stops`` (which should end above home).
 
     Layout (docs/ARCHITECTURE.md): NAV_TAKEOFF, DO_CHANGE_SPEED, gimbal CONFIGURE (take
-    control); per view DO_GIMBAL_MANAGER_PITCHYAW, NAV_WAYPOINT (hold, heading),
-    IMAGE_START_CAPTURE, NAV_DELAY (capture delay); per transit a NAV_WAYPOINT with NaN
+    control); per view DO_GIMBAL_MANAGER_PITCHYAW, NAV_WAYPOINT (arrive: no hold, heading),
+    NAV_WAYPOINT (settle: same place, hold, heading), IMAGE_START_CAPTURE, NAV_DELAY (capture
+    delay); per transit a NAV_WAYPOINT with NaN
     heading; then NAV_DELAY,
     gimbal CONFIGURE (release), NAV_RETURN_TO_LAUNCH.
     """
@@ -344,6 +346,18 @@ def build_mission(
                 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 FRAME_MISSION,
                 (s.pitch_deg, 0.0, nan, nan, float(GIMBAL_FLAGS_ROLL_PITCH_LOCK), 0.0, dev),
+            )
+        )
+        # Arrive, then settle: PX4 v1.15 runs a waypoint's hold from the moment the position
+        # is reached, and accepts its heading within MIS_YAW_ERR (12 deg), so after a long
+        # turn the photo would fire while still turning (30 photos > 5 deg off in the
+        # recorded flight). A second waypoint at the same place starts its hold only when the
+        # first is accepted: heading and gimbal settle for the full hold before the photo.
+        items.append(
+            MissionItem(
+                MAV_CMD_NAV_WAYPOINT,
+                nav_frame,
+                (0.0, mis.acceptance_radius_m, 0.0, s.yaw_deg, lat, lon, alt),
             )
         )
         path_item_index.append(len(items))

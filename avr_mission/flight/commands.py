@@ -63,10 +63,21 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP."""
+        """Fly a mission through MAVSDK, confirm every photo, log everything to MCAP.
+
+        Without --config the site (origin, home) comes from the .plan itself.
+
+        Exit status:
+        0 every planned photo confirmed;
+        3 photos still missing (the retake or remainder .plan to fly next is printed);
+        130 interrupted (Ctrl-C);
+        2 bad input or a refusal (one line on stderr);
+        1 an unexpected error.
+        """
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
         from avr_mission.errors import ConfigError
+        from avr_mission.flight.fly import EXIT_INCOMPLETE
         from avr_mission.flight.fly import fly as fly_stage
 
         if sitl not in (None, "builtin", "px4"):
@@ -96,8 +107,21 @@ def register(app: typer.Typer) -> None:
                 console.print(f"{label}: {path}")
         if result.photos_manifest is not None:
             console.print(f"photos: {result.photos_manifest}")
+        for name, (before, value) in result.parameters_set.items():
+            console.print(
+                f"vehicle parameter {name}: {before:g} -> {value:g} for the flight (restored)"
+            )
+        if result.callback_drops:
+            console.print(f"MAVSDK dropped {result.callback_drops} telemetry callbacks")
         if result.status == "interrupted":
             raise typer.Exit(130)
+        if result.photos_confirmed < result.photos_planned:
+            missing = result.photos_planned - result.photos_confirmed
+            where = result.retake_path or result.remainder_path
+            console.print(
+                f"{missing} photo(s) missing: fly {where} to take them (exit {EXIT_INCOMPLETE})"
+            )
+            raise typer.Exit(EXIT_INCOMPLETE)
 
     @app.command()
     def replay(

@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import dataclasses
 import datetime as dt
+import json
 import logging
 import os
 import signal
@@ -29,6 +30,7 @@ from typing import Any, Literal
 from avr_mission import __version__
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
+from avr_mission.fileio import atomic_write_text
 from avr_mission.flight.captures import PhotoTracker
 from avr_mission.flight.executor import RETAKE_SETTLE_S, Executor
 from avr_mission.flight.items import (
@@ -74,6 +76,13 @@ class FlightResult:
     states: list[str] = field(default_factory=list)
     photos_manifest: Path | None = None
     """The visit folder's photos.json, when photos were rendered (``scene``)."""
+    callback_drops: int = 0
+    """Telemetry callbacks MAVSDK dropped ("Dropping subscription callbacks")."""
+    parameters_set: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Vehicle parameters the executor changed for the flight: name -> (before, flown with);
+    each was restored afterwards (see the log's /events)."""
+    home_amsl_m: float | None = None
+    """The home altitude the vehicle flew relative altitudes against (HOME_POSITION)."""
 
 
 def default_log_path(mission_path: str | Path) -> Path:
@@ -172,12 +181,15 @@ def start_builtin_sim(
         "--speed-factor",
         repr(cfg.sim.speed_factor),
     ]
+    out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
+    sim_toml = out.with_suffix(".toml")
+    atomic_write_text(sim_toml, _sim_tables_toml(cfg))  # the config's [sim] and [camera]
+    cmd += ["--config", str(sim_toml)]
     for spec in _faults_to_specs(faults):
         cmd += ["--fault", spec]
     if render_job is not None:
         cmd += ["--render-job", str(render_job)]
     logger.info("starting the simulated vehicle: %s", " ".join(cmd))
-    out = output if output is not None else Path(tempfile.mkstemp(suffix=".sim.log")[1])
     with open(out, "wb") as sink:
         proc = subprocess.Popen(
             cmd,
@@ -200,6 +212,18 @@ def start_builtin_sim(
     raise VehicleError(
         f"the simulated vehicle printed no 'sim ready' within {SIM_READY_TIMEOUT_S:g} s (see {out})"
     )
+
+
+def _sim_tables_toml(cfg: Config) -> str:
+    """The [sim] and [camera] tables of ``cfg`` as TOML (numbers, booleans, strings, lists)."""
+    lines: list[str] = []
+    for table in ("sim", "camera"):
+        lines.append(f"[{table}]")
+        for f in dataclasses.fields(getattr(cfg, table)):
+            value = getattr(getattr(cfg, table), f.name)
+            if value is not None:
+                lines.append(f"{f.name} = {json.dumps(value)}")
+    return "\n".join(lines) + "\n"
 
 
 def stop_sim(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
@@ -253,6 +277,36 @@ class _Progress:
         self.bar.update(self.photos, completed=confirmed, total=planned)
 
 
+EXIT_INCOMPLETE = 3
+"""Exit status of ``fly`` when the flight ended with planned photos still missing (the retake
+or remainder mission file is named on stdout and in the log's result metadata)."""
+
+
+def config_for_plan(cfg: Config, mission: MissionFile) -> Config:
+    """``cfg`` with its site taken from the mission file itself: origin ``avrMission.origin``
+    (else the planned home) and home at ``plannedHomePosition``. For ``fly PLAN`` without
+    ``--config``: the file is the truth about where it was planned."""
+    import dataclasses as dc
+
+    from avr_mission.config import validate
+
+    o = mission.origin
+    frame = LocalFrame(o)
+    home = frame.latlon_amsl_to_enu(
+        [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m]
+    )[0]
+    site = dc.replace(
+        cfg.site,
+        origin_latitude_deg=o.latitude_deg,
+        origin_longitude_deg=o.longitude_deg,
+        origin_height_m=o.height_ellipsoid_m,
+        origin_height_datum="ellipsoid",
+        geoid_separation_m=o.geoid_separation_m,
+        home_enu_m=(float(home[0]), float(home[1]), float(home[2])),
+    )
+    return validate(dc.replace(cfg, site=site, source=f"{mission.path} (no --config)"))
+
+
 def fly(
     mission_path: str | Path,
     cfg: Config,
@@ -271,7 +325,8 @@ def fly(
     mission_path
         QGroundControl ``.plan`` in the layout of ``docs/ARCHITECTURE.md``.
     cfg
-        The mission config the plan was made with (site, limits, flight, sim sections).
+        The mission config the plan was made with (site, limits, flight, sim sections); the
+        defaults (no ``--config``) take the site from the file (:func:`config_for_plan`).
     log_path
         The ``.mcap`` to write; default :func:`default_log_path`.
     connect_url
@@ -302,6 +357,8 @@ def fly(
     """
     mission_path = Path(mission_path)
     mission = read_mission(mission_path)
+    if cfg.source == "<defaults>":
+        cfg = config_for_plan(cfg, mission)
     photos = planned_photos(mission.items, mission.view_ids, where=str(mission_path))
     check_items(mission.items, str(mission_path), cfg.mission.max_items)
     _validate(mission_path, cfg)
@@ -472,6 +529,9 @@ def _run(
         link_outages_s=report.link_outages,
         upload_s=[u[2] for u in report.uploads],
         states=report.states,
+        callback_drops=report.callback_drops,
+        parameters_set=dict(report.parameters_set),
+        home_amsl_m=tracker.home_amsl_m,
     )
     if missing:
         items, sub = route_with_photos(
@@ -522,4 +582,7 @@ def _result_meta(r: FlightResult) -> dict[str, Any]:
         "link_outages_s": r.link_outages_s,
         "duration_s": r.duration_s,
         "states": r.states,
+        "callback_drops": r.callback_drops,
+        "parameters_set": {k: list(v) for k, v in r.parameters_set.items()},
+        "home_amsl_m": r.home_amsl_m,
     }

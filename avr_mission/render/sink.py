@@ -31,8 +31,7 @@ from avr_mission.render.shots import (
     photo_name,
 )
 from avr_mission.render.visit import PHOTOS_DIR, RenderSetup, _worker_render, render_pool
-from avr_mission.sim.camera import Capture, camera_captured_message, captured_message
-from avr_mission.sim.gimbal import euler_to_quaternion
+from avr_mission.sim.camera import Capture, autopilot_captured_message, camera_captured_message
 
 log = logging.getLogger(__name__)
 
@@ -46,9 +45,8 @@ def shot_for_capture(capture: Capture) -> Shot:
     """
     pose = capture.pose
     camera = CameraReport.from_message(capture.compid, camera_captured_message(capture))
-    q_cmd = euler_to_quaternion(0.0, pose.commanded_pitch_deg, pose.commanded_yaw_deg)
     prior = CameraReport.from_message(
-        AUTOPILOT_COMPID, captured_message(pose, q_cmd, 1, capture.image_index)
+        AUTOPILOT_COMPID, autopilot_captured_message(pose, capture.image_index)
     )
     return Shot(photo_name(camera.image_index), camera, prior)
 

@@ -128,8 +128,14 @@ def captured_message(
     index: int,
     url: str = "",
     time_utc_us: int | None = None,
+    relative_alt_m: float | None = None,
 ) -> mavlink.MAVLink_message:
-    """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it)."""
+    """CAMERA_IMAGE_CAPTURED for a photo taken at ``pose`` (as PX4 and cameras send it).
+
+    ``relative_alt_m`` overrides the pose's height above home: PX4 v1.15 puts its distance to
+    the ground there (``camera_capture.ground_distance`` in the recording, 9.34 m for a photo
+    8.2 m above home), not the height above home.
+    """
     return mavlink.MAVLink_camera_image_captured_message(
         pose.time_boot_ms,
         int(time.time() * 1e6) if time_utc_us is None else time_utc_us,
@@ -137,12 +143,22 @@ def captured_message(
         round(pose.lat_deg * 1e7),
         round(pose.lon_deg * 1e7),
         round(pose.alt_amsl_m * 1000),
-        round(pose.alt_rel_m * 1000),
+        round((pose.alt_rel_m if relative_alt_m is None else relative_alt_m) * 1000),
         q,
         index,
         1,
         url.encode()[:205],
     )
+
+
+def autopilot_captured_message(pose: Pose, index: int) -> mavlink.MAVLink_message:
+    """The autopilot's own CAMERA_IMAGE_CAPTURED (compid 1) for photo ``index`` at ``pose``.
+
+    ``q`` is the commanded gimbal angle (yaw relative to the nose) and ``relative_alt`` the
+    ground distance (flat ground at the boot home), as PX4 v1.15 sends them.
+    """
+    q = euler_to_quaternion(0.0, pose.commanded_pitch_deg, pose.commanded_yaw_deg)
+    return captured_message(pose, q, 1, index, relative_alt_m=pose.pos_enu_m[2])
 
 
 def _chars(text: str, size: int) -> list[int]:
