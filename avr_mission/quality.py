@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from avr_mission.config import CameraConfig
 from avr_mission.raycast import SceneIndex
@@ -120,8 +121,9 @@ def visibility(
     eps_d: float,
     stats: VisibilityStats | None = None,
     tol: QualityTolerances = TOLERANCES,
+    faces: ArrayLike | None = None,
 ) -> sp.csr_matrix:
-    """Vis(f, s) for every face and view.
+    """Vis(f, s) for every face (or the faces given) and view.
 
     Candidates are culled cheaply first (a k-d tree ball query of radius d + eps_d around each
     view over the face centres; then distance band, frustum and facing tests in numpy); line
@@ -141,10 +143,13 @@ def visibility(
         Viewing distance and tolerance in metres.
     stats
         Filled with counts when given.
+    faces
+        (k,) int, evaluate only these faces (row i of the result is face ``faces[i]``);
+        occlusion is still cast against the whole proxy. Default: every face.
 
     Returns
     -------
-    scipy.sparse.csr_matrix, (F, m) bool
+    scipy.sparse.csr_matrix, (F, m) bool (or (k, m) with ``faces``)
         True where face f is visible from view s.
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
@@ -153,14 +158,21 @@ def visibility(
         if len(pos)
         else (np.zeros((0, 3)),) * 3
     )
-    n_faces, n_views = len(index.face_centers), len(pos)
+    if faces is None:
+        tree = index.face_center_tree()
+        centers, normals = index.face_centers, index.face_normals
+    else:
+        subset = np.asarray(faces, dtype=np.int64).reshape(-1)
+        centers, normals = index.face_centers[subset], index.face_normals[subset]
+        if len(subset) == 0:
+            return sp.csr_matrix((0, len(pos)), dtype=bool)
+        tree = cKDTree(centers)
+    n_faces, n_views = len(centers), len(pos)
     st = stats if stats is not None else VisibilityStats()
     st.views, st.faces = n_views, n_faces
     tan_h = math.tan(math.radians(camera.hfov_deg) / 2.0)
     tan_v = math.tan(math.radians(camera.vfov_deg) / 2.0)
     gap = tol.line_of_sight_gap_fraction * d + 1e-3
-    tree = index.face_center_tree()
-    centers, normals = index.face_centers, index.face_normals
     rows: list[IntArray] = []
     cols: list[IntArray] = []
     for start in range(0, n_views, tol.views_per_batch):

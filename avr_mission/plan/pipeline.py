@@ -29,15 +29,12 @@ from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
 from avr_mission.model import Plan, View, Waypoint
-from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
+from avr_mission.plan import avr, budget, grid, reach, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
 
 Point = tuple[float, float, float]
-
-REPAIR_ROUNDS = 4
-"""Rounds of :func:`repair.repair_views` for faces the grids leave below t views or Q*."""
 
 
 @dataclass
@@ -200,31 +197,30 @@ def plan_views(
             views = kept
     with timer.stage("quality"):
         fq, qreport = evaluate_quality(index, views, cfg)
-    n_repair = 0
     with timer.stage("repair"):
         open_mask = repair.open_faces(index, seed=pl.seed)
-        for round_ in range(REPAIR_ROUNDS):
-            new_views, new_rects = repair.repair_views(
-                index,
-                views,
-                fq,
-                cfg.camera,
-                d,
-                eps_d,
-                pl.min_views_per_face,
-                p["q_star"],
-                limits,
-                open_mask,
-                max_new=pl.view_budget - len(views),
-                first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
-                first_rect_id=max(rc.id for rc in rects) + 1,
-                seed=pl.seed + round_,
-            )
-            new_views = [fit_gimbal(v, cfg) for v in new_views]
-            if not new_views:
-                break
-            views, rects = views + new_views, rects + new_rects
-            n_repair += len(new_views)
+        search = repair.repair_views(
+            index,
+            views,
+            fq,
+            cfg.camera,
+            d,
+            eps_d,
+            pl.min_views_per_face,
+            p["q_star"],
+            limits,
+            open_mask,
+            max_new=pl.view_budget - len(views),
+            first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
+            first_rect_id=max(rc.id for rc in rects) + 1,
+            seed=pl.seed,
+            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
+            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
+        )
+        new_views = [fit_gimbal(v, cfg) for v in search.views]
+        n_repair = len(new_views)
+        if new_views:
+            views, rects = views + new_views, rects + search.rects
             fq, qreport = evaluate_quality(index, views, cfg)
     with timer.stage("tour"):
         order, report = tour.plan_tour(
@@ -248,6 +244,9 @@ def plan_views(
     qreport["share_open"] = open_area / float(index.face_areas.sum())
     seen_open = index.face_areas[open_mask & (np.asarray(fq.kappa) > 0)].sum()
     qreport["share_open_seen"] = float(seen_open) / open_area if open_area > 0 else 0.0
+    qreport["reach"] = reach.reach_report(
+        index, fq, open_mask, search, views, waypoints, _t3(home), cfg, p["q_star"]
+    )
     params = config_to_dict(cfg)
     params["resolved"] = p
     params["clusters_used"] = int(k)
@@ -507,6 +506,8 @@ def print_summary(result: PlanResult, console: Console) -> None:
         f"{100 * q['share_open']:.1f} % of the area can be seen from "
         f"outside; the plan sees {100 * q['share_open_seen']:.1f} % of that",
     )
+    for label, text in reach.summary_rows(q):
+        t.add_row(label, text)
     stages = ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items())
     t.add_row("time (s)", stages)
     missions = mission_summaries(result.files)
