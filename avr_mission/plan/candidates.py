@@ -7,9 +7,11 @@ random per patch) at the distances d, d - 0.6 eps_d and d + 0.6 eps_d, each one 
 patch centre with the gimbal pitch clamped to its range (so upward views under decks and
 canopies are candidates too). Positions below or above the altitude band, outside the
 geofence, without line of sight to the patch centre or inside the clearance are rejected with
-cheap vectorised tests first (their reasons feed the reachability report); along each
-direction the first distance that passes is kept; the survivors then go through
-:func:`avr_mission.plan.safety.check_views`, the one authority on what is safe.
+cheap vectorised tests (their reasons feed the reachability report), and so are positions
+enclosed by the proxy (rays from them hit the surface from behind); along each direction the
+first distance that passes is kept. :func:`avr_mission.plan.safety.check_views`, the one
+authority on what is safe, then checks every candidate that the search chooses (the
+reachability from open air, which is costly, only there).
 """
 
 from __future__ import annotations
@@ -90,7 +92,8 @@ class Candidates:
     """Safe candidate views and what happened to every position tried."""
 
     views: list[View]
-    """Safe candidates; ``View.id`` is the index in this list, ``rect_id`` the patch."""
+    """Candidates that keep the clearance, the altitude band and the geofence and are not
+    enclosed; ``View.id`` is the index in this list, ``rect_id`` the patch."""
     patches: list[Patch]
     codes: list[IntArray]
     """Per patch, (m,) int code of each position (SAFE or a rejection, see :data:`REASONS`)."""
@@ -200,11 +203,23 @@ def generate(
         return Candidates([], [], [], 0)
     pos = np.concatenate(pos_all)
     tgt = np.concatenate(tgt_all)
-    code = _cheap_codes(index, pos, tgt, limits)
-    # along each direction the first distance that passes the cheap tests
+    # along each direction the first distance that passes the cheap tests (later distances
+    # are tested only for the directions still without one)
+    code = np.full(len(pos), SAFE, dtype=np.int64)
     by_dir = code.reshape(-1, n_dist)
-    first = np.argmax(by_dir == SAFE, axis=1)
-    has = (by_dir == SAFE).any(axis=1)
+    first = np.zeros(len(by_dir), dtype=np.int64)
+    has = np.zeros(len(by_dir), dtype=bool)
+    for k in range(n_dist):
+        rows = np.flatnonzero(~has)
+        if len(rows) == 0:
+            break
+        lin = rows * n_dist + k
+        c_k = _cheap_codes(index, pos[lin], tgt[lin], limits)
+        by_dir[rows, k] = c_k
+        ok = c_k == SAFE
+        first[rows[ok]] = k
+        has[rows[ok]] = True
+    # distances never tested along a direction with a pick share its fate (set below)
     pick = np.flatnonzero(has) * n_dist + first[has]
     looks = look_at(pos[pick], tgt[pick], pitch_range_deg)
     per_patch = n_dir * n_dist
@@ -212,12 +227,11 @@ def generate(
         View(id=int(k), rect_id=int(k // per_patch), position_enu_m=_t3(pos[k]), look_enu=_t3(lk))
         for k, lk in zip(pick, looks, strict=True)
     ]
-    kept, dropped = safety.check_views(index, tried, limits)
-    for dv in dropped:
-        code[int(dv["id"])] = ENCLOSED if "unreachable" in dv["reason"] else CLEARANCE
+    inside = safety.back_hits(index, pos[pick]) >= safety.TOLERANCES.inside_back_hits
+    code[pick[inside]] = ENCLOSED
+    kept = [v for v, bad in zip(tried, inside, strict=True) if not bad]
     # the other distances along a direction that passed the cheap tests share its pick's fate
     rows = np.flatnonzero(has)
-    by_dir = code.reshape(-1, n_dist)
     fate = code[pick]
     for k in range(n_dist):
         sel = by_dir[rows, k] == SAFE
@@ -228,7 +242,7 @@ def generate(
     ]
     codes = [code[i * per_patch : (i + 1) * per_patch] for i in range(len(patch_list))]
     log.info(
-        "%d patches: %d positions tried, %d pass the cheap tests, %d safe",
+        "%d patches: %d positions tried, %d pass the cheap tests, %d not enclosed",
         len(patch_list),
         len(pos),
         len(tried),

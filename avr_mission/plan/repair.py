@@ -23,6 +23,7 @@ views actually captured and the deficient faces of its reconstruction).
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import logging
 import math
@@ -53,7 +54,7 @@ BoolArray = NDArray[np.bool_]
 class RepairSettings:
     """Sizes and weights of the search."""
 
-    sample_faces: int = 20_000
+    sample_faces: int = 8_000
     """Most deficient faces scored; above it a uniform random sample stands for them (each
     sampled face weighted by the area it represents)."""
     rounds: int = 3
@@ -67,8 +68,11 @@ class RepairSettings:
     """The greedy counts views for closure up to this many times ``max_new`` (at least
     :attr:`closure_cap_min`)."""
     closure_cap_min: int = 2_000
-    min_gain_m2: float = 1e-6
-    """A candidate must gain at least this (area-weighted) to be chosen."""
+    min_gain_d2: float = 0.002
+    """A candidate must gain at least this times d^2 to be chosen (the gain is in m^2: one
+    view more of t counts 1 / t of a face's area, reaching Q* and a pair in range add)."""
+    verify_tries: int = 4
+    """Times a round's choice is re-made when check_views rejects some of its picks."""
 
 
 SETTINGS = RepairSettings()
@@ -179,9 +183,29 @@ class _Coverage:
             self.ray_u[rows, slot] = ray / length[:, None]
             self.ray_d[rows, slot] = length
 
-    @property
-    def done(self) -> BoolArray:
-        return (self.count >= self.t) & (self.q >= self.q_star)
+        self.done = (self.count >= self.t) & (self.q >= self.q_star)
+        """(n,) bool: faces with t views and Q >= Q*."""
+
+    def snapshot(self) -> tuple[NDArray[Any], ...]:
+        """Copies of the state, for :meth:`restore`."""
+        return tuple(
+            x.copy()
+            for x in (
+                self.count,
+                self.q,
+                self.in_range,
+                self.ray_u,
+                self.ray_d,
+                self.n_rays,
+                self.done,
+            )
+        )
+
+    def restore(self, state: tuple[NDArray[Any], ...]) -> None:
+        """Go back to a :meth:`snapshot`."""
+        (self.count, self.q, self.in_range, self.ray_u, self.ray_d, self.n_rays, self.done) = (
+            x.copy() for x in state
+        )
 
     def bound_weights(self) -> FloatArray:
         """Per-face upper bound of what any one view can still gain there."""
@@ -203,18 +227,19 @@ class _Coverage:
 
     def gain(self, faces: IntArray, position: FloatArray) -> float:
         """What one more view at ``position`` that sees ``faces`` gains (area-weighted)."""
-        if len(faces) == 0:
-            return 0.0
         faces = faces[~self.done[faces]]
         if len(faces) == 0:
             return 0.0
-        q_new, pair, _, _, _ = self._terms(faces, position)
-        g = (
-            (self.count[faces] < self.t) / self.t
-            + ((self.q[faces] < self.q_star) & (q_new >= self.q_star))
-            + self.pair_weight * (~self.in_range[faces] & pair)
-        )
-        return float((self.weight[faces] * g).sum())
+        g = (self.count[faces] < self.t) / self.t
+        short_q = self.q[faces] < self.q_star
+        need = short_q | ~self.in_range[faces]
+        if need.any():
+            sub = faces[need]
+            q_new, pair, _, _, _ = self._terms(sub, position)
+            g[need] += (short_q[need] & (q_new >= self.q_star)) + self.pair_weight * (
+                ~self.in_range[sub] & pair
+            )
+        return float(self.weight[faces] @ g)
 
     def add(self, faces: IntArray, position: FloatArray) -> None:
         """Take the view: update counts, Q, the range flag and the kept rays."""
@@ -230,6 +255,7 @@ class _Coverage:
         self.ray_d[room, slot] = length[sel]
         self.n_rays[room] += 1
         self.count[faces] += 1
+        self.done[faces] = (self.count[faces] >= self.t) & (self.q[faces] >= self.q_star)
 
 
 def _lazy_greedy(
@@ -258,6 +284,43 @@ def _lazy_greedy(
         taken[j] = True
         chosen.append(j)
     return chosen
+
+
+def _choose_verified(
+    cov: _Coverage,
+    vis: sp.csc_matrix,
+    pool: list[View],
+    limit: int,
+    min_gain: float,
+    taken: BoolArray,
+    index: SceneIndex,
+    limits: safety.SafetyLimits,
+    verified: BoolArray,
+    tries: int,
+) -> list[int]:
+    """Lazy greedy over ``pool``, every pick then checked by :func:`safety.check_views`.
+
+    When some picks are rejected they are excluded and the choice is made again from the same
+    state (at most ``tries`` times; after that the rejected picks are just left out).
+    """
+    pos = np.array([v.position_enu_m for v in pool], dtype=np.float64)
+    state = cov.snapshot()
+    picked: list[int] = []
+    for attempt in range(tries):
+        work = taken.copy()
+        picked = _lazy_greedy(cov, vis, pos, limit, min_gain, work)
+        new = [j for j in picked if not verified[j]]
+        _, dropped = safety.check_views(index, [pool[j] for j in new], limits)
+        bad = {int(dv["id"]) for dv in dropped}
+        verified[[j for j in new if j not in bad]] = True
+        if not bad or attempt == tries - 1:
+            picked = [j for j in picked if j not in bad]
+            work[list(bad)] = True
+            taken[:] = work
+            return picked
+        taken[list(bad)] = True
+        cov.restore(state)
+    return picked
 
 
 def repair_views(
@@ -352,6 +415,8 @@ def repair_views(
     pool_patch: list[cands.Patch] = []
     chosen: list[int] = []
     taken = np.zeros(0, dtype=bool)
+    verified = np.zeros(0, dtype=bool)
+    min_gain = settings.min_gain_d2 * d * d
     first_round: cands.Candidates | None = None
     size = cands.SETTINGS.patch_size_factor
     budget_left = max(int(max_new), 0)
@@ -379,37 +444,43 @@ def repair_views(
         seen |= np.asarray(vis_c.getnnz(axis=1)).ravel() > 0
         offset = len(pool_views)
         for v in found.views:
-            pool_views.append(v)
+            pool_views.append(dataclasses.replace(v, id=len(pool_views)))
             pool_patch.append(plist[v.rect_id])
         pool_vis.append(vis_c)
         taken = np.concatenate([taken, np.zeros(len(found.views), dtype=bool)])
-        vis_all = sp.hstack(pool_vis, format="csc")
-        pos_all = np.array([v.position_enu_m for v in pool_views])
-        picked = _lazy_greedy(
-            cov, vis_all, pos_all, budget_left - len(chosen), settings.min_gain_m2, taken
+        verified = np.concatenate([verified, np.zeros(len(found.views), dtype=bool)])
+        picked = _choose_verified(
+            cov,
+            sp.hstack(pool_vis, format="csc"),
+            pool_views,
+            budget_left - len(chosen),
+            min_gain,
+            taken,
+            index,
+            limits,
+            verified,
+            settings.verify_tries,
         )
         chosen += picked
         log.info(
-            "repair round %d: %d patches, %d safe candidates (pool %d), %d chosen",
+            "repair round %d: %d patches, %d candidates (pool %d), %d chosen",
             round_,
             len(plist),
             len(found.views),
             offset + len(found.views),
             len(picked),
         )
-        reach_s = seen
-        if len(chosen) >= budget_left or bool(cov.done[reach_s].all()):
+        if len(chosen) >= budget_left or bool(cov.done[seen].all()):
             break
     result.candidates_safe = len(pool_views)
     _reach_report(result, index, scored, weight, seen, all_def, first_round)
-    # how many more views closure needs, over the same candidates (on a copy of the state)
-    if pool_vis and not bool(cov.done[seen].all()):
+    # the budget binds: how many more views closure needs, over the same candidates
+    if pool_vis and len(chosen) >= budget_left and not bool(cov.done[seen].all()):
         cap = max(settings.closure_cap_min, int(settings.closure_cap_factor * max(max_new, 1)))
         vis_all = sp.hstack(pool_vis, format="csc")
         pos_all = np.array([v.position_enu_m for v in pool_views])
-        extra = _lazy_greedy(cov, vis_all, pos_all, cap, settings.min_gain_m2, taken.copy())
-        complete = bool(cov.done[seen].all()) or len(extra) < cap
-        result.closure_new_views = len(chosen) + len(extra) if complete else None
+        extra = _lazy_greedy(cov, vis_all, pos_all, cap, min_gain, taken.copy())
+        result.closure_new_views = len(chosen) + len(extra) if len(extra) < cap else None
     else:
         result.closure_new_views = len(chosen)
     result.done_m2_at_closure = float(weight[cov.done].sum())

@@ -267,7 +267,12 @@ def _lattice_box(
 
 
 def _cached_site_lattice(
-    index: SceneIndex, lo: FloatArray, hi: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+    index: SceneIndex,
+    lo: FloatArray,
+    hi: FloatArray,
+    limits: SafetyLimits,
+    tol: RoutingTolerances,
+    spacing_m: float | None = None,
 ) -> _Lattice:
     """The site lattice for this box, reused across calls on the same index.
 
@@ -276,7 +281,7 @@ def _cached_site_lattice(
     a lattice whose box holds the requested box is reused (the whole-site box usually does).
     """
     fence = None if limits.fence is None else limits.fence.wkb
-    key = (limits.clearance_m, limits.min_alt_m, limits.max_alt_m, fence, tol)
+    key = (limits.clearance_m, limits.min_alt_m, limits.max_alt_m, fence, tol, spacing_m)
     cache: list[tuple[Any, FloatArray, FloatArray, _Lattice]] = index.__dict__.setdefault(
         "_site_lattices", []
     )
@@ -284,7 +289,7 @@ def _cached_site_lattice(
         if k == key and bool(np.all(c_lo <= lo + 1e-9)) and bool(np.all(c_hi >= hi - 1e-9)):
             return lattice
     volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
-    g = max(limits.clearance_m, (volume / tol.lattice_max_nodes) ** (1 / 3))
+    g = spacing_m or max(limits.clearance_m, (volume / tol.lattice_max_nodes) ** (1 / 3))
     lattice = _Lattice(index, lo.copy(), hi.copy(), g, limits)
     cache.append((key, lo.copy(), hi.copy(), lattice))
     return lattice
@@ -324,8 +329,20 @@ class _Router:
         lo, hi = _lattice_box(self.index, np.array([a, b]), False, self.limits, self.tol)
         volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
         g = max(self.limits.clearance_m / 2.0, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
-        if g >= self._site_lattice().g:
+        site = self._site_lattice()
+        if g >= site.g:
             return None
+        # a lattice this fine over the whole site box, when it fits, is built once and shared
+        # by every leg (views under decks and canopies need many such detours); the stops
+        # join it by safe segments like any other lattice
+        s_lo, s_hi = site.points.min(axis=0), site.points.max(axis=0)
+        s_volume = float(np.prod(np.maximum(s_hi - s_lo, 1e-6)))
+        g_fine = max(
+            self.limits.clearance_m / 2.0, (s_volume / self.tol.lattice_max_nodes) ** (1 / 3)
+        )
+        if g_fine <= 0.75 * site.g:
+            fine = _cached_site_lattice(self.index, s_lo, s_hi, self.limits, self.tol, g_fine)
+            return fine.route(self.index, a, b, self.limits, self.tol)
         return _Lattice(self.index, lo, hi, g, self.limits).route(
             self.index, a, b, self.limits, self.tol
         )
@@ -407,11 +424,21 @@ def _connect(
     limits: SafetyLimits,
     tol: RoutingTolerances,
 ) -> NDArray[np.int64]:
-    """Lattice points (of ``ids``) that a safe straight segment joins to ``end``."""
+    """Lattice points (of ``ids``) that a safe straight segment joins to ``end``.
+
+    The nearest ``tol.connect_first`` points are tried first; the rest of the
+    ``tol.connect_neighbours`` nearest only when none of those connects (each long segment
+    near the surface costs many exact distance queries).
+    """
     d = np.linalg.norm(grid[ids] - end, axis=1)
     near = ids[np.argsort(d)[: tol.connect_neighbours]]
-    ok = segments_ok(index, np.repeat(end[None, :], len(near), axis=0), grid[near], limits)
-    return near[ok]
+    for part in (near[: tol.connect_first], near[tol.connect_first :]):
+        if len(part) == 0:
+            continue
+        ok = segments_ok(index, np.repeat(end[None, :], len(part), axis=0), grid[part], limits)
+        if ok.any():
+            return part[ok]
+    return near[:0]
 
 
 def _shorten(index: SceneIndex, pts: FloatArray, limits: SafetyLimits) -> list[FloatArray]:

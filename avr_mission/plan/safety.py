@@ -49,7 +49,9 @@ class RoutingTolerances:
     without searching for a shorter one."""
     connect_neighbours: int = 200
     """Lattice points tried when connecting a stop to the lattice."""
-    reach_neighbours: tuple[int, ...] = (8, 64)
+    connect_first: int = 24
+    """... of which the nearest this many are tried first (the rest only if none connects)."""
+    reach_neighbours: tuple[int, ...] = (1, 8, 64)
     """Open-air lattice points tried per view in the reachability check (in rounds)."""
 
 
