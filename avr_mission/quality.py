@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -35,6 +36,8 @@ class QualityTolerances:
     before C(f): float32 ray casts must not find f itself."""
     views_per_batch: int = 32
     """Views culled together (bounds the candidate pairs held in memory)."""
+    cull_pairs_per_chunk: int = 2_000_000
+    """Face-view pairs culled together in :func:`visibility` (bounds temporary memory)."""
     pair_elements_per_batch: int = 4_000_000
     """Face x view x view elements per batch in :func:`face_quality`."""
 
@@ -178,28 +181,10 @@ def visibility(
     for start in range(0, n_views, tol.views_per_batch):
         vs = np.arange(start, min(start + tol.views_per_batch, n_views))
         lists = tree.query_ball_point(pos[vs], d + eps_d, workers=-1, return_sorted=False)
-        parts = [
-            _cull_view(
-                int(j),
-                np.asarray(cand, dtype=np.int64),
-                pos,
-                look,
-                right,
-                up,
-                centers,
-                normals,
-                d,
-                eps_d,
-                tan_h,
-                tan_v,
-            )
-            for j, cand in zip(vs, lists, strict=True)
-        ]
         st.pairs_tested += sum(len(cand) for cand in lists)
-        face = np.concatenate([p[0] for p in parts])
-        v = np.concatenate([p[1] for p in parts])
-        dist = np.concatenate([p[2] for p in parts])
-        view = np.repeat(vs, [len(p[0]) for p in parts])
+        face, v, dist, view = _cull_views(
+            vs, lists, pos, look, right, up, centers, normals, d, eps_d, tan_h, tan_v, tol
+        )
         st.rays_cast += len(face)
         blocked = index.rays_blocked(pos[view], v, dist - gap)
         rows.append(face[~blocked])
@@ -219,9 +204,9 @@ def visibility(
     return vis
 
 
-def _cull_view(
-    j: int,
-    cand: IntArray,
+def _cull_views(
+    vs: IntArray,
+    lists: Any,
     pos: FloatArray,
     look: FloatArray,
     right: FloatArray,
@@ -232,22 +217,45 @@ def _cull_view(
     eps_d: float,
     tan_h: float,
     tan_v: float,
-) -> tuple[IntArray, FloatArray, FloatArray]:
-    """Frustum, distance-band and facing tests of one view's candidate faces.
+    tol: QualityTolerances,
+) -> tuple[IntArray, FloatArray, FloatArray, IntArray]:
+    """Frustum, distance-band and facing tests of a batch of views' candidate faces.
 
-    Returns the surviving faces, their vectors s -> C(f) (k, 3) and distances (k,).
+    ``lists[i]`` (a sequence of int sequences, as cKDTree.query_ball_point returns them)
+    holds the candidate faces of view ``vs[i]``; all pairs are tested together
+    (in chunks of ``tol.cull_pairs_per_chunk``). Returns the surviving faces, their vectors
+    s -> C(f) (k, 3), distances (k,) and views (k,).
     """
-    v = np.take(centers, cand, axis=0) - pos[j]
-    cam = v @ np.stack([right[j], up[j], look[j]]).T  # camera coordinates x, y, z
-    z = cam[:, 2]
-    sel = np.flatnonzero(
-        (z > 0) & (np.abs(cam[:, 0]) <= tan_h * z) & (np.abs(cam[:, 1]) <= tan_v * z)
+    lens = np.array([len(c) for c in lists], dtype=np.int64)
+    out: list[tuple[IntArray, FloatArray, FloatArray, IntArray]] = []
+    start = 0
+    while start < len(vs):
+        cum = np.cumsum(lens[start:])
+        stop = start + max(1, int(np.searchsorted(cum, tol.cull_pairs_per_chunk, side="right")))
+        part = lists[start:stop]
+        n = int(lens[start:stop].sum())
+        if n:
+            cand = np.concatenate([np.asarray(c, dtype=np.int64) for c in part])
+            view = np.repeat(vs[start:stop], lens[start:stop])
+            v = np.take(centers, cand, axis=0) - np.take(pos, view, axis=0)
+            z = np.einsum("ij,ij->i", v, np.take(look, view, axis=0))
+            x = np.einsum("ij,ij->i", v, np.take(right, view, axis=0))
+            y = np.einsum("ij,ij->i", v, np.take(up, view, axis=0))
+            sel = np.flatnonzero((z > 0) & (np.abs(x) <= tan_h * z) & (np.abs(y) <= tan_v * z))
+            cand, view, v = cand[sel], view[sel], np.take(v, sel, axis=0)
+            dist = np.sqrt(x[sel] ** 2 + y[sel] ** 2 + z[sel] ** 2)
+            facing = np.einsum("ij,ij->i", v, np.take(normals, cand, axis=0)) < 0
+            keep = np.flatnonzero((np.abs(dist - d) <= eps_d) & facing)
+            out.append((cand[keep], np.take(v, keep, axis=0), dist[keep], view[keep]))
+        start = stop
+    if not out:
+        return (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))
+    return (
+        np.concatenate([o[0] for o in out]),
+        np.concatenate([o[1] for o in out]),
+        np.concatenate([o[2] for o in out]),
+        np.concatenate([o[3] for o in out]),
     )
-    cand, v, cam = cand[sel], np.take(v, sel, axis=0), np.take(cam, sel, axis=0)
-    dist = np.sqrt(np.einsum("ij,ij->i", cam, cam))
-    facing = np.einsum("ij,ij->i", v, np.take(normals, cand, axis=0)) < 0
-    sel = np.flatnonzero((np.abs(dist - d) <= eps_d) & facing)
-    return cand[sel], np.take(v, sel, axis=0), dist[sel]
 
 
 def face_quality(
