@@ -12,8 +12,10 @@ pairs actually tested is in tools/bench_visibility.py.
 
 Real-model cases (issue 9): the shared scenes (../shared/scenes, made by other people) at the
 example config with home outside the footprint, remeshed finer (planning.remesh_edge_m) to
-about 200k faces; target <= 30 s at B = 800 on 2 cores. "done / reachable" is the open area
-with |kappa| >= t and Q >= Q* over the open area some safe candidate sees.
+about 200k faces; target <= 30 s at B = 800 on 2 cores. "cpu s" is the process's CPU time
+(user + system: on a machine shared with other work, wall time says little). "done /
+reachable" is the open area with |kappa| >= t and Q >= Q* over the open area some safe
+candidate sees.
 """
 
 from __future__ import annotations
@@ -122,10 +124,12 @@ def run_real_case(scene: Path, edge_m: float, budget: int) -> dict[str, object]:
     stages = plan.timings_s
     reach = plan.quality["reach"]
     top = sorted(stages.items(), key=lambda kv: -kv[1])[:3]
+    usage = resource.getrusage(resource.RUSAGE_SELF)
     return {
         "faces": len(result.proxy.faces),
         "views": len(plan.views),
         "total_s": total,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
         "peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "reachable": reach["share_open_reachable"],
         "done": reach["share_open_done"],
@@ -148,6 +152,7 @@ def _real_table(scenes: Path) -> None:
         "B",
         "views",
         "total s",
+        "cpu s",
         "slowest stages s",
         "peak GiB",
         "reachable",
@@ -179,6 +184,7 @@ def _real_table(scenes: Path) -> None:
             str(budget),
             str(r["views"]),
             f"{r['total_s']:.1f}",
+            f"{r['cpu_s']:.1f}",
             r["top"],
             f"{r['peak_gib']:.2f}",
             f"{r['reachable']:.3f}",
