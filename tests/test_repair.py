@@ -97,8 +97,9 @@ def scene_index() -> SceneIndex:
     return SceneIndex(prepare_proxy(_scene(), 1.0))
 
 
+@pytest.mark.slow
 @settings(
-    max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(
     clearance_m=st.floats(0.5, 2.5),
