@@ -36,10 +36,6 @@ log = logging.getLogger(__name__)
 
 Point = tuple[float, float, float]
 
-REPAIR_PASSES = 2
-"""Calls of :func:`repair.repair_views`: a second one, for the faces still short, only when
-the first scored a sample of the deficient faces (large proxies)."""
-
 
 @dataclass
 class PlanResult:
@@ -203,35 +199,29 @@ def plan_views(
         fq, qreport = evaluate_quality(index, views, cfg)
     with timer.stage("repair"):
         open_mask = repair.open_faces(index, seed=pl.seed)
-        n_repair, reachable = 0, np.zeros(len(open_mask), dtype=bool)
-        for pass_ in range(REPAIR_PASSES):
-            search = repair.repair_views(
-                index,
-                views,
-                fq,
-                cfg.camera,
-                d,
-                eps_d,
-                pl.min_views_per_face,
-                p["q_star"],
-                limits,
-                open_mask,
-                max_new=pl.view_budget - len(views),
-                first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
-                first_rect_id=max(rc.id for rc in rects) + 1,
-                seed=pl.seed + pass_,
-                pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
-                theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
-            )
-            reachable |= search.reachable
-            new_views = [fit_gimbal(v, cfg) for v in search.views]
-            n_repair += len(new_views)
-            if new_views:
-                views, rects = views + new_views, rects + search.rects
-                fq, qreport = evaluate_quality(index, views, cfg)
-            if not new_views or search.faces_scored >= search.deficient_faces:
-                break  # every deficient face was scored: the search is closed
-        search.reachable = reachable | search.reachable
+        search = repair.repair_views(
+            index,
+            views,
+            fq,
+            cfg.camera,
+            d,
+            eps_d,
+            pl.min_views_per_face,
+            p["q_star"],
+            limits,
+            open_mask,
+            max_new=pl.view_budget - len(views),
+            first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
+            first_rect_id=max(rc.id for rc in rects) + 1,
+            seed=pl.seed,
+            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
+            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
+        )
+        new_views = [fit_gimbal(v, cfg) for v in search.views]
+        n_repair = len(new_views)
+        if new_views:
+            views, rects = views + new_views, rects + search.rects
+            fq, qreport = evaluate_quality(index, views, cfg)
     with timer.stage("tour"):
         order, report = tour.plan_tour(
             views, rects, tuple(home_air), d, r, improve=pl.improve_tour, seed=pl.seed
