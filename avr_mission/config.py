@@ -280,6 +280,24 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class NextVisitConfig:
+    """The next visit (``avr-mission next``): which faces of a reconstruction need new views,
+    and when the loop stops."""
+
+    target_share: float = 0.95
+    """Stop when this share of the visible proxy area is good (|kappa| >= t, Q >= Q* and the
+    reconstruction's point support at least ``min_point_density_per_m2``), 0..1."""
+    min_gain: float = 0.02
+    """Stop when the last visit raised the share of the visible area with |kappa| >= t and
+    Q >= Q* by less than this (share, 0..1): more visits would bring little."""
+    min_point_density_per_m2: float = 5.0
+    """Faces of the reconstruction's proxy with fewer reconstructed points per m^2 than this
+    have thin support and get new views, however many views saw them."""
+    min_region_area_m2: float = 0.5
+    """Connected low-quality regions smaller than this (m^2) are left alone (meshing noise)."""
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole mission config: one field per TOML table."""
 
@@ -291,6 +309,7 @@ class Config:
     survey: SurveyConfig = field(default_factory=SurveyConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    next: NextVisitConfig = field(default_factory=NextVisitConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -476,6 +495,13 @@ def validate(cfg: Config) -> Config:
     if not -90.0 <= sv.pitch_deg <= 0.0:
         raise ConfigError(f"{src}: survey.pitch_deg must be in [-90, 0]")
     _positive(cfg.sim.speed_factor, f"{src}: sim.speed_factor")
+    nx = cfg.next
+    for key in ("target_share", "min_gain"):
+        v = getattr(nx, key)
+        if not 0.0 <= v <= 1.0:
+            raise ConfigError(f"{src}: next.{key} = {v}: must be a share in [0, 1]")
+    _positive(nx.min_point_density_per_m2, f"{src}: next.min_point_density_per_m2", True)
+    _positive(nx.min_region_area_m2, f"{src}: next.min_region_area_m2", True)
     return cfg
 
 

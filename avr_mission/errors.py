@@ -38,3 +38,8 @@ class LinkLostError(VehicleError):
 
 class FlightLogError(AvrMissionError):
     """A flight log (MCAP) cannot be written or read."""
+
+
+class NextVisitError(AvrMissionError):
+    """A reconstruction folder cannot be used to plan the next visit (missing or malformed
+    proxy.ply, report.json or the visits' photos.json)."""

@@ -28,7 +28,7 @@ from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
-from avr_mission.model import Plan, View, Waypoint
+from avr_mission.model import Plan, Rectangle, TourReport, View, Waypoint
 from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
@@ -53,7 +53,7 @@ class PlanResult:
     budget_report: dict[str, Any] = field(default_factory=dict)
 
 
-class _Timer:
+class StageTimer:
     def __init__(self) -> None:
         self.stages: dict[str, float] = {}
 
@@ -99,7 +99,7 @@ def plan_views(
     proxy: trimesh.Trimesh,
     cfg: Config,
     mesh_info: dict[str, Any] | None = None,
-    timer: _Timer | None = None,
+    timer: StageTimer | None = None,
 ) -> PlanResult:
     """Plan views and a safe tour on an already loaded proxy mesh.
 
@@ -112,7 +112,7 @@ def plan_views(
     mesh_info
         Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
     """
-    timer = timer or _Timer()
+    timer = timer or StageTimer()
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
@@ -226,18 +226,8 @@ def plan_views(
             views, rects = views + new_views, rects + new_rects
             n_repair += len(new_views)
             fq, qreport = evaluate_quality(index, views, cfg)
-    with timer.stage("tour"):
-        order, report = tour.plan_tour(
-            views, rects, tuple(home_air), d, r, improve=pl.improve_tour, seed=pl.seed
-        )
-    with timer.stage("routing"):
-        by_id = {v.id: v for v in views}
-        stops = (
-            [Waypoint(_t3(home_air))]
-            + [Waypoint(by_id[i].position_enu_m, i) for i in order]
-            + [Waypoint(_t3(home_air))]
-        )
-        waypoints = routing.route_tour(index, stops, limits)
+    order, report, waypoints = tour_and_route(index, views, rects, cfg, limits, timer)
+    by_id = {v.id: v for v in views}
     flown = tour.path_length(np.array([w.position_enu_m for w in waypoints]))
     qreport["flown_path_length_m"] = flown
     qreport["transit_waypoints"] = sum(1 for w in waypoints[1:-1] if w.view_id is None)
@@ -268,6 +258,48 @@ def plan_views(
     return PlanResult(
         plan=plan, proxy=proxy, index=index, face_quality=fq, budget_report=budget_report
     )
+
+
+def tour_and_route(
+    index: SceneIndex,
+    views: list[View],
+    rects: list[Rectangle],
+    cfg: Config,
+    limits: safety.SafetyLimits,
+    timer: StageTimer | None = None,
+) -> tuple[list[int], TourReport, list[Waypoint]]:
+    """The tour through ``views`` from home (at take-off altitude) back to home, re-routed
+    around the proxy where a straight transit is unsafe.
+
+    Returns
+    -------
+    (photo order as view ids, the tour report, the flown waypoints from home to home)
+    """
+    timer = timer or StageTimer()
+    p = resolved_params(cfg)
+    pl = cfg.planning
+    home_air = np.asarray(cfg.site.home_enu_m, dtype=np.float64) + np.array(
+        [0.0, 0.0, cfg.mission.takeoff_altitude_m]
+    )
+    with timer.stage("tour"):
+        order, report = tour.plan_tour(
+            views,
+            rects,
+            tuple(home_air),
+            p["d_m"],
+            p["r_m"],
+            improve=pl.improve_tour,
+            seed=pl.seed,
+        )
+    with timer.stage("routing"):
+        by_id = {v.id: v for v in views}
+        stops = (
+            [Waypoint(_t3(home_air))]
+            + [Waypoint(by_id[i].position_enu_m, i) for i in order]
+            + [Waypoint(_t3(home_air))]
+        )
+        waypoints = routing.route_tour(index, stops, limits)
+    return order, report, waypoints
 
 
 def check_takeoff_column(
@@ -384,47 +416,57 @@ def plan_to_dir(
     Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
     mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
     """
-    from avr_mission.export import write_missions as export_missions
-    from avr_mission.plan import plot as plotmod
-
-    timer = _Timer()
+    timer = StageTimer()
     with timer.stage("load"):
         proxy = mesh.load_mesh(mesh_path)
         info = mesh.mesh_facts(proxy, mesh_path)
     result = plan_views(proxy, cfg, info, timer)
     out = Path(out_dir)
     with StagedDir(out) as stage:
-        with timer.stage("write"):
-            result.plan.write(stage.path / "plan.json")
-            plotmod.write_quality_ply(
-                result.proxy,
-                result.face_quality,
-                resolved_params(cfg)["q_star"],
-                stage.path / "quality.ply",
-            )
-            if write_missions:
-                index = result.index
-                limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
-                export_missions(
-                    result.plan,
-                    cfg,
-                    stage.path,
-                    path_check=_path_checker(index, limits),
-                    route=_leg_router(index, limits),
-                )
-        if plot:
-            with timer.stage("plot"):
-                plotmod.plot_plan(
-                    result.proxy,
-                    result.plan,
-                    stage.path / "plan.png",
-                    face_quality=result.face_quality,
-                )
-        result.plan.timings_s = timer.stages
-        result.plan.write(stage.path / "plan.json")
+        write_plan_files(result, cfg, stage.path, timer, plot=plot, write_missions=write_missions)
         names = sorted(x.name for x in stage.path.iterdir())
     result.files = [out / n for n in names]
     return result
+
+
+def write_plan_files(
+    result: PlanResult,
+    cfg: Config,
+    folder: Path,
+    timer: StageTimer,
+    plot: bool = True,
+    write_missions: bool = True,
+) -> None:
+    """Write ``plan.json``, ``quality.ply``, the validated mission files and ``plan.png``
+    (unless ``plot`` is False) of a planning result into ``folder`` (a staging folder)."""
+    from avr_mission.export import write_missions as export_missions
+    from avr_mission.plan import plot as plotmod
+
+    with timer.stage("write"):
+        result.plan.write(folder / "plan.json")
+        plotmod.write_quality_ply(
+            result.proxy,
+            result.face_quality,
+            resolved_params(cfg)["q_star"],
+            folder / "quality.ply",
+        )
+        if write_missions:
+            index = result.index
+            limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+            export_missions(
+                result.plan,
+                cfg,
+                folder,
+                path_check=_path_checker(index, limits),
+                route=_leg_router(index, limits),
+            )
+    if plot:
+        with timer.stage("plot"):
+            plotmod.plot_plan(
+                result.proxy, result.plan, folder / "plan.png", face_quality=result.face_quality
+            )
+    result.plan.timings_s = timer.stages
+    result.plan.write(folder / "plan.json")
 
 
 def _path_checker(
