@@ -260,15 +260,15 @@ def test_converged_when_the_last_visit_gained_too_little(
 ) -> None:
     mesh = site["mesh"]
     assert isinstance(mesh, trimesh.Trimesh)
-    full: list[View] = site["full"]  # type: ignore[assignment]
+    south: list[View] = site["south"]  # type: ignore[assignment]
     recon = _write_recon(
         tmp_path,
         mesh,
         np.full(len(mesh.faces), DENSE),
-        [full, full],
+        [south, south[:2]],  # visit 2 took two of visit 1's photos again
         site["origin"],  # type: ignore[arg-type]
     )
-    cfg_path = _config(tmp_path, "[next]\ntarget_share = 1.0\nmin_gain = 0.1\n")
+    cfg_path = _config(tmp_path, "[next]\ntarget_share = 1.0\nmin_gain = 0.02\n")
     out = tmp_path / "visit3"
     assert main(["next", str(recon), "--config", str(cfg_path), "--out", str(out)]) == 0
     doc = json.loads((out / "next.json").read_text())
@@ -276,7 +276,7 @@ def test_converged_when_the_last_visit_gained_too_little(
     assert doc["plan"] is None
     assert {p.name for p in out.iterdir()} == {"next.json", "visits.csv"}  # no mission
     gain = doc["visits"][1]["share_ok"] - doc["visits"][0]["share_ok"]
-    assert 0 <= gain < 0.1 and "converged" in doc["reason"]
+    assert 0 <= gain < 0.02 and "converged" in doc["reason"]
 
 
 def test_target_met_writes_no_mission(site: dict[str, object], tmp_path: Path) -> None:

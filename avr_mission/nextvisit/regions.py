@@ -56,27 +56,6 @@ def deficiency(
     return Deficiency(few_views=few, low_quality=low, thin_support=thin)
 
 
-def with_thin_support_short(
-    fq_now: quality.FaceQuality, fq_taken: quality.FaceQuality, thin: BoolArray, t: int
-) -> quality.FaceQuality:
-    """``fq_now`` with every thin-support face counted one view short of t until it gets a
-    new view: the photos that saw it did not give it points, so views alone do not settle it.
-
-    ``fq_taken`` is the quality under the photos taken; ``fq_now`` under those plus the views
-    planned so far. A thin face's count becomes min(kappa_taken, t - 1) + (new views).
-    """
-    taken = np.asarray(fq_taken.kappa)
-    new = np.asarray(fq_now.kappa) - taken
-    kappa = np.where(thin, np.minimum(taken, t - 1) + new, np.asarray(fq_now.kappa))
-    return quality.FaceQuality(
-        kappa=kappa.astype(np.int64),
-        theta_deg=fq_now.theta_deg,
-        quality=fq_now.quality,
-        best_pair=fq_now.best_pair,
-        pair_in_range=fq_now.pair_in_range,
-    )
-
-
 def connected_regions(proxy: trimesh.Trimesh, mask: BoolArray) -> NDArray[np.int64]:
     """(F,) int: region label of every masked face (connected across shared edges), -1 else.
 

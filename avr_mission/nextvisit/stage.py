@@ -31,7 +31,6 @@ from avr_mission.nextvisit import regions as regmod
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
 from avr_mission.plan import repair, tour
 from avr_mission.plan.pipeline import (
-    REPAIR_ROUNDS,
     PlanResult,
     StageTimer,
     check_takeoff_column,
@@ -167,9 +166,7 @@ def next_visit(
     rects: list[Rectangle] = []
     if status == "planned":
         with timer.stage("repair"):
-            new_views, rects = _new_views(
-                index, taken, vis_taken, fq_taken, why, planned, open_mask, cfg
-            )
+            new_views, rects = _new_views(index, taken, fq_taken, why, planned, open_mask, cfg)
         if not new_views:
             status = "nothing reachable"
             reason = (
@@ -288,58 +285,56 @@ def _verdict(
 def _new_views(
     index: SceneIndex,
     taken: CapturedViews,
-    vis_taken: sp.csr_matrix,
     fq_taken: quality.FaceQuality,
     why: regmod.Deficiency,
     planned: NDArray[np.bool_],
     open_mask: NDArray[np.bool_],
     cfg: Config,
 ) -> tuple[list[View], list[Rectangle]]:
-    """New views for the planned regions, by the planner's repair search with the photos
-    taken as the existing views, in rounds like the planner's (quality re-evaluated with the
-    new views after each)."""
+    """New views for the planned regions, by the planner's search until closure.
+
+    First the faces the quality model finds short (|kappa| < t or Q < Q*), with the photos
+    taken as the existing views. Then, with what is left of the budget, the faces with thin
+    point support that the model finds covered: the photos that saw them gave no points, so
+    they do not count there; only the new views do (the search counts views itself, so this
+    is a second search with the new views as the existing ones).
+    """
     p = resolved_params(cfg)
-    d, eps_d, t, q_star = p["d_m"], p["eps_d_m"], int(p["t"]), p["q_star"]
     pl = cfg.planning
     existing = [
         View(id=i, rect_id=-1, position_enu_m=_t3(pos), look_enu=_t3(look))
         for i, (pos, look) in enumerate(zip(taken.positions_enu_m, taken.looks_enu, strict=True))
     ]
     limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+    short = (why.few_views | why.low_quality) & planned
+    thin_only = why.thin_support & planned & ~short
     new_views: list[View] = []
     rects: list[Rectangle] = []
-    fq_now = fq_taken
-    for round_ in range(REPAIR_ROUNDS):
-        views, new_rects = repair.repair_views(
+    for base, deficient in ((existing, short), ([], thin_only)):
+        budget_left = pl.view_budget - len(new_views)
+        if not deficient.any() or budget_left <= 0:
+            continue
+        search = repair.repair_views(
             index,
-            existing + new_views,
-            regmod.with_thin_support_short(fq_now, fq_taken, why.thin_support, t),
+            base + new_views,
+            fq_taken,
             cfg.camera,
-            d,
-            eps_d,
-            t,
-            q_star,
+            p["d_m"],
+            p["eps_d_m"],
+            int(p["t"]),
+            p["q_star"],
             limits,
-            open_mask & planned,
-            max_new=pl.view_budget - len(new_views),
+            open_mask,
+            max_new=budget_left,
             first_id=len(existing) + len(new_views),
             first_rect_id=len(rects),
-            seed=pl.seed + round_,
+            seed=pl.seed,
+            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
+            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
+            deficient=deficient,
         )
-        views = [fit_gimbal(v, cfg) for v in views]
-        if not views:
-            break
-        new_views, rects = new_views + views, rects + new_rects
-        vis_new = quality.visibility(
-            index,
-            [v.position_enu_m for v in new_views],
-            [v.look_enu for v in new_views],
-            cfg.camera,
-            d,
-            eps_d,
-        )
-        positions = np.vstack([taken.positions_enu_m, [v.position_enu_m for v in new_views]])
-        fq_now = _face_quality(sp.hstack([vis_taken, vis_new]).tocsr(), index, positions, cfg)
+        new_views += [fit_gimbal(v, cfg) for v in search.views]
+        rects += search.rects
     log.info("%d new views in %d rectangles", len(new_views), len(rects))
     return new_views, rects
 
