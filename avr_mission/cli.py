@@ -38,6 +38,7 @@ COMMAND_MODULES = (
     "avr_mission.export.commands",
     "avr_mission.flight.commands",
     "avr_mission.sim.commands",
+    "avr_mission.recon.commands",
 )
 
 

@@ -280,6 +280,60 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class ReconConfig:
+    """``reconstruct``: pycolmap structure from motion on the CPU, alignment and proxy mesh."""
+
+    num_threads: int = 2
+    """CPU threads for SIFT extraction, matching, mapping and bundle adjustment."""
+    max_image_size_px: int = 3200
+    """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
+    max_num_features: int = 8192
+    """Most SIFT features kept per photo."""
+    spatial_neighbors: int = 20
+    """Spatial matching: each photo is matched with at most this many nearest photos (by the
+    logged position priors)."""
+    spatial_max_distance_m: float = 40.0
+    """Spatial matching: only photos whose position priors lie within this distance (metres)."""
+    min_registered_fraction: float = 0.5
+    """The reconstruction fails (exit 2) when it registers fewer than this share of photos."""
+    align_max_error_m: float = 1.0
+    """RANSAC inlier distance (metres) between a camera centre and its logged position when
+    the model is aligned (Sim3) to the mission's ENU frame; about the GNSS error."""
+    mesh: Literal["auto", "heightfield", "poisson"] = "auto"
+    """proxy.ply surface: ``heightfield`` (2.5D, Delaunay on xy, fine after a nadir survey),
+    ``poisson`` (screened Poisson on oriented points, true 3D with overhangs) or ``auto``
+    (heightfield for one visit, poisson for several)."""
+    heightfield_cell_m: float = 0.5
+    """Heightfield proxy: the points are thinned to one (median height) per square cell of
+    this size (metres) before the triangulation."""
+    poisson_depth: int = 10
+    """Screened Poisson octree depth (finer surfaces, longer runs)."""
+    poisson_trim: float = 7.0
+    """Screened Poisson density trim (PoissonRecon's SurfaceTrimmer --trim): higher removes
+    more of the surface that few points support."""
+    support_radius_m: float = 0.5
+    """Faces gather the evidence of the points within this distance (metres) of their centre;
+    Poisson faces with no point that close are trimmed."""
+    normal_neighbors: int = 12
+    """Points used to fit each point's normal (PCA over its nearest neighbours)."""
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """``evaluate``: accuracy and completeness of a reconstruction against the true mesh."""
+
+    tau_m: float = 0.05
+    """Distance threshold tau (metres) for completeness, precision and the F-score."""
+    surface_samples: int = 200_000
+    """Points sampled on the true surface (area-uniform, seeded) for completeness."""
+    max_depth_m: float = 50.0
+    """Depth error and pixel completeness count only ground-truth pixels nearer than this
+    (metres), as the paper does."""
+    seed: int = 0
+    """Seed of the surface sampling."""
+
+
+@dataclass(frozen=True)
 class Config:
     """A whole mission config: one field per TOML table."""
 
@@ -291,6 +345,8 @@ class Config:
     survey: SurveyConfig = field(default_factory=SurveyConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    recon: ReconConfig = field(default_factory=ReconConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -476,6 +532,21 @@ def validate(cfg: Config) -> Config:
     if not -90.0 <= sv.pitch_deg <= 0.0:
         raise ConfigError(f"{src}: survey.pitch_deg must be in [-90, 0]")
     _positive(cfg.sim.speed_factor, f"{src}: sim.speed_factor")
+    rc = cfg.recon
+    for key in ("num_threads", "max_image_size_px", "max_num_features", "spatial_neighbors"):
+        if getattr(rc, key) < 1:
+            raise ConfigError(f"{src}: recon.{key} must be >= 1")
+    for key in ("spatial_max_distance_m", "align_max_error_m", "heightfield_cell_m"):
+        _positive(getattr(rc, key), f"{src}: recon.{key}")
+    _positive(rc.support_radius_m, f"{src}: recon.support_radius_m")
+    if not 0.0 < rc.min_registered_fraction <= 1.0:
+        raise ConfigError(f"{src}: recon.min_registered_fraction must be in (0, 1]")
+    if not 5 <= rc.poisson_depth <= 14 or rc.normal_neighbors < 3:
+        raise ConfigError(f"{src}: recon.poisson_depth must be 5..14, normal_neighbors >= 3")
+    _positive(cfg.evaluate.tau_m, f"{src}: evaluate.tau_m")
+    _positive(cfg.evaluate.max_depth_m, f"{src}: evaluate.max_depth_m")
+    if cfg.evaluate.surface_samples < 1000:
+        raise ConfigError(f"{src}: evaluate.surface_samples must be >= 1000")
     return cfg
 
 

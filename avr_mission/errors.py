@@ -38,3 +38,13 @@ class LinkLostError(VehicleError):
 
 class FlightLogError(AvrMissionError):
     """A flight log (MCAP) cannot be written or read."""
+
+
+class VisitError(AvrMissionError):
+    """A visit folder cannot be reconstructed: photos.json missing or malformed, no captures,
+    missing photos or photos that do not match the manifest."""
+
+
+class ReconstructionError(AvrMissionError):
+    """A reconstruction failed (too few photos registered, alignment impossible) or a
+    reconstruction folder is missing or malformed."""

@@ -1,0 +1,145 @@
+"""``avr-mission reconstruct`` and ``avr-mission evaluate``: thin typer commands over the stages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+
+def _fmt(v: object, spec: str = ".2f") -> str:
+    return "-" if v is None else format(v, spec) if isinstance(v, float) else str(v)
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{v * 100:.1f} %"
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``reconstruct`` and ``evaluate`` to the CLI."""
+
+    @app.command()
+    def reconstruct(
+        visits: Annotated[
+            list[Path],
+            typer.Argument(help="Visit folders (photos.json + photos/), in flight order."),
+        ],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Reconstruction folder.")],
+        from_recon: Annotated[
+            Path | None,
+            typer.Option(
+                "--from",
+                help="Earlier reconstruction of the first visits: its database is reused "
+                "(their features are not extracted again, their pairs not matched again).",
+            ),
+        ] = None,
+        config: Annotated[
+            Path | None, typer.Option("--config", "-c", help="Mission config TOML (its recon table).")
+        ] = None,
+        dense: Annotated[
+            bool,
+            typer.Option(
+                "--dense", help="Dense MVS (patch_match_stereo); needs a CUDA build of pycolmap."
+            ),
+        ] = False,
+        mesh: Annotated[
+            str | None,
+            typer.Option(
+                "--mesh", help="Proxy surface: heightfield, poisson or auto (recon.mesh)."
+            ),
+        ] = None,
+    ) -> None:
+        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, ENU alignment, BA); write the COLMAP model, points.ply, proxy.ply and report.json."""  # noqa: E501
+        from avr_mission import config as cfgmod
+        from avr_mission.errors import ConfigError
+        from avr_mission.recon.reconstruct import reconstruct as run
+
+        if mesh not in (None, "heightfield", "poisson", "auto"):
+            raise ConfigError(f"--mesh {mesh}: give heightfield, poisson or auto")
+        cfg = cfgmod.load_config(config)
+        result = run(
+            visits, out, cfg, from_recon=from_recon, dense=dense, mesh_kind=mesh, progress=True
+        )
+        r = result.report
+        table = Table(title=f"reconstruction: {out}")
+        table.add_column("")
+        table.add_column("value", justify="right")
+        rows = [
+            ("model", r["model"].upper()),
+            ("photos registered", f"{r['images_registered']} / {r['images_total']}"),
+            ("photos extracted now", str(r["images_extracted"])),
+            ("image pairs matched", str(r["image_pairs_matched"])),
+            ("points", str(r["points"])),
+            ("mean track length", _fmt(r["track_length_mean"])),
+            ("mean reprojection error px", _fmt(r["reprojection_error_px_mean"], ".3f")),
+            ("camera centres vs logged, RMS m", _fmt(r["align_rms_m"], ".3f")),
+            ("proxy", r["proxy"]),
+        ]
+        rows += [(f"time {k} s", f"{v:.1f}") for k, v in r["times_s"].items()]
+        for row in rows:
+            table.add_row(*row)
+        table.caption = "files: " + ", ".join(str(p.relative_to(out)) for p in result.files)
+        console.print(table)
+        if r["model"] == "sparse":
+            why = result.dense_skipped or "run with --dense on a CUDA build for a dense model"
+            console.print(f"[bold yellow]the model is SPARSE[/] (SfM points only): {why}")
+
+    @app.command()
+    def evaluate(
+        recon: Annotated[Path, typer.Argument(help="Reconstruction folder (reconstruct --out).")],
+        truth: Annotated[
+            Path, typer.Option("--truth", help="True mesh (PLY, OBJ, STL, GLB), ENU metres.")
+        ],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Evaluation folder.")],
+        config: Annotated[
+            Path | None, typer.Option("--config", "-c", help="Mission config TOML (its evaluate table).")
+        ] = None,
+        tau_m: Annotated[
+            float | None, typer.Option("--tau", help="Override evaluate.tau_m (metres).")
+        ] = None,
+        no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip the PNG plots.")] = False,
+    ) -> None:
+        """Accuracy, completeness, F-score, depth error and pixel completeness of a reconstruction against the true mesh; write metrics.json and PNG plots."""  # noqa: E501
+        from avr_mission import config as cfgmod
+        from avr_mission.recon.evaluate import evaluate as run
+
+        cfg = cfgmod.load_config(config)
+        if tau_m is not None:
+            cfg = cfgmod.replace(cfg, "evaluate", tau_m=tau_m)
+        m = run(recon, truth, out, cfg, plot=not no_plot)
+        acc, dep = m["accuracy_mm"], m["depth_error_mm"]
+        tau_mm = m["tau_m"] * 1000
+        table = Table(title=f"evaluation of {recon} ({m['model'].upper()} model)")
+        table.add_column("")
+        table.add_column("value", justify="right")
+        for row in (
+            ("points", str(m["points"])),
+            (
+                "accuracy mean / median / p90 mm",
+                " / ".join(_fmt(acc[k], ".1f") for k in ("mean", "median", "p90")),
+            ),
+            (f"precision at {tau_mm:.0f} mm", _pct(m["precision"])),
+            (
+                f"completeness at {tau_mm:.0f} mm (observed surface)",
+                _pct(m["completeness_observed"]),
+            ),
+            (f"completeness at {tau_mm:.0f} mm (whole true mesh)", _pct(m["completeness"])),
+            (f"F-score at {tau_mm:.0f} mm", _pct(m["f_score"])),
+            (
+                "depth error mean / std mm",
+                f"{_fmt(dep['mean'], '.1f')} / {_fmt(dep['std'], '.1f')}",
+            ),
+            ("pixel completeness", _pct(m["pixel_completeness"])),
+        ):
+            table.add_row(*row)
+        table.caption = f"files in {out}: metrics.json" + (
+            "" if no_plot else ", accuracy.png, completeness.png, depth_error.png"
+        )
+        console.print(table)
+        if m["model"] == "sparse":
+            console.print(f"[bold yellow]sparse model:[/] {m['note']}")

@@ -1,0 +1,220 @@
+"""``avr-mission evaluate RECON --truth TRUE.ply --out EVAL``: the reconstruction against truth.
+
+Figures (``metrics.json``, CONTRACTS.md section 4):
+
+- **accuracy**: distance of every reconstructed point to the true surface (exact closest
+  point), mm: mean, median, p90; **precision** at tau: share of points within tau.
+- **completeness** at tau: share of the true surface area (area-uniform seeded samples) within
+  tau of a reconstructed point, over the whole true mesh and over the part any photo saw
+  (faces in the visits' ``truth/*.faces.npy``); **F-score** = 2 P R / (P + R) with the latter.
+- **depth error** (the paper's): for every registered photo, the points it observes are
+  projected through its *reconstructed* (ENU-aligned) pose; their depth is compared with the
+  ground-truth depth map at the same pixel (pixels nearer than ``evaluate.max_depth_m``), mm:
+  mean, std, median, p90. **Pixel completeness**: share of the ground-truth pixels of all photos
+  taken that got a reconstructed depth. For a sparse model both are sparse by nature, and
+  ``metrics.json`` says ``"model": "sparse"``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pycolmap
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from avr_mission import mesh as meshmod
+from avr_mission.config import Config
+from avr_mission.errors import ReconstructionError, VisitError
+from avr_mission.fileio import StagedDir, atomic_write_text
+from avr_mission.raycast import SceneIndex
+from avr_mission.recon.points import read_points_ply
+from avr_mission.recon.reconstruct import read_report
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+METRICS_FORMAT = "avr-mission evaluate 1"
+
+
+@dataclass
+class DepthSamples:
+    """Reconstructed vs ground-truth depth at the same pixels, over all photos."""
+
+    error_m: FloatArray
+    """(n,) float, |reconstructed - true| depth, metres."""
+    pixels_with_depth: int
+    pixels_valid: int
+    photos_compared: int
+    photos_total: int
+
+
+def _stats_mm(d_m: FloatArray) -> dict[str, float | None]:
+    if len(d_m) == 0:
+        return {"mean": None, "median": None, "p90": None, "std": None}
+    mm = d_m * 1000.0
+    return {
+        "mean": float(np.mean(mm)),
+        "median": float(np.median(mm)),
+        "p90": float(np.percentile(mm, 90)),
+        "std": float(np.std(mm)),
+    }
+
+
+def _photos_of(report: dict[str, Any]) -> list[tuple[str, Path, dict[str, Any]]]:
+    """(database name, visit folder, photos.json entry) of every photo the report lists."""
+    out = []
+    for visit in report.get("visits", []):
+        folder = Path(visit)
+        manifest = folder / "photos.json"
+        try:
+            raw = json.loads(manifest.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise VisitError(
+                f"{manifest}: missing; evaluate reads the visits the reconstruction lists"
+            ) from None
+        except (OSError, ValueError) as exc:
+            raise VisitError(f"{manifest}: not readable JSON ({exc})") from None
+        for e in raw.get("photos", []):
+            out.append((f"{folder.name}/{e['name']}", folder, e))
+    return out
+
+
+def observed_faces(
+    photos: list[tuple[str, Path, dict[str, Any]]], n_faces: int
+) -> NDArray[np.bool_]:
+    """(n_faces,) bool: faces of the true mesh that some photo's ``faces.npy`` shows."""
+    seen = np.zeros(n_faces, dtype=bool)
+    for _, folder, e in photos:
+        path = folder / str(e.get("faces", ""))
+        if not e.get("faces") or not path.is_file():
+            continue
+        ids = np.load(path)
+        ids = ids[(ids >= 0) & (ids < n_faces)]
+        seen[np.unique(ids)] = True
+    return seen
+
+
+def depth_samples(
+    rec: pycolmap.Reconstruction,
+    photos: list[tuple[str, Path, dict[str, Any]]],
+    max_depth_m: float,
+) -> DepthSamples:
+    """The paper's depth comparison at the pixels where the model has a depth."""
+    errors: list[FloatArray] = []
+    with_depth = valid_total = compared = total = 0
+    for name, folder, e in photos:
+        if not e.get("depth") or not (folder / e["depth"]).is_file():
+            continue
+        gt = np.load(folder / e["depth"])
+        valid = np.isfinite(gt) & (gt < max_depth_m)
+        total += 1
+        valid_total += int(valid.sum())
+        img = rec.find_image_with_name(name)
+        if img is None or not img.has_pose:
+            continue
+        ids = [p.point3D_id for p in img.get_observation_points2D()]
+        if not ids:
+            continue
+        xyz = np.array([rec.points3D[i].xyz for i in ids])
+        P = img.cam_from_world().matrix()
+        cam = (xyz @ P[:, :3].T) + P[:, 3]
+        z = cam[:, 2]
+        front = z > 0
+        uv = np.asarray(rec.camera(img.camera_id).img_from_cam(cam[front]))
+        z = z[front]
+        col, row = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        h, w = gt.shape
+        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        col, row, z = col[inside], row[inside], z[inside]
+        ok = valid[row, col]
+        col, row, z = col[ok], row[ok], z[ok]
+        errors.append(np.abs(z - gt[row, col]).astype(np.float64))
+        with_depth += len(np.unique(row * w + col))
+        compared += 1
+    err = np.concatenate(errors) if errors else np.zeros(0)
+    return DepthSamples(err, with_depth, valid_total, compared, total)
+
+
+def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True) -> dict[str, Any]:
+    """Evaluate ``recon`` against the true mesh; write ``metrics.json`` (+ PNGs) into ``out``.
+
+    Raises
+    ------
+    MeshError
+        The truth mesh is missing, unreadable or in other units (mm, km).
+    ReconstructionError, VisitError
+        Not a reconstruction folder, or its visits cannot be read.
+    """
+    ev = cfg.evaluate
+    recon = Path(recon)
+    report = read_report(recon)
+    true_mesh = meshmod.load_mesh(truth)
+    points_path = recon / (report.get("dense_points") or "points.ply")
+    if not points_path.is_file():
+        raise ReconstructionError(f"{points_path}: missing; run `avr-mission reconstruct` again")
+    pts = read_points_ply(points_path)
+    if len(pts) == 0:
+        raise ReconstructionError(f"{points_path}: no points to evaluate")
+    sparse = recon / "sparse" / "0"
+    try:
+        rec = pycolmap.Reconstruction(sparse)
+    except Exception as exc:  # pycolmap raises RuntimeError/ValueError for a bad model
+        raise ReconstructionError(f"{sparse}: not a readable COLMAP model ({exc})") from None
+    photos = _photos_of(report)
+    index = SceneIndex(true_mesh)
+    dist_m, _ = index.closest_faces(pts)
+    samples, sample_face = trimesh.sample.sample_surface(
+        true_mesh, ev.surface_samples, seed=ev.seed
+    )
+    gap_m, _ = cKDTree(pts).query(samples, workers=-1)
+    covered = gap_m <= ev.tau_m
+    seen = observed_faces(photos, len(true_mesh.faces))[sample_face]
+    precision = float(np.mean(dist_m <= ev.tau_m))
+    completeness = float(np.mean(covered))
+    completeness_seen = float(np.mean(covered[seen])) if seen.any() else None
+    recall = completeness_seen if completeness_seen is not None else completeness
+    f_score = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    depth = depth_samples(rec, photos, ev.max_depth_m)
+    metrics: dict[str, Any] = {
+        "format": METRICS_FORMAT,
+        "model": report.get("model", "sparse"),
+        "reconstruction": str(recon.resolve()),
+        "truth": str(Path(truth).resolve()),
+        "points": len(pts),
+        "images_registered": report.get("images_registered"),
+        "images_total": report.get("images_total"),
+        "tau_m": ev.tau_m,
+        "accuracy_mm": _stats_mm(dist_m),
+        "precision": precision,
+        "completeness": completeness,
+        "completeness_observed": completeness_seen,
+        "observed_area_share": float(np.mean(seen)),
+        "f_score": f_score,
+        "depth_error_mm": _stats_mm(depth.error_m),
+        "depth_pixels_compared": len(depth.error_m),
+        "pixel_completeness": depth.pixels_with_depth / depth.pixels_valid
+        if depth.pixels_valid
+        else None,
+        "depth_photos_compared": depth.photos_compared,
+        "depth_photos_total": depth.photos_total,
+        "max_depth_m": ev.max_depth_m,
+    }
+    if metrics["model"] == "sparse":
+        metrics["note"] = (
+            "sparse model: depth error and pixel completeness come from the SfM points each "
+            "photo observes, not from dense depth maps"
+        )
+    with StagedDir(out) as stage:
+        atomic_write_text(stage.path / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+        if plot:
+            from avr_mission.recon.evalplot import write_plots
+
+            write_plots(stage.path, metrics, dist_m, samples, covered, seen, depth.error_m)
+    return metrics

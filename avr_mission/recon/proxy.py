@@ -1,0 +1,213 @@
+"""The new proxy mesh ``proxy.ply`` from the reconstruction's points (never the true mesh).
+
+Two surfaces:
+
+- :func:`heightfield_mesh` — 2.5D: the points thinned to one per xy cell (median height),
+  Delaunay on xy, triangles over holes dropped. Fine after the nadir survey, which sees roofs
+  and ground but no overhang.
+- :func:`poisson_mesh` — true 3D that keeps overhangs: oriented points (normal from a PCA of
+  the nearest points, flipped toward the cameras that saw the point), screened Poisson through
+  ``pycolmap.poisson_meshing`` (PoissonRecon with its density trimming), then faces farther than
+  ``support_radius_m`` from every point trimmed.
+
+Every face then carries the reconstruction's evidence (:func:`face_evidence`), written as PLY
+face properties by :func:`write_proxy_ply` with plyfile; trimesh reads them back from
+``mesh.metadata['_ply_raw']['face']['data']`` and plyfile from ``PlyData.read(p)['face']``.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import trimesh
+from numpy.typing import NDArray
+from plyfile import PlyData, PlyElement
+from scipy.spatial import Delaunay, cKDTree
+
+from avr_mission.config import ReconConfig
+from avr_mission.errors import ReconstructionError
+from avr_mission.fileio import atomic_open
+from avr_mission.recon.points import Points
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+EVIDENCE_PROPS = (
+    "point_density_per_m2",
+    "track_length_mean",
+    "tri_angle_deg_median",
+    "reproj_error_px_mean",
+)
+"""The per-face properties of ``proxy.ply`` (CONTRACTS.md section 2), 0 where no support."""
+
+MIN_POINTS = 20
+"""Fewer reconstructed points than this cannot make a proxy."""
+
+
+def heightfield_mesh(points: Points, cfg: ReconConfig) -> trimesh.Trimesh:
+    """A 2.5D surface (z up) over the points: median height per cell, Delaunay on xy."""
+    xyz = points.xyz_enu_m
+    cell = cfg.heightfield_cell_m
+    ij = np.floor(xyz[:, :2] / cell).astype(np.int64)
+    order = np.lexsort((xyz[:, 2], ij[:, 1], ij[:, 0]))
+    ij_sorted = ij[order]
+    new_cell = np.ones(len(order), dtype=bool)
+    new_cell[1:] = np.any(ij_sorted[1:] != ij_sorted[:-1], axis=1)
+    starts = np.flatnonzero(new_cell)
+    counts = np.diff(np.append(starts, len(order)))
+    median = order[starts + (counts - 1) // 2]  # the point of median height in each cell
+    v = xyz[median]
+    if len(v) < 3:
+        raise ReconstructionError(
+            f"the reconstruction's points fill only {len(v)} cells of "
+            f"recon.heightfield_cell_m = {cell} m; no surface can be built"
+        )
+    tri = Delaunay(v[:, :2])
+    faces = tri.simplices.astype(np.int64)
+    e = v[faces]
+    edge = np.max(
+        np.linalg.norm(e[:, [1, 2, 0], :2] - e[:, :, :2], axis=2), axis=1
+    )  # longest xy edge
+    faces = faces[edge <= 3.0 * cell]
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    up = np.cross(b - a, c - a)[:, 2] < 0
+    faces[up] = faces[up][:, [0, 2, 1]]  # normals up
+    mesh = trimesh.Trimesh(v, faces, process=False)
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def point_normals(points: Points, k: int) -> FloatArray:
+    """(n, 3) unit normals: PCA of the ``k`` nearest points, flipped toward the cameras."""
+    xyz = points.xyz_enu_m
+    k = min(k, len(xyz))
+    _, nn = cKDTree(xyz).query(xyz, k=k, workers=-1)
+    nb = xyz[nn] - xyz[nn].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[:, :, 0]  # eigenvector of the smallest eigenvalue
+    flip = np.einsum("ni,ni->n", normals, points.view_dir) < 0
+    normals[flip] *= -1.0
+    return normals
+
+
+def poisson_mesh(points: Points, cfg: ReconConfig) -> trimesh.Trimesh:
+    """Screened Poisson on the oriented points, trimmed where the support is thin."""
+    normals = point_normals(points, cfg.normal_neighbors)
+    with tempfile.TemporaryDirectory(prefix="avr-poisson-") as tmp:
+        src, dst = Path(tmp) / "oriented.ply", Path(tmp) / "poisson.ply"
+        v = np.empty(
+            len(points),
+            dtype=[(n, "f4") for n in ("x", "y", "z", "nx", "ny", "nz")]
+            + [(n, "u1") for n in ("red", "green", "blue")],
+        )
+        for i, n in enumerate("xyz"):
+            v[n] = points.xyz_enu_m[:, i]
+            v["n" + n] = normals[:, i]
+        v["red"], v["green"], v["blue"] = points.rgb.T
+        PlyData([PlyElement.describe(v, "vertex")], text=False).write(str(src))
+        options = pycolmap.PoissonMeshingOptions(
+            depth=cfg.poisson_depth, trim=cfg.poisson_trim, num_threads=cfg.num_threads
+        )
+        pycolmap.poisson_meshing(src, dst, options)
+        if not dst.is_file():
+            raise ReconstructionError("screened Poisson meshing produced no surface")
+        mesh = trimesh.load(str(dst), file_type="ply", process=False)
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ReconstructionError("screened Poisson meshing produced an empty surface")
+    dist, _ = cKDTree(points.xyz_enu_m).query(mesh.triangles_center, workers=-1)
+    keep = dist <= cfg.support_radius_m
+    log.info(
+        "poisson: %d faces, %d kept within %.2f m of a point",
+        len(mesh.faces),
+        int(keep.sum()),
+        cfg.support_radius_m,
+    )
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    out.remove_unreferenced_vertices()
+    return out
+
+
+def build_proxy(points: Points, kind: str, cfg: ReconConfig) -> trimesh.Trimesh:
+    """The proxy surface of ``kind`` ("heightfield" or "poisson")."""
+    if len(points) < MIN_POINTS:
+        raise ReconstructionError(
+            f"the reconstruction has {len(points)} points (fewer than {MIN_POINTS}); "
+            "no proxy mesh can be built, fly with more overlap"
+        )
+    mesh = heightfield_mesh(points, cfg) if kind == "heightfield" else poisson_mesh(points, cfg)
+    if len(mesh.faces) == 0:
+        raise ReconstructionError(f"the {kind} proxy has no face left after trimming")
+    return mesh
+
+
+def _grouped_median(group: NDArray[np.int64], value: FloatArray, n_groups: int) -> FloatArray:
+    out = np.zeros(n_groups)
+    if len(group) == 0:
+        return out
+    order = np.lexsort((value, group))
+    g, v = group[order], value[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    counts = np.diff(np.append(starts, len(g)))
+    lo, hi = v[starts + (counts - 1) // 2], v[starts + counts // 2]
+    out[g[starts]] = 0.5 * (lo + hi)
+    return out
+
+
+def face_evidence(mesh: trimesh.Trimesh, points: Points, radius_m: float) -> dict[str, FloatArray]:
+    """What the points say about each face (:data:`EVIDENCE_PROPS`), 0 where none support it.
+
+    A point supports a face when it lies within ``radius_m`` of the face centre and within
+    ``radius_m / 2`` of the face's plane (so the far side of a thin wall does not count).
+    Density is the supporting points per m^2 of the disc of radius ``radius_m``.
+    """
+    centres = np.asarray(mesh.triangles_center)
+    normals = np.asarray(mesh.face_normals)
+    lists = cKDTree(points.xyz_enu_m).query_ball_point(centres, radius_m, workers=-1)
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    face = np.repeat(np.arange(len(centres)), counts)
+    pidx = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))
+    off = np.einsum("ni,ni->n", points.xyz_enu_m[pidx] - centres[face], normals[face])
+    near = np.abs(off) <= 0.5 * radius_m
+    face, pidx = face[near], pidx[near]
+    n_faces = len(centres)
+    support = np.bincount(face, minlength=n_faces).astype(np.float64)
+    has = support > 0
+
+    def mean(values: FloatArray) -> FloatArray:
+        s = np.bincount(face, weights=values[pidx], minlength=n_faces)
+        return np.divide(s, support, out=np.zeros(n_faces), where=has)
+
+    return {
+        "point_density_per_m2": support / (np.pi * radius_m**2),
+        "track_length_mean": mean(points.track_length.astype(np.float64)),
+        "tri_angle_deg_median": _grouped_median(face, points.tri_angle_deg[pidx], n_faces),
+        "reproj_error_px_mean": mean(points.reproj_error_px),
+    }
+
+
+def write_proxy_ply(mesh: trimesh.Trimesh, evidence: dict[str, FloatArray], path: Path) -> Path:
+    """``proxy.ply``: binary PLY, vertex x y z (double, ENU m), face vertex_indices and the
+    :data:`EVIDENCE_PROPS` (float)."""
+    v = np.empty(len(mesh.vertices), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+    v["x"], v["y"], v["z"] = np.asarray(mesh.vertices).T
+    f = np.empty(
+        len(mesh.faces),
+        dtype=[("vertex_indices", "i4", (3,))] + [(k, "f4") for k in EVIDENCE_PROPS],
+    )
+    f["vertex_indices"] = mesh.faces
+    for k in EVIDENCE_PROPS:
+        f[k] = evidence[k]
+    ply = PlyData(
+        [PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")],
+        text=False,
+        comments=["avr-mission proxy from the reconstruction; ENU metres, z up"],
+    )
+    with atomic_open(path, "wb", encoding=None) as fh:
+        ply.write(fh)
+    return path
