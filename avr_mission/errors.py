@@ -43,3 +43,13 @@ class FlightLogError(AvrMissionError):
 class NextVisitError(AvrMissionError):
     """A reconstruction folder cannot be used to plan the next visit (missing or malformed
     proxy.ply, report.json or the visits' photos.json)."""
+
+
+class VisitError(AvrMissionError):
+    """A visit folder cannot be reconstructed: photos.json missing or malformed, no captures,
+    missing photos or photos that do not match the manifest."""
+
+
+class ReconstructionError(AvrMissionError):
+    """A reconstruction failed (too few photos registered, alignment impossible) or a
+    reconstruction folder is missing or malformed."""
