@@ -41,6 +41,7 @@ COMMAND_MODULES = (
     "avr_mission.render.commands",
     "avr_mission.recon.commands",
     "avr_mission.nextvisit.commands",
+    "avr_mission.demo.commands",
 )
 
 

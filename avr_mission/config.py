@@ -295,6 +295,8 @@ class NextVisitConfig:
     have thin support and get new views, however many views saw them."""
     min_region_area_m2: float = 0.5
     """Connected low-quality regions smaller than this (m^2) are left alone (meshing noise)."""
+    view_budget: int = 0
+    """Most new views in one next visit; 0 takes ``planning.view_budget``."""
 
 
 @dataclass(frozen=True)
@@ -597,6 +599,8 @@ def validate(cfg: Config) -> Config:
             raise ConfigError(f"{src}: next.{key} = {v}: must be a share in [0, 1]")
     _positive(nx.min_point_density_per_m2, f"{src}: next.min_point_density_per_m2", True)
     _positive(nx.min_region_area_m2, f"{src}: next.min_region_area_m2", True)
+    if nx.view_budget < 0:
+        raise ConfigError(f"{src}: next.view_budget must be >= 0 (0 = planning.view_budget)")
     rc = cfg.recon
     for key in ("num_threads", "max_image_size_px", "max_num_features", "spatial_neighbors"):
         if getattr(rc, key) < 1:

@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path("out/next"),
         budget: Annotated[
-            int | None, typer.Option("--budget", help="Override planning.view_budget (new views).")
+            int | None, typer.Option("--budget", help="Override next.view_budget (most new views).")
         ] = None,
         no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
     ) -> None:
@@ -85,5 +85,5 @@ def register(app: typer.Typer) -> None:
 
         cfg = load_config(config)
         if budget is not None:
-            cfg = replace(cfg, "planning", view_budget=budget)
+            cfg = replace(cfg, "next", view_budget=budget)
         print_next(next_visit(recon, cfg, out, plot=not no_plot), console)

@@ -305,13 +305,14 @@ def _new_views(
         View(id=i, rect_id=-1, position_enu_m=_t3(pos), look_enu=_t3(look))
         for i, (pos, look) in enumerate(zip(taken.positions_enu_m, taken.looks_enu, strict=True))
     ]
+    budget = cfg.next.view_budget or pl.view_budget
     limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
     short = (why.few_views | why.low_quality) & planned
     thin_only = why.thin_support & planned & ~short
     new_views: list[View] = []
     rects: list[Rectangle] = []
     for base, deficient in ((existing, short), ([], thin_only)):
-        budget_left = pl.view_budget - len(new_views)
+        budget_left = budget - len(new_views)
         if not deficient.any() or budget_left <= 0:
             continue
         search = repair.repair_views(
