@@ -20,10 +20,11 @@ from avr_mission import quality, scenes
 from avr_mission.cli import main
 from avr_mission.config import CameraConfig, load_config
 from avr_mission.model import Plan, View
-from avr_mission.nextvisit.reconstruction import EVIDENCE_PROPS, load_proxy
+from avr_mission.nextvisit.reconstruction import load_proxy
 from avr_mission.plan import repair
 from avr_mission.plan.pipeline import plan_views, resolved_params
 from avr_mission.raycast import SceneIndex
+from avr_mission.recon.proxy import EVIDENCE_PROPS, write_proxy_ply
 
 PHOTO = CameraConfig(image_width_px=800, image_height_px=600, hfov_deg=84.0)
 DENSE = 50.0
@@ -50,6 +51,17 @@ def _building() -> trimesh.Trimesh:
     return box
 
 
+def _evidence(density: np.ndarray) -> dict[str, np.ndarray]:
+    """Face evidence: supported faces get typical values, unsupported ones 0."""
+    some = density > 0
+    return {
+        "point_density_per_m2": density,
+        "track_length_mean": np.where(some, 3.5, 0.0),
+        "tri_angle_deg_median": np.where(some, 9.0, 0.0),
+        "reproj_error_px_mean": np.where(some, 0.6, 0.0),
+    }
+
+
 def _ply_with_evidence(mesh: trimesh.Trimesh, density: np.ndarray) -> str:
     """ASCII PLY with the reconstruction's face properties (as `reconstruct` writes them)."""
     props = "".join(f"property float {k}\n" for k in EVIDENCE_PROPS)
@@ -72,11 +84,16 @@ def _write_recon(
     density: np.ndarray,
     visits: list[list[View]],
     origin: dict[str, float],
+    binary: bool = True,
 ) -> Path:
     """A reconstruction folder in the contract's layout, and one folder per visit."""
     recon = root / "recon"
     recon.mkdir(parents=True)
-    (recon / "proxy.ply").write_text(_ply_with_evidence(mesh, density))
+    if binary:  # as `reconstruct` writes it
+        evidence = _evidence(density)
+        write_proxy_ply(mesh, evidence, recon / "proxy.ply")
+    else:
+        (recon / "proxy.ply").write_text(_ply_with_evidence(mesh, density))
     images = []
     fx = PHOTO.focal_px
     camera = {
@@ -306,8 +323,9 @@ def test_bad_reconstruction_exits_2_and_touches_nothing(
         tmp_path,
         mesh,
         np.full(len(mesh.faces), DENSE),
-        [site["south"]],
-        site["origin"],  # type: ignore[list-item, arg-type]
+        [site["south"]],  # type: ignore[list-item]
+        site["origin"],  # type: ignore[arg-type]
+        binary=False,
     )
     cfg_path = site["cfg_path"]
     out = tmp_path / "out"

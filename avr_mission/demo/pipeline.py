@@ -1,9 +1,13 @@
 """``avr-mission demo``: the whole loop in simulation, as a list of stage calls.
 
-survey -> fly (photos rendered from the true mesh) -> reconstruct -> evaluate;
-plan (AVR on the reconstruction's proxy) -> fly -> reconstruct -> evaluate;
-next (low-quality regions of the reconstruction) -> fly -> reconstruct -> evaluate;
+survey -> fly -> render -> reconstruct -> evaluate;
+plan (AVR on the reconstruction's proxy) -> fly -> render -> reconstruct -> evaluate;
+next (low-quality regions of the reconstruction) -> fly -> render -> reconstruct -> evaluate;
 next again (the verdict after visit 3) -> report.
+
+The photos are rendered from the flight log after each flight (``avr-mission render``), not by
+the simulated camera's capture hook during it (``fly --scene``; both give the same files):
+on 2 cores the renders would compete with the simulated vehicle for the CPU.
 
 The site's true mesh is used by the simulated camera (``fly --scene``) and by ``evaluate``
 only; every plan after the survey is made on the reconstruction's own proxy. Each stage writes
@@ -118,12 +122,13 @@ def run_demo(
     from avr_mission.plan.survey import survey_to_dir
     from avr_mission.recon.evaluate import evaluate
     from avr_mission.recon.reconstruct import reconstruct
+    from avr_mission.render.visit import render_visit
 
     console = console or Console()
     cfg = load_config(config_path)
     prepare_out(out)
     run = DemoRun(out=out, config_path=config_path, scene=scene)
-    stages = _Stages(run, console, total=4 * VISITS + 4)
+    stages = _Stages(run, console, total=5 * VISITS + 3)
     truth = out / "truth.ply"
     with stages.stage("true mesh for evaluate (the simulated world)", truth):
         write_truth(scene, truth, cfg)
@@ -149,15 +154,12 @@ def run_demo(
                 console.print(f"[bold green]{verdict.status}[/]: {verdict.reason}")
                 break
         mission = _one_mission(plan_dir)
-        with stages.stage(f"visit {k}: fly (simulated PX4, photos rendered)", visit):
+        with stages.stage(f"visit {k}: fly (simulated PX4)", visit / "flight.mcap"):
             flight = fly(
-                mission,
-                cfg,
-                log_path=visit / "flight.mcap",
-                sitl="builtin",
-                progress=True,
-                scene=scene,
+                mission, cfg, log_path=visit / "flight.mcap", sitl="builtin", progress=True
             )
+        with stages.stage(f"visit {k}: render the photos from the true mesh", visit):
+            render_visit(visit / "flight.mcap", scene, visit, cfg, progress=True)
         visits.append(visit)
         with stages.stage(f"visit {k}: reconstruct {len(visits)} visit(s)", recon_k):
             rec = reconstruct(visits, recon_k, cfg, from_recon=recon, progress=True)

@@ -29,20 +29,13 @@ from avr_mission.config import CameraConfig, Config
 from avr_mission.errors import MeshError, NextVisitError
 from avr_mission.geo import Origin
 from avr_mission.raycast import SceneIndex
+from avr_mission.recon.proxy import EVIDENCE_PROPS
+from avr_mission.recon.reconstruct import REPORT_FORMAT
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-EVIDENCE_PROPS = (
-    "point_density_per_m2",
-    "track_length_mean",
-    "tri_angle_deg_median",
-    "reproj_error_px_mean",
-)
-"""Per-face properties of ``proxy.ply`` (0 where no reconstructed point supports the face)."""
-
-REPORT_FORMAT = "avr-mission recon 1"
 ORIGIN_TOLERANCE_M = 0.05
 """Largest offset between the reconstruction's origin and the config's site origin."""
 
@@ -261,7 +254,9 @@ def read_face_evidence(path: Path) -> tuple[trimesh.Trimesh, dict[str, FloatArra
     if not isinstance(raw, trimesh.Trimesh) or len(raw.faces) == 0:
         raise NextVisitError(f"{path}: holds no triangle mesh; re-run `avr-mission reconstruct`")
     data = raw.metadata.get("_ply_raw", {}).get("face", {}).get("data", {})
-    missing = [k for k in EVIDENCE_PROPS if k not in data]
+    # ASCII PLY comes back as a dict of columns, binary PLY as one structured array
+    names = set(data.dtype.names or ()) if isinstance(data, np.ndarray) else set(data)
+    missing = [k for k in EVIDENCE_PROPS if k not in names]
     if missing:
         raise NextVisitError(
             f"{path}: face properties {', '.join(missing)} are missing; this is not a proxy "
