@@ -70,7 +70,8 @@ def report_markdown(run: DemoRun, cfg: Config, plots: list[str]) -> str:
         "",
         f"The loop of Peng & Isler's adaptive view planning, in simulation, on `{run.scene}` "
         f"with the config `{run.config_path}`. The true mesh is used by the simulated camera "
-        "(photos rendered at every capture) and by `evaluate` only; visit 2 is planned on the "
+        "(a photo rendered from it for every capture in the flight log) and by `evaluate` only; "
+        "visit 2 is planned on the "
         "reconstruction of visit 1, visit 3 on the low-quality regions of the reconstruction "
         "of visits 1 and 2. Photos use a surface-attached detail texture (a simulation "
         "choice: the model's own texture is too coarse for SIFT).",
