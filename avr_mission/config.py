@@ -341,6 +341,80 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class NextVisitConfig:
+    """The next visit (``avr-mission next``): which faces of a reconstruction need new views,
+    and when the loop stops."""
+
+    target_share: float = 0.95
+    """Stop when this share of the visible proxy area is good (|kappa| >= t, Q >= Q* and the
+    reconstruction's point support at least ``min_point_density_per_m2``), 0..1."""
+    min_gain: float = 0.02
+    """Stop when the last visit raised the share of the visible area with |kappa| >= t and
+    Q >= Q* by less than this (share, 0..1): more visits would bring little."""
+    min_point_density_per_m2: float = 5.0
+    """Faces of the reconstruction's proxy with fewer reconstructed points per m^2 than this
+    have thin support and get new views, however many views saw them."""
+    min_region_area_m2: float = 0.5
+    """Connected low-quality regions smaller than this (m^2) are left alone (meshing noise)."""
+    view_budget: int = 0
+    """Most new views in one next visit; 0 takes ``planning.view_budget``."""
+
+
+@dataclass(frozen=True)
+class ReconConfig:
+    """``reconstruct``: pycolmap structure from motion on the CPU, alignment and proxy mesh."""
+
+    num_threads: int = 2
+    """CPU threads for SIFT extraction, matching, mapping and bundle adjustment."""
+    max_image_size_px: int = 3200
+    """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
+    max_num_features: int = 8192
+    """Most SIFT features kept per photo."""
+    spatial_neighbors: int = 20
+    """Spatial matching: each photo is matched with at most this many nearest photos (by the
+    logged position priors)."""
+    spatial_max_distance_m: float = 40.0
+    """Spatial matching: only photos whose position priors lie within this distance (metres)."""
+    min_registered_fraction: float = 0.5
+    """The reconstruction fails (exit 2) when it registers fewer than this share of photos."""
+    align_max_error_m: float = 1.0
+    """RANSAC inlier distance (metres) between a camera centre and its logged position when
+    the model is aligned (Sim3) to the mission's ENU frame; about the GNSS error."""
+    mesh: Literal["auto", "heightfield", "poisson"] = "auto"
+    """proxy.ply surface: ``heightfield`` (2.5D, Delaunay on xy, fine after a nadir survey),
+    ``poisson`` (screened Poisson on oriented points, true 3D with overhangs) or ``auto``
+    (heightfield for one visit, poisson for several)."""
+    heightfield_cell_m: float = 0.5
+    """Heightfield proxy: the points are thinned to one (median height) per square cell of
+    this size (metres) before the triangulation."""
+    poisson_depth: int = 10
+    """Screened Poisson octree depth (finer surfaces, longer runs)."""
+    poisson_trim: float = 7.0
+    """Screened Poisson density trim (PoissonRecon's SurfaceTrimmer --trim): higher removes
+    more of the surface that few points support."""
+    support_radius_m: float = 0.5
+    """Faces gather the evidence of the points within this distance (metres) of their centre;
+    Poisson faces with no point that close are trimmed."""
+    normal_neighbors: int = 12
+    """Points used to fit each point's normal (PCA over its nearest neighbours)."""
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """``evaluate``: accuracy and completeness of a reconstruction against the true mesh."""
+
+    tau_m: float = 0.05
+    """Distance threshold tau (metres) for completeness, precision and the F-score."""
+    surface_samples: int = 200_000
+    """Points sampled on the true surface (area-uniform, seeded) for completeness."""
+    max_depth_m: float = 50.0
+    """Depth error and pixel completeness count only ground-truth pixels nearer than this
+    (metres), as the paper does."""
+    seed: int = 0
+    """Seed of the surface sampling."""
+
+
+@dataclass(frozen=True)
 class RenderConfig:
     """Photos rendered in simulation from the site's true mesh (``avr_mission.render``).
 
@@ -392,6 +466,9 @@ class Config:
     survey: SurveyConfig = field(default_factory=SurveyConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    next: NextVisitConfig = field(default_factory=NextVisitConfig)
+    recon: ReconConfig = field(default_factory=ReconConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
@@ -588,6 +665,30 @@ def validate(cfg: Config) -> Config:
     if not -90.0 <= sv.pitch_deg <= 0.0:
         raise ConfigError(f"{src}: survey.pitch_deg must be in [-90, 0]")
     _positive(cfg.sim.speed_factor, f"{src}: sim.speed_factor")
+    nx = cfg.next
+    for key in ("target_share", "min_gain"):
+        v = getattr(nx, key)
+        if not 0.0 <= v <= 1.0:
+            raise ConfigError(f"{src}: next.{key} = {v}: must be a share in [0, 1]")
+    _positive(nx.min_point_density_per_m2, f"{src}: next.min_point_density_per_m2", True)
+    _positive(nx.min_region_area_m2, f"{src}: next.min_region_area_m2", True)
+    if nx.view_budget < 0:
+        raise ConfigError(f"{src}: next.view_budget must be >= 0 (0 = planning.view_budget)")
+    rc = cfg.recon
+    for key in ("num_threads", "max_image_size_px", "max_num_features", "spatial_neighbors"):
+        if getattr(rc, key) < 1:
+            raise ConfigError(f"{src}: recon.{key} must be >= 1")
+    for key in ("spatial_max_distance_m", "align_max_error_m", "heightfield_cell_m"):
+        _positive(getattr(rc, key), f"{src}: recon.{key}")
+    _positive(rc.support_radius_m, f"{src}: recon.support_radius_m")
+    if not 0.0 < rc.min_registered_fraction <= 1.0:
+        raise ConfigError(f"{src}: recon.min_registered_fraction must be in (0, 1]")
+    if not 5 <= rc.poisson_depth <= 14 or rc.normal_neighbors < 3:
+        raise ConfigError(f"{src}: recon.poisson_depth must be 5..14, normal_neighbors >= 3")
+    _positive(cfg.evaluate.tau_m, f"{src}: evaluate.tau_m")
+    _positive(cfg.evaluate.max_depth_m, f"{src}: evaluate.max_depth_m")
+    if cfg.evaluate.surface_samples < 1000:
+        raise ConfigError(f"{src}: evaluate.surface_samples must be >= 1000")
     _check_render(cfg.render, src)
     return cfg
 
