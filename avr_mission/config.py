@@ -287,9 +287,9 @@ class ReconConfig:
     """CPU threads for SIFT extraction, matching, mapping and bundle adjustment."""
     max_image_size_px: int = 3200
     """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
-    max_num_features: int = 8192
+    max_num_features: int = 4096
     """Most SIFT features kept per photo."""
-    spatial_neighbors: int = 20
+    spatial_neighbors: int = 15
     """Spatial matching: each photo is matched with at most this many nearest photos (by the
     logged position priors)."""
     spatial_max_distance_m: float = 40.0

@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         config: Annotated[
-            Path | None, typer.Option("--config", "-c", help="Mission config TOML (its recon table).")
+            Path | None, typer.Option("--config", "-c", help="Mission config TOML (recon table).")
         ] = None,
         dense: Annotated[
             bool,
@@ -97,7 +97,7 @@ def register(app: typer.Typer) -> None:
         ],
         out: Annotated[Path, typer.Option("--out", "-o", help="Evaluation folder.")],
         config: Annotated[
-            Path | None, typer.Option("--config", "-c", help="Mission config TOML (its evaluate table).")
+            Path | None, typer.Option("--config", "-c", help="Config TOML (evaluate table).")
         ] = None,
         tau_m: Annotated[
             float | None, typer.Option("--tau", help="Override evaluate.tau_m (metres).")
@@ -142,4 +142,4 @@ def register(app: typer.Typer) -> None:
         )
         console.print(table)
         if m["model"] == "sparse":
-            console.print(f"[bold yellow]sparse model:[/] {m['note']}")
+            console.print(f"[bold yellow]{m['note']}[/]")
