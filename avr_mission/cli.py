@@ -39,6 +39,7 @@ COMMAND_MODULES = (
     "avr_mission.flight.commands",
     "avr_mission.sim.commands",
     "avr_mission.recon.commands",
+    "avr_mission.render.commands",
 )
 
 
