@@ -119,9 +119,10 @@ class _Steps:
         if self.bar is not None:
             self.bar.advance(self.task)
 
-    def close(self) -> None:
+    def close(self, ok: bool) -> None:
         if self.bar is not None:
-            self.bar.update(self.task, completed=len(STEPS), description="done")
+            if ok:
+                self.bar.update(self.task, completed=len(STEPS), description="done")
             self.bar.stop()
 
 
@@ -165,6 +166,7 @@ def reconstruct(
     if kind == "auto":
         kind = "heightfield" if len(visits) == 1 else "poisson"
     steps = _Steps(progress)
+    ok = False
     try:
         with StagedDir(out) as stage, tempfile.TemporaryDirectory(prefix="avr-recon-") as tmp:
             db = stage.path / "database.db"
@@ -210,8 +212,9 @@ def reconstruct(
             old = out / "sparse"
             if old.is_dir():  # a re-run into the same --out replaces the old model
                 shutil.rmtree(old)
+        ok = True
     finally:
-        steps.close()
+        steps.close(ok)
     files = [out / n for n in ("database.db", "sparse/0", "points.ply", "proxy.ply", "report.json")]
     return ReconResult(out=out, report=report, dense_skipped=dense_skipped, files=files)
 

@@ -193,16 +193,12 @@ def map_and_align(
     models = pycolmap.incremental_mapping(db_path, image_root, work, options=options)
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
-    if not models:
+    where = ", ".join(dict.fromkeys(str(p.file.parent) for p in photos))
+    rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+    n_reg = rec.num_reg_images() if rec is not None else 0
+    if rec is None or n_reg < need:
         raise ReconstructionError(
-            f"{db_path}: COLMAP found no initial pair; the photos overlap too little or lack "
-            "texture (0 of {len(photos)} registered); fly with more overlap"
-        )
-    rec = max(models.values(), key=lambda r: r.num_reg_images())
-    n_reg = rec.num_reg_images()
-    if n_reg < need:
-        raise ReconstructionError(
-            f"{db_path}: only {n_reg} of {len(photos)} photos registered (need {need}, "
+            f"{where}: only {n_reg} of {len(photos)} photos registered (need {need}, "
             f"recon.min_registered_fraction = {cfg.min_registered_fraction}); the photos "
             "overlap too little or lack texture, fly with more overlap"
         )

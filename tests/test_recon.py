@@ -1,0 +1,233 @@
+"""``reconstruct`` and ``evaluate`` on photos rendered from flight logs (no simulator).
+
+A house with an overhanging roof on textured ground, built in code. Visit 1 is a nadir survey,
+visit 2 an oblique ring that sees the walls and the ground under the eaves. The logs are
+written in code as the executor writes them, then ``render`` turns them into visit folders;
+pycolmap really extracts, matches, maps and adjusts. One session fixture renders and
+reconstructs once; the tests assert on its outputs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+import trimesh
+from plyfile import PlyData
+
+from avr_mission.config import Config, config_from_dict, replace
+from avr_mission.raycast import SceneIndex
+from avr_mission.recon.evaluate import evaluate
+from avr_mission.recon.points import Points, write_points_ply
+from avr_mission.recon.proxy import EVIDENCE_PROPS
+from avr_mission.recon.reconstruct import reconstruct
+from avr_mission.render.visit import render_visit
+from tests.test_render_log import write_log
+
+pytestmark = pytest.mark.slow
+
+WALL_HALF_M = (3.0, 2.0)
+"""Half sizes (east, north) of the house walls; the roof overhangs them by 1.25 m."""
+ROOF_HALF_M = (4.25, 3.25)
+ROOF_Z_M = (3.0, 3.3)
+
+
+def _true_scene(path: Path) -> Path:
+    ground = trimesh.creation.box(extents=(30.0, 30.0, 0.2))
+    ground.apply_translation((0.0, 0.0, -0.1))
+    walls = trimesh.creation.box(extents=(6.0, 4.0, 3.0))
+    walls.apply_translation((0.0, 0.0, 1.5))
+    roof = trimesh.creation.box(extents=(8.5, 6.5, 0.3))
+    roof.apply_translation((0.0, 0.0, 3.15))
+    trimesh.util.concatenate([ground, walls, roof]).export(path)
+    return path
+
+
+def _nadir_views() -> list:
+    return [
+        ((x, y, 12.0), 0.0, -90.0) for y in (-5.0, -1.7, 1.7, 5.0) for x in (-5.0, -1.7, 1.7, 5.0)
+    ]
+
+
+def _ring_views(n: int = 14) -> list:
+    views = []
+    for k in range(n):
+        a = 2.0 * math.pi * k / n
+        pos = (9.0 * math.sin(a), 9.0 * math.cos(a), 3.5)
+        views.append((pos, (math.degrees(a) + 180.0) % 360.0, -14.0))
+    return views
+
+
+def _config() -> Config:
+    return config_from_dict(
+        {
+            "camera": {"image_width_px": 640, "image_height_px": 480, "hfov_deg": 84.0},
+            "render": {"width_px": 640, "height_px": 480},
+            "recon": {"max_num_features": 2048, "spatial_neighbors": 12, "poisson_depth": 9},
+            "evaluate": {"surface_samples": 50_000},
+        },
+        source="<test>",
+    )
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass
+class Runs:
+    root: Path
+    truth: Path
+    visit1: Path
+    visit2: Path
+    recon1: Path
+    recon2: Path
+    db1_sha: str
+    metrics1: dict
+    metrics2: dict
+    cfg: Config
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
+    root = tmp_path_factory.mktemp("recon")
+    cfg = _config()
+    truth = _true_scene(root / "true.ply")
+    visits = []
+    for name, views in (("visit1", _nadir_views()), ("visit2", _ring_views())):
+        log = write_log(root / "logs" / name / "flight.mcap", views)
+        render_visit(log, truth, root / name, cfg)
+        visits.append(root / name)
+    r1 = reconstruct([visits[0]], root / "recon1", cfg).out
+    db1_sha = _sha(r1 / "database.db")
+    r2 = reconstruct(visits, root / "recon2", cfg, from_recon=r1).out
+    m1 = evaluate(r1, truth, root / "eval1", cfg)
+    m2 = evaluate(r2, truth, root / "eval2", cfg)
+    return Runs(root, truth, visits[0], visits[1], r1, r2, db1_sha, m1, m2, cfg)
+
+
+def test_most_photos_register_and_the_model_is_in_enu(runs: Runs) -> None:
+    for recon in (runs.recon1, runs.recon2):
+        report = json.loads((recon / "report.json").read_text())
+        assert report["format"] == "avr-mission recon 1" and report["model"] == "sparse"
+        assert report["images_registered"] >= 0.9 * report["images_total"]
+        rec = pycolmap.Reconstruction(recon / "sparse" / "0")  # the model loads in pycolmap
+        assert rec.num_reg_images() == report["images_registered"]
+        assert rec.num_points3D() == report["points"] > 1000
+        cam = next(iter(rec.cameras.values()))
+        assert cam.model == pycolmap.CameraModelId.PINHOLE and rec.num_cameras() == 1
+        # the camera centres are where the photos were rendered from (ENU metres)
+        truth = {}
+        for visit in (runs.visit1, runs.visit2):
+            for p in json.loads((visit / "photos.json").read_text())["photos"]:
+                truth[f"{visit.name}/{p['name']}"] = p
+        for img in report["images"]:
+            if img["registered"]:
+                t = truth[img["name"]]
+                assert (
+                    np.linalg.norm(np.subtract(img["position_enu_m"], t["render_position_enu_m"]))
+                    < 0.05
+                )
+                R = np.array(img["R_enu_from_cam"]) @ np.array(t["render_R_enu_from_cam"]).T
+                assert math.degrees(math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.5
+
+
+def test_points_lie_on_the_true_surface(runs: Runs) -> None:
+    ply = PlyData.read(str(runs.recon1 / "points.ply"))["vertex"]
+    assert {"red", "green", "blue", "track_length", "reproj_error_px"} <= {
+        p.name for p in ply.properties
+    }
+    xyz = np.column_stack([ply["x"], ply["y"], ply["z"]])
+    dist, _ = SceneIndex(trimesh.load(runs.truth, process=False)).closest_faces(xyz)
+    assert np.median(dist) < 0.02
+    assert runs.metrics1["accuracy_mm"]["median"] == pytest.approx(np.median(dist) * 1000, rel=1e-6)
+    assert np.all(np.asarray(ply["track_length"]) >= 2)
+
+
+def test_second_visit_reuses_features_and_raises_completeness(runs: Runs) -> None:
+    r1 = json.loads((runs.recon1 / "report.json").read_text())
+    r2 = json.loads((runs.recon2 / "report.json").read_text())
+    n2 = len(json.loads((runs.visit2 / "photos.json").read_text())["photos"])
+    assert r1["images_extracted"] == r1["images_total"]
+    assert r2["images_extracted"] == n2  # visit 1's photos were not extracted again
+    assert _sha(runs.recon1 / "database.db") == runs.db1_sha  # --from is only read
+    db1 = pycolmap.Database.open(runs.recon1 / "database.db")
+    db2 = pycolmap.Database.open(runs.recon2 / "database.db")
+    try:
+        for img in db1.read_all_images():
+            same = db2.read_image_with_name(img.name)
+            assert same.image_id == img.image_id
+            assert np.array_equal(
+                db1.read_keypoints(img.image_id), db2.read_keypoints(same.image_id)
+            )
+        assert db2.num_matched_image_pairs() > db1.num_matched_image_pairs()
+    finally:
+        db1.close()
+        db2.close()
+    assert r2["images_total"] == r1["images_total"] + n2
+    assert runs.metrics2["completeness_observed"] > runs.metrics1["completeness_observed"] + 0.02
+    assert runs.metrics2["completeness"] > runs.metrics1["completeness"]
+
+
+def _down_hits(mesh: trimesh.Trimesh, xy: tuple[float, float]) -> int:
+    hits, _, _ = mesh.ray.intersects_location(
+        [[xy[0], xy[1], 20.0]], [[0.0, 0.0, -1.0]], multiple_hits=True
+    )
+    return len(hits)
+
+
+def test_proxy_is_2_5d_after_the_survey_and_3d_with_overhangs_after_visit_2(runs: Runs) -> None:
+    eave = (0.5 * (WALL_HALF_M[0] + ROOF_HALF_M[0]), 0.0)  # under the roof, outside the walls
+    for recon, kind in ((runs.recon1, "heightfield"), (runs.recon2, "poisson")):
+        assert json.loads((recon / "report.json").read_text())["proxy"] == kind
+        mesh = trimesh.load(recon / "proxy.ply", process=False)
+        data = mesh.metadata["_ply_raw"]["face"]["data"]  # trimesh reads the face properties
+        ply = PlyData.read(str(recon / "proxy.ply"))["face"]  # and so does plyfile
+        for k in EVIDENCE_PROPS:
+            assert np.allclose(np.asarray(data[k]).ravel(), ply[k])
+            assert np.isfinite(ply[k]).all() and (ply[k] >= 0).all()
+        assert (ply["point_density_per_m2"] > 0).mean() > 0.5
+        hits = _down_hits(mesh, eave)
+        if kind == "heightfield":
+            assert hits == 1  # a height field has one surface over every point
+        else:
+            assert hits >= 3  # roof top, roof underside, then the ground under the eave
+
+
+def test_evaluate_figures_on_a_known_case(runs: Runs, tmp_path: Path) -> None:
+    m = runs.metrics1
+    for k in ("accuracy.png", "completeness.png", "depth_error.png", "metrics.json"):
+        assert (runs.root / "eval1" / k).stat().st_size > 1000
+    # a dense sample of the true surface is exact and complete; shifted up by 3 cm, it is
+    # 30 mm off on the horizontal surfaces (most of the area) and exact on the walls
+    truth = trimesh.load(runs.truth, process=False)
+    samples, _ = trimesh.sample.sample_surface(truth, 400_000, seed=1)
+    cfg = replace(runs.cfg, "evaluate", tau_m=0.2)
+    n = len(samples)
+    for shift_m in (0.0, 0.03):
+        recon = tmp_path / f"shift{shift_m}"
+        shutil.copytree(runs.recon1, recon)
+        pts = Points(
+            samples + np.array([0.0, 0.0, shift_m]),
+            np.zeros((n, 3), np.uint8),
+            np.full(n, 2),
+            np.zeros(n),
+            np.zeros(n),
+            np.zeros((n, 3)),
+        )
+        write_points_ply(pts, recon / "points.ply")
+        known = evaluate(recon, runs.truth, tmp_path / f"eval{shift_m}", cfg, plot=False)
+        assert known["completeness"] > 0.99 and known["f_score"] > 0.99
+        assert known["accuracy_mm"]["median"] == pytest.approx(shift_m * 1000, abs=0.5)
+    # the sparse points' depths at their pixels agree with the rendered depth maps
+    assert m["model"] == "sparse" and "sparse" in m["note"]
+    assert m["depth_error_mm"]["median"] < 20.0
+    assert 0.0 < m["pixel_completeness"] < 0.2
+    assert m["depth_photos_compared"] == runs.metrics1["images_registered"]
