@@ -1,10 +1,12 @@
 """``reconstruct`` and ``evaluate`` on photos rendered from flight logs (no simulator).
 
-A house with an overhanging roof on textured ground, built in code. Visit 1 is a nadir survey,
-visit 2 an oblique ring that sees the walls and the ground under the eaves. The logs are
-written in code as the executor writes them, then ``render`` turns them into visit folders;
-pycolmap really extracts, matches, maps and adjusts. One session fixture renders and
-reconstructs once; the tests assert on its outputs.
+A house with an overhanging roof on ground, built in code (the renderer's detail texture makes
+it matchable). Visit 1 is a nadir survey at 12 m: the flight log recorded from the simulated
+vehicle (``tests/data/survey_house_flight.mcap``: ``survey`` over the house's 12 m footprint,
+``fly --sitl``; 14 of 15 photos confirmed in flight, the renderer renders every capture). Visit 2
+is an oblique ring that sees the walls and the ground under the eaves, its log written in
+code as the executor writes it. ``render`` turns the logs into visit folders; pycolmap really
+extracts, matches, maps and adjusts. One session fixture renders and reconstructs once.
 """
 
 from __future__ import annotations
@@ -50,13 +52,10 @@ def _true_scene(path: Path) -> Path:
     return path
 
 
-def _nadir_views() -> list:
-    return [
-        ((x, y, 12.0), 0.0, -90.0) for y in (-5.0, -1.7, 1.7, 5.0) for x in (-5.0, -1.7, 1.7, 5.0)
-    ]
+SURVEY_LOG = Path(__file__).parent / "data" / "survey_house_flight.mcap"
 
 
-def _ring_views(n: int = 14) -> list:
+def _ring_views(n: int = 12) -> list:
     views = []
     for k in range(n):
         a = 2.0 * math.pi * k / n
@@ -70,7 +69,7 @@ def _config() -> Config:
         {
             "camera": {"image_width_px": 640, "image_height_px": 480, "hfov_deg": 84.0},
             "render": {"width_px": 640, "height_px": 480},
-            "recon": {"max_num_features": 2048, "spatial_neighbors": 12, "poisson_depth": 9},
+            "recon": {"max_num_features": 2048, "spatial_neighbors": 10, "poisson_depth": 9},
             "evaluate": {"surface_samples": 50_000},
         },
         source="<test>",
@@ -100,11 +99,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
     root = tmp_path_factory.mktemp("recon")
     cfg = _config()
     truth = _true_scene(root / "true.ply")
-    visits = []
-    for name, views in (("visit1", _nadir_views()), ("visit2", _ring_views())):
-        log = write_log(root / "logs" / name / "flight.mcap", views)
-        render_visit(log, truth, root / name, cfg)
-        visits.append(root / name)
+    render_visit(SURVEY_LOG, truth, root / "visit1", cfg)
+    ring_log = write_log(root / "logs" / "visit2" / "flight.mcap", _ring_views())
+    render_visit(ring_log, truth, root / "visit2", cfg)
+    visits = [root / "visit1", root / "visit2"]
     r1 = reconstruct([visits[0]], root / "recon1", cfg).out
     db1_sha = _sha(r1 / "database.db")
     r2 = reconstruct(visits, root / "recon2", cfg, from_recon=r1).out
