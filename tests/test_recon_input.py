@@ -95,6 +95,13 @@ def test_photos_that_do_not_match_the_manifest(
     w = _copy(visit, tmp_path, "visit2")
     shutil.copy(w / "photos" / "IMG_00001.jpg", w / "photos" / "IMG_00099.jpg")
     _bad_reconstruct(capsys, tmp_path, w, "IMG_00099.jpg", "not in", "do not match")
+    # two photos swapped: their EXIF GPS (written from the log) is 4 m from the manifest's
+    u = _copy(visit, tmp_path, "visit3")
+    a, b = u / "photos" / "IMG_00001.jpg", u / "photos" / "IMG_00003.jpg"
+    data = a.read_bytes()
+    a.write_bytes(b.read_bytes())
+    b.write_bytes(data)
+    _bad_reconstruct(capsys, tmp_path, u, "IMG_00001.jpg", "EXIF GPS", "do not match the log")
 
 
 def test_too_few_photos_register(

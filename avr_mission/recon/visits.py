@@ -29,6 +29,9 @@ log = logging.getLogger(__name__)
 PHOTOS_FORMAT = "avr-mission photos 1"
 ORIGIN_TOLERANCE_M = 0.05
 """Largest distance between two visits' origins for them to share one ENU frame."""
+GPS_TOLERANCE_M = 2.0
+"""Largest distance between a photo's EXIF GPS position and its logged prior in photos.json
+(both come from the flight log; farther means the photo is not the one the manifest lists)."""
 
 
 @dataclass(frozen=True)
@@ -155,14 +158,24 @@ def _origin(raw: dict[str, Any], manifest: Path) -> Origin:
         ) from None
 
 
-def _jpeg_size(path: Path) -> tuple[int, int]:
+def _jpeg_facts(path: Path) -> tuple[tuple[int, int], tuple[float, float, float] | None]:
+    """Pixel size and EXIF GPS (latitude_deg, longitude_deg, alt_amsl_m) of a JPEG (read with
+    Pillow; None without GPS)."""
     try:
         with Image.open(path) as im:
             if im.format != "JPEG":
                 raise VisitError(f"{path}: not a JPEG ({im.format}); photos must be JPEGs")
-            return int(im.width), int(im.height)
+            gps = im.getexif().get_ifd(0x8825)
+            size = (int(im.width), int(im.height))
     except (OSError, UnidentifiedImageError) as exc:
         raise VisitError(f"{path}: cannot read the photo ({exc}); re-render the visit") from None
+    try:
+        lat = sum(float(v) / 60**i for i, v in enumerate(gps[2])) * (-1 if gps[1] == "S" else 1)
+        lon = sum(float(v) / 60**i for i, v in enumerate(gps[4])) * (-1 if gps[3] == "W" else 1)
+        alt = float(gps.get(6, 0.0)) * (-1 if gps.get(5) in (1, b"\x01") else 1)
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return size, None
+    return size, (lat, lon, alt)
 
 
 def read_visit(folder: str | Path, visit_index: int = 0) -> Visit:
@@ -179,6 +192,7 @@ def read_visit(folder: str | Path, visit_index: int = 0) -> Visit:
     manifest = root / "photos.json"
     camera = _camera(raw, manifest)
     origin = _origin(raw, manifest)
+    frame = LocalFrame(origin)
     entries = raw.get("photos")
     if not isinstance(entries, list):
         raise VisitError(f"{manifest}: no 'photos' list; render the visit again")
@@ -208,13 +222,21 @@ def read_visit(folder: str | Path, visit_index: int = 0) -> Visit:
             raise VisitError(
                 f"{file}: missing, but {manifest.name} lists it; render the visit again"
             )
-        size = _jpeg_size(file)
+        size, gps = _jpeg_facts(file)
         if size != (camera.width_px, camera.height_px):
             raise VisitError(
                 f"{file}: {size[0]}x{size[1]} pixels, but {manifest.name} says "
                 f"{camera.width_px}x{camera.height_px}; the photos do not match the manifest, "
                 "render the visit again"
             )
+        if gps is not None:
+            off_m = float(np.linalg.norm(frame.latlon_amsl_to_enu([gps])[0] - prior))
+            if off_m > GPS_TOLERANCE_M:
+                raise VisitError(
+                    f"{file}: its EXIF GPS position is {off_m:.1f} m from the logged position "
+                    f"of {name} in {manifest.name}; the photos do not match the log, render "
+                    "the visit again"
+                )
         photos.append(
             Photo(
                 name=f"{root.name}/{name}",
