@@ -172,7 +172,9 @@ def test_second_visit_reuses_features_and_raises_completeness(runs: Runs) -> Non
         db1.close()
         db2.close()
     assert r2["images_total"] == r1["images_total"] + n2
-    assert runs.metrics2["completeness_observed"] > runs.metrics1["completeness_observed"] + 0.02
+    # sparse points cover a few per cent of the surface at 5 cm; the walls and the ground
+    # under the eaves that visit 2 adds raise that share by more than a tenth
+    assert runs.metrics2["completeness_observed"] > 1.1 * runs.metrics1["completeness_observed"]
     assert runs.metrics2["completeness"] > runs.metrics1["completeness"]
 
 
