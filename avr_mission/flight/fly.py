@@ -323,6 +323,12 @@ def fly(
         from avr_mission.render.scene import load_scene
 
         load_scene(scene, cfg.render.base_rgb)  # a bad scene fails before anything flies
+        photos_dir = log_path.parent / "photos"
+        if photos_dir.is_dir() and any(photos_dir.iterdir()):
+            raise FlightLogError(
+                f"{photos_dir}: already holds photos; with --scene the --log folder becomes "
+                "the visit folder, so give each flight a folder of its own"
+            )
     writer = FlightLogWriter(log_path)
     t0 = time.monotonic()
     try:
@@ -381,7 +387,10 @@ def fly(
     if scene is not None:
         from avr_mission.render.visit import finish_visit
 
-        result.photos_manifest = finish_visit(log_path, scene, cfg)
+        try:
+            result.photos_manifest = finish_visit(log_path, scene, cfg)
+        except FlightLogError as exc:  # e.g. the flight ended before its first photo
+            logger.warning("no photos rendered: %s", exc)
     return result
 
 
@@ -444,7 +453,11 @@ def _run(
         if bar is not None:
             bar.bar.stop()
         if sim_proc is not None:
+            if scene is not None:
+                logger.info("the simulated camera finishes its queued photo renders ...")
             stop_sim(sim_proc, sim_stop_s)
+        if sitl == "builtin" and scene is not None:
+            writer.path.with_suffix(".render-job.json").unlink(missing_ok=True)
     missing = tracker.missing
     status = report.outcome
     if status in ("photos_done", "landed"):

@@ -161,7 +161,9 @@ def read_captures(log_path: Path) -> LogCaptures:
         )
     reports = [CameraReport.from_json(m) for _, m in flight.topic("/camera/image_captured")]
     entries = flight.topic("/camera/capture")
-    if not reports:  # a log from before the raw channel: rebuild from the matched captures
+    if not any(r.is_camera for r in reports) and entries:
+        # no camera component (PX4 SITL, a log from before the raw channel): the executor's
+        # matched captures carry the camera heading (vehicle heading + gimbal yaw)
         reports = [report_from_capture_entry(m) for _, m in entries]
     shots = pair_reports(reports)
     if not shots:
@@ -231,6 +233,7 @@ def render_visit(
         cfg.render.width_px,
         cfg.render.height_px,
     )
+    _remove_stale(visit, {s.name for s in caps.shots})
     _render_all(scene, setup, todo, visit, progress)
     local_log = visit / LOG_NAME
     if not local_log.exists() or not local_log.samefile(log_path):
@@ -238,7 +241,7 @@ def render_visit(
             shutil.copyfileobj(src, dst)
     from avr_mission.render.foxglove import write_log_with_photos
 
-    write_log_with_photos(local_log, visit, caps, cfg.render.preview_width_px)
+    write_log_with_photos(local_log, visit, caps, cfg.render.preview_width_px, setup.intrinsics)
     manifest = visit / MANIFEST
     atomic_write_text(manifest, json.dumps(_manifest(caps, setup, scene, visit), indent=1))
     return manifest
@@ -248,6 +251,17 @@ def finish_visit(log_path: str | Path, scene_path: str | Path, cfg: Config) -> P
     """After ``fly --scene``: the visit folder is the log's folder; keep the hook's photos."""
     log_path = Path(log_path)
     return render_visit(log_path, scene_path, log_path.parent, cfg, keep_existing=True)
+
+
+def _remove_stale(visit: Path, names: set[str]) -> None:
+    """Delete photos and truth maps of an earlier render that this log does not have."""
+    stems = {Path(n).stem for n in names}
+    stale = [p for p in (visit / PHOTOS_DIR).glob("IMG_*.jpg") if p.name not in names]
+    stale += [p for p in (visit / TRUTH_DIR).glob("IMG_*.npy") if p.name.split(".")[0] not in stems]
+    if stale:
+        log.warning("%s: removing %d files of an earlier render not in this log", visit, len(stale))
+    for p in stale:
+        p.unlink()
 
 
 def _shot_complete(visit: Path, name: str) -> bool:
