@@ -306,9 +306,9 @@ class ReconConfig:
     heightfield_cell_m: float = 0.5
     """Heightfield proxy: the points are thinned to one (median height) per square cell of
     this size (metres) before the triangulation."""
-    poisson_depth: int = 10
+    poisson_depth: int = 9
     """Screened Poisson octree depth (finer surfaces, longer runs)."""
-    poisson_trim: float = 7.0
+    poisson_trim: float = 5.0
     """Screened Poisson density trim (PoissonRecon's SurfaceTrimmer --trim): higher removes
     more of the surface that few points support."""
     support_radius_m: float = 0.5

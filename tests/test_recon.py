@@ -71,7 +71,7 @@ def _config() -> Config:
         {
             "camera": {"image_width_px": 640, "image_height_px": 480, "hfov_deg": 84.0},
             "render": {"width_px": 640, "height_px": 480},
-            "recon": {"max_num_features": 2048, "spatial_neighbors": 10, "poisson_depth": 9},
+            "recon": {"max_num_features": 2048, "spatial_neighbors": 10, "poisson_depth": 8},
             "evaluate": {"surface_samples": 50_000},
         },
         source="<test>",
@@ -178,15 +178,27 @@ def test_second_visit_reuses_features_and_raises_completeness(runs: Runs) -> Non
     assert runs.metrics2["completeness"] > runs.metrics1["completeness"]
 
 
-def _down_hits(mesh: trimesh.Trimesh, xy: tuple[float, float]) -> int:
-    hits, _, _ = mesh.ray.intersects_location(
-        [[xy[0], xy[1], 20.0]], [[0.0, 0.0, -1.0]], multiple_hits=True
-    )
-    return len(hits)
+def _eave_points() -> np.ndarray:
+    """(n, 2) xy points all around the house under the overhang (outside the walls)."""
+    t = np.linspace(-0.8, 0.8, 11)
+    (wx, wy), (rx, ry) = WALL_HALF_M, ROOF_HALF_M
+    xs = np.linspace(wx + 0.15, rx - 0.25, 4)
+    ys = np.linspace(wy + 0.15, ry - 0.25, 4)
+    pts = [(s * x, u * wy) for x in xs for u in t for s in (-1, 1)]
+    pts += [(u * wx, s * y) for y in ys for u in t for s in (-1, 1)]
+    return np.array(pts)
+
+
+def _down_hits(mesh: trimesh.Trimesh, xy: np.ndarray) -> np.ndarray:
+    """(n,) int: surfaces a vertical ray from 20 m down through each xy crosses."""
+    origins = np.column_stack([xy, np.full(len(xy), 20.0)])
+    down = np.tile([0.0, 0.0, -1.0], (len(xy), 1))
+    _, ray, _ = mesh.ray.intersects_location(origins, down, multiple_hits=True)
+    return np.bincount(ray, minlength=len(xy))
 
 
 def test_proxy_is_2_5d_after_the_survey_and_3d_with_overhangs_after_visit_2(runs: Runs) -> None:
-    eave = (0.5 * (WALL_HALF_M[0] + ROOF_HALF_M[0]), 0.0)  # under the roof, outside the walls
+    eave = _eave_points()
     for recon, kind in ((runs.recon1, "heightfield"), (runs.recon2, "poisson")):
         assert json.loads((recon / "report.json").read_text())["proxy"] == kind
         mesh = trimesh.load(recon / "proxy.ply", process=False)
@@ -198,9 +210,9 @@ def test_proxy_is_2_5d_after_the_survey_and_3d_with_overhangs_after_visit_2(runs
         assert (ply["point_density_per_m2"] > 0).mean() > 0.5
         hits = _down_hits(mesh, eave)
         if kind == "heightfield":
-            assert hits == 1  # a height field has one surface over every point
-        else:
-            assert hits >= 2  # the roof, then the ground under the eave (a surface under it)
+            assert (hits == 1).all()  # a height field has one surface over every point
+        else:  # the roof, then the ground under the eave: a surface under the overhang
+            assert (hits >= 2).mean() > 0.8
 
 
 def test_evaluate_figures_on_a_known_case(runs: Runs, tmp_path: Path) -> None:
