@@ -368,9 +368,9 @@ class ReconConfig:
     """CPU threads for SIFT extraction, matching, mapping and bundle adjustment."""
     max_image_size_px: int = 3200
     """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
-    max_num_features: int = 8192
+    max_num_features: int = 4096
     """Most SIFT features kept per photo."""
-    spatial_neighbors: int = 20
+    spatial_neighbors: int = 15
     """Spatial matching: each photo is matched with at most this many nearest photos (by the
     logged position priors)."""
     spatial_max_distance_m: float = 40.0
@@ -387,9 +387,9 @@ class ReconConfig:
     heightfield_cell_m: float = 0.5
     """Heightfield proxy: the points are thinned to one (median height) per square cell of
     this size (metres) before the triangulation."""
-    poisson_depth: int = 10
+    poisson_depth: int = 9
     """Screened Poisson octree depth (finer surfaces, longer runs)."""
-    poisson_trim: float = 7.0
+    poisson_trim: float = 5.0
     """Screened Poisson density trim (PoissonRecon's SurfaceTrimmer --trim): higher removes
     more of the surface that few points support."""
     support_radius_m: float = 0.5

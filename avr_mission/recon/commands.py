@@ -144,4 +144,4 @@ def register(app: typer.Typer) -> None:
         )
         console.print(table)
         if m["model"] == "sparse":
-            console.print(f"[bold yellow]sparse model:[/] {m['note']}")
+            console.print(f"[bold yellow]{m['note']}[/]")
