@@ -86,10 +86,34 @@ def plan(
         int | None, typer.Option("--budget", help="Override planning.view_budget (B).")
     ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip plan.png.")] = False,
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            help="Planner: avr (ours, adaptive viewing rectangles), or a baseline: zigzag, "
+            "oblique, structure-scan, uniform-grid, gvs.",
+        ),
+    ] = "avr",
+    views: Annotated[
+        int | None,
+        typer.Option("--views", help="Target photo count (equal photo count, within 5 %)."),
+    ] = None,
+    match: Annotated[
+        Path | None,
+        typer.Option("--match", help="Take the target photo count from this plan.json."),
+    ] = None,
 ) -> None:
     """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
     from avr_mission import config as cfgmod
+    from avr_mission.errors import ConfigError
+    from avr_mission.plan.methods import METHODS, target_from_plan
     from avr_mission.plan.pipeline import plan_to_dir, print_summary
+
+    if method not in METHODS:
+        raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+    if views is not None and match is not None:
+        raise ConfigError("give --views or --match, not both")
+    target = target_from_plan(match) if match is not None else views
 
     cfg = cfgmod.load_config(config)
     changes: dict[str, object] = {}
@@ -100,7 +124,7 @@ def plan(
         changes["view_budget"] = budget
     if changes:
         cfg = cfgmod.replace(cfg, "planning", **changes)
-    result = plan_to_dir(mesh, cfg, out, plot=not no_plot)
+    result = plan_to_dir(mesh, cfg, out, plot=not no_plot, method=method, target_views=target)
     print_summary(result, console)
 
 

@@ -98,7 +98,8 @@ class TourReport:
     paper_length_m: float
     """Length of the paper's construction (sweeps + doubled MST, shortcut), metres."""
     bound_factor: float
-    """12 d / r + 6, the paper's approximation factor."""
+    """12 d / r + 6, the paper's approximation factor (2 for MST doubling over free views,
+    0 where a baseline flies its own fixed order: no guarantee)."""
     mst_weight_m: float
     area_bound_m: float
     improved_by: str = ""
@@ -132,6 +133,10 @@ class Plan:
     """{"path", "sha256", "faces", "vertices", "area_m2", "bounds_m"} of the proxy planned on."""
     timings_s: dict[str, float] = field(default_factory=dict)
     software: str = ""
+    method: dict[str, Any] = field(default_factory=lambda: {"name": "avr"})
+    """Which planner made the views ("avr" = adaptive viewing rectangles, or a baseline of
+    :mod:`avr_mission.plan.methods`), its settings, and the equal photo count rule:
+    {"name", "target_views", "views", "count_within_tolerance", "count_note", ...}."""
 
     @property
     def photo_order(self) -> list[int]:
@@ -148,6 +153,7 @@ class Plan:
             "format": "avr-mission-plan",
             "version": PLAN_FORMAT_VERSION,
             "software": self.software,
+            "method": self.method,
             "origin": self.origin,
             "home_enu_m": list(self.home_enu_m),
             "mesh": self.mesh,
@@ -275,6 +281,7 @@ class Plan:
             mesh=raw.get("mesh", {}),
             timings_s=raw.get("timings_s", {}),
             software=raw.get("software", ""),
+            method=raw.get("method", {"name": "avr"}),
         )
 
 

@@ -28,7 +28,7 @@ from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
-from avr_mission.model import Plan, View, Waypoint
+from avr_mission.model import Plan, Rectangle, View, Waypoint
 from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
@@ -95,6 +95,57 @@ def safety_limits(cfg: Config, frame: LocalFrame) -> safety.SafetyLimits:
     )
 
 
+@dataclass
+class Site:
+    """The proxy prepared for planning, shared by every method (ours and the baselines)."""
+
+    proxy: trimesh.Trimesh
+    """The remeshed proxy, local ENU metres."""
+    index: SceneIndex
+    limits: safety.SafetyLimits
+    origin: Origin
+    home_enu_m: NDArray[np.float64]
+    """(3,) float, the take-off point."""
+    home_air_enu_m: NDArray[np.float64]
+    """(3,) float, the take-off point at mission.takeoff_altitude_m: where tours start."""
+
+
+def prepare_site(proxy: trimesh.Trimesh, cfg: Config, timer: _Timer | None = None) -> Site:
+    """Remesh the proxy to d / 4 (or planning.remesh_edge_m), index it, check the take-off."""
+    timer = timer or _Timer()
+    d = resolved_params(cfg)["d_m"]
+    origin = Origin.from_site(cfg.site)
+    limits = safety_limits(cfg, LocalFrame(origin))
+    home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
+    home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
+    with timer.stage("remesh"):
+        edge = cfg.planning.remesh_edge_m if cfg.planning.remesh_edge_m is not None else d / 4.0
+        proxy = mesh.prepare_proxy(proxy, edge)
+    with timer.stage("index"):
+        index = SceneIndex(proxy)
+    check_takeoff_column(index, home, home_air, limits, cfg)
+    return Site(proxy, index, limits, origin, home, home_air)
+
+
+def build_rectangles(
+    index: SceneIndex, cfg: Config, timer: _Timer | None = None
+) -> tuple[list[Rectangle], NDArray[np.int64], int]:
+    """Clusters and their adaptive viewing rectangles: (rectangles, face labels, clusters)."""
+    timer = timer or _Timer()
+    p = resolved_params(cfg)
+    pl = cfg.planning
+    with timer.stage("clusters"):
+        area = float(index.face_areas.sum())
+        k = pl.clusters or avr.auto_cluster_count(area, p["d_m"])
+        k = min(k, len(index.face_centers))
+        labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
+    with timer.stage("rectangles"):
+        rects, labels = avr.build_rectangles(
+            index.face_centers, index.face_normals, index.face_areas, labels, p["d_m"], p["r_m"]
+        )
+    return rects, labels, int(k)
+
+
 def plan_views(
     proxy: trimesh.Trimesh,
     cfg: Config,
@@ -116,27 +167,10 @@ def plan_views(
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
-    origin = Origin.from_site(cfg.site)
-    frame = LocalFrame(origin)
-    limits = safety_limits(cfg, frame)
-    home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
-    home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
-
-    with timer.stage("remesh"):
-        edge = pl.remesh_edge_m if pl.remesh_edge_m is not None else d / 4.0
-        proxy = mesh.prepare_proxy(proxy, edge)
-    with timer.stage("index"):
-        index = SceneIndex(proxy)
-    check_takeoff_column(index, home, home_air, limits, cfg)
-    with timer.stage("clusters"):
-        area = float(index.face_areas.sum())
-        k = pl.clusters or avr.auto_cluster_count(area, d)
-        k = min(k, len(index.face_centers))
-        labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
-    with timer.stage("rectangles"):
-        rects, labels = avr.build_rectangles(
-            index.face_centers, index.face_normals, index.face_areas, labels, d, r
-        )
+    site = prepare_site(proxy, cfg, timer)
+    proxy, index, limits, home_air = site.proxy, site.index, site.limits, site.home_air_enu_m
+    origin, home = site.origin, site.home_enu_m
+    rects, labels, k = build_rectangles(index, cfg, timer)
     with timer.stage("grids"):
         views = grid.build_views(
             rects,
@@ -378,20 +412,25 @@ def plan_to_dir(
     out_dir: str | Path,
     plot: bool = True,
     write_missions: bool = True,
+    method: str = "avr",
+    target_views: int | None = None,
 ) -> PlanResult:
     """The ``plan`` stage: load the proxy, plan, and write every artefact into ``out_dir``.
 
     Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
     mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
+    ``method`` picks the planner (ours, "avr", or a baseline of :mod:`methods`) and
+    ``target_views`` the photo count every method is scaled to (equal photo count).
     """
     from avr_mission.export import write_missions as export_missions
+    from avr_mission.plan import methods
     from avr_mission.plan import plot as plotmod
 
     timer = _Timer()
     with timer.stage("load"):
         proxy = mesh.load_mesh(mesh_path)
         info = mesh.mesh_facts(proxy, mesh_path)
-    result = plan_views(proxy, cfg, info, timer)
+    result = methods.plan_method(proxy, cfg, method, target_views, info, timer)
     out = Path(out_dir)
     with StagedDir(out) as stage:
         with timer.stage("write"):
@@ -460,6 +499,7 @@ def print_summary(result: PlanResult, console: Console) -> None:
     t.add_column("what", style="bold")
     t.add_column("value")
     prm = plan.params["resolved"]
+    t.add_row("method", method_line(plan.method))
     t.add_row(
         "proxy",
         f"{plan.mesh.get('faces', 0):,} faces, {plan.mesh.get('area_m2', 0):,.0f} "
@@ -516,6 +556,19 @@ def print_summary(result: PlanResult, console: Console) -> None:
     console.print(t)
     for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
         console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def method_line(method: dict[str, Any]) -> str:
+    """The planner and the equal photo count rule, in one line of the summary."""
+    name = str(method.get("name", "avr"))
+    line = "avr (ours: adaptive viewing rectangles)" if name == "avr" else f"{name} (baseline)"
+    target = method.get("target_views")
+    if target is not None:
+        ok = method.get("count_within_tolerance")
+        line += f"; {method.get('views')} views for a target of {target}: " + (
+            "within 5 %" if ok else f"NOT within 5 %: {method.get('count_note', '')}"
+        )
+    return line
 
 
 def mission_summaries(files: list[Path]) -> list[str]:

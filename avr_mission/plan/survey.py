@@ -136,12 +136,15 @@ def _serpentine(
     return best
 
 
-def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
+def plan_survey(area_en: ArrayLike, cfg: Config, both_ways: bool = False) -> Plan:
     """Plan a lawnmower survey over a polygon.
 
     Parameters
     ----------
     area_en : (n, 2) float, (east, north) metres in the local frame, n >= 3
+    both_ways : bool
+        Fly every line out and back, so an oblique camera (facing along the flight) sees
+        each line facing forward and facing backward (the oblique double grid).
 
     Returns
     -------
@@ -175,6 +178,8 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
         th = math.radians(ang % 360.0)
         u_dir = np.array([math.sin(th), math.cos(th)])
         lines = _pass_lines(area, ang % 360.0, line_spacing, photo_spacing)
+        if both_ways:
+            lines = [ln for ln in lines for _ in range(2)]
         runs += _serpentine(lines, u_dir, cursor, center, photo_spacing)
         cursor = runs[-1][0][-1]
     home_t = (float(home[0]), float(home[1]), float(home[2]))
@@ -225,6 +230,7 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
         "line_angle_deg": angle % 360.0,
         "lines": len(runs),
         "passes": len(angles),
+        "both_ways": both_ways,
         "area_m2": float(area.area),
     }
     log.info(

@@ -394,3 +394,83 @@ def euler_bound_m(report: TourReport) -> float:
     if not math.isfinite(report.lower_bound_m):
         return math.inf
     return report.bound_factor * report.lower_bound_m
+
+
+def plan_point_tour(
+    positions: FloatArray, home_enu_m: tuple[float, float, float], improve: bool = True
+) -> tuple[IntArray, TourReport]:
+    """A tour from home through views that lie on no rectangle (the baselines' free views).
+
+    Every view is its own grid, so the paper's construction becomes MST doubling over the
+    points (shortcut Euler circuit, at most twice the MST: ``bound_factor`` 2), improved like
+    :func:`plan_tour`. LB is the MST weight with home.
+
+    Parameters
+    ----------
+    positions : (m, 3) float, ENU metres
+    home_enu_m : (3,) float, ENU metres
+
+    Returns
+    -------
+    order : (m,) int, indices into ``positions`` in flight order (home implied at both ends)
+    report : TourReport
+    """
+    pts = np.vstack([np.asarray(home_enu_m, dtype=np.float64), np.asarray(positions)])
+    if len(pts) < 2 or not np.isfinite(pts).all():
+        raise PlanError("no finite view positions to plan a tour through")
+    groups = [np.array([k], dtype=np.int64) for k in range(len(pts))]
+    paper, mst_weight, _, _ = _paper_tour(pts, groups, groups)
+    paper_len = _cycle_length(pts, paper)
+    best, best_len, how = paper, paper_len, ""
+    if improve and len(pts) >= 4:
+        two, both = _local_search(pts, paper)
+        candidates = [("2-opt", two), ("or-opt", both)]
+        if len(pts) <= LKH_MAX_NODES:
+            candidates.append(("lkh", _lkh(pts)))
+        for name, order in candidates:
+            length = _cycle_length(pts, order)
+            if length < best_len - 1e-9:
+                best, best_len, how = order, length, name
+    report = TourReport(
+        length_m=best_len,
+        lower_bound_m=mst_weight,
+        paper_length_m=paper_len,
+        bound_factor=2.0,
+        mst_weight_m=mst_weight,
+        area_bound_m=0.0,
+        improved_by=how,
+    )
+    return best[1:] - 1, report
+
+
+def fixed_order_report(path_enu_m: FloatArray) -> TourReport:
+    """TourReport of a path flown in a given order (a survey's lines, a structure scan's
+    orbits): its length, and LB = the MST weight over its points (home included). There is
+    no length guarantee for such an order: ``bound_factor`` is 0.
+
+    Parameters
+    ----------
+    path_enu_m : (n, 3) float, home first and last, ENU metres
+    """
+    pts = np.asarray(path_enu_m, dtype=np.float64)
+    length = path_length(pts)
+    uniq = np.unique(pts, axis=0)
+    mst_weight = (
+        float(minimum_spanning_tree(cdist(uniq, uniq) + 1e-12).sum()) if len(uniq) > 1 else 0.0
+    )
+    return TourReport(
+        length_m=length,
+        lower_bound_m=mst_weight,
+        paper_length_m=length,
+        bound_factor=0.0,
+        mst_weight_m=mst_weight,
+        area_bound_m=0.0,
+    )
+
+
+def lkh_length_m(positions: FloatArray, home_enu_m: tuple[float, float, float]) -> float:
+    """Length of one LKH (elkai) tour from home through ``positions`` (m, 3), metres."""
+    pts = np.vstack([np.asarray(home_enu_m, dtype=np.float64), np.asarray(positions)])
+    if len(pts) < 4:
+        return _cycle_length(pts, np.arange(len(pts)))
+    return _cycle_length(pts, _lkh(pts))
