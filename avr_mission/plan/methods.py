@@ -33,7 +33,7 @@ from avr_mission.plan import repair, routing, safety, tour
 from avr_mission.plan.pipeline import (
     PlanResult,
     Site,
-    _Timer,
+    StageTimer,
     evaluate_quality,
     fit_gimbal,
     plan_views,
@@ -101,14 +101,14 @@ def plan_method(
     method: str = "avr",
     target_views: int | None = None,
     mesh_info: dict[str, Any] | None = None,
-    timer: _Timer | None = None,
+    timer: StageTimer | None = None,
 ) -> PlanResult:
     """Plan with ``method`` on a loaded proxy, scaled to ``target_views`` photos if given."""
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
     if target_views is not None and target_views < 1:
         raise ConfigError(f"--views {target_views}: need at least one view")
-    timer = timer or _Timer()
+    timer = timer or StageTimer()
     if method == "avr":
         run_cfg = cfg
         if target_views is not None:
@@ -169,7 +169,7 @@ def finish_plan(
     cand: Candidate,
     target_views: int | None,
     mesh_info: dict[str, Any] | None,
-    timer: _Timer,
+    timer: StageTimer,
 ) -> PlanResult:
     """The tail every method shares: safety, gimbal, quality, tour, routing -> PlanResult."""
     p = resolved_params(cfg)

@@ -28,16 +28,13 @@ from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
-from avr_mission.model import Plan, Rectangle, View, Waypoint
-from avr_mission.plan import avr, budget, grid, repair, routing, safety, tour
+from avr_mission.model import Plan, Rectangle, TourReport, View, Waypoint
+from avr_mission.plan import avr, budget, grid, reach, repair, routing, safety, tour
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
 
 Point = tuple[float, float, float]
-
-REPAIR_ROUNDS = 4
-"""Rounds of :func:`repair.repair_views` for faces the grids leave below t views or Q*."""
 
 
 @dataclass
@@ -53,7 +50,7 @@ class PlanResult:
     budget_report: dict[str, Any] = field(default_factory=dict)
 
 
-class _Timer:
+class StageTimer:
     def __init__(self) -> None:
         self.stages: dict[str, float] = {}
 
@@ -110,9 +107,9 @@ class Site:
     """(3,) float, the take-off point at mission.takeoff_altitude_m: where tours start."""
 
 
-def prepare_site(proxy: trimesh.Trimesh, cfg: Config, timer: _Timer | None = None) -> Site:
+def prepare_site(proxy: trimesh.Trimesh, cfg: Config, timer: StageTimer | None = None) -> Site:
     """Remesh the proxy to d / 4 (or planning.remesh_edge_m), index it, check the take-off."""
-    timer = timer or _Timer()
+    timer = timer or StageTimer()
     d = resolved_params(cfg)["d_m"]
     origin = Origin.from_site(cfg.site)
     limits = safety_limits(cfg, LocalFrame(origin))
@@ -128,10 +125,10 @@ def prepare_site(proxy: trimesh.Trimesh, cfg: Config, timer: _Timer | None = Non
 
 
 def build_rectangles(
-    index: SceneIndex, cfg: Config, timer: _Timer | None = None
+    index: SceneIndex, cfg: Config, timer: StageTimer | None = None
 ) -> tuple[list[Rectangle], NDArray[np.int64], int]:
     """Clusters and their adaptive viewing rectangles: (rectangles, face labels, clusters)."""
-    timer = timer or _Timer()
+    timer = timer or StageTimer()
     p = resolved_params(cfg)
     pl = cfg.planning
     with timer.stage("clusters"):
@@ -150,7 +147,7 @@ def plan_views(
     proxy: trimesh.Trimesh,
     cfg: Config,
     mesh_info: dict[str, Any] | None = None,
-    timer: _Timer | None = None,
+    timer: StageTimer | None = None,
 ) -> PlanResult:
     """Plan views and a safe tour on an already loaded proxy mesh.
 
@@ -163,12 +160,12 @@ def plan_views(
     mesh_info
         Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
     """
-    timer = timer or _Timer()
+    timer = timer or StageTimer()
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
     site = prepare_site(proxy, cfg, timer)
-    proxy, index, limits, home_air = site.proxy, site.index, site.limits, site.home_air_enu_m
+    proxy, index, limits = site.proxy, site.index, site.limits
     origin, home = site.origin, site.home_enu_m
     rects, labels, k = build_rectangles(index, cfg, timer)
     with timer.stage("grids"):
@@ -234,44 +231,33 @@ def plan_views(
             views = kept
     with timer.stage("quality"):
         fq, qreport = evaluate_quality(index, views, cfg)
-    n_repair = 0
     with timer.stage("repair"):
         open_mask = repair.open_faces(index, seed=pl.seed)
-        for round_ in range(REPAIR_ROUNDS):
-            new_views, new_rects = repair.repair_views(
-                index,
-                views,
-                fq,
-                cfg.camera,
-                d,
-                eps_d,
-                pl.min_views_per_face,
-                p["q_star"],
-                limits,
-                open_mask,
-                max_new=pl.view_budget - len(views),
-                first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
-                first_rect_id=max(rc.id for rc in rects) + 1,
-                seed=pl.seed + round_,
-            )
-            new_views = [fit_gimbal(v, cfg) for v in new_views]
-            if not new_views:
-                break
-            views, rects = views + new_views, rects + new_rects
-            n_repair += len(new_views)
+        search = repair.repair_views(
+            index,
+            views,
+            fq,
+            cfg.camera,
+            d,
+            eps_d,
+            pl.min_views_per_face,
+            p["q_star"],
+            limits,
+            open_mask,
+            max_new=pl.view_budget - len(views),
+            first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
+            first_rect_id=max(rc.id for rc in rects) + 1,
+            seed=pl.seed,
+            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
+            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
+        )
+        new_views = [fit_gimbal(v, cfg) for v in search.views]
+        n_repair = len(new_views)
+        if new_views:
+            views, rects = views + new_views, rects + search.rects
             fq, qreport = evaluate_quality(index, views, cfg)
-    with timer.stage("tour"):
-        order, report = tour.plan_tour(
-            views, rects, tuple(home_air), d, r, improve=pl.improve_tour, seed=pl.seed
-        )
-    with timer.stage("routing"):
-        by_id = {v.id: v for v in views}
-        stops = (
-            [Waypoint(_t3(home_air))]
-            + [Waypoint(by_id[i].position_enu_m, i) for i in order]
-            + [Waypoint(_t3(home_air))]
-        )
-        waypoints = routing.route_tour(index, stops, limits)
+    order, report, waypoints = tour_and_route(index, views, rects, cfg, limits, timer)
+    by_id = {v.id: v for v in views}
     flown = tour.path_length(np.array([w.position_enu_m for w in waypoints]))
     qreport["flown_path_length_m"] = flown
     qreport["transit_waypoints"] = sum(1 for w in waypoints[1:-1] if w.view_id is None)
@@ -282,6 +268,9 @@ def plan_views(
     qreport["share_open"] = open_area / float(index.face_areas.sum())
     seen_open = index.face_areas[open_mask & (np.asarray(fq.kappa) > 0)].sum()
     qreport["share_open_seen"] = float(seen_open) / open_area if open_area > 0 else 0.0
+    qreport["reach"] = reach.reach_report(
+        index, fq, open_mask, search, views, waypoints, _t3(home), cfg, p["q_star"]
+    )
     params = config_to_dict(cfg)
     params["resolved"] = p
     params["clusters_used"] = int(k)
@@ -302,6 +291,48 @@ def plan_views(
     return PlanResult(
         plan=plan, proxy=proxy, index=index, face_quality=fq, budget_report=budget_report
     )
+
+
+def tour_and_route(
+    index: SceneIndex,
+    views: list[View],
+    rects: list[Rectangle],
+    cfg: Config,
+    limits: safety.SafetyLimits,
+    timer: StageTimer | None = None,
+) -> tuple[list[int], TourReport, list[Waypoint]]:
+    """The tour through ``views`` from home (at take-off altitude) back to home, re-routed
+    around the proxy where a straight transit is unsafe.
+
+    Returns
+    -------
+    (photo order as view ids, the tour report, the flown waypoints from home to home)
+    """
+    timer = timer or StageTimer()
+    p = resolved_params(cfg)
+    pl = cfg.planning
+    home_air = np.asarray(cfg.site.home_enu_m, dtype=np.float64) + np.array(
+        [0.0, 0.0, cfg.mission.takeoff_altitude_m]
+    )
+    with timer.stage("tour"):
+        order, report = tour.plan_tour(
+            views,
+            rects,
+            tuple(home_air),
+            p["d_m"],
+            p["r_m"],
+            improve=pl.improve_tour,
+            seed=pl.seed,
+        )
+    with timer.stage("routing"):
+        by_id = {v.id: v for v in views}
+        stops = (
+            [Waypoint(_t3(home_air))]
+            + [Waypoint(by_id[i].position_enu_m, i) for i in order]
+            + [Waypoint(_t3(home_air))]
+        )
+        waypoints = routing.route_tour(index, stops, limits)
+    return order, report, waypoints
 
 
 def check_takeoff_column(
@@ -422,48 +453,59 @@ def plan_to_dir(
     ``method`` picks the planner (ours, "avr", or a baseline of :mod:`methods`) and
     ``target_views`` the photo count every method is scaled to (equal photo count).
     """
-    from avr_mission.export import write_missions as export_missions
     from avr_mission.plan import methods
-    from avr_mission.plan import plot as plotmod
 
-    timer = _Timer()
+    timer = StageTimer()
     with timer.stage("load"):
         proxy = mesh.load_mesh(mesh_path)
         info = mesh.mesh_facts(proxy, mesh_path)
     result = methods.plan_method(proxy, cfg, method, target_views, info, timer)
     out = Path(out_dir)
     with StagedDir(out) as stage:
-        with timer.stage("write"):
-            result.plan.write(stage.path / "plan.json")
-            plotmod.write_quality_ply(
-                result.proxy,
-                result.face_quality,
-                resolved_params(cfg)["q_star"],
-                stage.path / "quality.ply",
-            )
-            if write_missions:
-                index = result.index
-                limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
-                export_missions(
-                    result.plan,
-                    cfg,
-                    stage.path,
-                    path_check=_path_checker(index, limits),
-                    route=_leg_router(index, limits),
-                )
-        if plot:
-            with timer.stage("plot"):
-                plotmod.plot_plan(
-                    result.proxy,
-                    result.plan,
-                    stage.path / "plan.png",
-                    face_quality=result.face_quality,
-                )
-        result.plan.timings_s = timer.stages
-        result.plan.write(stage.path / "plan.json")
+        write_plan_files(result, cfg, stage.path, timer, plot=plot, write_missions=write_missions)
         names = sorted(x.name for x in stage.path.iterdir())
     result.files = [out / n for n in names]
     return result
+
+
+def write_plan_files(
+    result: PlanResult,
+    cfg: Config,
+    folder: Path,
+    timer: StageTimer,
+    plot: bool = True,
+    write_missions: bool = True,
+) -> None:
+    """Write ``plan.json``, ``quality.ply``, the validated mission files and ``plan.png``
+    (unless ``plot`` is False) of a planning result into ``folder`` (a staging folder)."""
+    from avr_mission.export import write_missions as export_missions
+    from avr_mission.plan import plot as plotmod
+
+    with timer.stage("write"):
+        result.plan.write(folder / "plan.json")
+        plotmod.write_quality_ply(
+            result.proxy,
+            result.face_quality,
+            resolved_params(cfg)["q_star"],
+            folder / "quality.ply",
+        )
+        if write_missions:
+            index = result.index
+            limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+            export_missions(
+                result.plan,
+                cfg,
+                folder,
+                path_check=_path_checker(index, limits),
+                route=_leg_router(index, limits),
+            )
+    if plot:
+        with timer.stage("plot"):
+            plotmod.plot_plan(
+                result.proxy, result.plan, folder / "plan.png", face_quality=result.face_quality
+            )
+    result.plan.timings_s = timer.stages
+    result.plan.write(folder / "plan.json")
 
 
 def _path_checker(
@@ -547,6 +589,8 @@ def print_summary(result: PlanResult, console: Console) -> None:
         f"{100 * q['share_open']:.1f} % of the area can be seen from "
         f"outside; the plan sees {100 * q['share_open_seen']:.1f} % of that",
     )
+    for label, text in reach.summary_rows(q):
+        t.add_row(label, text)
     stages = ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items())
     t.add_row("time (s)", stages)
     missions = mission_summaries(result.files)

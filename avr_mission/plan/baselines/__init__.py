@@ -18,9 +18,9 @@ from collections.abc import Callable
 from avr_mission.config import Config
 from avr_mission.plan.baselines import gvs, structure_scan, surveys, uniform_grid
 from avr_mission.plan.methods import Candidate
-from avr_mission.plan.pipeline import Site, _Timer
+from avr_mission.plan.pipeline import Site, StageTimer
 
-Baseline = Callable[[Site, Config, int | None, _Timer], Candidate]
+Baseline = Callable[[Site, Config, int | None, StageTimer], Candidate]
 
 BASELINES: dict[str, Baseline] = {
     "zigzag": surveys.zigzag,

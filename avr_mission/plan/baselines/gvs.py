@@ -34,7 +34,7 @@ from avr_mission.plan import grid, safety
 from avr_mission.plan.methods import Candidate
 from avr_mission.plan.pipeline import (
     Site,
-    _Timer,
+    StageTimer,
     build_rectangles,
     drop_blind_views,
     fit_gimbal,
@@ -51,7 +51,7 @@ MAX_CANDIDATES = 4000
 """Most candidate views; the spacing grows beyond CANDIDATE_SPACING_M to stay near it."""
 
 
-def gvs(site: Site, cfg: Config, target: int | None, timer: _Timer) -> Candidate:
+def gvs(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candidate:
     """Greedy view selection on our rectangles (see the module docstring)."""
     p = resolved_params(cfg)
     d, eps_d = p["d_m"], p["eps_d_m"]

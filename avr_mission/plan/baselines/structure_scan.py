@@ -31,7 +31,7 @@ from avr_mission.config import Config
 from avr_mission.errors import PlanError
 from avr_mission.model import View, Waypoint
 from avr_mission.plan.methods import Candidate, count_safe, match_overlaps
-from avr_mission.plan.pipeline import Site, _Timer, resolved_params
+from avr_mission.plan.pipeline import Site, StageTimer, resolved_params
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ def layout(
     return alts, trigger, max(int(ring.length / trigger), 1)
 
 
-def structure_scan(site: Site, cfg: Config, target: int | None, timer: _Timer) -> Candidate:
+def structure_scan(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candidate:
     """Orbits in layers around the structure, camera facing inward (module docstring)."""
     d = resolved_params(cfg)["d_m"]
     poly, ground, top = structure_polygon(site, cfg)

@@ -28,7 +28,7 @@ from avr_mission.errors import AvrMissionError
 from avr_mission.model import Plan
 from avr_mission.plan import survey
 from avr_mission.plan.methods import Candidate, count_safe, match_overlaps
-from avr_mission.plan.pipeline import Site, _Timer
+from avr_mission.plan.pipeline import Site, StageTimer
 
 log = logging.getLogger(__name__)
 
@@ -36,12 +36,12 @@ OBLIQUE_PITCH_DEG = -45.0
 """Camera pitch of the oblique double grid, degrees (negative = down)."""
 
 
-def zigzag(site: Site, cfg: Config, target: int | None, timer: _Timer) -> Candidate:
+def zigzag(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candidate:
     """Nadir lawnmower over the proxy's footprint (see the module docstring)."""
     return _survey_baseline("zigzag", site, cfg, target, timer, -90.0, False, False)
 
 
-def oblique(site: Site, cfg: Config, target: int | None, timer: _Timer) -> Candidate:
+def oblique(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candidate:
     """Cross-hatched oblique double grid over the proxy's footprint."""
     return _survey_baseline("oblique", site, cfg, target, timer, OBLIQUE_PITCH_DEG, True, True)
 
@@ -57,7 +57,7 @@ def _survey_baseline(
     site: Site,
     cfg: Config,
     target: int | None,
-    timer: _Timer,
+    timer: StageTimer,
     pitch_deg: float,
     cross_hatch: bool,
     both_ways: bool,

@@ -23,7 +23,7 @@ from avr_mission.errors import PlanError
 from avr_mission.model import View
 from avr_mission.plan import safety
 from avr_mission.plan.methods import Candidate
-from avr_mission.plan.pipeline import Site, _Timer, resolved_params
+from avr_mission.plan.pipeline import Site, StageTimer, resolved_params
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +33,7 @@ MAX_GRID_POINTS = 400_000
 """Most grid points tested; the spacing grows beyond RESOLUTION_M to stay below it."""
 
 
-def uniform_grid(site: Site, cfg: Config, target: int | None, timer: _Timer) -> Candidate:
+def uniform_grid(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candidate:
     """Views on the uniform grid, subsampled to ``target`` (see the module docstring)."""
     p = resolved_params(cfg)
     reach = p["d_m"] + p["eps_d_m"]
