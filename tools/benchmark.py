@@ -13,11 +13,11 @@ with Q >= Q* (the paper's quality model, views within d +- eps_d), the share "re
 (>= t views, a pair in the triangulation range and Q >= Q*), and the share seen by >= t views
 at any distance up to 4 d (so far-away views, like a zig-zag's, count too).
 
-The reconstruction columns come from the closed loop, stage by stage through the CLI commands
-of the contract (docs: CONTRACTS.md): ``fly MISSION --sitl --log VISIT/flight.mcap --scene
-TRUE.ply`` (photos), ``reconstruct VISIT --out RECON``, ``evaluate RECON --truth TRUE.ply --out
-EVAL``; they are added when those commands exist (:func:`loop_stages_available`) and left out
-otherwise; never estimated.
+The reconstruction columns come from the closed loop, one stage function per step as the
+demo calls them: ``fly`` (simulated PX4) -> ``render_visit`` (photos from the true mesh) ->
+``reconstruct`` -> ``evaluate``; plus ours after a next visit (``next_visit`` on our
+reconstruction, flown, both visits reconstructed together). ``--no-loop`` leaves them out;
+they are never estimated.
 
 The tour section: l_f / LB of ours per scene, our tour against the paper's MST-doubling
 construction and LKH (elkai) on the same views, and planning time against proxy size.
@@ -113,27 +113,6 @@ HOMES = {"tiny": [-15.0, -15.0, 0.0]}
 """Homes of the scenes built here (the tiny site's corner of its ground patch)."""
 
 
-def write_config_toml(cfg: cfgmod.Config, path: Path) -> Path:
-    """The config as TOML (for the CLI stages of the loop); unset (None) keys left out."""
-
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        return repr(v)
-
-    lines = []
-    for section, keys in cfgmod.config_to_dict(cfg).items():
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {value(v)}" for k, v in keys.items() if v is not None]
-    path.write_text("\n".join(lines) + "\n")
-    cfgmod.load_config(path)  # it must read back
-    return path
-
-
 def home_for(mesh_path: Path, synthetic: bool) -> list[float]:
     """Home: the synthetic sites' take-off pad (origin), else 10 m off the SW corner; z on
     the ground below it (the mesh, where a ray down hits it)."""
@@ -153,33 +132,114 @@ def home_for(mesh_path: Path, synthetic: bool) -> list[float]:
 def loop_stages_available() -> bool:
     """Whether photos, reconstruction and evaluation can run here (their modules exist)."""
     return all(
-        importlib.util.find_spec(m) is not None for m in ("avr_mission.render", "avr_mission.recon")
+        importlib.util.find_spec(m) is not None
+        for m in ("avr_mission.render.visit", "avr_mission.recon.reconstruct")
     )
 
 
-def loop_metrics(plan_dir: Path, scene: Path, cfg_path: Path, out: Path) -> dict[str, Any]:
-    """fly (photos) -> reconstruct -> evaluate for one plan, through the contract's commands;
-    returns metrics.json plus the report's registered images."""
-    from avr_mission.cli import main
+LOOP_COLUMNS: list[tuple[str, str, str]] = [
+    ("images_registered", "registered", "max"),
+    ("accuracy_mean_mm", "accuracy mean mm", "min"),
+    ("accuracy_median_mm", "accuracy median mm", "min"),
+    ("completeness_pct", "completeness at tau %", "max"),
+    ("f_score_pct", "F-score at tau %", "max"),
+    ("depth_error_mean_mm", "depth error mm", "min"),
+    ("pixel_completeness_pct", "pixel completeness %", "max"),
+    ("model", "model", ""),
+]
 
-    visit, recon, ev = out / "visit1", out / "recon", out / "eval"
-    missions = sorted(plan_dir.glob("mission*.plan"))
-    if len(missions) != 1:
-        raise AvrMissionError(f"{plan_dir}: {len(missions)} missions; the loop flies one")
-    steps = [
-        ["fly", str(missions[0]), "--sitl", "--config", str(cfg_path), "--log",
-         str(visit / "flight.mcap"), "--scene", str(scene), "--no-progress"],
-        ["reconstruct", str(visit), "--out", str(recon)],
-        ["evaluate", str(recon), "--truth", str(scene), "--out", str(ev)],
-    ]  # fmt: skip
-    for argv in steps:
-        if main(argv) != 0:
-            raise AvrMissionError(f"'avr-mission {' '.join(argv[:2])}' failed")
-    metrics = json.loads((ev / "metrics.json").read_text())
-    report = json.loads((recon / "report.json").read_text())
-    metrics["images_registered"] = report.get("images_registered")
-    metrics["model"] = report.get("model")
-    return metrics
+
+def loop_metrics(
+    mission: Path,
+    scene: Path,
+    truth: Path,
+    cfg: cfgmod.Config,
+    out: Path,
+    visits: list[Path] | None = None,
+    from_recon: Path | None = None,
+) -> dict[str, Any]:
+    """fly (simulated PX4) -> render the photos -> reconstruct -> evaluate, one mission.
+
+    ``visits`` / ``from_recon``: earlier visits reconstructed together with this one (the
+    next visit of ours). Returns the table's loop columns, the recon folder and the visits.
+    """
+    from avr_mission.flight.fly import fly
+    from avr_mission.recon.evaluate import evaluate
+    from avr_mission.recon.reconstruct import reconstruct
+    from avr_mission.render.visit import render_visit
+
+    visit = out / "visit"
+    fly(mission, cfg, log_path=visit / "flight.mcap", sitl="builtin")
+    render_visit(visit / "flight.mcap", scene, visit, cfg)
+    all_visits = [*(visits or []), visit]
+    rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon)
+    m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
+
+    def pct(x: Any) -> float | None:
+        return None if x is None else 100.0 * float(x)
+
+    return {
+        "images_registered": rec.report.get("images_registered"),
+        "accuracy_mean_mm": m["accuracy_mm"]["mean"],
+        "accuracy_median_mm": m["accuracy_mm"]["median"],
+        "completeness_pct": pct(m.get("completeness")),
+        "f_score_pct": pct(m.get("f_score")),
+        "depth_error_mean_mm": m["depth_error_mm"]["mean"],
+        "pixel_completeness_pct": pct(m.get("pixel_completeness")),
+        "model": m.get("model"),
+        "_recon": str(out / "recon"),
+        "_visits": [str(v) for v in all_visits],
+    }
+
+
+def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
+    """The loop columns of every row, and ours after a next visit (a new row)."""
+    from avr_mission.demo.pipeline import write_truth
+    from avr_mission.nextvisit.stage import next_visit
+
+    truth = write_truth(mesh, work / name / "truth.ply", cfg)
+    extra: list[Row] = []
+    for row in rows:
+        if not row.ok:
+            continue
+        missions = sorted((work / name / row.method).glob("mission*.plan"))
+        if len(missions) != 1:
+            row.values["loop_error"] = f"{len(missions)} missions; the loop flies one"
+            continue
+        try:
+            row.values.update(
+                loop_metrics(missions[0], mesh, truth, cfg, work / name / "loop" / row.method)
+            )
+        except AvrMissionError as exc:
+            row.values["loop_error"] = str(exc)
+    ours = next((r for r in rows if r.method == "avr" and "_recon" in r.values), None)
+    if ours is not None:
+        plan_dir = work / name / "avr-next"
+        nxt = Row("avr + next visit")
+        try:
+            verdict = next_visit(Path(ours.values["_recon"]), cfg, plan_dir, plot=False)
+            if verdict.converged:
+                nxt.values["loop_error"] = "next: converged after our first visit, no new views"
+            else:
+                missions = sorted(plan_dir.glob("mission*.plan"))
+                nxt.values.update(
+                    loop_metrics(
+                        missions[0],
+                        mesh,
+                        truth,
+                        cfg,
+                        work / name / "loop" / "avr-next",
+                        visits=[Path(v) for v in ours.values["_visits"]],
+                        from_recon=Path(ours.values["_recon"]),
+                    )
+                )
+                nxt.values["photos"] = ours.values["photos"] + len(
+                    json.loads((plan_dir / "plan.json").read_text())["views"]
+                )
+        except AvrMissionError as exc:
+            nxt.values["loop_error"] = str(exc)
+        extra.append(nxt)
+    return rows + extra
 
 
 def far_share(result: Any, cfg: cfgmod.Config) -> float:
@@ -228,7 +288,13 @@ def plan_one(
 
 
 def run_scene(
-    name: str, mesh: Path, synthetic: bool, cfg0: cfgmod.Config, methods: list[str], work: Path
+    name: str,
+    mesh: Path,
+    synthetic: bool,
+    cfg0: cfgmod.Config,
+    methods: list[str],
+    work: Path,
+    loop: bool = True,
 ) -> dict[str, Any]:
     """Every method on one scene at our photo count, and the tour comparison."""
     home = HOMES.get(name) or home_for(mesh, synthetic)
@@ -260,27 +326,19 @@ def run_scene(
             continue
         row, _ = plan_one(mesh, cfg, method, target, work / name / method)
         rows.append(row)
-    if loop_stages_available():
-        cfg_path = write_config_toml(cfg, work / name / "config.toml")
-        for row in rows:
-            if row.ok:
-                try:
-                    row.values.update(
-                        loop_metrics(
-                            work / name / row.method,
-                            mesh,
-                            cfg_path,
-                            work / name / "loop" / row.method,
-                        )
-                    )
-                except AvrMissionError as exc:
-                    row.values["loop_error"] = str(exc)
+    if loop and loop_stages_available():
+        rows = run_loop(name, mesh, cfg, rows, work)
     out = {
         "scene": name,
         "mesh": str(mesh),
         "home_enu_m": list(cfg.site.home_enu_m),
         "target_views": target,
-        "rows": [{"method": r.method, "ok": r.ok, "error": r.error, **r.values} for r in rows],
+        "loop": bool(loop and loop_stages_available()),
+        "rows": [
+            {"method": r.method, "ok": r.ok, "error": r.error}
+            | {k: v for k, v in r.values.items() if not k.startswith("_")}
+            for r in rows
+        ],
         "tour": tour_row,
     }
     (work / name / "results.json").write_text(json.dumps(out, indent=1, default=float))
@@ -332,14 +390,15 @@ def _fmt(key: str, v: Any) -> str:
 def scene_table(res: dict[str, Any]) -> list[str]:
     rows = res["rows"]
     cols = list(COLUMNS)
-    extra = sorted(
-        {k for r in rows for k, v in r.items() if k.startswith(("accuracy", "completeness",
-         "f_score", "depth", "pixel", "images_registered", "model"))}
-    )  # fmt: skip
-    cols += [(k, k.replace("_", " "), "") for k in extra]
+    if res.get("loop"):
+        cols += LOOP_COLUMNS
     best: dict[str, float] = {}
     for key, _, how in cols:
-        vals = [r[key] for r in rows if r.get("ok") and isinstance(r.get(key), (int, float))]
+        vals = [
+            r[key]
+            for r in rows
+            if r.get("ok") and isinstance(r.get(key), (int, float)) and not isinstance(r[key], bool)
+        ]
         if how and vals:
             best[key] = max(vals) if how == "max" else min(vals)
     lines = [
@@ -393,7 +452,11 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 
 
 def write_doc(
-    results: list[dict[str, Any]], sizes: list[dict[str, Any]], doc: Path, argv: list[str]
+    results: list[dict[str, Any]],
+    sizes: list[dict[str, Any]],
+    doc: Path,
+    argv: list[str],
+    config: Path = CONFIG,
 ) -> None:
     plot_path = doc.parent / "benchmark_metrics.png"
     if results:
@@ -407,17 +470,26 @@ def write_doc(
         f"Hardware: {hardware()}. The machine was shared with other developers' builds and tests "
         "while this ran: planning times are inflated and vary from run to run.",
         "",
-        "Config: `missions/example.toml` for every scene; only home changes. Every baseline is "
+        f"Config: `{config.name}` for every scene; only home changes. Every baseline is "
         "scaled to our photo count (within 5 %, or the table says NO and why). Best in each "
         "column in bold. Shares are of the proxy's area.",
         "",
     ]
-    if not loop_stages_available():
+    if not any(r.get("loop") for r in results):
         lines += [
             "The reconstruction columns (images registered, accuracy, completeness, F-score, "
-            "depth error, pixel completeness, sparse/dense) and 'ours after visit 2 / visit 3' "
-            "need the closed loop (render, reconstruct, evaluate, next), which is not in this "
-            "build: they are left out, not estimated.",
+            "depth error, pixel completeness, sparse/dense) and ours after a next visit come "
+            "from the closed loop (fly, render, reconstruct, evaluate, next); this run did not "
+            "include it (--no-loop or not in this build): they are left out, not estimated.",
+            "",
+        ]
+    else:
+        lines += [
+            "Loop columns: each plan flown by the simulated vehicle, its photos rendered from "
+            "the true mesh, reconstructed (COLMAP through pycolmap) and evaluated against the "
+            "true mesh (accuracy and completeness at evaluate.tau_m; depth error and pixel "
+            "completeness against the rendered depth). 'avr + next visit' adds the next visit "
+            "planned on our reconstruction (both visits reconstructed together).",
             "",
         ]
     for res in results:
@@ -454,6 +526,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     ap.add_argument("--sizes", default="", help="proxy sizes (faces), comma-separated")
     ap.add_argument("--seed", type=int, default=0, help="planning.seed for every method")
+    ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
+    ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
+    ap.add_argument("--scenes", default="", help="only these scenes (comma-separated names)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
     args = ap.parse_args(argv)
@@ -461,24 +536,31 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
         ap.error(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
-    cfg0 = cfgmod.replace(cfgmod.load_config(CONFIG), "planning", seed=args.seed)
+    cfg0 = cfgmod.replace(cfgmod.load_config(args.config), "planning", seed=args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     scenes: list[tuple[str, Path, bool]] = [("tiny", tiny_site(args.out / "tiny.ply"), True)]
     if not args.quick:
         scenes += [(p.stem, p, True) for p in sorted((ROOT / "missions" / "scenes").glob("*.ply"))]
         scenes += [(p.parent.name, p, False) for p in shared_scenes()]
     scenes += [(p.stem, p, False) for p in args.meshes]
+    if args.scenes:
+        keep = set(args.scenes.split(","))
+        scenes = [s for s in scenes if s[0] in keep]
     results = []
     for name, mesh, synthetic in scenes:
         sys.stderr.write(f"scene {name} ...\n")
-        results.append(run_scene(name, mesh, synthetic, cfg0, methods, args.out))
-        write_doc(results, [], args.doc, argv)  # partial results survive an interruption
+        results.append(
+            run_scene(name, mesh, synthetic, cfg0, methods, args.out, loop=not args.no_loop)
+        )
+        write_doc(
+            results, [], args.doc, argv, args.config
+        )  # partial results survive an interruption
     if args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     else:
         sizes = QUICK_SIZES if args.quick else SIZES
     scaling = run_sizes(sizes, cfg0, args.out)
-    write_doc(results, scaling, args.doc, argv)
+    write_doc(results, scaling, args.doc, argv, args.config)
     sys.stdout.write(args.doc.read_text())
     return 0
 

@@ -118,8 +118,9 @@ def _serpentine(
 ) -> list[Line]:
     """Order and direct the lines as a zig-zag whose first lead-in is nearest ``start_en``.
 
-    A camera pitched forward sees ``center_m`` ahead of the vehicle, so the vehicle flies
-    that far behind each footprint centre along its direction of flight."""
+    A camera pitched forward looks ``center_m`` ahead of the vehicle (its optical axis meets
+    the ground there), so the vehicle flies that far behind each photo's aim point along its
+    direction of flight."""
     best: list[Line] = []
     best_d = math.inf
     for order in (lines, lines[::-1]):
@@ -170,7 +171,9 @@ def plan_survey(area_en: ArrayLike, cfg: Config, both_ways: bool = False) -> Pla
     line_spacing = width * (1.0 - sv.side_overlap)
     photo_spacing = (far - near) * (1.0 - sv.front_overlap)
     angle = sv.line_angle_deg if sv.line_angle_deg is not None else default_line_angle_deg(area)
-    center = 0.5 * (near + far)
+    # an oblique camera aims its optical axis at the line: the vehicle flies h / tan(p)
+    # behind the point it looks at (0 for nadir)
+    center = height / math.tan(math.radians(-sv.pitch_deg))
     angles = [angle, angle + 90.0] if sv.cross_hatch else [angle]
     cursor = home[:2]
     runs: list[Line] = []
