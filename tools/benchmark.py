@@ -458,7 +458,7 @@ def write_doc(
     argv: list[str],
     config: Path = CONFIG,
 ) -> None:
-    plot_path = doc.parent / "benchmark_metrics.png"
+    plot_path = doc.parent / f"{doc.stem}_metrics.png"
     if results:
         plot(results, plot_path)
     lines = [
