@@ -529,9 +529,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
     ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
     ap.add_argument("--scenes", default="", help="only these scenes (comma-separated names)")
+    ap.add_argument(
+        "--collect",
+        nargs="+",
+        type=Path,
+        default=None,
+        help="run nothing: write --doc from the results.json / sizes.json of these work folders",
+    )
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
     args = ap.parse_args(argv)
+    if args.collect:
+        results = [
+            json.loads(p.read_text())
+            for folder in args.collect
+            for p in sorted(folder.glob("*/results.json"))
+        ]
+        scaling = [
+            row
+            for folder in args.collect
+            if (folder / "sizes.json").exists()
+            for row in json.loads((folder / "sizes.json").read_text())
+        ]
+        write_doc(results, scaling, args.doc, argv, args.config)
+        sys.stdout.write(args.doc.read_text())
+        return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))
     if unknown:
@@ -560,6 +582,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         sizes = QUICK_SIZES if args.quick else SIZES
     scaling = run_sizes(sizes, cfg0, args.out)
+    (args.out / "sizes.json").write_text(json.dumps(scaling, indent=1))
     write_doc(results, scaling, args.doc, argv, args.config)
     sys.stdout.write(args.doc.read_text())
     return 0
