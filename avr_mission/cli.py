@@ -104,11 +104,35 @@ def plan(
     jobs: Annotated[
         int | None, typer.Option("--jobs", "-j", help="Tiles planned in parallel (tiles.jobs).")
     ] = None,
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            help="Planner: avr (ours, adaptive viewing rectangles), or a baseline: zigzag, "
+            "oblique, structure-scan, uniform-grid, gvs.",
+        ),
+    ] = "avr",
+    views: Annotated[
+        int | None,
+        typer.Option("--views", help="Target photo count (equal photo count, within 5 %)."),
+    ] = None,
+    match: Annotated[
+        Path | None,
+        typer.Option("--match", help="Take the target photo count from this plan.json."),
+    ] = None,
 ) -> None:
     """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml); large sites in tiles (tiles/NN/)."""  # noqa: E501
     from avr_mission import config as cfgmod
+    from avr_mission.errors import ConfigError
     from avr_mission.plan import tiles
+    from avr_mission.plan.methods import METHODS, target_from_plan
     from avr_mission.plan.pipeline import print_summary
+
+    if method not in METHODS:
+        raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+    if views is not None and match is not None:
+        raise ConfigError("give --views or --match, not both")
+    target = target_from_plan(match) if match is not None else views
 
     cfg = cfgmod.load_config(config)
     if scale is not None:
@@ -123,7 +147,16 @@ def plan(
         changes["view_budget"] = budget
     if changes:
         cfg = cfgmod.replace(cfg, "planning", **changes)
-    result = tiles.plan_site(mesh, cfg, out, tile_m=tile_m, plot=not no_plot, console=err_console)
+    result = tiles.plan_site(
+        mesh,
+        cfg,
+        out,
+        tile_m=tile_m,
+        plot=not no_plot,
+        console=err_console,
+        method=method,
+        target_views=target,
+    )
     if isinstance(result, tiles.TiledResult):
         tiles.print_tiled_summary(result, console)
     else:

@@ -101,6 +101,66 @@ def safety_limits(cfg: Config, frame: LocalFrame) -> safety.SafetyLimits:
     )
 
 
+@dataclass
+class Site:
+    """The proxy prepared for planning, shared by every method (ours and the baselines)."""
+
+    proxy: trimesh.Trimesh
+    """The remeshed proxy, local ENU metres."""
+    index: SceneIndex
+    limits: safety.SafetyLimits
+    origin: Origin
+    home_enu_m: NDArray[np.float64]
+    """(3,) float, the take-off point."""
+    home_air_enu_m: NDArray[np.float64]
+    """(3,) float, the take-off point at mission.takeoff_altitude_m: where tours start."""
+    memory_estimate_gib: float = 0.0
+    """The plan's estimated peak memory (:func:`memory.estimate_plan`)."""
+
+
+def prepare_site(
+    proxy: trimesh.Trimesh, cfg: Config, timer: StageTimer | None = None, name: str = "proxy"
+) -> Site:
+    """Remesh the proxy to d / 4 (or planning.remesh_edge_m), index it, check the take-off.
+
+    The plan's peak memory is estimated first (:func:`memory.check_plan_memory`), so a proxy
+    that would not fit is refused before anything large is allocated.
+    """
+    timer = timer or StageTimer()
+    d = resolved_params(cfg)["d_m"]
+    origin = Origin.from_site(cfg.site)
+    limits = safety_limits(cfg, LocalFrame(origin))
+    home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
+    home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
+    edge = cfg.planning.remesh_edge_m if cfg.planning.remesh_edge_m is not None else d / 4.0
+    estimate = memory.check_plan_memory(proxy, cfg, edge, name=name)
+    with timer.stage("remesh"):
+        proxy = mesh.prepare_proxy(proxy, edge)
+    with timer.stage("index"):
+        index = SceneIndex(proxy)
+    check_takeoff_column(index, home, home_air, limits, cfg)
+    return Site(proxy, index, limits, origin, home, home_air, round(estimate.peak_gib, 3))
+
+
+def build_rectangles(
+    index: SceneIndex, cfg: Config, timer: StageTimer | None = None
+) -> tuple[list[Rectangle], NDArray[np.int64], int]:
+    """Clusters and their adaptive viewing rectangles: (rectangles, face labels, clusters)."""
+    timer = timer or StageTimer()
+    p = resolved_params(cfg)
+    pl = cfg.planning
+    with timer.stage("clusters"):
+        area = float(index.face_areas.sum())
+        k = pl.clusters or avr.auto_cluster_count(area, p["d_m"])
+        k = min(k, len(index.face_centers))
+        labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
+    with timer.stage("rectangles"):
+        rects, labels = avr.build_rectangles(
+            index.face_centers, index.face_normals, index.face_areas, labels, p["d_m"], p["r_m"]
+        )
+    return rects, labels, int(k)
+
+
 def plan_views(
     proxy: trimesh.Trimesh,
     cfg: Config,
@@ -123,28 +183,10 @@ def plan_views(
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
-    origin = Origin.from_site(cfg.site)
-    frame = LocalFrame(origin)
-    limits = safety_limits(cfg, frame)
-    home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
-    home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
-
-    edge = pl.remesh_edge_m if pl.remesh_edge_m is not None else d / 4.0
-    estimate = memory.check_plan_memory(proxy, cfg, edge, name=str(mesh_info.get("path", "proxy")))
-    with timer.stage("remesh"):
-        proxy = mesh.prepare_proxy(proxy, edge)
-    with timer.stage("index"):
-        index = SceneIndex(proxy)
-    check_takeoff_column(index, home, home_air, limits, cfg)
-    with timer.stage("clusters"):
-        area = float(index.face_areas.sum())
-        k = pl.clusters or avr.auto_cluster_count(area, d)
-        k = min(k, len(index.face_centers))
-        labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
-    with timer.stage("rectangles"):
-        rects, labels = avr.build_rectangles(
-            index.face_centers, index.face_normals, index.face_areas, labels, d, r
-        )
+    site = prepare_site(proxy, cfg, timer, name=str(mesh_info.get("path", "proxy")))
+    proxy, index, limits = site.proxy, site.index, site.limits
+    origin, home = site.origin, site.home_enu_m
+    rects, labels, k = build_rectangles(index, cfg, timer)
     with timer.stage("grids"):
         views = grid.build_views(
             rects,
@@ -261,7 +303,7 @@ def plan_views(
         params=params,
         quality=qreport,
         dropped_views=dropped,
-        mesh=mesh_info | {"memory_estimate_gib": round(estimate.peak_gib, 3)},
+        mesh=mesh_info | {"memory_estimate_gib": site.memory_estimate_gib},
         timings_s=timer.stages,
         software=f"avr-mission {__version__}",
     )
@@ -422,6 +464,8 @@ def plan_to_dir(
     write_missions: bool = True,
     loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
     progress: Callable[[str], None] | None = None,
+    method: str = "avr",
+    target_views: int | None = None,
 ) -> PlanResult:
     """The ``plan`` stage: load the proxy, plan, and write every artefact into ``out_dir``.
 
@@ -429,11 +473,15 @@ def plan_to_dir(
     ``progress(stage)`` is called as each stage starts.
     Writes ``plan.json``, ``quality.ply``, ``plan.png`` (unless ``plot`` is False) and the
     mission files. Everything is staged and moved in at the end, so a failure leaves nothing.
+    ``method`` picks the planner (ours, "avr", or a baseline of :mod:`methods`) and
+    ``target_views`` the photo count every method is scaled to (equal photo count).
     """
+    from avr_mission.plan import methods
+
     timer = StageTimer(progress)
     with timer.stage("load"):
         proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
-    result = plan_views(proxy, cfg, info, timer)
+    result = methods.plan_method(proxy, cfg, method, target_views, info, timer)
     out = Path(out_dir)
     with StagedDir(out) as stage:
         write_plan_files(result, cfg, stage.path, timer, plot=plot, write_missions=write_missions)
@@ -515,6 +563,7 @@ def print_summary(result: PlanResult, console: Console) -> None:
     t.add_column("what", style="bold")
     t.add_column("value")
     prm = plan.params["resolved"]
+    t.add_row("method", method_line(plan.method))
     t.add_row(
         "proxy",
         f"{plan.mesh.get('faces', 0):,} faces, {plan.mesh.get('area_m2', 0):,.0f} "
@@ -573,6 +622,19 @@ def print_summary(result: PlanResult, console: Console) -> None:
     console.print(t)
     for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
         console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def method_line(method: dict[str, Any]) -> str:
+    """The planner and the equal photo count rule, in one line of the summary."""
+    name = str(method.get("name", "avr"))
+    line = "avr (ours: adaptive viewing rectangles)" if name == "avr" else f"{name} (baseline)"
+    target = method.get("target_views")
+    if target is not None:
+        ok = method.get("count_within_tolerance")
+        line += f"; {method.get('views')} views for a target of {target}: " + (
+            "within 5 %" if ok else f"NOT within 5 %: {method.get('count_note', '')}"
+        )
+    return line
 
 
 def mission_summaries(files: list[Path]) -> list[str]:

@@ -118,8 +118,9 @@ def _serpentine(
 ) -> list[Line]:
     """Order and direct the lines as a zig-zag whose first lead-in is nearest ``start_en``.
 
-    A camera pitched forward sees ``center_m`` ahead of the vehicle, so the vehicle flies
-    that far behind each footprint centre along its direction of flight."""
+    A camera pitched forward looks ``center_m`` ahead of the vehicle (its optical axis meets
+    the ground there), so the vehicle flies that far behind each photo's aim point along its
+    direction of flight."""
     best: list[Line] = []
     best_d = math.inf
     for order in (lines, lines[::-1]):
@@ -136,12 +137,15 @@ def _serpentine(
     return best
 
 
-def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
+def plan_survey(area_en: ArrayLike, cfg: Config, both_ways: bool = False) -> Plan:
     """Plan a lawnmower survey over a polygon.
 
     Parameters
     ----------
     area_en : (n, 2) float, (east, north) metres in the local frame, n >= 3
+    both_ways : bool
+        Fly every line out and back, so an oblique camera (facing along the flight) sees
+        each line facing forward and facing backward (the oblique double grid).
 
     Returns
     -------
@@ -167,7 +171,9 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
     line_spacing = width * (1.0 - sv.side_overlap)
     photo_spacing = (far - near) * (1.0 - sv.front_overlap)
     angle = sv.line_angle_deg if sv.line_angle_deg is not None else default_line_angle_deg(area)
-    center = 0.5 * (near + far)
+    # an oblique camera aims its optical axis at the line: the vehicle flies h / tan(p)
+    # behind the point it looks at (0 for nadir)
+    center = height / math.tan(math.radians(-sv.pitch_deg))
     angles = [angle, angle + 90.0] if sv.cross_hatch else [angle]
     cursor = home[:2]
     runs: list[Line] = []
@@ -175,6 +181,8 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
         th = math.radians(ang % 360.0)
         u_dir = np.array([math.sin(th), math.cos(th)])
         lines = _pass_lines(area, ang % 360.0, line_spacing, photo_spacing)
+        if both_ways:
+            lines = [ln for ln in lines for _ in range(2)]
         runs += _serpentine(lines, u_dir, cursor, center, photo_spacing)
         cursor = runs[-1][0][-1]
     home_t = (float(home[0]), float(home[1]), float(home[2]))
@@ -225,6 +233,7 @@ def plan_survey(area_en: ArrayLike, cfg: Config) -> Plan:
         "line_angle_deg": angle % 360.0,
         "lines": len(runs),
         "passes": len(angles),
+        "both_ways": both_ways,
         "area_m2": float(area.area),
     }
     log.info(

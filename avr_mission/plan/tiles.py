@@ -40,7 +40,7 @@ import trimesh
 
 from avr_mission import __version__
 from avr_mission.config import Config, config_from_dict, config_to_dict
-from avr_mission.errors import PlanError
+from avr_mission.errors import ConfigError, PlanError
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import Origin
 from avr_mission.plan import memory
@@ -415,8 +415,13 @@ def plan_site(
     tile_m: float | None = None,
     plot: bool = True,
     console: Any = None,
+    method: str = "avr",
+    target_views: int | None = None,
 ) -> Any:
     """The ``plan`` command: one plan, or tiles when asked or when the site is wide.
+
+    ``method`` and ``target_views`` are those of :func:`pipeline.plan_to_dir`; the baselines
+    plan a site in one piece.
 
     Returns a :class:`pipeline.PlanResult` or a :class:`TiledResult`. Shows rich progress
     (per stage, per tile) on ``console`` when given.
@@ -444,6 +449,13 @@ def plan_site(
                 plot=plot,
                 loaded=loaded,
                 progress=lambda stage: bar.update(task, description=f"plan: {stage}"),
+                method=method,
+                target_views=target_views,
+            )
+        if method != "avr":
+            raise ConfigError(
+                f"--method {method}: the baselines plan a site in one piece, but this one is "
+                f"planned in tiles of {size:g} m; give a larger --tile-m or tiles.auto_above_m"
             )
         task = bar.add_task("tiles", total=None)
 

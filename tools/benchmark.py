@@ -1,0 +1,592 @@
+"""The evidence table: ours against every baseline at equal photo count, per scene.
+
+For every scene, ours (``plan``, adaptive viewing rectangles) is planned first; its photo
+count is the target every baseline is scaled to (``plan --method M --views N``). Every method
+runs through the same planner tail, mission export and validation. One config serves every
+scene (``missions/example.toml``); only the site's home changes (the synthetic sites' clear
+take-off pad at the origin, else 10 m off the mesh's south-west corner). Nothing is tuned per
+scene.
+
+Columns now: photos (and whether the equal-count rule holds), flown path length, the
+missions' flight-time estimate, planning time, the area share of faces seen by >= t views and
+with Q >= Q* (the paper's quality model, views within d +- eps_d), the share "reconstructable"
+(>= t views, a pair in the triangulation range and Q >= Q*), and the share seen by >= t views
+at any distance up to 4 d (so far-away views, like a zig-zag's, count too).
+
+The reconstruction columns come from the closed loop, one stage function per step as the
+demo calls them: ``fly`` (simulated PX4) -> ``render_visit`` (photos from the true mesh) ->
+``reconstruct`` -> ``evaluate``; plus ours after a next visit (``next_visit`` on our
+reconstruction, flown, both visits reconstructed together). ``--no-loop`` leaves them out;
+they are never estimated.
+
+The tour section: l_f / LB of ours per scene, our tour against the paper's MST-doubling
+construction and LKH (elkai) on the same views, and planning time against proxy size.
+
+    .venv/bin/python tools/benchmark.py --quick          # tiny site, small sizes (< 10 min)
+    .venv/bin/python tools/benchmark.py                  # every scene, 10k..1M faces
+    .venv/bin/python tools/benchmark.py my_site.ply      # plus your own mesh
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hardware import hardware  # noqa: E402
+
+from avr_mission import config as cfgmod  # noqa: E402
+from avr_mission import quality  # noqa: E402
+from avr_mission.errors import AvrMissionError  # noqa: E402
+from avr_mission.plan import tour  # noqa: E402
+from avr_mission.plan.methods import METHODS  # noqa: E402
+
+CONFIG = ROOT / "missions" / "example.toml"
+FAR_FACTOR = 4.0
+"""The "seen at any distance" column counts views up to this many times d from a face."""
+SIZES = (10_000, 100_000, 1_000_000)
+QUICK_SIZES = (10_000, 30_000)
+LKH_MAX_VIEWS = 2000
+
+
+@dataclass
+class Row:
+    """One method on one scene."""
+
+    method: str
+    ok: bool = True
+    error: str = ""
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+COLUMNS: list[tuple[str, str, str]] = [
+    # key, header, best ("max", "min" or "")
+    ("photos", "photos", ""),
+    ("count_ok", "equal count", ""),
+    ("path_m", "path m", "min"),
+    ("flight_min", "flight min", "min"),
+    ("missions", "missions", ""),
+    ("plan_s", "planning s", "min"),
+    ("kappa_t", ">= t views %", "max"),
+    ("q_star", "Q >= Q* %", "max"),
+    ("reconstructable", "reconstructable %", "max"),
+    ("far_t", f">= t views within {FAR_FACTOR:g} d %", "max"),
+]
+
+
+# ----------------------------------------------------------------------------- scenes
+
+
+def shared_scenes() -> list[Path]:
+    """The real meshes (``scene.ply``) of the shared scenes folder, wherever it is."""
+    for base in (ROOT.parent / "shared", ROOT.parents[1] / "shared", ROOT / "shared"):
+        if (base / "scenes").is_dir():
+            return sorted((base / "scenes").glob("*/scene.ply"))
+    return []
+
+
+def tiny_site(path: Path) -> Path:
+    """A small building with an overhanging roof on a ground patch (the CI site)."""
+    ground = trimesh.creation.box((30.0, 30.0, 0.2))
+    ground.apply_translation((0.0, 0.0, -0.1))
+    house = trimesh.creation.box((8.0, 6.0, 5.0))
+    house.apply_translation((0.0, 0.0, 2.5))
+    roof = trimesh.creation.box((12.0, 10.0, 0.4))
+    roof.apply_translation((0.0, 0.0, 5.2))
+    trimesh.util.concatenate([ground, house, roof]).export(path)
+    return path
+
+
+HOMES = {"tiny": [-15.0, -15.0, 0.0]}
+"""Homes of the scenes built here (the tiny site's corner of its ground patch)."""
+
+
+def home_for(mesh_path: Path, synthetic: bool) -> list[float]:
+    """Home: the synthetic sites' take-off pad (origin), else 10 m off the SW corner; z on
+    the ground below it (the mesh, where a ray down hits it)."""
+    mesh = trimesh.load(mesh_path, force="mesh")
+    lo = mesh.bounds[0]
+    xy = np.zeros(2) if synthetic else lo[:2] - 10.0
+    hits = mesh.ray.intersects_location(
+        np.array([[xy[0], xy[1], mesh.bounds[1][2] + 10.0]]), np.array([[0.0, 0.0, -1.0]])
+    )[0]
+    z = float(hits[:, 2].max()) if len(hits) else float(lo[2])
+    return [float(xy[0]), float(xy[1]), z]
+
+
+# ----------------------------------------------------------------------------- stages
+
+
+def loop_stages_available() -> bool:
+    """Whether photos, reconstruction and evaluation can run here (their modules exist)."""
+    return all(
+        importlib.util.find_spec(m) is not None
+        for m in ("avr_mission.render.visit", "avr_mission.recon.reconstruct")
+    )
+
+
+LOOP_COLUMNS: list[tuple[str, str, str]] = [
+    ("images_registered", "registered", "max"),
+    ("accuracy_mean_mm", "accuracy mean mm", "min"),
+    ("accuracy_median_mm", "accuracy median mm", "min"),
+    ("completeness_pct", "completeness at tau %", "max"),
+    ("f_score_pct", "F-score at tau %", "max"),
+    ("depth_error_mean_mm", "depth error mm", "min"),
+    ("pixel_completeness_pct", "pixel completeness %", "max"),
+    ("model", "model", ""),
+]
+
+
+def loop_metrics(
+    mission: Path,
+    scene: Path,
+    truth: Path,
+    cfg: cfgmod.Config,
+    out: Path,
+    visits: list[Path] | None = None,
+    from_recon: Path | None = None,
+) -> dict[str, Any]:
+    """fly (simulated PX4) -> render the photos -> reconstruct -> evaluate, one mission.
+
+    ``visits`` / ``from_recon``: earlier visits reconstructed together with this one (the
+    next visit of ours). Returns the table's loop columns, the recon folder and the visits.
+    """
+    from avr_mission.flight.fly import fly
+    from avr_mission.recon.evaluate import evaluate
+    from avr_mission.recon.reconstruct import reconstruct
+    from avr_mission.render.visit import render_visit
+
+    visit = out / "visit"
+    fly(mission, cfg, log_path=visit / "flight.mcap", sitl="builtin")
+    render_visit(visit / "flight.mcap", scene, visit, cfg)
+    all_visits = [*(visits or []), visit]
+    rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon)
+    m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
+
+    def pct(x: Any) -> float | None:
+        return None if x is None else 100.0 * float(x)
+
+    return {
+        "images_registered": rec.report.get("images_registered"),
+        "accuracy_mean_mm": m["accuracy_mm"]["mean"],
+        "accuracy_median_mm": m["accuracy_mm"]["median"],
+        "completeness_pct": pct(m.get("completeness")),
+        "f_score_pct": pct(m.get("f_score")),
+        "depth_error_mean_mm": m["depth_error_mm"]["mean"],
+        "pixel_completeness_pct": pct(m.get("pixel_completeness")),
+        "model": m.get("model"),
+        "_recon": str(out / "recon"),
+        "_visits": [str(v) for v in all_visits],
+    }
+
+
+def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
+    """The loop columns of every row, and ours after a next visit (a new row)."""
+    from avr_mission.demo.pipeline import write_truth
+    from avr_mission.nextvisit.stage import next_visit
+
+    truth = write_truth(mesh, work / name / "truth.ply", cfg)
+    extra: list[Row] = []
+    for row in rows:
+        if not row.ok:
+            continue
+        missions = sorted((work / name / row.method).glob("mission*.plan"))
+        if len(missions) != 1:
+            row.values["loop_error"] = f"{len(missions)} missions; the loop flies one"
+            continue
+        try:
+            row.values.update(
+                loop_metrics(missions[0], mesh, truth, cfg, work / name / "loop" / row.method)
+            )
+        except AvrMissionError as exc:
+            row.values["loop_error"] = str(exc)
+    ours = next((r for r in rows if r.method == "avr" and "_recon" in r.values), None)
+    if ours is not None:
+        plan_dir = work / name / "avr-next"
+        nxt = Row("avr + next visit")
+        try:
+            verdict = next_visit(Path(ours.values["_recon"]), cfg, plan_dir, plot=False)
+            if verdict.converged:
+                nxt.values["loop_error"] = "next: converged after our first visit, no new views"
+            else:
+                missions = sorted(plan_dir.glob("mission*.plan"))
+                nxt.values.update(
+                    loop_metrics(
+                        missions[0],
+                        mesh,
+                        truth,
+                        cfg,
+                        work / name / "loop" / "avr-next",
+                        visits=[Path(v) for v in ours.values["_visits"]],
+                        from_recon=Path(ours.values["_recon"]),
+                    )
+                )
+                nxt.values["photos"] = ours.values["photos"] + len(
+                    json.loads((plan_dir / "plan.json").read_text())["views"]
+                )
+        except AvrMissionError as exc:
+            nxt.values["loop_error"] = str(exc)
+        extra.append(nxt)
+    return rows + extra
+
+
+def far_share(result: Any, cfg: cfgmod.Config) -> float:
+    """Area share of faces seen by >= t views within FAR_FACTOR d (any distance up to it)."""
+    from avr_mission.plan.pipeline import resolved_params
+
+    d = resolved_params(cfg)["d_m"]
+    half = 0.5 * FAR_FACTOR * d
+    pos = np.array([v.position_enu_m for v in result.plan.views], dtype=np.float64)
+    look = np.array([v.look_enu for v in result.plan.views], dtype=np.float64)
+    vis = quality.visibility(result.index, pos, look, cfg.camera, half, half)
+    n = np.diff(vis.tocsr().indptr)
+    area = result.index.face_areas
+    return float(area[n >= cfg.planning.min_views_per_face].sum() / area.sum())
+
+
+def plan_one(
+    mesh: Path, cfg: cfgmod.Config, method: str, target: int | None, out: Path
+) -> tuple[Row, Any]:
+    from avr_mission.export.qgc import read_plan
+    from avr_mission.plan.pipeline import plan_to_dir
+
+    t0 = time.perf_counter()
+    try:
+        result = plan_to_dir(mesh, cfg, out, plot=False, method=method, target_views=target)
+    except AvrMissionError as exc:
+        return Row(method, ok=False, error=str(exc)), None
+    plan_s = time.perf_counter() - t0
+    plan, q = result.plan, result.plan.quality
+    missions = sorted(out.glob("mission*.plan"))
+    flight_s = sum(float(read_plan(m).meta.get("estimatedFlightTime_s", 0.0)) for m in missions)
+    values = {
+        "photos": len(plan.views),
+        "count_ok": plan.method.get("count_within_tolerance"),
+        "count_note": plan.method.get("count_note", ""),
+        "path_m": q["flown_path_length_m"],
+        "flight_min": flight_s / 60.0,
+        "missions": len(missions),
+        "plan_s": plan_s,
+        "kappa_t": 100.0 * q["share_kappa_ge_t"],
+        "q_star": 100.0 * q["share_q_ge_qstar"],
+        "reconstructable": 100.0 * q["share_reconstructable"],
+        "far_t": 100.0 * far_share(result, cfg),
+    }
+    return Row(method, values=values), result
+
+
+def run_scene(
+    name: str,
+    mesh: Path,
+    synthetic: bool,
+    cfg0: cfgmod.Config,
+    methods: list[str],
+    work: Path,
+    loop: bool = True,
+) -> dict[str, Any]:
+    """Every method on one scene at our photo count, and the tour comparison."""
+    home = HOMES.get(name) or home_for(mesh, synthetic)
+    cfg = cfgmod.replace(cfg0, "site", home_enu_m=tuple(home))
+    (work / name).mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    ours, result = plan_one(mesh, cfg, "avr", None, work / name / "avr")
+    rows.append(ours)
+    target = ours.values.get("photos") if ours.ok else None
+    tour_row: dict[str, Any] = {}
+    if result is not None:
+        plan = result.plan
+        pos = np.array([v.position_enu_m for v in plan.views])
+        home_air = tuple(
+            np.asarray(cfg.site.home_enu_m) + np.array([0, 0, cfg.mission.takeoff_altitude_m])
+        )
+        lkh = tour.lkh_length_m(pos, home_air) if len(pos) <= LKH_MAX_VIEWS else math.nan
+        tour_row = {
+            "views": len(pos),
+            "ratio": plan.tour.ratio,
+            "bound": plan.tour.bound_factor,
+            "ours_m": plan.tour.length_m,
+            "paper_m": plan.tour.paper_length_m,
+            "lkh_m": lkh,
+            "improved_by": plan.tour.improved_by,
+        }
+    for method in methods:
+        if method == "avr":
+            continue
+        row, _ = plan_one(mesh, cfg, method, target, work / name / method)
+        rows.append(row)
+    if loop and loop_stages_available():
+        rows = run_loop(name, mesh, cfg, rows, work)
+    out = {
+        "scene": name,
+        "mesh": str(mesh),
+        "home_enu_m": list(cfg.site.home_enu_m),
+        "target_views": target,
+        "loop": bool(loop and loop_stages_available()),
+        "rows": [
+            {"method": r.method, "ok": r.ok, "error": r.error}
+            | {k: v for k, v in r.values.items() if not k.startswith("_")}
+            for r in rows
+        ],
+        "tour": tour_row,
+    }
+    (work / name / "results.json").write_text(json.dumps(out, indent=1, default=float))
+    return out
+
+
+def run_sizes(sizes: tuple[int, ...], cfg0: cfgmod.Config, work: Path) -> list[dict[str, Any]]:
+    """Planning time (ours, end to end, no plot) against proxy size: the village refined."""
+    from bench_plan import proxy_with_faces
+
+    from avr_mission.plan.pipeline import plan_to_dir
+
+    cfg = cfgmod.replace(cfg0, "site", home_enu_m=(0.0, 0.0, 0.0))
+    cfg = cfgmod.replace(cfg, "mission", flight_time_budget_s=1e6)
+    out = []
+    for n in sizes:
+        with tempfile.TemporaryDirectory(dir=work) as tmp:
+            path = Path(tmp) / "proxy.ply"
+            proxy_with_faces(n).export(path)
+            t0 = time.perf_counter()
+            res = plan_to_dir(path, cfg, Path(tmp) / "out", plot=False)
+            total = time.perf_counter() - t0
+        out.append(
+            {"faces": len(res.proxy.faces), "views": len(res.plan.views), "plan_s": total,
+             "ratio": res.plan.tour.ratio}
+        )  # fmt: skip
+    return out
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def _fmt(key: str, v: Any) -> str:
+    if v is None:
+        return "-"
+    if key == "count_ok":
+        return "yes" if v else "NO"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return f"{v:,}"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "-"
+        return f"{v:,.1f}" if abs(v) >= 10 else f"{v:.2f}"
+    return str(v)
+
+
+def scene_table(res: dict[str, Any]) -> list[str]:
+    rows = res["rows"]
+    cols = list(COLUMNS)
+    if res.get("loop"):
+        cols += LOOP_COLUMNS
+    best: dict[str, float] = {}
+    for key, _, how in cols:
+        vals = [
+            r[key]
+            for r in rows
+            if r.get("ok") and isinstance(r.get(key), (int, float)) and not isinstance(r[key], bool)
+        ]
+        if how and vals:
+            best[key] = max(vals) if how == "max" else min(vals)
+    lines = [
+        "| method | " + " | ".join(h for _, h, _ in cols) + " |",
+        "|---|" + "---:|" * len(cols),
+    ]
+    for r in rows:
+        if not r.get("ok"):
+            lines.append(f"| {r['method']} | failed: {r['error']} |" + " |" * (len(cols) - 1))
+            continue
+        cells = []
+        for key, _, _ in cols:
+            cell = _fmt(key, r.get(key))
+            if key in best and r.get(key) == best[key]:
+                cell = f"**{cell}**"
+            cells.append(cell)
+        name = "avr (ours)" if r["method"] == "avr" else r["method"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    notes = [f"- {r['method']}: {r['count_note']}" for r in rows if r.get("count_note")]
+    notes += [
+        f"- {r['method']}: loop failed: {r['loop_error']}" for r in rows if r.get("loop_error")
+    ]
+    return lines + (["", *notes] if notes else [])
+
+
+def plot(results: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [("kappa_t", ">= t views %"), ("q_star", "Q >= Q* %"),
+            ("far_t", f">= t views within {FAR_FACTOR:g} d %"), ("path_m", "path m")]  # fmt: skip
+    methods = [m for m in METHODS if any(r["method"] == m for s in results for r in s["rows"])]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
+    width = 0.8 / max(len(methods), 1)
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        for k, m in enumerate(methods):
+            vals = []
+            for s in results:
+                r = next((r for r in s["rows"] if r["method"] == m and r.get("ok")), None)
+                vals.append(float(r[key]) if r is not None else 0.0)
+            ax.bar(np.arange(len(results)) + k * width, vals, width, label=m)
+        ax.set_xticks(np.arange(len(results)) + 0.4 - width / 2)
+        ax.set_xticklabels([s["scene"] for s in results], rotation=30, ha="right")
+        ax.set_title(title)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_doc(
+    results: list[dict[str, Any]],
+    sizes: list[dict[str, Any]],
+    doc: Path,
+    argv: list[str],
+    config: Path = CONFIG,
+) -> None:
+    plot_path = doc.parent / f"{doc.stem}_metrics.png"
+    if results:
+        plot(results, plot_path)
+    lines = [
+        "# Benchmark: ours against the baselines at equal photo count",
+        "",
+        f"`python tools/benchmark.py {' '.join(argv)}`, "
+        + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "",
+        f"Hardware: {hardware()}. The machine was shared with other developers' builds and tests "
+        "while this ran: planning times are inflated and vary from run to run.",
+        "",
+        f"Config: `{config.name}` for every scene; only home changes. Every baseline is "
+        "scaled to our photo count (within 5 %, or the table says NO and why). Best in each "
+        "column in bold. Shares are of the proxy's area.",
+        "",
+    ]
+    if not any(r.get("loop") for r in results):
+        lines += [
+            "The reconstruction columns (images registered, accuracy, completeness, F-score, "
+            "depth error, pixel completeness, sparse/dense) and ours after a next visit come "
+            "from the closed loop (fly, render, reconstruct, evaluate, next); this run did not "
+            "include it (--no-loop or not in this build): they are left out, not estimated.",
+            "",
+        ]
+    else:
+        lines += [
+            "Loop columns: each plan flown by the simulated vehicle, its photos rendered from "
+            "the true mesh, reconstructed (COLMAP through pycolmap) and evaluated against the "
+            "true mesh (accuracy and completeness at evaluate.tau_m; depth error and pixel "
+            "completeness against the rendered depth). 'avr + next visit' adds the next visit "
+            "planned on our reconstruction (both visits reconstructed together).",
+            "",
+        ]
+    for res in results:
+        lines += [f"## {res['scene']}", "", f"`{res['mesh']}`, home {res['home_enu_m']}, "
+                  f"target {res['target_views']} photos", ""]  # fmt: skip
+        lines += [*scene_table(res), ""]
+    if results:
+        lines += [f"![metrics per method per scene]({plot_path.name})", ""]
+    lines += ["## Tour", "", "| scene | views | l_f / LB | bound | ours m | paper (MST doubling) m "
+              "| LKH m | kept |", "|---|---:|---:|---:|---:|---:|---:|---|"]  # fmt: skip
+    for res in results:
+        t = res["tour"]
+        if t:
+            lines.append(
+                f"| {res['scene']} | {t['views']} | {t['ratio']:.2f} | {t['bound']:.1f} | "
+                f"{t['ours_m']:,.1f} | {t['paper_m']:,.1f} | {_fmt('x', t['lkh_m'])} | "
+                f"{t['improved_by'] or 'paper'} |"
+            )
+    lines += ["", "Planning time against proxy size (ours, end to end without plot; the village "
+              "scene refined):", "", "| faces | views | planning s | l_f / LB |",
+              "|---:|---:|---:|---:|"]  # fmt: skip
+    lines += [
+        f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |" for s in sizes
+    ]
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("meshes", nargs="*", type=Path, help="more scenes (PLY, ENU metres, z up)")
+    ap.add_argument("--quick", action="store_true", help="tiny site and small sizes only")
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
+    ap.add_argument("--sizes", default="", help="proxy sizes (faces), comma-separated")
+    ap.add_argument("--seed", type=int, default=0, help="planning.seed for every method")
+    ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
+    ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
+    ap.add_argument("--scenes", default="", help="only these scenes (comma-separated names)")
+    ap.add_argument(
+        "--collect",
+        nargs="+",
+        type=Path,
+        default=None,
+        help="run nothing: write --doc from the results.json / sizes.json of these work folders",
+    )
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
+    args = ap.parse_args(argv)
+    if args.collect:
+        results = [
+            json.loads(p.read_text())
+            for folder in args.collect
+            for p in sorted(folder.glob("*/results.json"))
+        ]
+        scaling = [
+            row
+            for folder in args.collect
+            if (folder / "sizes.json").exists()
+            for row in json.loads((folder / "sizes.json").read_text())
+        ]
+        write_doc(results, scaling, args.doc, argv, args.config)
+        sys.stdout.write(args.doc.read_text())
+        return 0
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        ap.error(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
+    cfg0 = cfgmod.replace(cfgmod.load_config(args.config), "planning", seed=args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    scenes: list[tuple[str, Path, bool]] = [("tiny", tiny_site(args.out / "tiny.ply"), True)]
+    if not args.quick:
+        scenes += [(p.stem, p, True) for p in sorted((ROOT / "missions" / "scenes").glob("*.ply"))]
+        scenes += [(p.parent.name, p, False) for p in shared_scenes()]
+    scenes += [(p.stem, p, False) for p in args.meshes]
+    if args.scenes:
+        keep = set(args.scenes.split(","))
+        scenes = [s for s in scenes if s[0] in keep]
+    results = []
+    for name, mesh, synthetic in scenes:
+        sys.stderr.write(f"scene {name} ...\n")
+        results.append(
+            run_scene(name, mesh, synthetic, cfg0, methods, args.out, loop=not args.no_loop)
+        )
+        write_doc(
+            results, [], args.doc, argv, args.config
+        )  # partial results survive an interruption
+    if args.sizes:
+        sizes = tuple(int(s) for s in args.sizes.split(","))
+    else:
+        sizes = QUICK_SIZES if args.quick else SIZES
+    scaling = run_sizes(sizes, cfg0, args.out)
+    (args.out / "sizes.json").write_text(json.dumps(scaling, indent=1))
+    write_doc(results, scaling, args.doc, argv, args.config)
+    sys.stdout.write(args.doc.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
