@@ -126,7 +126,7 @@ def plan(
     from avr_mission.errors import ConfigError
     from avr_mission.plan import tiles
     from avr_mission.plan.methods import METHODS, target_from_plan
-    from avr_mission.plan.pipeline import print_summary
+    from avr_mission.plan.summary import print_summary
 
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")

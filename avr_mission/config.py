@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from avr_mission.config_loop import EvaluateConfig, NextVisitConfig, ReconConfig, RenderConfig
 from avr_mission.errors import ConfigError
 
 SQRT2_MINUS_1_HALF = (math.sqrt(2.0) - 1.0) / 2.0
@@ -338,118 +339,6 @@ class SimConfig:
     """Standard deviation of the home's horizontal position, metres (0.2 as recorded)."""
     seed: int = 0
     """Seed of the simulator's noise (position, home, trigger timing)."""
-
-
-@dataclass(frozen=True)
-class NextVisitConfig:
-    """The next visit (``avr-mission next``): which faces of a reconstruction need new views,
-    and when the loop stops."""
-
-    target_share: float = 0.95
-    """Stop when this share of the visible proxy area is good (|kappa| >= t, Q >= Q* and the
-    reconstruction's point support at least ``min_point_density_per_m2``), 0..1."""
-    min_gain: float = 0.02
-    """Stop when the last visit raised the share of the visible area with |kappa| >= t and
-    Q >= Q* by less than this (share, 0..1): more visits would bring little."""
-    min_point_density_per_m2: float = 5.0
-    """Faces of the reconstruction's proxy with fewer reconstructed points per m^2 than this
-    have thin support and get new views, however many views saw them."""
-    min_region_area_m2: float = 0.5
-    """Connected low-quality regions smaller than this (m^2) are left alone (meshing noise)."""
-    view_budget: int = 0
-    """Most new views in one next visit; 0 takes ``planning.view_budget``."""
-
-
-@dataclass(frozen=True)
-class ReconConfig:
-    """``reconstruct``: pycolmap structure from motion on the CPU, alignment and proxy mesh."""
-
-    num_threads: int = 2
-    """CPU threads for SIFT extraction, matching, mapping and bundle adjustment."""
-    max_image_size_px: int = 3200
-    """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
-    max_num_features: int = 4096
-    """Most SIFT features kept per photo."""
-    spatial_neighbors: int = 15
-    """Spatial matching: each photo is matched with at most this many nearest photos (by the
-    logged position priors)."""
-    spatial_max_distance_m: float = 40.0
-    """Spatial matching: only photos whose position priors lie within this distance (metres)."""
-    min_registered_fraction: float = 0.5
-    """The reconstruction fails (exit 2) when it registers fewer than this share of photos."""
-    align_max_error_m: float = 1.0
-    """RANSAC inlier distance (metres) between a camera centre and its logged position when
-    the model is aligned (Sim3) to the mission's ENU frame; about the GNSS error."""
-    mesh: Literal["auto", "heightfield", "poisson"] = "auto"
-    """proxy.ply surface: ``heightfield`` (2.5D, Delaunay on xy, fine after a nadir survey),
-    ``poisson`` (screened Poisson on oriented points, true 3D with overhangs) or ``auto``
-    (heightfield for one visit, poisson for several)."""
-    heightfield_cell_m: float = 0.5
-    """Heightfield proxy: the points are thinned to one (median height) per square cell of
-    this size (metres) before the triangulation."""
-    poisson_depth: int = 9
-    """Screened Poisson octree depth (finer surfaces, longer runs)."""
-    poisson_trim: float = 5.0
-    """Screened Poisson density trim (PoissonRecon's SurfaceTrimmer --trim): higher removes
-    more of the surface that few points support."""
-    support_radius_m: float = 0.5
-    """Faces gather the evidence of the points within this distance (metres) of their centre;
-    Poisson faces with no point that close are trimmed."""
-    normal_neighbors: int = 12
-    """Points used to fit each point's normal (PCA over its nearest neighbours)."""
-
-
-@dataclass(frozen=True)
-class EvaluateConfig:
-    """``evaluate``: accuracy and completeness of a reconstruction against the true mesh."""
-
-    tau_m: float = 0.05
-    """Distance threshold tau (metres) for completeness, precision and the F-score."""
-    surface_samples: int = 200_000
-    """Points sampled on the true surface (area-uniform, seeded) for completeness."""
-    max_depth_m: float = 50.0
-    """Depth error and pixel completeness count only ground-truth pixels nearer than this
-    (metres), as the paper does."""
-    seed: int = 0
-    """Seed of the surface sampling."""
-
-
-@dataclass(frozen=True)
-class RenderConfig:
-    """Photos rendered in simulation from the site's true mesh (``avr_mission.render``).
-
-    The detail texture is a simulation choice: the models' own textures are too coarse for
-    SIFT, so a deterministic 3D noise attached to the surface multiplies their colour.
-    """
-
-    width_px: int = 1024
-    """Rendered image width in pixels (the camera's field of view at a resolution of its own)."""
-    height_px: int = 768
-    """Rendered image height in pixels (pixels are square: the vertical field of view follows)."""
-    jpeg_quality: int = 92
-    """JPEG quality of the photos, 1-95."""
-    detail_amplitude: float = 0.3
-    """Strength of the multiplicative detail texture: colour x (1 +- this); 0 turns it off."""
-    detail_wavelength_m: float = 0.06
-    """Finest wavelength of the detail noise in metres (about 3 pixels at the usual distance)."""
-    detail_octaves: int = 4
-    """Noise octaves; each one 2.5 times coarser than the previous."""
-    detail_seed: int = 0
-    """Seed of the detail noise (the same seed gives the same surface everywhere)."""
-    base_rgb: tuple[float, float, float] = (0.62, 0.6, 0.56)
-    """Colour of faces without texture or colour, in [0, 1]."""
-    sun_azimuth_deg: float = 135.0
-    """Sun direction, degrees clockwise from north."""
-    sun_elevation_deg: float = 50.0
-    """Sun elevation above the horizon in degrees."""
-    ambient: float = 0.4
-    """Share of the light that is ambient (sky), in [0, 1]; the rest comes from the sun."""
-    shadows: bool = True
-    """Cast sun shadows (one more ray per lit pixel)."""
-    preview_width_px: int = 320
-    """Width of the downscaled photos in the MCAP for Foxglove, pixels."""
-    workers: int = 2
-    """Threads that render tiles of one image in parallel."""
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,7 @@ def print_next(result: NextResult, console: Console) -> None:
         plan = result.plan_result.plan if result.plan_result else None
         n = len(plan.views) if plan else 0
         console.print(f"[bold]next visit[/]: {n} new views; {result.reason}")
-        from avr_mission.plan.pipeline import mission_summaries
+        from avr_mission.plan.summary import mission_summaries
 
         for line in mission_summaries(result.files):
             console.print(f"  {line}")
