@@ -126,7 +126,8 @@ def test_evaluate_refuses_a_truth_mesh_in_millimetres(
     recon = tmp_path / "recon"
     recon.mkdir()
     (recon / "report.json").write_text(json.dumps({"format": "avr-mission recon 1"}))
-    mm = trimesh.creation.box(extents=(30_000.0, 30_000.0, 200.0))
+    # a 12 m x 10 m x 9 m building in millimetres (as read in metres: a structure 9 km tall)
+    mm = trimesh.creation.box(extents=(12_000.0, 10_000.0, 9_000.0))
     mm.export(tmp_path / "true_mm.ply")
     code, err = _run(
         capsys, "evaluate", recon, "--truth", tmp_path / "true_mm.ply", "-o", tmp_path / "ev"

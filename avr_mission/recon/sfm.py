@@ -30,7 +30,8 @@ import pycolmap
 
 from avr_mission.config import ReconConfig
 from avr_mission.errors import ReconstructionError
-from avr_mission.recon.visits import Photo, PinholeCamera, Visit
+from avr_mission.recon.visits import Photo, Visit
+from avr_mission.render.camera import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ def link_image_root(visits: list[Visit], root: Path) -> Path:
     return root
 
 
-def _camera_id(db: pycolmap.Database, camera: PinholeCamera) -> int:
+def _camera_id(db: pycolmap.Database, camera: Intrinsics) -> int:
     """The database's camera with these intrinsics, written when there is none."""
     for cam in db.read_all_cameras():
         if (
@@ -67,7 +68,7 @@ def _camera_id(db: pycolmap.Database, camera: PinholeCamera) -> int:
 
 
 def extract(
-    db_path: Path, image_root: Path, photos: list[Photo], camera: PinholeCamera, cfg: ReconConfig
+    db_path: Path, image_root: Path, photos: list[Photo], camera: Intrinsics, cfg: ReconConfig
 ) -> int:
     """SIFT features and pose priors for the photos the database lacks.
 

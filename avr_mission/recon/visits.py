@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 from PIL import Image, UnidentifiedImageError
 
 from avr_mission.errors import VisitError
 from avr_mission.geo import LocalFrame, Origin
+from avr_mission.render.camera import Intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -32,41 +32,6 @@ ORIGIN_TOLERANCE_M = 0.05
 GPS_TOLERANCE_M = 2.0
 """Largest distance between a photo's EXIF GPS position and its logged prior in photos.json
 (both come from the flight log; farther means the photo is not the one the manifest lists)."""
-
-
-@dataclass(frozen=True)
-class PinholeCamera:
-    """The photos' pinhole intrinsics (pixels), as photos.json gives them."""
-
-    width_px: int
-    height_px: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    @property
-    def params(self) -> list[float]:
-        """COLMAP PINHOLE parameters ``fx, fy, cx, cy``."""
-        return [self.fx_px, self.fy_px, self.cx_px, self.cy_px]
-
-    @property
-    def K(self) -> NDArray[np.float64]:
-        """(3, 3) float, the calibration matrix."""
-        return np.array(
-            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]]
-        )
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "model": "PINHOLE",
-            "width_px": self.width_px,
-            "height_px": self.height_px,
-            "fx_px": self.fx_px,
-            "fy_px": self.fy_px,
-            "cx_px": self.cx_px,
-            "cy_px": self.cy_px,
-        }
 
 
 @dataclass(frozen=True)
@@ -90,7 +55,7 @@ class Visit:
     folder: Path
     manifest: dict[str, Any]
     origin: Origin
-    camera: PinholeCamera
+    camera: Intrinsics
     photos: list[Photo]
 
     @property
@@ -121,10 +86,10 @@ def _load_manifest(folder: Path) -> dict[str, Any]:
     return raw
 
 
-def _camera(raw: dict[str, Any], manifest: Path) -> PinholeCamera:
+def _camera(raw: dict[str, Any], manifest: Path) -> Intrinsics:
     cam = raw.get("camera")
     try:
-        camera = PinholeCamera(
+        camera = Intrinsics(
             width_px=int(cam["width_px"]),  # type: ignore[index]
             height_px=int(cam["height_px"]),  # type: ignore[index]
             fx_px=float(cam["fx_px"]),  # type: ignore[index]

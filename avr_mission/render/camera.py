@@ -60,6 +60,18 @@ class Intrinsics:
             "cy_px": self.cy_px,
         }
 
+    @property
+    def params(self) -> list[float]:
+        """COLMAP PINHOLE parameters ``fx, fy, cx, cy``."""
+        return [self.fx_px, self.fy_px, self.cx_px, self.cy_px]
+
+    @property
+    def K(self) -> FloatArray:
+        """(3, 3) float, the calibration matrix."""
+        return np.array(
+            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]]
+        )
+
     def scaled(self, width_px: int) -> Intrinsics:
         """The same field of view at another width (height keeps the aspect, rounded)."""
         s = width_px / self.width_px
