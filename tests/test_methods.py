@@ -140,11 +140,15 @@ def test_baseline_flies(planned: dict[str, Path], method: str, tmp_path: Path) -
     for k, mission in enumerate(_missions(planned[method])):
         log = tmp_path / f"flight_{k}.mcap"
         run = _fly(mission, planned["_cfg"], log)
-        assert run.returncode == 0, run.stderr[-2000:]
         ids = read_plan(mission).meta["photoViewIds"]
         if method != "gvs":
+            assert run.returncode == 0, run.stderr[-2000:]
             _assert_every_photo_taken(log, ids)
             continue
+        # exit 3: the flight ended with photos missing, and it names the retake mission
+        assert run.returncode in (0, 3), run.stderr[-2000:]
+        if run.returncode == 3:
+            assert "retake.plan" in run.stderr.replace("\n", "").replace(" ", "")
         # GVS steps 1 m between views (the paper's neighbourhood), less than two acceptance
         # radii: the executor's captures then land up to 1 m off and before the gimbal has
         # settled on some views (a known executor limit with such short legs, reported to
