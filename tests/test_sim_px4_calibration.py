@@ -26,7 +26,13 @@ from avr_mission.flight.items import GLOBAL_FRAMES, planned_photos, read_mission
 from avr_mission.geo import LocalFrame
 from avr_mission.sim import modes
 from avr_mission.sim.vehicle import SimVehicle
-from tests.px4_recording import FLIGHT, describe, recorded_figures, simulated_figures
+from tests.px4_recording import (
+    FLIGHT,
+    PhotoFigures,
+    describe,
+    recorded_figures,
+    simulated_figures,
+)
 from tests.test_sim_support import Gcs, MissionItemSpec, arm_and_start
 
 SPEED = 60.0
@@ -85,18 +91,22 @@ def fly_raw(seed: int) -> tuple[SimVehicle, list[object]]:
         gcs.close()
 
 
-def test_raw_vehicle_matches_the_recording(raw_flight: tuple[SimVehicle, list[object]]) -> None:
-    sim, captures = raw_flight
+def _figures_of(captures: list[object], home_amsl_m: float) -> PhotoFigures:
+    """The simulated flight's figures at the trigger, judged against ``home_amsl_m``."""
     mission = read_mission(FLIGHT / "mission.plan")
-    photos = planned_photos(mission.items, mission.view_ids)
-    takeoff_home = [h for h in sim.nav.home_updates if h[1] == "take-off"][-1][2]
-    got = simulated_figures(
+    return simulated_figures(
         captures,  # type: ignore[arg-type]
-        photos,
+        planned_photos(mission.items, mission.view_ids),
         LocalFrame(mission.origin),
         mission.home_alt_amsl_m,
-        takeoff_home,
+        home_amsl_m,
     )
+
+
+def test_raw_vehicle_matches_the_recording(raw_flight: tuple[SimVehicle, list[object]]) -> None:
+    sim, captures = raw_flight
+    takeoff_home = [h for h in sim.nav.home_updates if h[1] == "take-off"][-1][2]
+    got = _figures_of(captures, takeoff_home)
     ref = recorded_figures()
     print("recorded :", describe(ref))
     print("simulated:", describe(got))
@@ -116,21 +126,13 @@ def test_vertical_offset_is_the_home_set_from_noisy_gps(
     raw_flight: tuple[SimVehicle, list[object]],
 ) -> None:
     sim, captures = raw_flight
-    mission = read_mission(FLIGHT / "mission.plan")
-    photos = planned_photos(mission.items, mission.view_ids)
+    planned = read_mission(FLIGHT / "mission.plan").home_alt_amsl_m
     updates = sim.nav.home_updates
     assert [why for _, why, _ in updates][:2] == ["arming", "take-off"]  # as PX4 (2953, 2954)
     arming, takeoff = updates[0][2], updates[1][2]
-    planned = mission.home_alt_amsl_m
     assert arming != takeoff
     assert abs(arming - planned) < 2.0 and abs(takeoff - planned) < 2.0  # sigma 0.5 m
-    got = simulated_figures(
-        captures,  # type: ignore[arg-type]
-        photos,
-        LocalFrame(mission.origin),
-        planned,
-        takeoff,
-    )
+    got = _figures_of(captures, takeoff)
     ref = recorded_figures()
     # recorded: -0.45 m against the plan, ~0 against the home at take-off
     assert abs(ref.vertical_vs_plan_m.mean() - (ref.home_amsl_m - planned)) <= 0.1
@@ -147,15 +149,6 @@ def test_vertical_scatter_at_the_trigger_matches_the_recording(
     raw_flight: tuple[SimVehicle, list[object]],
 ) -> None:
     sim, captures = raw_flight
-    mission = read_mission(FLIGHT / "mission.plan")
-    photos = planned_photos(mission.items, mission.view_ids)
-    takeoff = sim.nav.home_updates[1][2]
-    got = simulated_figures(
-        captures,  # type: ignore[arg-type]
-        photos,
-        LocalFrame(mission.origin),
-        mission.home_alt_amsl_m,
-        takeoff,
-    )
+    got = _figures_of(captures, sim.nav.home_updates[1][2])
     ref = recorded_figures()
     assert abs(got.vertical_vs_home_m.std() - ref.vertical_vs_home_m.std()) <= 0.15
