@@ -6,12 +6,13 @@ A failure at any point leaves either the old file or no file, never half of one.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from avr_mission.errors import AvrMissionError
 
@@ -56,6 +57,17 @@ def atomic_open(path: str | Path, mode: str = "w", encoding: str | None = "utf-8
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def read_json(path: Path, error: type[AvrMissionError], missing: str) -> Any:
+    """The JSON document at ``path``; ``error`` names the file when it is missing (``missing``
+    says what to do) or not readable JSON."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{path}: {missing}") from None
+    except (OSError, ValueError) as exc:
+        raise error(f"{path}: not readable JSON ({exc})") from None
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

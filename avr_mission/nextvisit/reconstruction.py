@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from avr_mission import mesh
 from avr_mission.config import CameraConfig, Config
 from avr_mission.errors import MeshError, NextVisitError
+from avr_mission.fileio import read_json
 from avr_mission.geo import Origin
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon.proxy import EVIDENCE_PROPS
@@ -92,14 +93,9 @@ def read_reconstruction(folder: str | Path, cfg: Config) -> Reconstruction:
             "reconstruct`"
         )
     report_path = root / "report.json"
-    try:
-        report = json.loads(report_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise NextVisitError(
-            f"{report_path}: missing; run `avr-mission reconstruct` into {root} first"
-        ) from None
-    except (OSError, ValueError) as exc:
-        raise NextVisitError(f"{report_path}: not readable JSON ({exc})") from None
+    report = read_json(
+        report_path, NextVisitError, f"missing; run `avr-mission reconstruct` into {root} first"
+    )
     if not isinstance(report, dict) or report.get("format") != REPORT_FORMAT:
         raise NextVisitError(
             f"{report_path}: not an avr-mission reconstruction report (format "

@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from avr_mission import mesh as meshmod
 from avr_mission.config import Config
 from avr_mission.errors import ReconstructionError, VisitError
-from avr_mission.fileio import StagedDir, atomic_write_text
+from avr_mission.fileio import StagedDir, atomic_write_text, read_json
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon.points import read_points_ply
 from avr_mission.recon.reconstruct import read_report
@@ -73,14 +73,9 @@ def _photos_of(report: dict[str, Any]) -> list[tuple[str, Path, dict[str, Any]]]
     for visit in report.get("visits", []):
         folder = Path(visit)
         manifest = folder / "photos.json"
-        try:
-            raw = json.loads(manifest.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise VisitError(
-                f"{manifest}: missing; evaluate reads the visits the reconstruction lists"
-            ) from None
-        except (OSError, ValueError) as exc:
-            raise VisitError(f"{manifest}: not readable JSON ({exc})") from None
+        raw = read_json(
+            manifest, VisitError, "missing; evaluate reads the visits the reconstruction lists"
+        )
         for e in raw.get("photos", []):
             out.append((f"{folder.name}/{e['name']}", folder, e))
     return out
