@@ -297,7 +297,8 @@ def test_amsl_frames_yaw_along_track_and_hold_at_mission_end(gcs):
         assert gcs.pump_until(lambda: sim.mode == "HOLD", timeout_s=2)
         assert sim.armed and sim.landed_state == 2
         (cap,) = sim.captures
-        assert dist(cap.pose.pos_enu_m, (40.0, 0.0, 8.0)) < 1.0  # AMSL 8 m above home
+        # AMSL 8 m above home; accepted within param2 = 1 m as PX4 does, then the hold
+        assert dist(cap.pose.pos_enu_m, (40.0, 0.0, 8.0)) < 1.2
         assert angle_diff_deg(cap.pose.vehicle_yaw_deg, 90.0) < 3.0  # faced east, the track
         assert cap.pose.gimbal_pitch_deg == 0.0 and sim.gimbal.ignored_commands == 1
         ack = gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)

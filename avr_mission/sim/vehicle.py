@@ -314,8 +314,11 @@ class SimVehicle:
             self.error = exc
 
     def _advance(self, now_s: float) -> None:
-        while self.t_s < now_s:
-            dt = min(STEP_S, now_s - self.t_s)
+        """Step the vehicle in fixed steps of ``STEP_S`` up to ``now_s`` (as PX4's own loops
+        run at fixed rates): the dynamics then do not depend on how the wall clock happened
+        to slice the time, and a seeded flight repeats on a loaded machine."""
+        while self.t_s + STEP_S <= now_s:
+            dt = STEP_S
             self.t_s += dt
             f = self.faults
             if (
