@@ -266,3 +266,38 @@ def test_gazebo_scene_faces_are_the_scene_ply_faces(name: str) -> None:
     assert textured.textured_share == 1.0
     assert len(textured.mesh.faces) == len(plain.faces)
     assert np.abs(textured.mesh.triangles - plain.triangles).max() < 1e-5
+
+
+def _box_scene_json(folder: Path, ground: object) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    box = trimesh.creation.box(extents=(4.0, 6.0, 3.0))
+    box.apply_translation((0.0, 0.0, 1.5))
+    box.export(folder / "box.ply")
+    (folder / "scene.json").write_text(json.dumps({"main_file": "box.ply", "ground": ground}))
+    return folder / "scene.json"
+
+
+def test_a_scene_json_adds_a_ground_whose_site_part_is_the_truth(tmp_path: Path) -> None:
+    path = _box_scene_json(
+        tmp_path / "site", {"margin_m": 10.0, "cell_m": 1.0, "truth_margin_m": 2.0}
+    )
+    scene = load_scene(path)
+    n_box = 12
+    assert len(scene.mesh.faces) == n_box + 2 * 24 * 26  # (4 + 20) x (6 + 20) cells of 1 m
+    assert scene.n_truth_faces == n_box + 2 * 8 * 10  # the cells within 2 m of the footprint
+    truth = scene.truth_mesh
+    assert np.isclose(truth.area, 2 * (4 * 6 + 4 * 3 + 6 * 3) + 8 * 10)
+    assert np.allclose(scene.mesh.bounds[0], [-12.0, -13.0, -0.01])
+    assert (scene.mesh.face_normals[n_box:, 2] > 0.99).all()  # the ground faces up
+    # no sky in a nadir photo over the ground beside the box, and the face ids say ground
+    out = Renderer(scene, PLAIN).render(
+        _pose((8.0, 0.0, 3.0), 0.0, -90.0), Intrinsics.from_fov(CameraConfig(), 16, 12)
+    )
+    assert np.isfinite(out.depth_m).all() and (out.faces >= n_box).all()
+
+
+def test_a_bad_ground_names_the_scene_file(tmp_path: Path) -> None:
+    with pytest.raises(MeshError, match=r"scene\.json.*ground"):
+        load_scene(_box_scene_json(tmp_path / "a", {"margin": 5.0}))
+    with pytest.raises(MeshError, match=r"scene\.json.*truth_margin_m"):
+        load_scene(_box_scene_json(tmp_path / "b", {"margin_m": 1.0, "truth_margin_m": 3.0}))

@@ -13,6 +13,12 @@ The geometry is cleaned exactly as :func:`avr_mission.mesh.load_mesh` cleans a p
 vertices, degenerate and duplicate faces dropped) and per-face appearance follows the kept
 faces. For PLY / OBJ / GLB / STL files ``load_scene(p).mesh`` therefore has the same faces, in
 the same order, as ``load_mesh(p)``: the face ids of ``truth/*.faces.npy`` index either.
+
+A ``scene.json`` may add a flat ground to the simulated world (key ``ground``, see
+:class:`Ground`): a model without one would show the camera sky under and between its parts,
+which no real site does. Its faces follow the model's: first the site's ground (within
+``truth_margin_m`` of the model's footprint, part of the truth ``evaluate`` measures, see
+:attr:`SceneAppearance.n_truth_faces`), then the backdrop (only rendered).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -76,6 +83,20 @@ class SceneAppearance:
     source: Path
     sha256: str
     texture_files: list[str] = field(default_factory=list)
+    n_truth_faces: int = -1
+    """Faces ``[0, n_truth_faces)`` are the site's truth (the model, and its ground where a
+    ``scene.json`` adds one); the rest is backdrop ground, rendered but not evaluated. -1: all."""
+
+    @property
+    def truth_mesh(self) -> trimesh.Trimesh:
+        """The part of the scene ``evaluate`` measures against (see :attr:`n_truth_faces`)."""
+        if self.n_truth_faces < 0 or self.n_truth_faces == len(self.mesh.faces):
+            return self.mesh
+        part = trimesh.Trimesh(
+            self.mesh.vertices, self.mesh.faces[: self.n_truth_faces], process=False
+        )
+        part.remove_unreferenced_vertices()
+        return part
 
     @property
     def textured_share(self) -> float:
@@ -114,10 +135,10 @@ def load_scene(
     p = Path(path)
     if not p.is_file():
         raise MeshError(f"{p}: scene file not found; pass the true mesh with --scene")
-    transform = None
+    transform, ground = None, None
     model = p
     if p.suffix.lower() == ".json":
-        model, transform = _read_scene_json(p)
+        model, transform, ground = _read_scene_json(p)
     suffix = model.suffix.lower()
     if suffix not in SCENE_SUFFIXES:
         raise MeshError(
@@ -178,6 +199,8 @@ def load_scene(
         sha256=_sha256(p),
         texture_files=texture_files,
     )
+    if ground is not None:
+        scene = ground.added_to(scene)
     log.info(
         "scene %s: %d faces, %d textures, %.0f %% of the faces textured",
         p,
@@ -200,7 +223,92 @@ def _quiet_trimesh() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def _read_scene_json(p: Path) -> tuple[Path, NDArray[np.float64] | None]:
+@dataclass(frozen=True)
+class Ground:
+    """A flat ground under a scene (``scene.json`` key ``ground``), in metres.
+
+    It lies ``GROUND_BELOW_M`` under the model's lowest point (no coplanar faces), over the
+    model's xy bounds grown by ``margin_m``, in square cells of ``cell_m``; the cells within
+    ``truth_margin_m`` of those bounds are the site's ground (evaluated), the rest backdrop.
+    """
+
+    rgb: tuple[float, float, float] = (0.36, 0.36, 0.34)
+    margin_m: float = 30.0
+    cell_m: float = 2.0
+    truth_margin_m: float = 3.0
+
+    @classmethod
+    def from_json(cls, raw: Any, where: Path) -> Ground:
+        known = {"rgb", "margin_m", "cell_m", "truth_margin_m"}
+        if not isinstance(raw, dict) or set(raw) - known:
+            raise MeshError(
+                f"{where}: 'ground' must be a table with keys among {sorted(known)}; got "
+                f"{raw!r:.80}"
+            )
+        try:
+            g = cls(
+                rgb=tuple(float(c) for c in raw.get("rgb", cls.rgb)),  # type: ignore[arg-type]
+                margin_m=float(raw.get("margin_m", cls.margin_m)),
+                cell_m=float(raw.get("cell_m", cls.cell_m)),
+                truth_margin_m=float(raw.get("truth_margin_m", cls.truth_margin_m)),
+            )
+        except (TypeError, ValueError) as exc:
+            raise MeshError(f"{where}: 'ground': {exc}; give numbers") from None
+        if len(g.rgb) != 3 or not all(0.0 <= c <= 1.0 for c in g.rgb):
+            raise MeshError(f"{where}: ground.rgb = {g.rgb}: give three values in 0..1")
+        if not (g.cell_m > 0 and 0 <= g.truth_margin_m <= g.margin_m):
+            raise MeshError(f"{where}: ground needs cell_m > 0 and 0 <= truth_margin_m <= margin_m")
+        return g
+
+    def added_to(self, scene: SceneAppearance) -> SceneAppearance:
+        """``scene`` with this ground's faces after its own (site ground, then backdrop)."""
+        lo, hi = scene.mesh.bounds
+        z = float(lo[2]) - GROUND_BELOW_M
+        n = [max(1, math.ceil((hi[i] - lo[i] + 2 * self.margin_m) / self.cell_m)) for i in (0, 1)]
+        xs = np.linspace(lo[0] - self.margin_m, hi[0] + self.margin_m, n[0] + 1)
+        ys = np.linspace(lo[1] - self.margin_m, hi[1] + self.margin_m, n[1] + 1)
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        verts = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
+        i, j = np.meshgrid(np.arange(n[0]), np.arange(n[1]), indexing="ij")
+        a = (i * (n[1] + 1) + j).ravel()
+        b, c, d = a + (n[1] + 1), a + (n[1] + 2), a + 1
+        quads = np.column_stack([a, b, c, d])  # counter-clockwise seen from above: normals up
+        cx, cy = (xs[:-1] + xs[1:]) / 2, (ys[:-1] + ys[1:]) / 2
+        centre = np.column_stack([np.repeat(cx, n[1]), np.tile(cy, n[0])])  # order of ``a``
+        m = self.truth_margin_m
+        site = np.all((centre >= lo[:2] - m) & (centre <= hi[:2] + m), axis=1)
+        order = np.r_[np.flatnonzero(site), np.flatnonzero(~site)]
+        quads = quads[order]
+        tris = np.stack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
+        n_old_v, n_old_f = len(scene.mesh.vertices), len(scene.mesh.faces)
+        mesh = trimesh.Trimesh(
+            np.vstack([scene.mesh.vertices, verts]),
+            np.vstack([scene.mesh.faces, tris + n_old_v]),
+            process=False,
+        )
+        n_new = len(tris)
+        n_truth = (scene.n_truth_faces if scene.n_truth_faces >= 0 else n_old_f) + 2 * int(
+            site.sum()
+        )
+        rgb = np.broadcast_to(np.asarray(self.rgb, np.float32), (n_new, 3, 3))
+        return SceneAppearance(
+            mesh=mesh,
+            corner_uv=np.concatenate([scene.corner_uv, np.zeros((n_new, 3, 2), np.float32)]),
+            face_texture=np.concatenate([scene.face_texture, np.full(n_new, -1, np.int32)]),
+            textures=scene.textures,
+            corner_rgb=np.concatenate([scene.corner_rgb, rgb]),
+            source=scene.source,
+            sha256=scene.sha256,
+            texture_files=scene.texture_files,
+            n_truth_faces=n_truth,
+        )
+
+
+GROUND_BELOW_M = 0.01
+"""The ground lies this far under the model's lowest point, so no face of it is coplanar."""
+
+
+def _read_scene_json(p: Path) -> tuple[Path, NDArray[np.float64] | None, Ground | None]:
     try:
         meta = json.loads(p.read_text(encoding="utf-8"))
         main = meta["main_file"]
@@ -210,13 +318,14 @@ def _read_scene_json(p: Path) -> tuple[Path, NDArray[np.float64] | None]:
             "pass a mesh file or a scene.json as in ../shared/scenes"
         ) from None
     model = (p.parent / str(main)).resolve()
+    ground = Ground.from_json(meta["ground"], p) if "ground" in meta else None
     raw = meta.get("transform_original_to_scene")
     if raw is None:
-        return model, None
+        return model, None, ground
     t = np.asarray(raw, dtype=np.float64)
     if t.shape != (4, 4) or not np.isfinite(t).all():
         raise MeshError(f"{p}: transform_original_to_scene must be a finite 4x4 matrix")
-    return model, t
+    return model, t, ground
 
 
 def _part_appearance(
