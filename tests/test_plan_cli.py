@@ -17,8 +17,6 @@ from avr_mission.plan.pipeline import evaluate_quality, safety_limits
 from avr_mission.raycast import SceneIndex
 from tests.test_mesh import ascii_ply
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED_SCENES = ROOT.parent / "shared" / "scenes"
 EXPECTED = {"plan.json", "quality.ply", "plan.png"}
 MISSION_FILES = (".plan", ".waypoints", ".kml")
 
@@ -107,35 +105,6 @@ def test_every_view_sees_faces_and_path_is_safe(village_plan: tuple[Path, Path])
     assert safety.check_path(index, plan.waypoints, limits) == []
     _, rep = evaluate_quality(index, plan.views, cfg)
     assert rep["share_seen"] > 0.9
-
-
-REAL_SCENES = {
-    # scene: (config, least share of the outside-visible area seen by the plan)
-    "gz_gas_station": ("distance_m = 5.0\nclearance_m = 1.5\nview_budget = 600\n", 0.8),
-    # a bridge is flown close and low: under the deck, between the trusses
-    "gz_truss_bridge": (
-        "distance_m = 4.0\nclearance_m = 1.0\nmin_altitude_m = 0.5\nview_budget = 800\n",
-        0.65,
-    ),
-}
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("scene", sorted(REAL_SCENES))
-def test_real_proxies_plan_well(scene: str, tmp_path: Path) -> None:
-    mesh_path = SHARED_SCENES / scene / "scene.ply"
-    if not mesh_path.exists():
-        pytest.skip("../shared/scenes not present")
-    body, least_seen = REAL_SCENES[scene]
-    cfg = tmp_path / "m.toml"
-    cfg.write_text(f"[planning]\n{body}[site]\nhome_enu_m = [-20.0, -30.0, 0.0]\n")
-    out = tmp_path / "out"
-    assert main(["plan", str(mesh_path), "--config", str(cfg), "--out", str(out), "--no-plot"]) == 0
-    plan = Plan.read(out / "plan.json")
-    q = plan.quality
-    assert q["share_open_seen"] >= least_seen
-    assert q["share_q_ge_qstar"] >= 0.8 * q["share_seen"]
-    assert plan.tour.length_m <= plan.tour.bound_factor * plan.tour.lower_bound_m
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -190,7 +190,13 @@ def test_shared_scenes_reach_what_can_be_reached(scene: str) -> None:
     raw = tomllib.loads((ROOT / "missions" / "example.toml").read_text())
     raw["site"]["home_enu_m"] = [-30.0, -40.0, 0.0]  # outside both footprints
     result = plan_views(load_mesh(mesh_path), config_from_dict(raw))
-    reach = result.plan.quality["reach"]
+    plan = result.plan
+    reach = plan.quality["reach"]
     assert not reach["budget_binds"]
     assert reach["share_open_done"] >= 0.9 * reach["share_open_reachable"]
     assert reach["share_open_reachable"] > 0.5
+    # (these real proxies are also the planner's end-to-end case: the CLI itself is run on
+    # the synthetic village in test_plan_cli.py)
+    q = plan.quality
+    assert q["share_q_ge_qstar"] >= 0.8 * q["share_seen"]
+    assert plan.tour.length_m <= plan.tour.bound_factor * plan.tour.lower_bound_m
