@@ -570,12 +570,16 @@ def validate(cfg: Config) -> Config:
     for key in ("spatial_max_distance_m", "align_max_error_m", "heightfield_cell_m"):
         _positive(getattr(rc, key), f"{src}: recon.{key}")
     _positive(rc.support_radius_m, f"{src}: recon.support_radius_m")
+    _positive(rc.carry_distance_m, f"{src}: recon.carry_distance_m", True)
+    if rc.sift_first_octave not in (-1, 0, 1):
+        raise ConfigError(f"{src}: recon.sift_first_octave must be -1, 0 or 1")
     if not 0.0 < rc.min_registered_fraction <= 1.0:
         raise ConfigError(f"{src}: recon.min_registered_fraction must be in (0, 1]")
     if not 5 <= rc.poisson_depth <= 14 or rc.normal_neighbors < 3:
         raise ConfigError(f"{src}: recon.poisson_depth must be 5..14, normal_neighbors >= 3")
     _positive(cfg.evaluate.tau_m, f"{src}: evaluate.tau_m")
     _positive(cfg.evaluate.max_depth_m, f"{src}: evaluate.max_depth_m")
+    _positive(cfg.evaluate.crop_margin_m, f"{src}: evaluate.crop_margin_m", True)
     if cfg.evaluate.surface_samples < 1000:
         raise ConfigError(f"{src}: evaluate.surface_samples must be >= 1000")
     _check_render(cfg.render, src)

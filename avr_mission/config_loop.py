@@ -40,6 +40,10 @@ class ReconConfig:
     """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
     max_num_features: int = 4096
     """Most SIFT features kept per photo."""
+    sift_first_octave: int = 0
+    """SIFT's first octave: 0 starts at the photo's own resolution; -1 (COLMAP's default)
+    upsamples it 2x first, which finds more small features in low-resolution photos but took
+    4x as long here (8 photos of 800 x 600: 15.4 s against 3.8 s on 2 cores)."""
     spatial_neighbors: int = 15
     """Spatial matching: each photo is matched with at most this many nearest photos (by the
     logged position priors)."""
@@ -65,6 +69,10 @@ class ReconConfig:
     support_radius_m: float = 0.5
     """Faces gather the evidence of the points within this distance (metres) of their centre;
     Poisson faces with no point that close are trimmed."""
+    carry_distance_m: float = 1.0
+    """With ``--from``, the earlier proxy's faces farther than this (metres) from the new
+    surface are carried into the new proxy with the new points' evidence (none: thin
+    support), so parts of the site not reconstructed yet stay in the loop; 0 carries none."""
     normal_neighbors: int = 12
     """Points used to fit each point's normal (PCA over its nearest neighbours)."""
 
@@ -82,6 +90,10 @@ class EvaluateConfig:
     (metres), as the paper does."""
     seed: int = 0
     """Seed of the surface sampling."""
+    crop_margin_m: float = 1.0
+    """Points outside the true mesh's bounding box grown by this (metres) are left out of
+    accuracy and precision, as benchmarks crop to the site (the ground or backdrop around a
+    site is not part of its truth); ``metrics.json`` counts them."""
 
 
 @dataclass(frozen=True)

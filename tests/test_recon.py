@@ -25,6 +25,7 @@ import trimesh
 from plyfile import PlyData
 
 from avr_mission.config import Config, config_from_dict, replace
+from avr_mission.nextvisit.stage import next_visit
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon.evaluate import evaluate
 from avr_mission.recon.points import Points, write_points_ply
@@ -225,12 +226,15 @@ def test_evaluate_figures_on_a_known_case(runs: Runs, tmp_path: Path) -> None:
     truth = trimesh.load(runs.truth, process=False)
     samples, _ = trimesh.sample.sample_surface(truth, 400_000, seed=1)
     cfg = replace(runs.cfg, "evaluate", tau_m=0.2)
-    n = len(samples)
+    # 1000 points far outside the truth's bounding box (a backdrop) are cropped away
+    backdrop = np.column_stack([np.full(1000, 40.0), np.linspace(-5, 5, 1000), np.zeros(1000)])
     for shift_m in (0.0, 0.03):
         recon = tmp_path / f"shift{shift_m}"
         shutil.copytree(runs.recon1, recon)
+        xyz = np.vstack([samples + np.array([0.0, 0.0, shift_m]), backdrop])
+        n = len(xyz)
         pts = Points(
-            samples + np.array([0.0, 0.0, shift_m]),
+            xyz,
             np.zeros((n, 3), np.uint8),
             np.full(n, 2),
             np.zeros(n),
@@ -240,9 +244,33 @@ def test_evaluate_figures_on_a_known_case(runs: Runs, tmp_path: Path) -> None:
         write_points_ply(pts, recon / "points.ply")
         known = evaluate(recon, runs.truth, tmp_path / f"eval{shift_m}", cfg, plot=False)
         assert known["completeness"] > 0.99 and known["f_score"] > 0.99
+        assert known["points_outside_crop"] == len(backdrop)
         assert known["accuracy_mm"]["median"] == pytest.approx(shift_m * 1000, abs=0.5)
     # the sparse points' depths at their pixels agree with the rendered depth maps
     assert m["model"] == "sparse" and "sparse" in m["note"]
     assert m["depth_error_mm"]["median"] < 20.0
     assert 0.0 < m["pixel_completeness"] < 0.2
     assert m["depth_photos_compared"] == runs.metrics1["images_registered"]
+
+
+def test_next_visit_from_the_replayed_survey_looks_at_what_it_missed(
+    runs: Runs, tmp_path: Path
+) -> None:
+    """The recorded survey log -> render -> reconstruct -> next, with no simulator: the nadir
+    survey left the walls short of views, and the next visit's new views look at them."""
+    cfg = replace(runs.cfg, "planning", distance_m=6.0, view_budget=80, clearance_m=1.0)
+    cfg = replace(cfg, "site", home_enu_m=(-13.0, -13.0, 0.0))
+    out = tmp_path / "next"
+    result = next_visit(runs.recon1, cfg, out, plot=False)
+    assert result.status == "planned", result.reason
+    assert (out / "plan.json").is_file() and len(list(out.glob("mission*.plan"))) == 1
+    plan = result.plan_result
+    assert plan is not None and len(plan.plan.views) > 0
+    # the photos taken (the survey) looked straight down; the new views look sideways at the
+    # walls and under the eaves
+    pitch = np.array([math.degrees(math.asin(v.look_enu[2])) for v in plan.plan.views])
+    assert np.median(pitch) > -70.0
+    # and the share of the visible proxy with t views and Q >= Q* rises
+    before, after = result.visits[-2], result.visits[-1]
+    assert after["name"] == "next (planned)"
+    assert after["share_ok"] > before["share_ok"] + 0.1

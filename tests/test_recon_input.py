@@ -120,6 +120,17 @@ def test_from_must_hold_the_earlier_visits(
     assert code == 2 and "nowhere" in err and "report.json" in err
 
 
+def test_a_bad_area_fails_before_any_step(
+    capsys: pytest.CaptureFixture[str], visit: Path, tmp_path: Path
+) -> None:
+    before = _tree_sha(visit)
+    for area, text in ((tmp_path / "none.geojson", "not found"), (visit / "photos.json", "")):
+        code, err = _run(capsys, "reconstruct", visit, "--area", area, "-o", tmp_path / "r")
+        assert code == 2 and str(area) in err and text in err and "Traceback" not in err, err
+        assert not (tmp_path / "r").exists()
+    assert _tree_sha(visit) == before
+
+
 def test_evaluate_refuses_a_truth_mesh_in_millimetres(
     capsys: pytest.CaptureFixture[str], visit: Path, tmp_path: Path
 ) -> None:

@@ -162,7 +162,7 @@ def run_demo(
             render_visit(visit / "flight.mcap", scene, visit, cfg, progress=True)
         visits.append(visit)
         with stages.stage(f"visit {k}: reconstruct {len(visits)} visit(s)", recon_k):
-            rec = reconstruct(visits, recon_k, cfg, from_recon=recon, progress=True)
+            rec = reconstruct(visits, recon_k, cfg, from_recon=recon, progress=True, area=area)
         recon = recon_k
         with stages.stage(f"visit {k}: evaluate against the true mesh", eval_k):
             metrics = evaluate(recon_k, truth, eval_k, cfg)
@@ -190,12 +190,13 @@ def run_demo(
 
 
 def write_truth(scene: Path, path: Path, cfg: Config) -> Path:
-    """The true scene's geometry as PLY (ENU metres), with the face order the renderer's
-    face-id maps use; only ``evaluate`` reads it."""
+    """The true site's geometry as PLY (ENU metres), with the face order the renderer's
+    face-id maps use (the backdrop ground the scene renders around it left out); only
+    ``evaluate`` reads it."""
     from avr_mission.fileio import atomic_open
     from avr_mission.render.scene import load_scene
 
-    mesh = load_scene(scene, cfg.render.base_rgb).mesh
+    mesh = load_scene(scene, cfg.render.base_rgb).truth_mesh
     data = mesh.export(file_type="ply", encoding="binary")
     with atomic_open(path, "wb", encoding=None) as handle:
         handle.write(data)

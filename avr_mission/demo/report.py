@@ -74,7 +74,10 @@ def report_markdown(run: DemoRun, cfg: Config, plots: list[str]) -> str:
         "visit 2 is planned on the "
         "reconstruction of visit 1, visit 3 on the low-quality regions of the reconstruction "
         "of visits 1 and 2. Photos use a surface-attached detail texture (a simulation "
-        "choice: the model's own texture is too coarse for SIFT).",
+        "choice: the model's own texture is too coarse for SIFT). The simulated world has a "
+        "flat ground under the model (the scene's `ground`); the truth `evaluate` measures is "
+        "the model plus the ground within a few metres of it, and every proxy is cropped to "
+        "the survey area (`reconstruct --area`), so the visits plan for the site.",
         "",
         "## Visits",
         "",

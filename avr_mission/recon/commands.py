@@ -54,6 +54,13 @@ def register(app: typer.Typer) -> None:
                 "--mesh", help="Proxy surface: heightfield, poisson or auto (recon.mesh)."
             ),
         ] = None,
+        area: Annotated[
+            Path | None,
+            typer.Option(
+                "--area",
+                help="The site's polygon (GeoJSON or KML): the proxy keeps only the faces over it.",
+            ),
+        ] = None,
     ) -> None:
         """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, ENU alignment, BA); write the COLMAP model, points.ply, proxy.ply and report.json."""  # noqa: E501
         from avr_mission import config as cfgmod
@@ -64,7 +71,14 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"--mesh {mesh}: give heightfield, poisson or auto")
         cfg = cfgmod.load_config(config)
         result = run(
-            visits, out, cfg, from_recon=from_recon, dense=dense, mesh_kind=mesh, progress=True
+            visits,
+            out,
+            cfg,
+            from_recon=from_recon,
+            dense=dense,
+            mesh_kind=mesh,
+            progress=True,
+            area=area,
         )
         r = result.report
         table = Table(title=f"reconstruction: {out}")

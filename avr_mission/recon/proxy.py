@@ -10,6 +10,11 @@ Two surfaces:
   ``pycolmap.poisson_meshing`` (PoissonRecon with its density trimming), then faces farther than
   ``support_radius_m`` from every point trimmed.
 
+After a later visit (``reconstruct --from``), :func:`with_earlier_faces` adds the faces of the
+earlier proxy that the new surface does not cover: a Poisson surface holds only what the points
+support, and without them the parts of the site not reconstructed yet (under a canopy, behind
+a wall) would drop out of the loop, and no next visit would look at them.
+
 Every face then carries the reconstruction's evidence (:func:`face_evidence`), written as PLY
 face properties by :func:`write_proxy_ply` with plyfile; trimesh reads them back from
 ``mesh.metadata['_ply_raw']['face']['data']`` and plyfile from ``PlyData.read(p)['face']``.
@@ -32,6 +37,7 @@ from avr_mission.config import ReconConfig
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import atomic_open
 from avr_mission.recon.points import Points
+from avr_mission.recon.sfm import quiet_glog
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +120,7 @@ def poisson_mesh(points: Points, cfg: ReconConfig) -> trimesh.Trimesh:
         options = pycolmap.PoissonMeshingOptions(
             depth=cfg.poisson_depth, trim=cfg.poisson_trim, num_threads=cfg.num_threads
         )
+        quiet_glog()
         pycolmap.poisson_meshing(src, dst, options)
         if not dst.is_file():
             raise ReconstructionError("screened Poisson meshing produced no surface")
@@ -144,6 +151,48 @@ def build_proxy(points: Points, kind: str, cfg: ReconConfig) -> trimesh.Trimesh:
     if len(mesh.faces) == 0:
         raise ReconstructionError(f"the {kind} proxy has no face left after trimming")
     return mesh
+
+
+def with_earlier_faces(
+    mesh: trimesh.Trimesh, earlier: trimesh.Trimesh, distance_m: float
+) -> tuple[trimesh.Trimesh, int]:
+    """``mesh`` plus the faces of ``earlier`` whose centre lies farther than ``distance_m``
+    from it; (the merged surface, the number of faces carried)."""
+    if distance_m <= 0 or len(earlier.faces) == 0:
+        return mesh, 0
+    from avr_mission.raycast import SceneIndex
+
+    dist, _ = SceneIndex(mesh).closest_faces(earlier.triangles_center)
+    carry = dist > distance_m
+    if not carry.any():
+        return mesh, 0
+    part = trimesh.Trimesh(earlier.vertices, earlier.faces[carry], process=False)
+    part.remove_unreferenced_vertices()
+    n_v = len(mesh.vertices)
+    merged = trimesh.Trimesh(
+        np.vstack([mesh.vertices, part.vertices]),
+        np.vstack([mesh.faces, part.faces + n_v]),
+        process=False,
+    )
+    log.info(
+        "proxy: %d faces of the earlier proxy carried (no new surface within %.2f m)",
+        int(carry.sum()),
+        distance_m,
+    )
+    return merged, int(carry.sum())
+
+
+def crop_to_area(mesh: trimesh.Trimesh, area_en: FloatArray) -> tuple[trimesh.Trimesh, int]:
+    """The faces of ``mesh`` whose centre lies inside the (east, north) polygon ``area_en``
+    (the site: the ground and neighbours the photos also saw are not planned for); (the
+    cropped surface, the number of faces dropped)."""
+    import shapely
+
+    c = np.asarray(mesh.triangles_center)
+    inside = shapely.contains_xy(shapely.Polygon(area_en), c[:, 0], c[:, 1])
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[inside], process=False)
+    out.remove_unreferenced_vertices()
+    return out, int((~inside).sum())
 
 
 def _grouped_median(group: NDArray[np.int64], value: FloatArray, n_groups: int) -> FloatArray:

@@ -23,13 +23,20 @@ from typing import Any
 
 import numpy as np
 import pycolmap
+import trimesh
 
 from avr_mission.config import Config
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.recon import sfm
 from avr_mission.recon.points import points_of, write_points_ply
-from avr_mission.recon.proxy import build_proxy, face_evidence, write_proxy_ply
+from avr_mission.recon.proxy import (
+    build_proxy,
+    crop_to_area,
+    face_evidence,
+    with_earlier_faces,
+    write_proxy_ply,
+)
 from avr_mission.recon.visits import Visit, read_visits
 
 log = logging.getLogger(__name__)
@@ -135,6 +142,7 @@ def reconstruct(
     mesh_kind: str | None = None,
     progress: bool = False,
     on_step: Callable[[str], None] | None = None,
+    area: Path | None = None,
 ) -> ReconResult:
     """Reconstruct one or more visits into ``out`` (CONTRACTS.md section 2).
 
@@ -152,6 +160,9 @@ def reconstruct(
     mesh_kind
         "heightfield" or "poisson"; None takes ``cfg.recon.mesh`` ("auto": heightfield for one
         visit, poisson for several).
+    area
+        The site's polygon (GeoJSON or KML, as ``survey`` reads it): the proxy keeps only the
+        faces over it, so the next plans look at the site, not at everything the photos saw.
 
     Raises
     ------
@@ -162,6 +173,12 @@ def reconstruct(
     visits = read_visits([Path(v) for v in visit_dirs])
     photos = [p for v in visits for p in v.photos]
     earlier_db = _earlier_database(Path(from_recon), visits, out) if from_recon else None
+    area_en = None
+    if area is not None:  # read before the long steps: a bad file fails at once
+        from avr_mission.geo import LocalFrame, Origin
+        from avr_mission.plan.survey import read_area_en
+
+        area_en = read_area_en(area, LocalFrame(Origin.from_json(visits[0].manifest["origin"])))
     kind = mesh_kind or rc.mesh
     if kind == "auto":
         kind = "heightfield" if len(visits) == 1 else "poisson"
@@ -201,11 +218,29 @@ def reconstruct(
                     log.warning(dense_skipped)
             with steps.step("mesh"):
                 proxy = build_proxy(points, kind, rc)
+                carried = 0
+                if from_recon is not None and (Path(from_recon) / "proxy.ply").is_file():
+                    earlier = trimesh.load_mesh(
+                        str(Path(from_recon) / "proxy.ply"), file_type="ply", process=False
+                    )
+                    proxy, carried = with_earlier_faces(proxy, earlier, rc.carry_distance_m)
+                outside = 0
+                if area_en is not None:
+                    proxy, outside = crop_to_area(proxy, area_en)
+                    if len(proxy.faces) == 0:
+                        raise ReconstructionError(
+                            f"{area}: no face of the {kind} proxy lies over this area; is it "
+                            "the site's polygon (WGS84 longitude, latitude)?"
+                        )
                 evidence = face_evidence(proxy, points, rc.support_radius_m)
                 write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
             report = _report(
                 visits, rec, points, model, steps.times_s, extracted, pairs, kind, dense_file
             )
+            report["proxy_faces"] = len(proxy.faces)
+            report["proxy_faces_carried"] = carried
+            report["proxy_area"] = str(Path(area).resolve()) if area is not None else None
+            report["proxy_faces_outside_area"] = outside
             if dense_skipped:
                 report["dense_skipped"] = dense_skipped
             atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")

@@ -35,7 +35,15 @@ from avr_mission.render.camera import Intrinsics
 
 log = logging.getLogger(__name__)
 
-pycolmap.logging.minloglevel = 2  # glog: errors only (it logs every step at INFO)
+
+def quiet_glog() -> None:
+    """glog errors only (pycolmap logs every step at INFO). Set again before every pycolmap
+    call: a call can leave it lowered (measured: visit 2's extraction logged every photo
+    after the first reconstruction's bundle adjustment)."""
+    pycolmap.logging.minloglevel = 2
+
+
+quiet_glog()
 
 
 def link_image_root(visits: list[Visit], root: Path) -> Path:
@@ -95,6 +103,8 @@ def extract(
         num_threads=cfg.num_threads, max_image_size=cfg.max_image_size_px
     )
     extraction.sift.max_num_features = cfg.max_num_features
+    extraction.sift.first_octave = cfg.sift_first_octave
+    quiet_glog()
     pycolmap.extract_features(
         db_path,
         image_root,
@@ -141,6 +151,7 @@ def match(db_path: Path, cfg: ReconConfig) -> int:
         num_threads=cfg.num_threads,
     )
     verification = pycolmap.TwoViewGeometryOptions(detect_watermark=False)
+    quiet_glog()
     pycolmap.match_spatial(
         db_path,
         matching_options=matching,
@@ -191,6 +202,7 @@ def map_and_align(
     options.mapper.num_threads = cfg.num_threads
     options.mapper.random_seed = 0
     work.mkdir(parents=True, exist_ok=True)
+    quiet_glog()
     models = pycolmap.incremental_mapping(db_path, image_root, work, options=options)
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
@@ -223,6 +235,7 @@ def map_and_align(
     )
     ba.print_summary = False
     ba.ceres.solver_options.num_threads = cfg.num_threads
+    quiet_glog()
     pycolmap.bundle_adjustment(rec, ba)
     times["ba"] = time.perf_counter() - t0
     centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
