@@ -571,6 +571,8 @@ def validate(cfg: Config) -> Config:
         _positive(getattr(rc, key), f"{src}: recon.{key}")
     _positive(rc.support_radius_m, f"{src}: recon.support_radius_m")
     _positive(rc.carry_distance_m, f"{src}: recon.carry_distance_m", True)
+    if not 1.0 < rc.global_ba_growth <= 10.0:
+        raise ConfigError(f"{src}: recon.global_ba_growth must be in (1, 10]")
     if rc.sift_first_octave not in (-1, 0, 1):
         raise ConfigError(f"{src}: recon.sift_first_octave must be -1, 0 or 1")
     if not 0.0 < rc.min_registered_fraction <= 1.0:

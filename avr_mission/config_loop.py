@@ -40,6 +40,11 @@ class ReconConfig:
     """Photos larger than this (longest side, pixels) are downscaled for SIFT."""
     max_num_features: int = 4096
     """Most SIFT features kept per photo."""
+    global_ba_growth: float = 1.1
+    """Incremental mapping runs a global bundle adjustment each time the model has grown by
+    this factor in photos or points (COLMAP's ``ba_global_frames_ratio`` and
+    ``ba_global_points_ratio``, default 1.1); larger is faster, with the final adjustment
+    unchanged."""
     sift_first_octave: int = 0
     """SIFT's first octave: 0 starts at the photo's own resolution; -1 (COLMAP's default)
     upsamples it 2x first, which finds more small features in low-resolution photos but took

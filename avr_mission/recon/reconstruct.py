@@ -195,7 +195,12 @@ def reconstruct(
             with steps.step("match"):
                 pairs = sfm.match(db, rc)
             with steps.step("map"):
-                model = sfm.map_and_align(db, image_root, photos, Path(tmp) / "mapping", rc)
+                earlier_model = Path(from_recon) / "sparse" / "0" if from_recon else None
+                if earlier_model is not None and not (earlier_model / "images.bin").is_file():
+                    earlier_model = None
+                model = sfm.map_and_align(
+                    db, image_root, photos, Path(tmp) / "mapping", rc, earlier_model
+                )
             for k in ("align", "ba"):
                 steps.times_s[k] = model.times_s[k]
             steps.times_s["map"] -= model.times_s["align"] + model.times_s["ba"]

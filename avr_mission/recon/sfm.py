@@ -179,9 +179,18 @@ class MappedModel:
 
 
 def map_and_align(
-    db_path: Path, image_root: Path, photos: list[Photo], work: Path, cfg: ReconConfig
+    db_path: Path,
+    image_root: Path,
+    photos: list[Photo],
+    work: Path,
+    cfg: ReconConfig,
+    earlier_model: Path | None = None,
 ) -> MappedModel:
     """Incremental mapping, Sim3 alignment to the logged positions, bundle adjustment.
+
+    With ``earlier_model`` (the COLMAP model of an earlier reconstruction whose database this
+    one extends) the mapper starts from it and registers only the new photos, instead of
+    mapping every photo again.
 
     Raises
     ------
@@ -198,12 +207,17 @@ def map_and_align(
         ba_refine_extra_params=False,
         ignore_watermarks=True,
         random_seed=0,
+        ba_global_frames_ratio=cfg.global_ba_growth,
+        ba_global_points_ratio=cfg.global_ba_growth,
     )
     options.mapper.num_threads = cfg.num_threads
     options.mapper.random_seed = 0
     work.mkdir(parents=True, exist_ok=True)
     quiet_glog()
-    models = pycolmap.incremental_mapping(db_path, image_root, work, options=options)
+    start = str(earlier_model) if earlier_model is not None else ""
+    models = pycolmap.incremental_mapping(
+        db_path, image_root, work, options=options, input_path=start
+    )
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
     where = ", ".join(dict.fromkeys(str(p.file.parent) for p in photos))
