@@ -95,10 +95,11 @@ class EvaluateConfig:
     (metres), as the paper does."""
     seed: int = 0
     """Seed of the surface sampling."""
-    crop_margin_m: float = 1.0
-    """Points outside the true mesh's bounding box grown by this (metres) are left out of
-    accuracy and precision, as benchmarks crop to the site (the ground or backdrop around a
-    site is not part of its truth); ``metrics.json`` counts them."""
+    crop_margin_m: float = 0.0
+    """Points outside the true mesh's bounding box grown by tau plus this (metres) are left
+    out of accuracy and precision, as benchmarks crop to the site (the ground or backdrop
+    around a site is not part of its truth; a point farther than tau outside the box cannot
+    be within tau of the truth anyway); ``metrics.json`` counts them."""
 
 
 @dataclass(frozen=True)

@@ -252,7 +252,8 @@ def plot_flights(run: DemoRun, true_mesh: trimesh.Trimesh, path: Path) -> Path:
     for v, colour in zip(run.visits, COLOURS, strict=False):
         tl = load_timeline(Path(v["visit_dir"]) / "flight.mcap")
         p, c = tl.position_enu_m, tl.capture_position_enu_m
-        label = f"visit {v['visit']} ({len(c)} photos)"
+        photos = json.loads((Path(v["visit_dir"]) / "photos.json").read_text())["photos"]
+        label = f"visit {v['visit']} ({len(photos)} photos)"  # two capture reports per photo
         ax1.plot(p[:, 0], p[:, 1], color=colour, lw=0.8, label=label)
         ax1.scatter(c[:, 0], c[:, 1], color=colour, s=6)
         ax2.plot(p[:, 0], p[:, 1], p[:, 2], color=colour, lw=0.8)

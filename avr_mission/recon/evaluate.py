@@ -4,8 +4,8 @@ Figures (``metrics.json``, CONTRACTS.md section 4):
 
 - **accuracy**: distance of every reconstructed point to the true surface (exact closest
   point), mm: mean, median, p90; **precision** at tau: share of points within tau. Both over
-  the points inside the truth's bounding box grown by ``evaluate.crop_margin_m`` (the crop
-  box: a site's surroundings are not part of its truth).
+  the points inside the truth's bounding box grown by tau + ``evaluate.crop_margin_m`` (the
+  crop box: a site's surroundings are not part of its truth).
 - **completeness** at tau: share of the true surface area (area-uniform seeded samples) within
   tau of a reconstructed point, over the whole true mesh and over the part any photo saw
   (faces in the visits' ``truth/*.faces.npy``); **F-score** = 2 P R / (P + R) with the latter.
@@ -167,12 +167,13 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
     photos = _photos_of(report)
     index = SceneIndex(true_mesh)
     lo, hi = true_mesh.bounds
-    in_crop = np.all((pts >= lo - ev.crop_margin_m) & (pts <= hi + ev.crop_margin_m), axis=1)
+    grow = ev.tau_m + ev.crop_margin_m
+    in_crop = np.all((pts >= lo - grow) & (pts <= hi + grow), axis=1)
     if not in_crop.any():
         raise ReconstructionError(
-            f"{points_path}: none of its {len(pts)} points lies within "
-            f"evaluate.crop_margin_m = {ev.crop_margin_m} m of the bounding box of {truth}; "
-            "is the truth mesh in the mission's ENU frame and in metres?"
+            f"{points_path}: none of its {len(pts)} points lies within {grow:.2f} m "
+            f"(evaluate.tau_m + crop_margin_m) of the bounding box of {truth}; is the truth "
+            "mesh in the mission's ENU frame and in metres?"
         )
     dist_m, _ = index.closest_faces(pts[in_crop])
     samples, sample_face = trimesh.sample.sample_surface(
