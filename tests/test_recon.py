@@ -72,7 +72,14 @@ def _config() -> Config:
         {
             "camera": {"image_width_px": 640, "image_height_px": 480, "hfov_deg": 84.0},
             "render": {"width_px": 640, "height_px": 480},
-            "recon": {"max_num_features": 2048, "spatial_neighbors": 10, "poisson_depth": 8},
+            # 640 x 480 photos: SIFT from the 2x upsampled octave, as COLMAP does by default
+            # (from the photo's own resolution, visit 2 adds too few points at tau = 5 cm)
+            "recon": {
+                "max_num_features": 2048,
+                "spatial_neighbors": 10,
+                "poisson_depth": 8,
+                "sift_first_octave": -1,
+            },
             "evaluate": {"surface_samples": 50_000},
         },
         source="<test>",
@@ -146,9 +153,17 @@ def test_points_lie_on_the_true_surface(runs: Runs) -> None:
         p.name for p in ply.properties
     }
     xyz = np.column_stack([ply["x"], ply["y"], ply["z"]])
-    dist, _ = SceneIndex(trimesh.load(runs.truth, process=False)).closest_faces(xyz)
+    truth = trimesh.load(runs.truth, process=False)
+    dist, _ = SceneIndex(truth).closest_faces(xyz)
     assert np.median(dist) < 0.02
-    assert runs.metrics1["accuracy_mm"]["median"] == pytest.approx(np.median(dist) * 1000, rel=1e-6)
+    # evaluate's accuracy is over the points in the truth's box grown by tau (the crop box)
+    tau = runs.cfg.evaluate.tau_m
+    lo, hi = truth.bounds
+    crop = np.all((xyz >= lo - tau) & (xyz <= hi + tau), axis=1)
+    assert runs.metrics1["points_outside_crop"] == int((~crop).sum())
+    assert runs.metrics1["accuracy_mm"]["median"] == pytest.approx(
+        np.median(dist[crop]) * 1000, rel=1e-6
+    )
     assert np.all(np.asarray(ply["track_length"]) >= 2)
 
 
@@ -269,7 +284,7 @@ def test_next_visit_from_the_replayed_survey_looks_at_what_it_missed(
     # the photos taken (the survey) looked straight down; the new views look sideways at the
     # walls and under the eaves
     pitch = np.array([math.degrees(math.asin(v.look_enu[2])) for v in plan.plan.views])
-    assert np.median(pitch) > -70.0
+    assert (pitch > -60.0).mean() >= 0.25
     # and the share of the visible proxy with t views and Q >= Q* rises
     before, after = result.visits[-2], result.visits[-1]
     assert after["name"] == "next (planned)"

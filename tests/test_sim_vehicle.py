@@ -299,7 +299,8 @@ def test_amsl_frames_yaw_along_track_and_hold_at_mission_end(gcs):
         (cap,) = sim.captures
         # AMSL 8 m above home; accepted within param2 = 1 m as PX4 does, then the hold
         assert dist(cap.pose.pos_enu_m, (40.0, 0.0, 8.0)) < 1.2
-        assert angle_diff_deg(cap.pose.vehicle_yaw_deg, 90.0) < 3.0  # faced east, the track
+        # faced east, the track: PX4 accepts the heading within MIS_YAW_ERR (12 deg)
+        assert angle_diff_deg(cap.pose.vehicle_yaw_deg, 90.0) < 12.0
         assert cap.pose.gimbal_pitch_deg == 0.0 and sim.gimbal.ignored_commands == 1
         ack = gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED

@@ -11,4 +11,4 @@ echo "== ruff"
 echo "== mypy"
 .venv/bin/mypy avr_mission
 echo "== pytest"
-.venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest --durations=30 "$@"

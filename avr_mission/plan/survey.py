@@ -290,14 +290,23 @@ def read_area_en(path: str | Path, frame: LocalFrame) -> NDArray[np.float64]:
 
 
 def _geojson_polygons(doc: Any) -> list[shapely.Geometry]:
+    if not isinstance(doc, dict):
+        raise ValueError(f"not GeoJSON (a {type(doc).__name__}, not an object)")
     if doc.get("type") == "FeatureCollection":
         return [g for f in doc["features"] for g in _geojson_polygons(f)]
     if doc.get("type") == "Feature":
         return _geojson_polygons(doc["geometry"]) if doc.get("geometry") else []
     if doc.get("type") == "GeometryCollection":
         return [g for sub in doc["geometries"] for g in _geojson_polygons(sub)]
+    if doc.get("type") not in GEOJSON_GEOMETRIES:
+        raise ValueError(f"not GeoJSON (type {doc.get('type')!r})")
     geom = shape(doc)
     return [geom] if geom.geom_type in ("Polygon", "MultiPolygon") else []
+
+
+GEOJSON_GEOMETRIES = frozenset(
+    ("Point", "MultiPoint", "LineString", "MultiLineString", "Polygon", "MultiPolygon")
+)
 
 
 def _kml_polygons(path: Path) -> list[shapely.Geometry]:
