@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from avr_mission.errors import FlightLogError
 from avr_mission.flight import load_timeline
 from avr_mission.flight.items import read_mission
 from avr_mission.flight.log import read_flight_log
@@ -61,6 +62,15 @@ def _ok_photos(log: Path) -> list[int]:
     return [c["planned_photo"] for c in load_timeline(log).captures if c["status"] == "ok"]
 
 
+def _photos_so_far(log: Path) -> list[int]:
+    """The photos of a log still being written; none while its writer has only created it
+    (the file exists a moment before the MCAP magic reaches it: CI once read it then)."""
+    try:
+        return _ok_photos(log)
+    except FlightLogError:
+        return []
+
+
 @pytest.mark.slow
 def test_sigkill_then_resume_finishes_without_duplicates(tmp_path: Path) -> None:
     n = 10
@@ -77,7 +87,7 @@ def test_sigkill_then_resume_finishes_without_duplicates(tmp_path: Path) -> None
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            if first.exists() and len(_ok_photos(first)) >= 3:
+            if first.exists() and len(_photos_so_far(first)) >= 3:
                 break
             assert proc.poll() is None, "the flight ended before it could be killed"
             time.sleep(0.1)

@@ -95,6 +95,7 @@ class FlightLogWriter:
         self._last_flush = time.monotonic()
         self.message_count = 0
         self.closed = False
+        self.flush()  # the magic and the channels on disk at once: a log killed now reads
 
     def write(self, topic: str, payload: dict[str, Any], t_ns: int | None = None) -> None:
         """Log one message on ``topic``; ``timestamp`` is added from ``t_ns`` (unix ns, now)."""
