@@ -201,6 +201,14 @@ def clean_mesh_kept(
     return mesh, np.flatnonzero(unique)
 
 
+def faces_subset(mesh: trimesh.Trimesh, keep: NDArray[Any]) -> trimesh.Trimesh:
+    """The faces of ``mesh`` that ``keep`` selects (a bool mask or an index), as a new mesh
+    (vertices compacted)."""
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
+    out.remove_unreferenced_vertices()
+    return out
+
+
 def check_units(
     mesh: trimesh.Trimesh, name: str, tol: MeshTolerances = TOLERANCES, georeferenced: bool = False
 ) -> None:

@@ -27,6 +27,7 @@ import trimesh
 from numpy.typing import NDArray
 
 from avr_mission.errors import AvrMissionError
+from avr_mission.mesh import faces_subset
 
 log = logging.getLogger(__name__)
 
@@ -159,13 +160,6 @@ def _concat(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     return joined
 
 
-def _faces_subset(mesh: trimesh.Trimesh, keep: NDArray[np.bool_]) -> trimesh.Trimesh:
-    """The faces of ``mesh`` where ``keep`` is true, as a new mesh (vertices compacted)."""
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
-    out.remove_unreferenced_vertices()
-    return out
-
-
 def _flat(x: FloatArray, y: FloatArray) -> FloatArray:
     return np.zeros_like(x)
 
@@ -191,7 +185,7 @@ def _fuse(solids: list[trimesh.Trimesh]) -> trimesh.Trimesh:
             near = np.flatnonzero(np.all((probe >= lo) & (probe <= hi), axis=1) & ~hidden)
             if len(near):
                 hidden[near] = other.contains(probe[near])
-        keep.append(_faces_subset(solid, ~hidden))
+        keep.append(faces_subset(solid, ~hidden))
     return _concat(keep)
 
 
@@ -211,10 +205,10 @@ def _set_on_ground(
         near = np.flatnonzero(np.all((gc >= lo) & (gc <= hi), axis=1) & ~inside)
         if len(near):
             inside[near] = part.contains(gc[near])
-    keep_ground = _faces_subset(ground, ~inside)
+    keep_ground = faces_subset(ground, ~inside)
     c = solid.triangles_center
     below = c[:, 2] < height(c[:, 0], c[:, 1]) + 1e-3
-    keep_solid = _faces_subset(solid, ~below)
+    keep_solid = faces_subset(solid, ~below)
     v = keep_solid.vertices.copy()  # buried footings end on the ground surface
     v[:, 2] = np.maximum(v[:, 2], height(v[:, 0], v[:, 1]))
     keep_solid = trimesh.Trimesh(v, keep_solid.faces, process=False)

@@ -36,6 +36,7 @@ from scipy.spatial import Delaunay, cKDTree
 from avr_mission.config import ReconConfig
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import atomic_open
+from avr_mission.mesh import faces_subset
 from avr_mission.recon.points import Points
 from avr_mission.recon.sfm import quiet_glog
 
@@ -135,9 +136,7 @@ def poisson_mesh(points: Points, cfg: ReconConfig) -> trimesh.Trimesh:
         int(keep.sum()),
         cfg.support_radius_m,
     )
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[keep], process=False)
-    out.remove_unreferenced_vertices()
-    return out
+    return faces_subset(mesh, keep)
 
 
 def build_proxy(points: Points, kind: str, cfg: ReconConfig) -> trimesh.Trimesh:
@@ -166,8 +165,7 @@ def with_earlier_faces(
     carry = dist > distance_m
     if not carry.any():
         return mesh, 0
-    part = trimesh.Trimesh(earlier.vertices, earlier.faces[carry], process=False)
-    part.remove_unreferenced_vertices()
+    part = faces_subset(earlier, carry)
     n_v = len(mesh.vertices)
     merged = trimesh.Trimesh(
         np.vstack([mesh.vertices, part.vertices]),
@@ -190,9 +188,7 @@ def crop_to_area(mesh: trimesh.Trimesh, area_en: FloatArray) -> tuple[trimesh.Tr
 
     c = np.asarray(mesh.triangles_center)
     inside = shapely.contains_xy(shapely.Polygon(area_en), c[:, 0], c[:, 1])
-    out = trimesh.Trimesh(mesh.vertices, mesh.faces[inside], process=False)
-    out.remove_unreferenced_vertices()
-    return out, int((~inside).sum())
+    return faces_subset(mesh, inside), int((~inside).sum())
 
 
 def _grouped_median(group: NDArray[np.int64], value: FloatArray, n_groups: int) -> FloatArray:

@@ -40,7 +40,13 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from avr_mission.errors import MeshError
-from avr_mission.mesh import SUPPORTED_SUFFIXES, check_units, clean_mesh_kept, flatten_parts
+from avr_mission.mesh import (
+    SUPPORTED_SUFFIXES,
+    check_units,
+    clean_mesh_kept,
+    faces_subset,
+    flatten_parts,
+)
 from avr_mission.mesh import TOLERANCES as MESH_TOLERANCES
 
 log = logging.getLogger(__name__)
@@ -92,11 +98,7 @@ class SceneAppearance:
         """The part of the scene ``evaluate`` measures against (see :attr:`n_truth_faces`)."""
         if self.n_truth_faces < 0 or self.n_truth_faces == len(self.mesh.faces):
             return self.mesh
-        part = trimesh.Trimesh(
-            self.mesh.vertices, self.mesh.faces[: self.n_truth_faces], process=False
-        )
-        part.remove_unreferenced_vertices()
-        return part
+        return faces_subset(self.mesh, np.arange(self.n_truth_faces))
 
     @property
     def textured_share(self) -> float:
