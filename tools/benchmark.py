@@ -109,6 +109,27 @@ def tiny_site(path: Path) -> Path:
     return path
 
 
+def bundled_site(work: Path, cfg: cfgmod.Config) -> Path:
+    """The demo's textured gas station (``missions/scenes/gas_station``), planned on its true
+    geometry (the model and the ground next to it, as ``evaluate`` judges it); the loop
+    renders it from its ``scene.json`` (see ``RENDERED``)."""
+    from avr_mission.demo.pipeline import DEMO_SCENE, write_truth
+
+    work.mkdir(parents=True, exist_ok=True)
+    return write_truth(DEMO_SCENE, work / "gas_station.ply", cfg)
+
+
+RENDERED = {
+    "gas_station": (
+        ROOT / "missions" / "scenes" / "gas_station" / "scene.json",
+        ROOT / "missions" / "scenes" / "gas_station" / "survey_area.geojson",
+    )
+}
+"""Scenes the loop's camera renders from a ``scene.json`` (own textures, the ground around
+the site), with the site's area that ``reconstruct --area`` crops the proxy to (the backdrop
+ground left out, as the demo does). Every other scene renders its mesh, uncropped."""
+
+
 HOMES = {"tiny": [-15.0, -15.0, 0.0]}
 """Homes of the scenes built here (the tiny site's corner of its ground patch)."""
 
@@ -150,29 +171,36 @@ LOOP_COLUMNS: list[tuple[str, str, str]] = [
 
 
 def loop_metrics(
-    mission: Path,
+    missions: list[Path],
     scene: Path,
     truth: Path,
     cfg: cfgmod.Config,
     out: Path,
     visits: list[Path] | None = None,
     from_recon: Path | None = None,
+    area: Path | None = None,
 ) -> dict[str, Any]:
-    """fly (simulated PX4) -> render the photos -> reconstruct -> evaluate, one mission.
+    """fly (simulated PX4) -> render the photos -> reconstruct -> evaluate, one plan.
 
-    ``visits`` / ``from_recon``: earlier visits reconstructed together with this one (the
-    next visit of ours). Returns the table's loop columns, the recon folder and the visits.
+    Each of the plan's ``missions`` (one per battery) is flown and rendered as a visit of its
+    own; all are reconstructed together. ``scene``: what the camera renders (a mesh or a
+    ``scene.json``). ``visits`` / ``from_recon``: earlier visits reconstructed together with
+    this one (the next visit of ours); ``area``: the site's polygon the proxy is cropped to.
+    Returns the table's loop columns, the recon folder and the visits.
     """
     from avr_mission.flight.fly import fly
     from avr_mission.recon.evaluate import evaluate
     from avr_mission.recon.reconstruct import reconstruct
     from avr_mission.render.visit import render_visit
 
-    visit = out / "visit"
-    fly(mission, cfg, log_path=visit / "flight.mcap", sitl="builtin")
-    render_visit(visit / "flight.mcap", scene, visit, cfg)
-    all_visits = [*(visits or []), visit]
-    rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon)
+    flown = []
+    for k, one in enumerate(missions, start=1):
+        visit = out / ("visit" if len(missions) == 1 else f"visit-{k}")
+        fly(one, cfg, log_path=visit / "flight.mcap", sitl="builtin")
+        render_visit(visit / "flight.mcap", scene, visit, cfg)
+        flown.append(visit)
+    all_visits = [*(visits or []), *flown]
+    rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon, area=area)
     m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
 
     def pct(x: Any) -> float | None:
@@ -193,22 +221,24 @@ def loop_metrics(
 
 
 def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
-    """The loop columns of every row, and ours after a next visit (a new row)."""
+    """The loop columns of every row, and ours after a next visit (a new row).
+
+    The camera renders ``mesh``, or the scene's ``scene.json`` where ``RENDERED`` names one."""
     from avr_mission.demo.pipeline import write_truth
     from avr_mission.nextvisit.stage import next_visit
 
-    truth = write_truth(mesh, work / name / "truth.ply", cfg)
+    scene, area = RENDERED.get(name, (mesh, None))
+    truth = write_truth(scene, work / name / "truth.ply", cfg)
     extra: list[Row] = []
     for row in rows:
         if not row.ok:
             continue
         missions = sorted((work / name / row.method).glob("mission*.plan"))
-        if len(missions) != 1:
-            row.values["loop_error"] = f"{len(missions)} missions; the loop flies one"
-            continue
         try:
             row.values.update(
-                loop_metrics(missions[0], mesh, truth, cfg, work / name / "loop" / row.method)
+                loop_metrics(
+                    missions, scene, truth, cfg, work / name / "loop" / row.method, area=area
+                )
             )
         except AvrMissionError as exc:
             row.values["loop_error"] = str(exc)
@@ -224,13 +254,14 @@ def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: P
                 missions = sorted(plan_dir.glob("mission*.plan"))
                 nxt.values.update(
                     loop_metrics(
-                        missions[0],
-                        mesh,
+                        missions,
+                        scene,
                         truth,
                         cfg,
                         work / name / "loop" / "avr-next",
                         visits=[Path(v) for v in ours.values["_visits"]],
                         from_recon=Path(ours.values["_recon"]),
+                        area=area,
                     )
                 )
                 nxt.values["photos"] = ours.values["photos"] + len(
@@ -524,7 +555,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("meshes", nargs="*", type=Path, help="more scenes (PLY, ENU metres, z up)")
     ap.add_argument("--quick", action="store_true", help="tiny site and small sizes only")
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
-    ap.add_argument("--sizes", default="", help="proxy sizes (faces), comma-separated")
+    ap.add_argument(
+        "--sizes", default="", help="proxy sizes (faces), comma-separated; 'none' skips them"
+    )
     ap.add_argument("--seed", type=int, default=0, help="planning.seed for every method")
     ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
     ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
@@ -563,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     scenes: list[tuple[str, Path, bool]] = [("tiny", tiny_site(args.out / "tiny.ply"), True)]
     if not args.quick:
         scenes += [(p.stem, p, True) for p in sorted((ROOT / "missions" / "scenes").glob("*.ply"))]
+        scenes.append(("gas_station", bundled_site(args.out, cfg0), False))
         scenes += [(p.parent.name, p, False) for p in shared_scenes()]
     scenes += [(p.stem, p, False) for p in args.meshes]
     if args.scenes:
@@ -577,7 +611,9 @@ def main(argv: list[str] | None = None) -> int:
         write_doc(
             results, [], args.doc, argv, args.config
         )  # partial results survive an interruption
-    if args.sizes:
+    if args.sizes == "none":
+        sizes = ()
+    elif args.sizes:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     else:
         sizes = QUICK_SIZES if args.quick else SIZES
