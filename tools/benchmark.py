@@ -158,7 +158,11 @@ def loop_stages_available() -> bool:
     )
 
 
+NEXT_ROW = "avr + next visit"
+"""Ours after a next visit: the only row with more photos than the target (not marked best)."""
+
 LOOP_COLUMNS: list[tuple[str, str, str]] = [
+    ("photos_taken", "photos taken", ""),
     ("images_registered", "registered", "max"),
     ("accuracy_mean_mm", "accuracy mean mm", "min"),
     ("accuracy_median_mm", "accuracy median mm", "min"),
@@ -195,7 +199,8 @@ def loop_metrics(
 
     flown = []
     for k, one in enumerate(missions, start=1):
-        visit = out / ("visit" if len(missions) == 1 else f"visit-{k}")
+        # visit folders are named apart: COLMAP stores photos as <visit folder>/<photo>
+        visit = out / (out.name if len(missions) == 1 else f"{out.name}-{k}")
         fly(one, cfg, log_path=visit / "flight.mcap", sitl="builtin")
         render_visit(visit / "flight.mcap", scene, visit, cfg)
         flown.append(visit)
@@ -207,6 +212,7 @@ def loop_metrics(
         return None if x is None else 100.0 * float(x)
 
     return {
+        "photos_taken": rec.report.get("images_total"),
         "images_registered": rec.report.get("images_registered"),
         "accuracy_mean_mm": m["accuracy_mm"]["mean"],
         "accuracy_median_mm": m["accuracy_mm"]["median"],
@@ -245,7 +251,7 @@ def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: P
     ours = next((r for r in rows if r.method == "avr" and "_recon" in r.values), None)
     if ours is not None:
         plan_dir = work / name / "avr-next"
-        nxt = Row("avr + next visit")
+        nxt = Row(NEXT_ROW)
         try:
             verdict = next_visit(Path(ours.values["_recon"]), cfg, plan_dir, plot=False)
             if verdict.converged:
@@ -428,7 +434,10 @@ def scene_table(res: dict[str, Any]) -> list[str]:
         vals = [
             r[key]
             for r in rows
-            if r.get("ok") and isinstance(r.get(key), (int, float)) and not isinstance(r[key], bool)
+            if r.get("ok")
+            and r["method"] != NEXT_ROW  # more photos than the others: not compared
+            and isinstance(r.get(key), (int, float))
+            and not isinstance(r[key], bool)
         ]
         if how and vals:
             best[key] = max(vals) if how == "max" else min(vals)
@@ -461,9 +470,23 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = [("kappa_t", ">= t views %"), ("q_star", "Q >= Q* %"),
-            ("far_t", f">= t views within {FAR_FACTOR:g} d %"), ("path_m", "path m")]  # fmt: skip
-    methods = [m for m in METHODS if any(r["method"] == m for s in results for r in s["rows"])]
+    if any(s.get("loop") for s in results):
+        keys = [
+            ("accuracy_median_mm", "accuracy median mm"),
+            ("depth_error_mean_mm", "depth error mean mm"),
+            ("completeness_pct", "completeness at tau %"),
+            ("kappa_t", ">= t views %"),
+        ]
+    else:
+        keys = [
+            ("kappa_t", ">= t views %"),
+            ("q_star", "Q >= Q* %"),
+            ("far_t", f">= t views within {FAR_FACTOR:g} d %"),
+            ("path_m", "path m"),
+        ]
+    methods = [
+        m for m in [*METHODS, NEXT_ROW] if any(r["method"] == m for s in results for r in s["rows"])
+    ]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
     width = 0.8 / max(len(methods), 1)
     for ax, (key, title) in zip(axes, keys, strict=True):
@@ -471,7 +494,8 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             vals = []
             for s in results:
                 r = next((r for r in s["rows"] if r["method"] == m and r.get("ok")), None)
-                vals.append(float(r[key]) if r is not None else 0.0)
+                v = r.get(key) if r is not None else None
+                vals.append(float(v) if isinstance(v, (int, float)) else 0.0)
             ax.bar(np.arange(len(results)) + k * width, vals, width, label=m)
         ax.set_xticks(np.arange(len(results)) + 0.4 - width / 2)
         ax.set_xticklabels([s["scene"] for s in results], rotation=30, ha="right")
@@ -498,8 +522,8 @@ def write_doc(
         f"`python tools/benchmark.py {' '.join(argv)}`, "
         + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "",
-        f"Hardware: {hardware()}. The machine was shared with other developers' builds and tests "
-        "while this ran: planning times are inflated and vary from run to run.",
+        f"Hardware: {hardware()}. Times are wall-clock; other work may have shared the two "
+        "cores while this ran, so planning times vary from run to run.",
         "",
         f"Config: `{config.name}` for every scene; only home changes. Every baseline is "
         "scaled to our photo count (within 5 %, or the table says NO and why). Best in each "
@@ -520,7 +544,10 @@ def write_doc(
             "the true mesh, reconstructed (COLMAP through pycolmap) and evaluated against the "
             "true mesh (accuracy and completeness at evaluate.tau_m; depth error and pixel "
             "completeness against the rendered depth). 'avr + next visit' adds the next visit "
-            "planned on our reconstruction (both visits reconstructed together).",
+            "planned on our reconstruction (both visits reconstructed together). 'photos "
+            "taken' counts every capture the flight made: a view the vehicle missed or took out "
+            "of tolerance is taken again in flight (both photos kept, as in any visit), and a "
+            "view it never reached is missing.",
             "",
         ]
     for res in results:
