@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -174,7 +175,7 @@ def main() -> None:
     ap.add_argument("--plan-tiles", type=int, default=2, help="5 km tiles actually planned")
     args = ap.parse_args()
     print(hardware())
-    print("(shared machine, loaded by other developers: times are upper bounds)")
+    print(f"load average at the start: {os.getloadavg()[0]:.1f} (other work inflates the times)")
     with tempfile.TemporaryDirectory(prefix="bench_tiles_") as tmp_s:
         tmp = Path(tmp_s)
         if args.case in ("city", "all"):
@@ -185,7 +186,8 @@ def main() -> None:
                 f"(tile estimate {r['estimate_gib']:.2f} GiB), {r['views']} views = "
                 f"{r['views_per_ha']:.1f} views/ha of site, {r['flights']} flights, seen "
                 f"{100 * r['seen']:.1f} %, open area seen {100 * r['open_seen']:.1f} %, "
-                f"reconstructable {100 * r['reconstructable']:.1f} %"
+                f"reconstructable {100 * r['reconstructable']:.1f} %; load average at the "
+                f"end {os.getloadavg()[0]:.1f}"
             )
         if args.case in ("5km", "all"):
             print(f"{'5 km x 5 km city':<80} {'estimate GiB':>12} {'peak GiB':>9} {'wall s':>7}")
