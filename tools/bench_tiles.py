@@ -7,11 +7,13 @@ largest process (ru_maxrss of the children), views per hectare and the site cove
 Case "5km" builds a 5 km x 5 km synthetic city and checks that planning it stays bounded:
 the whole site is loaded and cut into tile tasks in one process (its peak is measured), every
 tile's memory estimate is computed, and ``--plan-tiles K`` of the tasks are planned, each in
-its own process, to compare the estimate with the measured peak. Planning all 100+ tiles
-takes hours on 2 cores; the report says how many were planned.
+its own process, to compare the estimate with the measured peak; the report says how many
+were planned. Case "5km-all" plans every tile of that city through the CLI (``--tile-m
+500``), as case "city" does.
 
     .venv/bin/python tools/bench_tiles.py --case city --jobs 2
     .venv/bin/python tools/bench_tiles.py --case 5km --plan-tiles 3
+    .venv/bin/python tools/bench_tiles.py --case 5km-all --jobs 2
 """
 
 from __future__ import annotations
@@ -43,12 +45,22 @@ def _child_peak_gib() -> float:
     return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
 
 
-def bench_city(tmp: Path, d: float, budget: int, tile_m: float, jobs: int) -> dict[str, object]:
-    """Plan the 800 m x 700 m city in tiles through the CLI, in a child process."""
+def bench_city(
+    tmp: Path,
+    d: float,
+    budget: int,
+    tile_m: float,
+    jobs: int,
+    size_m: tuple[float, float] = (800.0, 700.0),
+    seed: int = 11,
+    cell_m: float = 5.0,
+) -> dict[str, object]:
+    """Plan a synthetic city (default the 800 m x 700 m one) in tiles through the CLI, in a
+    child process."""
     from avr_mission.city import city
 
-    mesh_path = tmp / "city_800x700.ply"
-    city((800.0, 700.0), seed=11).export(mesh_path)
+    mesh_path = tmp / f"city_{size_m[0]:.0f}x{size_m[1]:.0f}.ply"
+    city(size_m, seed=seed, cell_m=cell_m).export(mesh_path)
     cfg = tmp / "city.toml"
     cfg.write_text(CONFIG.format(d=d, budget=budget))
     out = tmp / "city_plan"
@@ -59,9 +71,9 @@ def bench_city(tmp: Path, d: float, budget: int, tile_m: float, jobs: int) -> di
     wall = time.perf_counter() - t0
     site = json.loads((out / "plan.json").read_text())
     hectares = site["area_m2"] / 1e4
-    footprint_ha = 800 * 700 / 1e4
+    footprint_ha = size_m[0] * size_m[1] / 1e4
     return {
-        "case": "city 800 m x 700 m",
+        "case": f"city {size_m[0]:.0f} m x {size_m[1]:.0f} m",
         "d_m": d,
         "tiles": len(site["tiles"]),
         "jobs": site["jobs"],
@@ -167,7 +179,7 @@ def bench_5km(tmp: Path, d: float, budget: int, tile_m: float, plan_tiles: int) 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", choices=["city", "5km", "all"], default="all")
+    ap.add_argument("--case", choices=["city", "5km", "5km-all", "all"], default="all")
     ap.add_argument("--distance", type=float, default=30.0, help="d in metres")
     ap.add_argument("--budget", type=int, default=600, help="views per tile")
     ap.add_argument("--tile-m", type=float, default=270.0)
@@ -178,10 +190,14 @@ def main() -> None:
     print(f"load average at the start: {os.getloadavg()[0]:.1f} (other work inflates the times)")
     with tempfile.TemporaryDirectory(prefix="bench_tiles_") as tmp_s:
         tmp = Path(tmp_s)
-        if args.case in ("city", "all"):
-            r = bench_city(tmp, args.distance, args.budget, args.tile_m, args.jobs)
+        if args.case in ("city", "5km-all", "all"):
+            if args.case == "5km-all":  # every tile of the 5 km city, through the CLI
+                r = bench_city(tmp, args.distance, args.budget, 500.0, args.jobs,
+                               size_m=(5000.0, 5000.0), seed=12, cell_m=10.0)  # fmt: skip
+            else:
+                r = bench_city(tmp, args.distance, args.budget, args.tile_m, args.jobs)
             print(
-                f"{r['case']}: d = {r['d_m']} m, {r['tiles']} tiles of {args.tile_m:.0f} m, "
+                f"{r['case']}: d = {r['d_m']} m, {r['tiles']} tiles, "
                 f"{r['jobs']} jobs: {r['wall_s']:.0f} s, peak {r['peak_gib']:.2f} GiB per process "
                 f"(tile estimate {r['estimate_gib']:.2f} GiB), {r['views']} views = "
                 f"{r['views_per_ha']:.1f} views/ha of site, {r['flights']} flights, seen "
