@@ -49,6 +49,7 @@ from hardware import hardware  # noqa: E402
 
 from avr_mission import config as cfgmod  # noqa: E402
 from avr_mission import quality  # noqa: E402
+from avr_mission.demo.pipeline import DEMO_AREA, DEMO_SCENE  # noqa: E402
 from avr_mission.errors import AvrMissionError  # noqa: E402
 from avr_mission.plan import tour  # noqa: E402
 from avr_mission.plan.methods import METHODS  # noqa: E402
@@ -113,18 +114,13 @@ def bundled_site(work: Path, cfg: cfgmod.Config) -> Path:
     """The demo's textured gas station (``missions/scenes/gas_station``), planned on its true
     geometry (the model and the ground next to it, as ``evaluate`` judges it); the loop
     renders it from its ``scene.json`` (see ``RENDERED``)."""
-    from avr_mission.demo.pipeline import DEMO_SCENE, write_truth
+    from avr_mission.demo.pipeline import write_truth
 
     work.mkdir(parents=True, exist_ok=True)
     return write_truth(DEMO_SCENE, work / "gas_station.ply", cfg)
 
 
-RENDERED = {
-    "gas_station": (
-        ROOT / "missions" / "scenes" / "gas_station" / "scene.json",
-        ROOT / "missions" / "scenes" / "gas_station" / "survey_area.geojson",
-    )
-}
+RENDERED = {"gas_station": (DEMO_SCENE, DEMO_AREA)}
 """Scenes the loop's camera renders from a ``scene.json`` (own textures, the ground around
 the site), with the site's area that ``reconstruct --area`` crops the proxy to (the backdrop
 ground left out, as the demo does). Every other scene renders its mesh, uncropped."""
