@@ -1,4 +1,5 @@
-"""tools/benchmark.py --quick runs end to end on the tiny site (plans, tour section, sizes)."""
+"""tools/benchmark.py --quick runs end to end on the tiny site: plans, the whole loop (fly,
+render, reconstruct, evaluate, next visit), the tour section and the sizes."""
 
 from __future__ import annotations
 
@@ -20,9 +21,8 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         sys.executable,
         str(ROOT / "tools" / "benchmark.py"),
         "--quick",
-        "--no-loop",
         "--methods",
-        "avr,zigzag,uniform-grid",
+        "avr,zigzag",
         "--sizes",
         "3000",
         "--out",
@@ -34,15 +34,29 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-3000:]
     res = json.loads((tmp_path / "work" / "tiny" / "results.json").read_text())
     rows = {r["method"]: r for r in res["rows"]}
-    assert set(rows) == {"avr", "zigzag", "uniform-grid"}
+    assert set(rows) == {"avr", "zigzag", "avr + next visit"}
     target = rows["avr"]["photos"]
-    assert res["target_views"] == target
-    for m in ("zigzag", "uniform-grid"):
-        assert rows[m]["ok"] and abs(rows[m]["photos"] - target) <= 0.05 * target
-        assert rows[m]["count_ok"] is True
+    assert res["target_views"] == target == 30  # --quick's view budget
+    assert rows["zigzag"]["ok"] and abs(rows["zigzag"]["photos"] - target) <= 0.05 * target
+    assert rows["zigzag"]["count_ok"] is True
+    # every plan was flown, its photos rendered, reconstructed and judged against the truth
+    assert res["loop"] is True
+    for m in ("avr", "zigzag"):
+        r = rows[m]
+        assert "loop_error" not in r, r.get("loop_error")
+        assert (
+            r["photos_taken"] >= 0.9 * r["photos"] and r["images_registered"] >= 0.5 * r["photos"]
+        )
+        assert 0.0 < r["completeness_pct"] <= 100.0 and r["accuracy_median_mm"] > 0.0
+        assert r["depth_error_mean_mm"] > 0.0 and r["model"] in {"sparse", "dense"}
+    nxt = rows["avr + next visit"]
+    assert "loop_error" not in nxt or "converged" in nxt["loop_error"], nxt
+    if "loop_error" not in nxt:  # a next visit flew: more photos, all reconstructed together
+        assert nxt["photos"] > target and nxt["photos_taken"] > rows["avr"]["photos_taken"]
     text = doc.read_text()
     assert "| avr (ours) |" in text and "**" in text  # best of each column marked
-    assert "## Tour" in text and "left out, not estimated" in text
+    assert "Quick run (--quick): planning.view_budget = 30" in text
+    assert "## Tour" in text and "| faces |" in text
     assert (tmp_path / "benchmark_metrics.png").stat().st_size > 1000
     t = res["tour"]
     assert t["ours_m"] <= t["paper_m"] + 1e-6 and t["ratio"] >= 1.0

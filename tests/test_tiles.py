@@ -106,6 +106,13 @@ def test_a_tiled_plan_covers_a_small_site_like_the_untiled_one(tmp_path: Path) -
         x0, y0, x1, y1 = row["fence_enu_m"]
         pos = np.array([v.position_enu_m for v in tile_plan.views])
         assert np.all((pos[:, 0] >= x0) & (pos[:, 0] <= x1) & (pos[:, 1] >= y0) & (pos[:, 1] <= y1))
+    # every tile's measured peak (its own, though a pool process plans several) is under its
+    # estimate, and the site's report says so
+    for row in site_plan["tiles"]:
+        assert 0.0 < row["memory_peak_gib"] <= row["memory_estimate_gib"], row
+    mem = site_plan["memory"]
+    assert mem["tiles_over_estimate"] == 0
+    assert mem["machine_estimate_gib"] <= mem["limit_gib"]
     orders = [f["order"] for f in site_plan["flights"]]
     assert orders == list(range(1, len(orders) + 1))
     assert {f["tile"] for f in site_plan["flights"]} == {r["id"] for r in site_plan["tiles"]}

@@ -87,6 +87,10 @@ def bench_city(
         "wall_s": wall,
         "peak_gib": _child_peak_gib(),
         "estimate_gib": max(t["memory_estimate_gib"] for t in site["tiles"]),
+        "memory": site["memory"],
+        "tile_memory": [
+            (t["memory_estimate_gib"], t["memory_peak_gib"], t["faces"]) for t in site["tiles"]
+        ],
     }
 
 
@@ -204,6 +208,20 @@ def main() -> None:
                 f"{100 * r['seen']:.1f} %, open area seen {100 * r['open_seen']:.1f} %, "
                 f"reconstructable {100 * r['reconstructable']:.1f} %; load average at the "
                 f"end {os.getloadavg()[0]:.1f}"
+            )
+            m = r["memory"]
+            print(
+                f"memory: site process (load + cut) estimate {m['site_estimate_gib']:.2f} GiB "
+                f"while the tiles run, peak {m['site_peak_gib']:.2f} GiB; tiles: estimate max "
+                f"{m['tile_estimate_max_gib']:.2f} GiB, measured peak max "
+                f"{m['tile_peak_max_gib']:.2f} GiB, {m['tiles_over_estimate']} of {r['tiles']} "
+                f"tiles over their estimate; machine estimate {m['machine_estimate_gib']:.2f} "
+                f"GiB for {r['jobs']} jobs, limit {m['limit_gib']:.1f} GiB"
+            )
+            ratios = sorted(peak / est for est, peak, _ in r["tile_memory"])
+            print(
+                f"tile peak / estimate: min {ratios[0]:.2f}, median "
+                f"{ratios[len(ratios) // 2]:.2f}, max {ratios[-1]:.2f}"
             )
         if args.case in ("5km", "all"):
             print(f"{'5 km x 5 km city':<80} {'estimate GiB':>12} {'peak GiB':>9} {'wall s':>7}")

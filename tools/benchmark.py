@@ -60,6 +60,13 @@ FAR_FACTOR = 4.0
 SIZES = (10_000, 100_000, 1_000_000)
 QUICK_SIZES = (10_000, 30_000)
 LKH_MAX_VIEWS = 2000
+QUICK_OVERRIDES: dict[str, dict[str, Any]] = {
+    "planning": {"view_budget": 30},
+    "render": {"width_px": 480, "height_px": 360},
+    "recon": {"max_num_features": 1024},
+}
+"""What ``--quick`` changes in the config, for every scene and method alike: few, small photos,
+so the whole loop runs on the tiny site in minutes."""
 
 
 @dataclass
@@ -328,8 +335,10 @@ def run_scene(
     methods: list[str],
     work: Path,
     loop: bool = True,
+    overrides: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Every method on one scene at our photo count, and the tour comparison."""
+    """Every method on one scene at our photo count, and the tour comparison; ``overrides``
+    (already applied to ``cfg0``) are recorded with the results."""
     home = HOMES.get(name) or home_for(mesh, synthetic)
     cfg = cfgmod.replace(cfg0, "site", home_enu_m=tuple(home))
     (work / name).mkdir(parents=True, exist_ok=True)
@@ -373,6 +382,7 @@ def run_scene(
             for r in rows
         ],
         "tour": tour_row,
+        "overrides": overrides or {},
     }
     (work / name / "results.json").write_text(json.dumps(out, indent=1, default=float))
     return out
@@ -526,6 +536,10 @@ def write_doc(
         "column in bold. Shares are of the proxy's area.",
         "",
     ]
+    changed = next((r["overrides"] for r in results if r.get("overrides")), None)
+    if changed:
+        keys = ", ".join(f"{s}.{k} = {v}" for s, kv in changed.items() for k, v in kv.items())
+        lines += [f"Quick run (--quick): {keys}, for every method alike.", ""]
     if not any(r.get("loop") for r in results):
         lines += [
             "The reconstruction columns (images registered, accuracy, completeness, F-score, "
@@ -615,6 +629,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown methods {unknown}; choose from {', '.join(METHODS)}")
     cfg0 = cfgmod.replace(cfgmod.load_config(args.config), "planning", seed=args.seed)
+    overrides = QUICK_OVERRIDES if args.quick else {}
+    for section, values in overrides.items():
+        cfg0 = cfgmod.replace(cfg0, section, **values)
     args.out.mkdir(parents=True, exist_ok=True)
     scenes: list[tuple[str, Path, bool]] = [("tiny", tiny_site(args.out / "tiny.ply"), True)]
     if not args.quick:
@@ -629,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, mesh, synthetic in scenes:
         sys.stderr.write(f"scene {name} ...\n")
         results.append(
-            run_scene(name, mesh, synthetic, cfg0, methods, args.out, loop=not args.no_loop)
+            run_scene(name, mesh, synthetic, cfg0, methods, args.out, not args.no_loop, overrides)
         )
         write_doc(
             results, [], args.doc, argv, args.config

@@ -30,8 +30,8 @@ from avr_mission.errors import MeshError, NextVisitError
 from avr_mission.fileio import read_json
 from avr_mission.geo import Origin
 from avr_mission.raycast import SceneIndex
+from avr_mission.recon import REPORT_FORMAT
 from avr_mission.recon.proxy import EVIDENCE_PROPS
-from avr_mission.recon.reconstruct import REPORT_FORMAT
 
 log = logging.getLogger(__name__)
 

@@ -124,6 +124,41 @@ def available_bytes() -> float:
     return max(avail, 0.0)
 
 
+def _status_kib(key: str) -> float | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return float(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def reset_peak_rss() -> bool:
+    """Start this process's peak resident memory afresh (Linux ``clear_refs`` 5), so that
+    :func:`peak_rss_bytes` measures what follows; False where the kernel does not allow it."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return False
+    return True
+
+
+def peak_rss_bytes() -> float:
+    """This process's peak resident memory since it started or since :func:`reset_peak_rss`."""
+    kib = _status_kib("VmHWM")
+    if kib is None:
+        import resource
+
+        kib = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    return kib * 1024.0
+
+
+def rss_bytes() -> float:
+    """This process's resident memory now (0 where /proc is not there)."""
+    return (_status_kib("VmRSS") or 0.0) * 1024.0
+
+
 def memory_limit_bytes(cfg: Config) -> float:
     """planning.memory_limit_gib, or 80 % of the memory available now."""
     if cfg.planning.memory_limit_gib is not None:
@@ -191,6 +226,19 @@ def estimate_plan(
         lattice_nodes=nodes,
         peak_bytes=peak,
     )
+
+
+def site_holder_bytes(faces_in: int, model: MemoryModel = MODEL) -> float:
+    """Memory of the process that holds a whole site while its tiles are planned elsewhere:
+    the interpreter and the loaded proxy."""
+    return model.base_bytes + faces_in * model.input_face_bytes
+
+
+def cut_bytes(faces_in: int, share: float, model: MemoryModel = MODEL) -> float:
+    """Peak of cutting a site into tile tasks: the site's proxy and every tile's clipped proxy,
+    held together until they are written; ``share`` is the tiles' faces over the site's (the
+    tiles overlap, so above 1)."""
+    return site_holder_bytes(faces_in, model) + faces_in * share * model.input_face_bytes
 
 
 def lattice_nodes(mesh: trimesh.Trimesh, cfg: Config) -> int:

@@ -66,7 +66,12 @@ class StageTimer:
                 "what this machine can give, or plan in tiles (plan --tile-m)"
             ) from None
         self.stages[name] = round(time.perf_counter() - t0, 4)
-        log.info("%s done in %.2f s", name, self.stages[name])
+        log.info(
+            "%s done in %.2f s (peak memory so far %.2f GiB)",
+            name,
+            self.stages[name],
+            memory.peak_rss_bytes() / memory.GIB,
+        )
 
 
 def resolved_params(cfg: Config) -> dict[str, float]:
@@ -524,6 +529,8 @@ def write_plan_files(
                 result.proxy, result.plan, folder / "plan.png", face_quality=result.face_quality
             )
     result.plan.timings_s = timer.stages
+    # measured, beside the estimate: the process's peak so far (since the tile began, in tiles)
+    result.plan.mesh["memory_peak_gib"] = round(memory.peak_rss_bytes() / memory.GIB, 3)
     result.plan.write(folder / "plan.json")
 
 

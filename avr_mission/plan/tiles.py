@@ -102,6 +102,7 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
     cfg = config_from_dict(task["config"], source=str(folder / "task.json"))
     core = tuple(task["core_enu_m"])
     t0 = time.perf_counter()
+    memory.reset_peak_rss()  # a pool worker plans several tiles; measure this one's peak
     if task["home"] == "per-tile":
         proxy = trimesh.load(str(folder / "proxy.ply"), process=False)
         home = find_home(proxy, cfg, core)  # type: ignore[arg-type]
@@ -139,6 +140,7 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
         "flight_time_s": _flight_times(folder, missions),
         "faces": len(index.face_areas),
         "memory_estimate_gib": result.plan.mesh.get("memory_estimate_gib"),
+        "memory_peak_gib": round(memory.peak_rss_bytes() / memory.GIB, 3),
         "time_s": round(time.perf_counter() - t0, 2),
     }
     atomic_write_text(folder / "tile.json", json.dumps(summary, indent=1) + "\n")
@@ -238,32 +240,93 @@ def plan_tiled_to_dir(
     t0 = time.perf_counter()
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     limit = memory.memory_limit_bytes(cfg)
-    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path))
+    n_in = len(proxy.faces)
+    check_cut_memory(proxy, cfg, tile_m, limit, str(mesh_path))
+    # this process keeps the site while the tiles run: they share what it leaves of the limit
+    holder = memory.site_holder_bytes(n_in)
+    tiles_limit = max(limit - holder, 0.0)
+    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, tiles_limit, str(mesh_path))
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
     site_home = cfg.tiles.home == "site"
     worst = max(parts, key=lambda x: x[3].peak_bytes)
     want = jobs or cfg.tiles.jobs
-    fit = max(1, int(limit // worst[3].peak_bytes))
+    fit = max(1, int(tiles_limit // worst[3].peak_bytes))
     n_jobs = max(1, min(want, fit, len(parts)))
     if n_jobs < want:
         log.warning(
-            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB limit",
+            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
+            "left of the %.1f GiB limit by the site's %.1f GiB",
             n_jobs,
             want,
             worst[3].peak_gib,
+            tiles_limit / memory.GIB,
             limit / memory.GIB,
+            holder / memory.GIB,
         )
     out = Path(out_dir)
     with StagedDir(out) as stage:
-        folders = write_tasks(parts, stage.path, limit / n_jobs, site_home)
+        folders = write_tasks(parts, stage.path, tiles_limit / n_jobs, site_home)
         del parts
+        cut_peak = memory.peak_rss_bytes()
         summaries = _run_tasks(folders, n_jobs, plot, progress)
         manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
+        manifest["memory"] = _memory_report(summaries, limit, n_in, cut_peak, n_jobs)
         manifest["timings_s"] = {"total": round(time.perf_counter() - t0, 2)}
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def check_cut_memory(
+    proxy: trimesh.Trimesh, cfg: Config, tile_m: float, limit: float, name: str
+) -> float:
+    """The peak of cutting ``proxy`` into tiles of ``tile_m`` (:func:`memory.cut_bytes`);
+    raise :class:`memory.PlanMemoryError` before cutting when it is above ``limit``."""
+    from avr_mission.plan.pipeline import resolved_params
+
+    p = resolved_params(cfg)
+    d = p["d_m"]
+    overlap = max(cfg.tiles.overlap_m or d, d)
+    bounds = np.asarray(proxy.bounds[:, :2], dtype=np.float64)
+    site_area = max(float(np.prod(bounds[1] - bounds[0])), 1e-9)
+    grow_m = cfg.planning.clearance_m + 1.0
+    held = sum(
+        (t.fence[2] - t.fence[0] + 2 * grow_m) * (t.fence[3] - t.fence[1] + 2 * grow_m)
+        for t in layout(bounds, tile_m, overlap, d + p["eps_d_m"])
+    )
+    need = memory.cut_bytes(len(proxy.faces), held / site_area)
+    if need > limit:
+        raise memory.PlanMemoryError(
+            f"{name}: cutting this {len(proxy.faces):,}-face site into tiles of {tile_m:,.0f} m "
+            f"needs about {need / memory.GIB:.1f} GiB, above the limit of "
+            f"{limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); decimate the mesh or "
+            "cut it into parts and plan each"
+        )
+    return need
+
+
+def _memory_report(
+    summaries: list[dict[str, Any]], limit: float, faces_in: int, cut_peak: float, jobs: int
+) -> dict[str, Any]:
+    """Estimates against measured peaks: this process (site and cut) and the tiles'."""
+    gib = memory.GIB
+    est = max(float(s["memory_estimate_gib"] or 0.0) for s in summaries)
+    peak = max(float(s.get("memory_peak_gib") or 0.0) for s in summaries)
+    holder = memory.site_holder_bytes(faces_in)
+    return {
+        "limit_gib": round(limit / gib, 3),
+        "site_estimate_gib": round(holder / gib, 3),
+        "site_peak_gib": round(cut_peak / gib, 3),
+        "tile_estimate_max_gib": round(est, 3),
+        "tile_peak_max_gib": round(peak, 3),
+        "tiles_over_estimate": sum(
+            1
+            for s in summaries
+            if (s.get("memory_peak_gib") or 0.0) > (s["memory_estimate_gib"] or 0.0)
+        ),
+        "machine_estimate_gib": round(holder / gib + jobs * est, 3),
+    }
 
 
 def write_tasks(
@@ -312,18 +375,16 @@ def _run_tasks(
 ) -> list[dict[str, Any]]:
     total = len(folders)
     report = progress or (lambda text, done, n: None)
-    if jobs == 1:
-        out = []
-        for k, folder in enumerate(folders):
-            report(f"tile {folder.name}", k, total)
-            out.append(plan_tile(folder, plot))
-        report("tiles done", total, total)
-        return out
+    if total == 1:
+        report(f"tile {folders[0].name}", 0, total)
+        return [plan_tile(folders[0], plot)]
     ctx = multiprocessing.get_context("spawn")
     results: dict[str, dict[str, Any]] = {}
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    # a fresh process per tile, even one at a time: a process that planned a tile keeps
+    # some of its heap, and the next tile's peak would start from there, above its estimate
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as pool:
         futures = {pool.submit(plan_tile, str(f), plot): f for f in folders}
-        report(f"{jobs} tiles at a time", 0, total)
+        report(f"{jobs} tile{'s' if jobs > 1 else ''} at a time", 0, total)
         try:
             for fut in as_completed(futures):
                 results[futures[fut].name] = fut.result()

@@ -8,3 +8,6 @@ the evaluation against the true mesh.
 - :mod:`~avr_mission.recon.reconstruct`: the ``reconstruct`` stage
 - :mod:`~avr_mission.recon.evaluate`, :mod:`~avr_mission.recon.evalplot`: ``evaluate``
 """
+
+REPORT_FORMAT = "avr-mission recon 1"
+"""The ``format`` of ``recon.json`` (kept here, where readers of the report need no pycolmap)."""

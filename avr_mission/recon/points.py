@@ -8,13 +8,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pycolmap
 from numpy.typing import NDArray
 from plyfile import PlyData, PlyElement
 
 from avr_mission.fileio import atomic_open
+
+if TYPE_CHECKING:
+    import pycolmap
 
 FloatArray = NDArray[np.float64]
 

@@ -27,7 +27,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 import trimesh
 from numpy.typing import NDArray
 from plyfile import PlyData, PlyElement
@@ -38,7 +37,6 @@ from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import atomic_open
 from avr_mission.mesh import faces_subset
 from avr_mission.recon.points import Points
-from avr_mission.recon.sfm import quiet_glog
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +116,10 @@ def poisson_mesh(points: Points, cfg: ReconConfig) -> trimesh.Trimesh:
             v["n" + n] = normals[:, i]
         v["red"], v["green"], v["blue"] = points.rgb.T
         PlyData([PlyElement.describe(v, "vertex")], text=False).write(str(src))
+        import pycolmap  # here: the CLI and the planner's tile processes import this module
+
+        from avr_mission.recon.sfm import quiet_glog
+
         options = pycolmap.PoissonMeshingOptions(
             depth=cfg.poisson_depth, trim=cfg.poisson_trim, num_threads=cfg.num_threads
         )

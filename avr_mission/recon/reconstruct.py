@@ -28,7 +28,7 @@ import trimesh
 from avr_mission.config import Config
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.recon import sfm
+from avr_mission.recon import REPORT_FORMAT, sfm
 from avr_mission.recon.points import points_of, write_points_ply
 from avr_mission.recon.proxy import (
     build_proxy,
@@ -41,7 +41,6 @@ from avr_mission.recon.visits import Visit, read_visits
 
 log = logging.getLogger(__name__)
 
-REPORT_FORMAT = "avr-mission recon 1"
 STEPS = ("extract", "match", "map", "align", "ba", "dense", "mesh")
 
 
