@@ -17,21 +17,8 @@ from avr_mission.plan import memory
 from avr_mission.plan.pipeline import plan_to_dir
 
 HWM = Path("/proc/self/status")
-
-
-def _peak_rss_bytes() -> float:
-    for line in HWM.read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return float(line.split()[1]) * 1024.0
-    raise AssertionError("no VmHWM")
-
-
-def _reset_peak() -> bool:
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-    except OSError:
-        return False
-    return True
+_peak_rss_bytes = memory.peak_rss_bytes
+_reset_peak = memory.reset_peak_rss
 
 
 @pytest.fixture(scope="module")
@@ -105,3 +92,16 @@ def test_huge_budgets_and_cluster_counts_count_too() -> None:
 
     assert peak(2.0, view_budget=10_000_000) > 10 * peak(2.0)
     assert peak(0.02, clusters=1_000_000) - peak(0.02) > 3 * memory.GIB
+
+
+def test_cutting_a_site_is_estimated_and_refused_before_it_starts(site_20km: Path) -> None:
+    from avr_mission.plan import tiles
+
+    cfg = load_config(None)
+    proxy, _ = memory.load_proxy(site_20km, cfg)
+    need = tiles.check_cut_memory(proxy, cfg, 5000.0, 64 * memory.GIB, "city")
+    # the site and every tile's clipped proxy (the tiles overlap: more than the site again)
+    floor = memory.site_holder_bytes(len(proxy.faces))
+    assert need > floor + len(proxy.faces) * memory.MODEL.input_face_bytes
+    with pytest.raises(memory.PlanMemoryError, match=r"city: cutting this .* tiles of 5,000 m"):
+        tiles.check_cut_memory(proxy, cfg, 5000.0, floor, "city")

@@ -5,11 +5,11 @@ Case "city" plans an 800 m x 700 m synthetic city (the size of a real city tile)
 largest process (ru_maxrss of the children), views per hectare and the site coverage.
 
 Case "5km" builds a 5 km x 5 km synthetic city and checks that planning it stays bounded:
-the whole site is loaded and cut into tile tasks in one process (its peak is measured), every
-tile's memory estimate is computed, and ``--plan-tiles K`` of the tasks are planned, each in
-its own process, to compare the estimate with the measured peak; the report says how many
-were planned. Case "5km-all" plans every tile of that city through the CLI (``--tile-m
-500``), as case "city" does.
+the whole site is loaded and cut into tile tasks in one process (its peak against the
+cut's estimate), every tile's memory estimate is computed, and ``--plan-tiles K`` of the
+tasks (the largest estimates) are planned, each in its own process, to compare the estimate
+with the measured peak; the report says how many were planned. Case "5km-all" plans every
+tile of that city through the CLI (``--tile-m 500``), as case "city" does.
 
     .venv/bin/python tools/bench_tiles.py --case city --jobs 2
     .venv/bin/python tools/bench_tiles.py --case 5km --plan-tiles 3
@@ -101,6 +101,7 @@ from avr_mission.config import load_config
 from avr_mission.plan import memory, tiles
 cfg = load_config(sys.argv[2])
 proxy, info = memory.load_proxy(sys.argv[1], cfg)
+cut_need = tiles.check_cut_memory(proxy, cfg, float(sys.argv[4]), float("inf"), sys.argv[1])
 tl, parts, overlap = tiles.cut_site(proxy, cfg, float(sys.argv[4]))
 order = sorted(range(len(parts)), key=lambda k: -parts[k][3].peak_bytes)
 pick = [parts[k] for k in order[: int(sys.argv[5])]]
@@ -110,6 +111,7 @@ print(json.dumps({
     "estimates_gib": {f.name: p[3].peak_gib for f, p in zip(folders, pick)},
     "max_estimate_gib": max(p[3].peak_gib for p in parts),
     "cut_peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    "cut_estimate_gib": cut_need / memory.GIB,
 }))
 """
 
@@ -155,7 +157,7 @@ def bench_5km(tmp: Path, d: float, budget: int, tile_m: float, plan_tiles: int) 
             "case": f"5 km: build {build_s:.0f} s, load + cut {time.perf_counter() - t0:.0f} s "
             f"into {cut['tiles']} tiles ({cut['tiles_with_surface']} with surface), "
             f"{cut['faces_in']:,} input faces",
-            "estimate_gib": cut["max_estimate_gib"],
+            "estimate_gib": cut["cut_estimate_gib"],
             "peak_gib": cut["cut_peak_gib"],
         }
     ]

@@ -576,9 +576,10 @@ def write_doc(
                 f"{t['ours_m']:,.1f} | {t['paper_m']:,.1f} | {_fmt('x', t['lkh_m'])} | "
                 f"{t['improved_by'] or 'paper'} |"
             )
+    size_cfgs = sorted({str(s.get("config", config.name)) for s in sizes}) or [config.name]
     lines += ["", "Planning time against proxy size (ours, end to end without plot; the village "
-              "scene refined):", "", "| faces | views | planning s | l_f / LB |",
-              "|---:|---:|---:|---:|"]  # fmt: skip
+              f"scene refined; config {', '.join(size_cfgs)}):", "",
+              "| faces | views | planning s | l_f / LB |", "|---:|---:|---:|---:|"]  # fmt: skip
     lines += [
         f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |" for s in sizes
     ]
@@ -657,7 +658,7 @@ def main(argv: list[str] | None = None) -> int:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     else:
         sizes = QUICK_SIZES if args.quick else SIZES
-    scaling = run_sizes(sizes, cfg0, args.out)
+    scaling = [row | {"config": args.config.name} for row in run_sizes(sizes, cfg0, args.out)]
     (args.out / "sizes.json").write_text(json.dumps(scaling, indent=1))
     write_doc(results, scaling, args.doc, argv, args.config)
     sys.stdout.write(args.doc.read_text())

@@ -168,12 +168,14 @@ def cut_site(
     tile_m: float,
     limit_bytes: float | None = None,
     name: str = "the proxy",
+    reserved_bytes: float = 0.0,
 ) -> tuple[list[Tile], list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
     (clipped to its fence + clearance), its config and its memory estimate; and the overlap.
 
     With ``limit_bytes``, raise :class:`memory.PlanMemoryError` at the first tile estimated
-    above it (before cutting the rest)."""
+    above what ``reserved_bytes`` (the process that holds the site) leaves of it, before
+    cutting the rest."""
     from avr_mission.plan.pipeline import resolved_params
 
     p = resolved_params(cfg)
@@ -202,19 +204,26 @@ def cut_site(
             log.info("tile %s holds no surface; skipped", tile.name)
             continue
         est = memory.estimate_plan(part, tcfg, edge)
-        if limit_bytes is not None and est.peak_bytes > limit_bytes:
-            _refuse_tile(name, tile, tile_m, est, limit_bytes)
+        if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
         parts.append((tile, part, tcfg, est))
     return tiles, parts, overlap
 
 
 def _refuse_tile(
-    name: str, tile: Tile, tile_m: float, est: memory.MemoryEstimate, limit: float
+    name: str,
+    tile: Tile,
+    tile_m: float,
+    est: memory.MemoryEstimate,
+    limit: float,
+    reserved: float,
 ) -> None:
-    smaller = memory.suggest_tile_m(est, tile_m, limit)
+    left = max(limit - reserved, 0.0)
+    smaller = memory.suggest_tile_m(est, tile_m, left)
+    held = f", of which the whole site holds {reserved / memory.GIB:.1f} GiB" if reserved else ""
     raise memory.PlanMemoryError(
         f"{name}: tile {tile.name} of {tile_m:,.0f} m needs {est.describe()}, above the limit "
-        f"of {limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); if the mesh is not in "
+        f"of {limit / memory.GIB:.1f} GiB{held} (planning.memory_limit_gib); if the mesh is not in "
         f"metres scale it (plan --scale, mesh.unit), or use smaller tiles (plan --tile-m "
         f"{min(smaller, 0.7 * tile_m):,.0f}) or a coarser planning.remesh_edge_m"
     )
@@ -245,7 +254,7 @@ def plan_tiled_to_dir(
     # this process keeps the site while the tiles run: they share what it leaves of the limit
     holder = memory.site_holder_bytes(n_in)
     tiles_limit = max(limit - holder, 0.0)
-    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, tiles_limit, str(mesh_path))
+    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path), holder)
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
     site_home = cfg.tiles.home == "site"
