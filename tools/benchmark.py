@@ -64,9 +64,10 @@ QUICK_OVERRIDES: dict[str, dict[str, Any]] = {
     "planning": {"view_budget": 30},
     "render": {"width_px": 480, "height_px": 360},
     "recon": {"max_num_features": 1024},
+    "sim": {"speed_factor": 30.0},
 }
-"""What ``--quick`` changes in the config, for every scene and method alike: few, small photos,
-so the whole loop runs on the tiny site in minutes."""
+"""What ``--quick`` changes in the config, for every scene and method alike: few, small photos
+and a faster simulated clock, so the whole loop runs on the tiny site in minutes."""
 
 
 @dataclass
