@@ -600,7 +600,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="planning.seed for every method")
     ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
     ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
-    ap.add_argument("--scenes", default="", help="only these scenes (comma-separated names)")
+    ap.add_argument(
+        "--scenes", default="", help="only these scenes (comma-separated names); none: sizes only"
+    )
     ap.add_argument(
         "--collect",
         nargs="+",
@@ -635,15 +637,21 @@ def main(argv: list[str] | None = None) -> int:
     for section, values in overrides.items():
         cfg0 = cfgmod.replace(cfg0, section, **values)
     args.out.mkdir(parents=True, exist_ok=True)
-    scenes: list[tuple[str, Path, bool]] = [("tiny", tiny_site(args.out / "tiny.ply"), True)]
+    keep = set(args.scenes.split(",")) if args.scenes else None
+
+    def wanted(name: str) -> bool:
+        return keep is None or name in keep
+
+    scenes: list[tuple[str, Path, bool]] = []
+    if wanted("tiny"):
+        scenes.append(("tiny", tiny_site(args.out / "tiny.ply"), True))
     if not args.quick:
         scenes += [(p.stem, p, True) for p in sorted((ROOT / "missions" / "scenes").glob("*.ply"))]
-        scenes.append(("gas_station", bundled_site(args.out, cfg0), False))
+        if wanted("gas_station"):  # written from the demo's scene first
+            scenes.append(("gas_station", bundled_site(args.out, cfg0), False))
         scenes += [(p.parent.name, p, False) for p in shared_scenes()]
     scenes += [(p.stem, p, False) for p in args.meshes]
-    if args.scenes:
-        keep = set(args.scenes.split(","))
-        scenes = [s for s in scenes if s[0] in keep]
+    scenes = [s for s in scenes if wanted(s[0])]
     results = []
     for name, mesh, synthetic in scenes:
         sys.stderr.write(f"scene {name} ...\n")
