@@ -197,8 +197,6 @@ def loop_metrics(
     Returns the table's loop columns, the recon folder and the visits.
     """
     from avr_mission.flight.fly import fly
-    from avr_mission.recon.evaluate import evaluate
-    from avr_mission.recon.reconstruct import reconstruct
     from avr_mission.render.visit import render_visit
 
     flown = []
@@ -208,7 +206,26 @@ def loop_metrics(
         fly(one, cfg, log_path=visit / "flight.mcap", sitl="builtin")
         render_visit(visit / "flight.mcap", scene, visit, cfg)
         flown.append(visit)
-    all_visits = [*(visits or []), *flown]
+    return judge_visits([*(visits or []), *flown], truth, cfg, out, from_recon, area)
+
+
+def judge_visits(
+    all_visits: list[Path],
+    truth: Path,
+    cfg: cfgmod.Config,
+    out: Path,
+    from_recon: Path | None = None,
+    area: Path | None = None,
+) -> dict[str, Any]:
+    """Reconstruct the visits together into ``out/recon`` and evaluate against ``truth``.
+
+    The model is judged however few photos registered (three at least: the smallest
+    ``recon.min_registered_fraction``, for every method alike): a method whose photos do not
+    connect gets its small model's figures, and the registered column says how many."""
+    from avr_mission.recon.evaluate import evaluate
+    from avr_mission.recon.reconstruct import reconstruct
+
+    cfg = cfgmod.replace(cfg, "recon", min_registered_fraction=1e-6)
     rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon, area=area)
     m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
 
@@ -555,7 +572,9 @@ def write_doc(
             "the true mesh, reconstructed (COLMAP through pycolmap) and evaluated against the "
             "true mesh (accuracy and completeness at evaluate.tau_m; depth error and pixel "
             "completeness against the rendered depth). 'avr + next visit' adds the next visit "
-            "planned on our reconstruction (both visits reconstructed together). 'photos "
+            "planned on our reconstruction (both visits reconstructed together). A model is "
+            "judged however few photos registered (three at least, for every method alike; "
+            "'registered' says how many took part). 'photos "
             "taken' counts every capture the flight made: a view the vehicle missed or took out "
             "of tolerance is taken again in flight (both photos kept, as in any visit), and a "
             "view it never reached is missing.",
