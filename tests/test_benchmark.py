@@ -22,7 +22,7 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         str(ROOT / "tools" / "benchmark.py"),
         "--quick",
         "--methods",
-        "avr,zigzag",
+        "avr",
         "--sizes",
         "3000",
         "--out",
@@ -34,14 +34,14 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-3000:]
     res = json.loads((tmp_path / "work" / "tiny" / "results.json").read_text())
     rows = {r["method"]: r for r in res["rows"]}
-    assert set(rows) == {"avr", "zigzag", "avr + next visit"}
+    # ours only, to keep the suite short: the baselines' plans, equal counts and flights are
+    # tested in test_methods, and their loop rows run through the same loop_metrics
+    assert set(rows) == {"avr", "avr + next visit"}
     target = rows["avr"]["photos"]
     assert res["target_views"] == target == 30  # --quick's view budget
-    assert rows["zigzag"]["ok"] and abs(rows["zigzag"]["photos"] - target) <= 0.05 * target
-    assert rows["zigzag"]["count_ok"] is True
-    # every plan was flown, its photos rendered, reconstructed and judged against the truth
+    # the plan was flown, its photos rendered, reconstructed and judged against the truth
     assert res["loop"] is True
-    for m in ("avr", "zigzag"):
+    for m in ("avr",):
         r = rows[m]
         assert "loop_error" not in r, r.get("loop_error")
         assert (

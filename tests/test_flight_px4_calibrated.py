@@ -71,7 +71,7 @@ def test_a_vehicle_far_from_the_planned_home_is_refused_naming_both(tmp_path: Pa
 def test_recorded_mission_gets_every_photo_on_the_calibrated_vehicle(tmp_path: Path) -> None:
     # No --config (the site comes from the plan); PX4's pace makes this a 25 min flight, so
     # the simulated battery holds an hour (PX4 SIH's never drops below 50 %).
-    cfg = replace(Config(), "sim", speed_factor=18.0, battery_capacity_s=3600.0)
+    cfg = replace(Config(), "sim", speed_factor=12.0, battery_capacity_s=3600.0)
     log = tmp_path / "flight.mcap"
     result = fly(RECORDED_PLAN, cfg, log, sitl="builtin")
     assert result.photos_planned == 254

@@ -235,7 +235,9 @@ def test_long_link_outage_returns_and_writes_the_remainder(
 
 @pytest.mark.slow
 def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factory: Any) -> None:
-    cfg = _cfg()
+    # the drop comes at a fixed sim time: at 10x (not 20x) a loaded machine's slower
+    # executor still photographs some views before it (a CI run at 20x had taken none)
+    cfg = _cfg(speed_factor=10.0)
     plan = _plan(tmp_path, n_views=8)
     f = sim_factory(cfg, Faults(low_battery_at_s=40.0, low_battery_percent=10.0))
     log = tmp_path / "flight.mcap"

@@ -15,7 +15,7 @@ Each tile is one task with file inputs and outputs, ``OUT/tiles/NN/``: ``task.js
 tile's config, core, boxes) and ``proxy.ply`` in, the ordinary ``plan`` outputs (plan.json,
 mission files, quality.ply, plan.png) and ``tile.json`` (its core coverage) out;
 :func:`plan_tile` runs one task from its folder, so any engine that can run a function over
-folders can run them. Here ``concurrent.futures.ProcessPoolExecutor`` runs ``tiles.jobs`` at a
+folders can run them. Here a ``multiprocessing`` pool runs ``tiles.jobs`` at a
 time. ``OUT/plan.json`` (format ``avr-mission-tiled-plan``) lists the tiles, the flights in
 battery-swap order and the site coverage. Everything is staged: an interrupted run leaves
 nothing in OUT.
@@ -30,7 +30,6 @@ import math
 import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -376,6 +375,11 @@ def _has_core_faces(part: trimesh.Trimesh, core: tuple[float, float, float, floa
     )
 
 
+def _plan_task(task: tuple[str, bool]) -> tuple[str, dict[str, Any]]:
+    folder, plot = task
+    return Path(folder).name, plan_tile(folder, plot)
+
+
 def _run_tasks(
     folders: list[Path],
     jobs: int,
@@ -390,17 +394,14 @@ def _run_tasks(
     ctx = multiprocessing.get_context("spawn")
     results: dict[str, dict[str, Any]] = {}
     # a fresh process per tile, even one at a time: a process that planned a tile keeps
-    # some of its heap, and the next tile's peak would start from there, above its estimate
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as pool:
-        futures = {pool.submit(plan_tile, str(f), plot): f for f in folders}
+    # some of its heap, and the next tile's peak would start from there, above its estimate.
+    # Leaving the block (done, a failed tile, Ctrl-C) terminates the tiles still running.
+    with ctx.Pool(processes=jobs, maxtasksperchild=1) as pool:
         report(f"{jobs} tile{'s' if jobs > 1 else ''} at a time", 0, total)
-        try:
-            for fut in as_completed(futures):
-                results[futures[fut].name] = fut.result()
-                report(f"tile {futures[fut].name} done", len(results), total)
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+        tasks = [(str(f), plot) for f in folders]
+        for name, summary in pool.imap_unordered(_plan_task, tasks):
+            results[name] = summary
+            report(f"tile {name} done", len(results), total)
     return [results[f.name] for f in folders]
 
 
