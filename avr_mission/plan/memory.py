@@ -154,11 +154,6 @@ def peak_rss_bytes() -> float:
     return kib * 1024.0
 
 
-def rss_bytes() -> float:
-    """This process's resident memory now (0 where /proc is not there)."""
-    return (_status_kib("VmRSS") or 0.0) * 1024.0
-
-
 def memory_limit_bytes(cfg: Config) -> float:
     """planning.memory_limit_gib, or 80 % of the memory available now."""
     if cfg.planning.memory_limit_gib is not None:

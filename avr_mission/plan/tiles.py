@@ -101,7 +101,7 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
     cfg = config_from_dict(task["config"], source=str(folder / "task.json"))
     core = tuple(task["core_enu_m"])
     t0 = time.perf_counter()
-    memory.reset_peak_rss()  # a pool worker plans several tiles; measure this one's peak
+    memory.reset_peak_rss()  # run in the site's process (a single tile): measure this tile's peak
     if task["home"] == "per-tile":
         proxy = trimesh.load(str(folder / "proxy.ply"), process=False)
         home = find_home(proxy, cfg, core)  # type: ignore[arg-type]
