@@ -296,6 +296,29 @@ def test_a_scene_json_adds_a_ground_whose_site_part_is_the_truth(tmp_path: Path)
     assert np.isfinite(out.depth_m).all() and (out.faces >= n_box).all()
 
 
+def test_a_backdrop_only_ground_leaves_the_models_own_ground_alone(tmp_path: Path) -> None:
+    # a synthetic site brings its ground patch: the added ground is all backdrop
+    folder = tmp_path / "patch"
+    folder.mkdir()
+    patch = trimesh.creation.box(extents=(8.0, 6.0, 0.2))
+    patch.apply_translation((0.0, 0.0, -0.1))
+    patch.export(folder / "patch.ply")
+    ground = {"margin_m": 4.0, "cell_m": 1.0, "site": False}
+    (folder / "scene.json").write_text(json.dumps({"main_file": "patch.ply", "ground": ground}))
+    scene = load_scene(folder / "scene.json")
+    n_patch = 12
+    assert scene.n_truth_faces == n_patch  # the backdrop is never the truth
+    assert len(scene.mesh.faces) == n_patch + 2 * 16 * 14
+    # a nadir photo over the patch's edge sees ground on both sides of it, no sky
+    out = Renderer(scene, PLAIN).render(
+        _pose((4.0, 0.0, 4.0), 0.0, -90.0), Intrinsics.from_fov(CameraConfig(), 16, 12)
+    )
+    assert np.isfinite(out.depth_m).all()
+    assert (out.faces < n_patch).any() and (out.faces >= n_patch).any()
+    with pytest.raises(MeshError, match=r"scene\.json.*ground\.site"):
+        load_scene(_box_scene_json(tmp_path / "c", {"site": "no"}))
+
+
 def test_a_bad_ground_names_the_scene_file(tmp_path: Path) -> None:
     with pytest.raises(MeshError, match=r"scene\.json.*ground"):
         load_scene(_box_scene_json(tmp_path / "a", {"margin": 5.0}))

@@ -51,6 +51,7 @@ from avr_mission import config as cfgmod  # noqa: E402
 from avr_mission import quality  # noqa: E402
 from avr_mission.demo.pipeline import DEMO_AREA, DEMO_SCENE  # noqa: E402
 from avr_mission.errors import AvrMissionError  # noqa: E402
+from avr_mission.geo import LocalFrame, Origin  # noqa: E402
 from avr_mission.plan import tour  # noqa: E402
 from avr_mission.plan.methods import METHODS  # noqa: E402
 
@@ -99,11 +100,16 @@ COLUMNS: list[tuple[str, str, str]] = [
 
 
 def shared_scenes() -> list[Path]:
-    """The real meshes (``scene.ply``) of the shared scenes folder, wherever it is."""
+    """The real scenes (``scene.json``) of the shared scenes folder, wherever it is."""
     for base in (ROOT.parent / "shared", ROOT.parents[1] / "shared", ROOT / "shared"):
         if (base / "scenes").is_dir():
-            return sorted((base / "scenes").glob("*/scene.ply"))
+            return sorted((base / "scenes").glob("*/scene.json"))
     return []
+
+
+SAME_AS_BUNDLED = {"gz_gas_station": "gas_station"}
+"""Shared scenes the bundled example already is (the same model and transform, with its
+ground and survey area): run once, under the bundled name."""
 
 
 def tiny_site(path: Path) -> Path:
@@ -118,20 +124,73 @@ def tiny_site(path: Path) -> Path:
     return path
 
 
-def bundled_site(work: Path, cfg: cfgmod.Config) -> Path:
+@dataclass(frozen=True)
+class Scene:
+    """One benchmark scene: what is planned on, what the camera renders, the site's area."""
+
+    name: str
+    mesh: Path
+    """The true geometry every method plans on (the truth ``evaluate`` judges)."""
+    synthetic: bool
+    render: Path
+    """What the loop's camera renders: a mesh, or a ``scene.json`` (textures, ground)."""
+    area: Path | None = None
+    """The site's polygon that ``reconstruct --area`` crops the proxy to (the backdrop ground
+    left out, as the demo does)."""
+
+
+def bundled_scene(work: Path, cfg: cfgmod.Config) -> Scene:
     """The demo's textured gas station (``missions/scenes/gas_station``), planned on its true
-    geometry (the model and the ground next to it, as ``evaluate`` judges it); the loop
-    renders it from its ``scene.json`` (see ``RENDERED``)."""
+    geometry (the model and the ground next to it, as ``evaluate`` judges it) and rendered
+    from its ``scene.json``, cropped to its survey area."""
     from avr_mission.demo.pipeline import write_truth
 
     work.mkdir(parents=True, exist_ok=True)
-    return write_truth(DEMO_SCENE, work / "gas_station.ply", cfg)
+    mesh = write_truth(DEMO_SCENE, work / "gas_station.ply", cfg)
+    return Scene("gas_station", mesh, False, DEMO_SCENE, DEMO_AREA)
 
 
-RENDERED = {"gas_station": (DEMO_SCENE, DEMO_AREA)}
-"""Scenes the loop's camera renders from a ``scene.json`` (own textures, the ground around
-the site), with the site's area that ``reconstruct --area`` crops the proxy to (the backdrop
-ground left out, as the demo does). Every other scene renders its mesh, uncropped."""
+def grounded_scene(name: str, source: Path, work: Path, cfg: cfgmod.Config) -> Scene:
+    """A scene rendered with a backdrop ground around it, so that no photo shows the camera
+    sky past the model's edge, which no real site does (``scene.json`` key ``ground``).
+
+    A mesh (a synthetic site) brings its own ground patch: only the backdrop past its bounds
+    is added, and the mesh stays the truth. A shared ``scene.json`` (a model without ground)
+    gets the bundled gas station's ground: the 3 m beside the model are the site's ground, in
+    the truth every method plans on. The area is the truth's footprint."""
+    from avr_mission.demo.pipeline import write_truth
+
+    folder = work / name
+    folder.mkdir(parents=True, exist_ok=True)
+    if source.suffix.lower() == ".json":
+        meta = json.loads(source.read_text(encoding="utf-8"))
+        meta["main_file"] = str((source.parent / meta["main_file"]).resolve())
+        meta["ground"] = {"site": True}
+    else:
+        meta = {"main_file": str(source.resolve()), "ground": {"site": False}}
+    rendered = folder / "scene.json"
+    rendered.write_text(json.dumps(meta, indent=1))
+    mesh = (
+        source
+        if source.suffix.lower() != ".json"
+        else write_truth(rendered, work / f"{name}.ply", cfg)
+    )
+    lo, hi = trimesh.load(mesh, force="mesh").bounds
+    frame = LocalFrame(Origin.from_site(cfg.site))
+    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    ll = frame.enu_to_geodetic(np.column_stack([corners, np.zeros(4)]))
+    ring = [[float(lon), float(lat)] for lat, lon, _ in ll]
+    area = folder / "area.geojson"
+    area.write_text(
+        json.dumps(
+            {
+                "type": "Feature",
+                "properties": {"name": f"{name}: the true mesh's footprint"},
+                "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]},
+            }
+        )
+    )
+    return Scene(name, mesh, source.suffix.lower() != ".json", rendered, area)
 
 
 HOMES = {"tiny": [-15.0, -15.0, 0.0]}
@@ -247,15 +306,14 @@ def judge_visits(
     }
 
 
-def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
-    """The loop columns of every row, and ours after a next visit (a new row).
-
-    The camera renders ``mesh``, or the scene's ``scene.json`` where ``RENDERED`` names one."""
+def run_loop(scene: Scene, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
+    """The loop columns of every row, and ours after a next visit (a new row)."""
     from avr_mission.demo.pipeline import write_truth
     from avr_mission.nextvisit.stage import next_visit
 
-    scene, area = RENDERED.get(name, (mesh, None))
-    truth = write_truth(scene, work / name / "truth.ply", cfg)
+    name, area = scene.name, scene.area
+    truth = write_truth(scene.render, work / name / "truth.ply", cfg)
+    render = scene.render
     extra: list[Row] = []
     for row in rows:
         if not row.ok:
@@ -264,7 +322,7 @@ def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: P
         try:
             row.values.update(
                 loop_metrics(
-                    missions, scene, truth, cfg, work / name / "loop" / row.method, area=area
+                    missions, render, truth, cfg, work / name / "loop" / row.method, area=area
                 )
             )
         except AvrMissionError as exc:
@@ -282,7 +340,7 @@ def run_loop(name: str, mesh: Path, cfg: cfgmod.Config, rows: list[Row], work: P
                 nxt.values.update(
                     loop_metrics(
                         missions,
-                        scene,
+                        render,
                         truth,
                         cfg,
                         work / name / "loop" / "avr-next",
@@ -346,9 +404,7 @@ def plan_one(
 
 
 def run_scene(
-    name: str,
-    mesh: Path,
-    synthetic: bool,
+    scene: Scene,
     cfg0: cfgmod.Config,
     methods: list[str],
     work: Path,
@@ -357,7 +413,8 @@ def run_scene(
 ) -> dict[str, Any]:
     """Every method on one scene at our photo count, and the tour comparison; ``overrides``
     (already applied to ``cfg0``) are recorded with the results."""
-    home = HOMES.get(name) or home_for(mesh, synthetic)
+    name, mesh = scene.name, scene.mesh
+    home = HOMES.get(name) or home_for(mesh, scene.synthetic)
     cfg = cfgmod.replace(cfg0, "site", home_enu_m=tuple(home))
     (work / name).mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
@@ -387,10 +444,12 @@ def run_scene(
         row, _ = plan_one(mesh, cfg, method, target, work / name / method)
         rows.append(row)
     if loop and loop_stages_available():
-        rows = run_loop(name, mesh, cfg, rows, work)
+        rows = run_loop(scene, cfg, rows, work)
     out = {
         "scene": name,
         "mesh": str(mesh),
+        "rendered": str(scene.render),
+        "area": None if scene.area is None else str(scene.area),
         "home_enu_m": list(cfg.site.home_enu_m),
         "target_views": target,
         "loop": bool(loop and loop_stages_available()),
@@ -579,10 +638,21 @@ def write_doc(
             "of tolerance is taken again in flight (both photos kept, as in any visit), and a "
             "view it never reached is missing.",
             "",
+            "Every scene is rendered with a ground around it (`scene.json` key `ground`), so "
+            "no photo sees the camera sky past the model's edge: the synthetic sites bring "
+            "their own ground patch and get only a backdrop past it (rendered, not judged); a "
+            "shared model without ground gets the bundled gas station's ground, whose 3 m "
+            "beside the model are part of the truth every method plans on. Reconstructions "
+            "are cropped to the truth's footprint. "
+            + ", ".join(f"`{a}` is the bundled `{b}`" for a, b in SAME_AS_BUNDLED.items())
+            + " (run once).",
+            "",
         ]
     for res in results:
-        lines += [f"## {res['scene']}", "", f"`{res['mesh']}`, home {res['home_enu_m']}, "
-                  f"target {res['target_views']} photos", ""]  # fmt: skip
+        shown = res.get("rendered") or res["mesh"]
+        lines += [f"## {res['scene']}", "", f"planned on `{res['mesh']}`, rendered from "
+                  f"`{shown}`, home {res['home_enu_m']}, target {res['target_views']} photos",
+                  ""]  # fmt: skip
         lines += [*scene_table(res), ""]
     if results:
         lines += [f"![metrics per method per scene]({plot_path.name})", ""]
@@ -661,25 +731,28 @@ def main(argv: list[str] | None = None) -> int:
     def wanted(name: str) -> bool:
         return keep is None or name in keep
 
-    scenes: list[tuple[str, Path, bool]] = []
+    scenes: list[Scene] = []
     if wanted("tiny"):
-        scenes.append(("tiny", tiny_site(args.out / "tiny.ply"), True))
+        scenes.append(grounded_scene("tiny", tiny_site(args.out / "tiny.ply"), args.out, cfg0))
     if not args.quick:
-        scenes += [(p.stem, p, True) for p in sorted((ROOT / "missions" / "scenes").glob("*.ply"))]
-        if wanted("gas_station"):  # written from the demo's scene first
-            scenes.append(("gas_station", bundled_site(args.out, cfg0), False))
-        scenes += [(p.parent.name, p, False) for p in shared_scenes()]
-    scenes += [(p.stem, p, False) for p in args.meshes]
-    scenes = [s for s in scenes if wanted(s[0])]
+        for p in sorted((ROOT / "missions" / "scenes").glob("*.ply")):
+            if wanted(p.stem):
+                scenes.append(grounded_scene(p.stem, p, args.out, cfg0))
+        if wanted("gas_station"):
+            scenes.append(bundled_scene(args.out, cfg0))
+        for p in shared_scenes():
+            name = p.parent.name
+            if wanted(name) and name not in SAME_AS_BUNDLED:
+                scenes.append(grounded_scene(name, p, args.out, cfg0))
+    scenes += [Scene(p.stem, p, False, p) for p in args.meshes]
     results = []
-    for name, mesh, synthetic in scenes:
-        sys.stderr.write(f"scene {name} ...\n")
-        results.append(
-            run_scene(name, mesh, synthetic, cfg0, methods, args.out, not args.no_loop, overrides)
-        )
+    for scene in scenes:
+        sys.stderr.write(f"scene {scene.name} ...\n")
+        results.append(run_scene(scene, cfg0, methods, args.out, not args.no_loop, overrides))
         write_doc(
             results, [], args.doc, argv, args.config
         )  # partial results survive an interruption
+    sizes: tuple[int, ...]
     if args.sizes == "none":
         sizes = ()
     elif args.sizes:

@@ -232,16 +232,19 @@ class Ground:
     It lies ``GROUND_BELOW_M`` under the model's lowest point (no coplanar faces), over the
     model's xy bounds grown by ``margin_m``, in square cells of ``cell_m``; the cells within
     ``truth_margin_m`` of those bounds are the site's ground (evaluated), the rest backdrop.
+    With ``site`` false the model brings its own ground over its bounds (a synthetic site's
+    patch): every cell is backdrop, none is the truth.
     """
 
     rgb: tuple[float, float, float] = (0.36, 0.36, 0.34)
     margin_m: float = 30.0
     cell_m: float = 2.0
     truth_margin_m: float = 3.0
+    site: bool = True
 
     @classmethod
     def from_json(cls, raw: Any, where: Path) -> Ground:
-        known = {"rgb", "margin_m", "cell_m", "truth_margin_m"}
+        known = {"rgb", "margin_m", "cell_m", "truth_margin_m", "site"}
         if not isinstance(raw, dict) or set(raw) - known:
             raise MeshError(
                 f"{where}: 'ground' must be a table with keys among {sorted(known)}; got "
@@ -253,9 +256,12 @@ class Ground:
                 margin_m=float(raw.get("margin_m", cls.margin_m)),
                 cell_m=float(raw.get("cell_m", cls.cell_m)),
                 truth_margin_m=float(raw.get("truth_margin_m", cls.truth_margin_m)),
+                site=raw.get("site", cls.site),
             )
         except (TypeError, ValueError) as exc:
             raise MeshError(f"{where}: 'ground': {exc}; give numbers") from None
+        if not isinstance(g.site, bool):
+            raise MeshError(f"{where}: ground.site = {g.site!r}: give true or false")
         if len(g.rgb) != 3 or not all(0.0 <= c <= 1.0 for c in g.rgb):
             raise MeshError(f"{where}: ground.rgb = {g.rgb}: give three values in 0..1")
         if not (g.cell_m > 0 and 0 <= g.truth_margin_m <= g.margin_m):
@@ -278,8 +284,13 @@ class Ground:
         cx, cy = (xs[:-1] + xs[1:]) / 2, (ys[:-1] + ys[1:]) / 2
         centre = np.column_stack([np.repeat(cx, n[1]), np.tile(cy, n[0])])  # order of ``a``
         m = self.truth_margin_m
-        site = np.all((centre >= lo[:2] - m) & (centre <= hi[:2] + m), axis=1)
-        order = np.r_[np.flatnonzero(site), np.flatnonzero(~site)]
+        if self.site:
+            site = np.all((centre >= lo[:2] - m) & (centre <= hi[:2] + m), axis=1)
+            order = np.r_[np.flatnonzero(site), np.flatnonzero(~site)]
+        else:  # all backdrop; the model's own ground hides it within the bounds, except where
+            # the model is an open sheet that a ray from outside can pass under (a rim's edge)
+            site = np.zeros(len(centre), bool)
+            order = np.arange(len(centre))
         quads = quads[order]
         tris = np.stack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]], axis=1).reshape(-1, 3)
         n_old_v, n_old_f = len(scene.mesh.vertices), len(scene.mesh.faces)
