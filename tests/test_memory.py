@@ -99,9 +99,9 @@ def test_cutting_a_site_is_estimated_and_refused_before_it_starts(site_20km: Pat
 
     cfg = load_config(None)
     proxy, _ = memory.load_proxy(site_20km, cfg)
-    need = tiles.check_cut_memory(proxy, cfg, 5000.0, 64 * memory.GIB, "city")
+    need = tiles.cut_need_bytes(proxy, cfg, 5000.0)
     # the site and every tile's clipped proxy (the tiles overlap: more than the site again)
     floor = memory.site_holder_bytes(len(proxy.faces))
     assert need > floor + len(proxy.faces) * memory.MODEL.input_face_bytes
     with pytest.raises(memory.PlanMemoryError, match=r"city: cutting this .* tiles of 5,000 m"):
-        tiles.check_cut_memory(proxy, cfg, 5000.0, floor, "city")
+        tiles.cut_site(proxy, cfg, 5000.0, floor, "city")

@@ -101,7 +101,7 @@ from avr_mission.config import load_config
 from avr_mission.plan import memory, tiles
 cfg = load_config(sys.argv[2])
 proxy, info = memory.load_proxy(sys.argv[1], cfg)
-cut_need = tiles.check_cut_memory(proxy, cfg, float(sys.argv[4]), float("inf"), sys.argv[1])
+cut_need = tiles.cut_need_bytes(proxy, cfg, float(sys.argv[4]))
 tl, parts, overlap = tiles.cut_site(proxy, cfg, float(sys.argv[4]))
 order = sorted(range(len(parts)), key=lambda k: -parts[k][3].peak_bytes)
 pick = [parts[k] for k in order[: int(sys.argv[5])]]

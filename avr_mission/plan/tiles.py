@@ -172,15 +172,19 @@ def cut_site(
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
     (clipped to its fence + clearance), its config and its memory estimate; and the overlap.
 
-    With ``limit_bytes``, raise :class:`memory.PlanMemoryError` at the first tile estimated
-    above what ``reserved_bytes`` (the process that holds the site) leaves of it, before
-    cutting the rest."""
-    from avr_mission.plan.pipeline import resolved_params
-
-    p = resolved_params(cfg)
-    d, eps_d = p["d_m"], p["eps_d_m"]
-    overlap = max(cfg.tiles.overlap_m or d, d)
-    tiles = layout(proxy.bounds[:, :2], tile_m, overlap, d + eps_d)
+    With ``limit_bytes``, raise :class:`memory.PlanMemoryError` before cutting when the cut
+    itself would not fit (:func:`cut_need_bytes`), and at the first tile estimated above what
+    ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest."""
+    tiles, overlap, d = _site_layout(proxy, cfg, tile_m)
+    if limit_bytes is not None:
+        need = _cut_need(proxy, tiles, cfg)
+        if need > limit_bytes:
+            raise memory.PlanMemoryError(
+                f"{name}: cutting this {len(proxy.faces):,}-face site into tiles of "
+                f"{tile_m:,.0f} m needs about {need / memory.GIB:.1f} GiB, above the limit of "
+                f"{limit_bytes / memory.GIB:.1f} GiB (planning.memory_limit_gib); decimate the "
+                "mesh or cut it into parts and plan each"
+            )
     edge = cfg.planning.remesh_edge_m or d / 4.0
     site_home = cfg.tiles.home == "site"
     parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
@@ -249,7 +253,6 @@ def plan_tiled_to_dir(
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     limit = memory.memory_limit_bytes(cfg)
     n_in = len(proxy.faces)
-    check_cut_memory(proxy, cfg, tile_m, limit, str(mesh_path))
     # this process keeps the site while the tiles run: they share what it leaves of the limit
     holder = memory.site_holder_bytes(n_in)
     tiles_limit = max(limit - holder, 0.0)
@@ -279,49 +282,52 @@ def plan_tiled_to_dir(
         cut_peak = memory.peak_rss_bytes()
         summaries = _run_tasks(folders, n_jobs, plot, progress)
         manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
-        manifest["memory"] = _memory_report(summaries, limit, n_in, cut_peak, n_jobs)
+        manifest["memory"] = _memory_report(summaries, limit, holder, cut_peak, n_jobs)
         manifest["timings_s"] = {"total": round(time.perf_counter() - t0, 2)}
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
 
 
-def check_cut_memory(
-    proxy: trimesh.Trimesh, cfg: Config, tile_m: float, limit: float, name: str
-) -> float:
-    """The peak of cutting ``proxy`` into tiles of ``tile_m`` (:func:`memory.cut_bytes`);
-    raise :class:`memory.PlanMemoryError` before cutting when it is above ``limit``."""
+def _site_layout(
+    proxy: trimesh.Trimesh, cfg: Config, tile_m: float
+) -> tuple[list[Tile], float, float]:
+    """The tiles over ``proxy``'s footprint, their overlap and the viewing distance d."""
     from avr_mission.plan.pipeline import resolved_params
 
     p = resolved_params(cfg)
     d = p["d_m"]
     overlap = max(cfg.tiles.overlap_m or d, d)
+    return layout(proxy.bounds[:, :2], tile_m, overlap, d + p["eps_d_m"]), overlap, d
+
+
+def _cut_need(proxy: trimesh.Trimesh, tiles: list[Tile], cfg: Config) -> float:
+    """:func:`memory.cut_bytes` of cutting ``proxy`` into ``tiles`` (each clipped to its
+    fence grown by the clearance and 1 m, as :func:`cut_site` clips)."""
     bounds = np.asarray(proxy.bounds[:, :2], dtype=np.float64)
     site_area = max(float(np.prod(bounds[1] - bounds[0])), 1e-9)
     grow_m = cfg.planning.clearance_m + 1.0
     held = sum(
         (t.fence[2] - t.fence[0] + 2 * grow_m) * (t.fence[3] - t.fence[1] + 2 * grow_m)
-        for t in layout(bounds, tile_m, overlap, d + p["eps_d_m"])
+        for t in tiles
     )
-    need = memory.cut_bytes(len(proxy.faces), held / site_area)
-    if need > limit:
-        raise memory.PlanMemoryError(
-            f"{name}: cutting this {len(proxy.faces):,}-face site into tiles of {tile_m:,.0f} m "
-            f"needs about {need / memory.GIB:.1f} GiB, above the limit of "
-            f"{limit / memory.GIB:.1f} GiB (planning.memory_limit_gib); decimate the mesh or "
-            "cut it into parts and plan each"
-        )
-    return need
+    return memory.cut_bytes(len(proxy.faces), held / site_area)
+
+
+def cut_need_bytes(proxy: trimesh.Trimesh, cfg: Config, tile_m: float) -> float:
+    """The estimated peak of cutting ``proxy`` into tiles of ``tile_m`` (the site and every
+    tile's clipped proxy held together), which :func:`cut_site` refuses above the limit."""
+    return _cut_need(proxy, _site_layout(proxy, cfg, tile_m)[0], cfg)
 
 
 def _memory_report(
-    summaries: list[dict[str, Any]], limit: float, faces_in: int, cut_peak: float, jobs: int
+    summaries: list[dict[str, Any]], limit: float, holder: float, cut_peak: float, jobs: int
 ) -> dict[str, Any]:
-    """Estimates against measured peaks: this process (site and cut) and the tiles'."""
+    """Estimates against measured peaks: this process (``holder``: its estimate, the site
+    held; ``cut_peak``: measured after the cut) and the tiles'."""
     gib = memory.GIB
     est = max(float(s["memory_estimate_gib"] or 0.0) for s in summaries)
     peak = max(float(s.get("memory_peak_gib") or 0.0) for s in summaries)
-    holder = memory.site_holder_bytes(faces_in)
     return {
         "limit_gib": round(limit / gib, 3),
         "site_estimate_gib": round(holder / gib, 3),
