@@ -46,6 +46,7 @@ from avr_mission.flight.mavitems import (
     same_items,
     to_mavsdk,
 )
+from avr_mission.flight.preflight import check_ready
 from avr_mission.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -275,7 +276,7 @@ class Executor:
                 ),
                 "wait for a GPS fix and home, check the estimator" + self._status_hint(),
             )
-            self._check_ready()
+            self.tracker.home_amsl_m = check_ready(self.vs, self.mission, self.frame, self.cfg)
             await self._set_params(link)
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)
@@ -314,40 +315,6 @@ class Executor:
                 await self._return(link, f"executor error: {exc}")
             self._goto(State.FAILED, str(exc))
             raise
-
-    def _check_ready(self) -> None:
-        vs = self.vs
-        if vs.armed or vs.in_air:
-            raise VehicleError(
-                "the vehicle is already armed or in the air; land and disarm it "
-                "before flying a mission (the executor never takes over a "
-                "flying vehicle)"
-            )
-        if vs.home is None:  # pragma: no cover (the health wait requires it)
-            raise VehicleError("the vehicle reports no home position")
-        home_enu = self.frame.latlon_amsl_to_enu([vs.home[0], vs.home[1], vs.home[2]])[0]
-        planned = self.frame.latlon_amsl_to_enu(
-            [self.mission.home_lat_deg, self.mission.home_lon_deg, self.mission.home_alt_amsl_m]
-        )[0]
-        dist = float(np.hypot(*(home_enu - planned)[:2]))
-        limit = self.cfg.flight.home_mismatch_limit_m
-        if dist > limit:
-            m = self.mission
-            raise VehicleError(
-                f"the vehicle's home ({vs.home[0]:.7f}, {vs.home[1]:.7f}) is {dist:.1f} m from "
-                f"{m.path.name}'s plannedHomePosition ({m.home_lat_deg:.7f}, "
-                f"{m.home_lon_deg:.7f}), more than flight.home_mismatch_limit_m = {limit:g}; "
-                "take off from the planned home"
-            )
-        self.tracker.home_amsl_m = vs.home[2]
-        if vs.battery_percent is not None and vs.battery_percent <= (
-            self.cfg.flight.low_battery_percent
-        ):
-            raise VehicleError(
-                f"battery at {vs.battery_percent:.0f} %, at or below "
-                f"flight.low_battery_percent = "
-                f"{self.cfg.flight.low_battery_percent:g}; charge or swap it"
-            )
 
     async def _upload(self, link: Link, leg: LegPlan) -> None:
         self._goto(
