@@ -1,5 +1,6 @@
 """tools/benchmark.py --quick runs end to end on the tiny site: plans, the whole loop (fly,
-render, reconstruct, evaluate, next visit), the tour section and the sizes."""
+render, reconstruct, evaluate), the paper's visits 2 and 3 after the zig-zag, the tour section
+and the sizes."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         str(ROOT / "tools" / "benchmark.py"),
         "--quick",
         "--methods",
-        "avr",
+        "zigzag",
         "--sizes",
         "3000",
         "--out",
@@ -34,14 +35,15 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr[-3000:]
     res = json.loads((tmp_path / "work" / "tiny" / "results.json").read_text())
     rows = {r["method"]: r for r in res["rows"]}
-    # ours only, to keep the suite short: the baselines' plans, equal counts and flights are
-    # tested in test_methods, and their loop rows run through the same loop_metrics
-    assert set(rows) == {"avr", "avr + next visit"}
+    # ours and the zig-zag (visit 1 of the paper's protocol) only, to keep the suite short:
+    # the other baselines' plans, equal counts and flights are tested in test_methods, and
+    # their loop rows run through the same loop_metrics
+    assert set(rows) == {"avr", "zigzag", "ours, visit 2", "ours, visit 3"}
     target = rows["avr"]["photos"]
     assert res["target_views"] == target == 30  # --quick's view budget
     # the plan was flown, its photos rendered, reconstructed and judged against the truth
     assert res["loop"] is True
-    for m in ("avr",):
+    for m in ("avr", "zigzag"):
         r = rows[m]
         assert "loop_error" not in r, r.get("loop_error")
         assert (
@@ -49,10 +51,17 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         )
         assert 0.0 < r["completeness_pct"] <= 100.0 and r["accuracy_median_mm"] > 0.0
         assert r["depth_error_mean_mm"] > 0.0 and r["model"] in {"sparse", "dense"}
-    nxt = rows["avr + next visit"]
-    assert "loop_error" not in nxt or "converged" in nxt["loop_error"], nxt
-    if "loop_error" not in nxt:  # a next visit flew: more photos, all reconstructed together
-        assert nxt["photos"] > target and nxt["photos_taken"] > rows["avr"]["photos_taken"]
+    # visit 2: ours planned on the zig-zag's reconstruction, reconstructed with it
+    v2, v3 = rows["ours, visit 2"], rows["ours, visit 3"]
+    assert "loop_error" not in v2, v2.get("loop_error")
+    assert v2["photos"] > rows["zigzag"]["photos"]
+    assert v2["photos_taken"] > rows["zigzag"]["photos_taken"]
+    assert "kappa_t" not in v2  # its quality shares would be of the zig-zag's proxy
+    assert (tmp_path / "work" / "tiny" / "visit2" / "plan.json").is_file()
+    # visit 3: the next visit on visits 1 and 2, or the loop says it converged
+    assert "loop_error" not in v3 or "converged" in v3["loop_error"], v3
+    if "loop_error" not in v3:
+        assert v3["photos"] > v2["photos"] and v3["photos_taken"] > v2["photos_taken"]
     text = doc.read_text()
     assert "| avr (ours) |" in text and "**" in text  # best of each column marked
     assert "Quick run (--quick): planning.view_budget = 30" in text

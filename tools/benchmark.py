@@ -15,9 +15,10 @@ at any distance up to 4 d (so far-away views, like a zig-zag's, count too).
 
 The reconstruction columns come from the closed loop, one stage function per step as the
 demo calls them: ``fly`` (simulated PX4) -> ``render_visit`` (photos from the true mesh) ->
-``reconstruct`` -> ``evaluate``; plus ours after a next visit (``next_visit`` on our
-reconstruction, flown, both visits reconstructed together). ``--no-loop`` leaves them out;
-they are never estimated.
+``reconstruct`` -> ``evaluate``; plus the paper's explore-then-exploit protocol: the zig-zag's
+flight is visit 1, ours planned on its reconstruction's proxy is visit 2, and the next visit
+(``next_visit``) on the reconstruction of both is visit 3, each reconstructed with the visits
+before it. ``--no-loop`` leaves them out; they are never estimated.
 
 The tour section: l_f / LB of ours per scene, our tour against the paper's MST-doubling
 construction and LKH (elkai) on the same views, and planning time against proxy size.
@@ -36,6 +37,7 @@ import math
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -201,6 +203,7 @@ def home_for(mesh_path: Path, synthetic: bool) -> list[float]:
     """Home: the synthetic sites' take-off pad (origin), else 10 m off the SW corner; z on
     the ground below it (the mesh, where a ray down hits it)."""
     mesh = trimesh.load(mesh_path, force="mesh")
+    assert isinstance(mesh, trimesh.Trimesh)
     lo = mesh.bounds[0]
     xy = np.zeros(2) if synthetic else lo[:2] - 10.0
     hits = mesh.ray.intersects_location(
@@ -221,8 +224,14 @@ def loop_stages_available() -> bool:
     )
 
 
-NEXT_ROW = "avr + next visit"
-"""Ours after a next visit: the only row with more photos than the target (not marked best)."""
+VISIT2_ROW = "ours, visit 2"
+"""The paper's explore-then-exploit protocol: the zig-zag is visit 1; visit 2 is ours planned
+on the proxy of its reconstruction (never on the true mesh), both visits reconstructed
+together."""
+VISIT3_ROW = "ours, visit 3"
+"""The next visit planned on the reconstruction of visits 1 and 2; all three reconstructed."""
+EXTRA_ROWS = (VISIT2_ROW, VISIT3_ROW)
+"""Rows with more photos than the target (earlier visits' included): never marked best."""
 
 LOOP_COLUMNS: list[tuple[str, str, str]] = [
     ("photos_taken", "photos taken", ""),
@@ -252,7 +261,7 @@ def loop_metrics(
     Each of the plan's ``missions`` (one per battery) is flown and rendered as a visit of its
     own; all are reconstructed together. ``scene``: what the camera renders (a mesh or a
     ``scene.json``). ``visits`` / ``from_recon``: earlier visits reconstructed together with
-    this one (the next visit of ours); ``area``: the site's polygon the proxy is cropped to.
+    this one (visits 2 and 3); ``area``: the site's polygon the proxy is cropped to.
     Returns the table's loop columns, the recon folder and the visits.
     """
     from avr_mission.flight.fly import fly
@@ -287,13 +296,28 @@ def judge_visits(
     cfg = cfgmod.replace(cfg, "recon", min_registered_fraction=1e-6)
     rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon, area=area)
     m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
+    return _loop_values(rec.report, m, out, all_visits)
 
+
+def reused_loop(out: Path) -> dict[str, Any] | None:
+    """The loop columns a finished earlier run left in ``out`` (``--resume``), else None."""
+    report, metrics = out / "recon" / "report.json", out / "eval" / "metrics.json"
+    if not (report.is_file() and metrics.is_file()):
+        return None
+    rep = json.loads(report.read_text())
+    visits = [Path(v) for v in rep["visits"]]
+    return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
+
+
+def _loop_values(
+    report: dict[str, Any], m: dict[str, Any], out: Path, all_visits: list[Path]
+) -> dict[str, Any]:
     def pct(x: Any) -> float | None:
         return None if x is None else 100.0 * float(x)
 
     return {
-        "photos_taken": rec.report.get("images_total"),
-        "images_registered": rec.report.get("images_registered"),
+        "photos_taken": report.get("images_total"),
+        "images_registered": report.get("images_registered"),
         "accuracy_mean_mm": m["accuracy_mm"]["mean"],
         "accuracy_median_mm": m["accuracy_mm"]["median"],
         "completeness_pct": pct(m.get("completeness")),
@@ -306,56 +330,95 @@ def judge_visits(
     }
 
 
-def run_loop(scene: Scene, cfg: cfgmod.Config, rows: list[Row], work: Path) -> list[Row]:
-    """The loop columns of every row, and ours after a next visit (a new row)."""
-    from avr_mission.demo.pipeline import write_truth
-    from avr_mission.nextvisit.stage import next_visit
+def run_loop(
+    scene: Scene, cfg: cfgmod.Config, rows: list[Row], work: Path, resume: bool = False
+) -> list[Row]:
+    """The loop columns of every row, and the paper's protocol: ours planned on the zig-zag's
+    reconstruction (visit 2), then its next visit (visit 3).
 
-    name, area = scene.name, scene.area
+    ``resume``: rows whose reconstruction and evaluation an earlier run finished in ``work``
+    are read back, not run again."""
+    from avr_mission.demo.pipeline import write_truth
+
+    name = scene.name
     truth = write_truth(scene.render, work / name / "truth.ply", cfg)
-    render = scene.render
-    extra: list[Row] = []
+
+    def loop(missions: list[Path], out: Path, base: Row | None = None) -> dict[str, Any]:
+        if resume and (done := reused_loop(out)) is not None:
+            return done
+        earlier = base.values if base is not None else {}
+        return loop_metrics(
+            missions,
+            scene.render,
+            truth,
+            cfg,
+            out,
+            visits=[Path(v) for v in earlier.get("_visits", [])],
+            from_recon=Path(earlier["_recon"]) if "_recon" in earlier else None,
+            area=scene.area,
+        )
+
     for row in rows:
         if not row.ok:
             continue
         missions = sorted((work / name / row.method).glob("mission*.plan"))
         try:
-            row.values.update(
-                loop_metrics(
-                    missions, render, truth, cfg, work / name / "loop" / row.method, area=area
-                )
-            )
+            row.values.update(loop(missions, work / name / "loop" / row.method))
         except AvrMissionError as exc:
             row.values["loop_error"] = str(exc)
-    ours = next((r for r in rows if r.method == "avr" and "_recon" in r.values), None)
-    if ours is not None:
-        plan_dir = work / name / "avr-next"
-        nxt = Row(NEXT_ROW)
+    extra: list[Row] = []
+    zigzag = next((r for r in rows if r.method == "zigzag" and "_recon" in r.values), None)
+    if zigzag is not None:
+        v2 = Row(VISIT2_ROW)
+        plan_dir = work / name / "visit2"
+        proxy = Path(zigzag.values["_recon"]) / "proxy.ply"
         try:
-            verdict = next_visit(Path(ours.values["_recon"]), cfg, plan_dir, plot=False)
-            if verdict.converged:
-                nxt.values["loop_error"] = "next: converged after our first visit, no new views"
-            else:
-                missions = sorted(plan_dir.glob("mission*.plan"))
-                nxt.values.update(
-                    loop_metrics(
-                        missions,
-                        render,
-                        truth,
-                        cfg,
-                        work / name / "loop" / "avr-next",
-                        visits=[Path(v) for v in ours.values["_visits"]],
-                        from_recon=Path(ours.values["_recon"]),
-                        area=area,
-                    )
+            planned, _ = plan_one(proxy, cfg, "avr", None, plan_dir)
+            if not planned.ok:
+                raise AvrMissionError(planned.error)
+            # its quality shares are of the reconstruction's proxy, not of the truth's
+            keep = ("path_m", "flight_min", "missions", "plan_s")
+            v2.values.update({k: planned.values[k] for k in keep})
+            v2.values.update(
+                loop(
+                    sorted(plan_dir.glob("mission*.plan")), work / name / "loop" / "visit2", zigzag
                 )
-                nxt.values["photos"] = ours.values["photos"] + len(
-                    json.loads((plan_dir / "plan.json").read_text())["views"]
-                )
+            )
+            v2.values["photos"] = zigzag.values["photos"] + planned.values["photos"]
         except AvrMissionError as exc:
-            nxt.values["loop_error"] = str(exc)
-        extra.append(nxt)
+            v2.values["loop_error"] = str(exc)
+        extra.append(v2)
+        if "_recon" in v2.values:
+            extra.append(_next_row(VISIT3_ROW, v2, cfg, work / name, "visit3", loop))
     return rows + extra
+
+
+def _next_row(
+    label: str,
+    base: Row,
+    cfg: cfgmod.Config,
+    folder: Path,
+    stem: str,
+    loop: Callable[[list[Path], Path, Row | None], dict[str, Any]],
+) -> Row:
+    """``label``: the next visit planned on ``base``'s reconstruction, flown, and reconstructed
+    with ``base``'s visits (plan in ``folder/stem``, loop in ``folder/loop/stem``)."""
+    from avr_mission.nextvisit.stage import next_visit
+
+    row = Row(label)
+    plan_dir = folder / stem
+    try:
+        verdict = next_visit(Path(base.values["_recon"]), cfg, plan_dir, plot=False)
+        if verdict.converged:
+            row.values["loop_error"] = "next: converged, no new views"
+            return row
+        missions = sorted(plan_dir.glob("mission*.plan"))
+        row.values.update(loop(missions, folder / "loop" / stem, base))
+        views = json.loads((plan_dir / "plan.json").read_text())["views"]
+        row.values["photos"] = base.values["photos"] + len(views)
+    except AvrMissionError as exc:
+        row.values["loop_error"] = str(exc)
+    return row
 
 
 def far_share(result: Any, cfg: cfgmod.Config) -> float:
@@ -410,9 +473,11 @@ def run_scene(
     work: Path,
     loop: bool = True,
     overrides: dict[str, dict[str, Any]] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Every method on one scene at our photo count, and the tour comparison; ``overrides``
-    (already applied to ``cfg0``) are recorded with the results."""
+    (already applied to ``cfg0``) are recorded with the results; ``resume``: see
+    :func:`run_loop`."""
     name, mesh = scene.name, scene.mesh
     home = HOMES.get(name) or home_for(mesh, scene.synthetic)
     cfg = cfgmod.replace(cfg0, "site", home_enu_m=tuple(home))
@@ -444,7 +509,7 @@ def run_scene(
         row, _ = plan_one(mesh, cfg, method, target, work / name / method)
         rows.append(row)
     if loop and loop_stages_available():
-        rows = run_loop(scene, cfg, rows, work)
+        rows = run_loop(scene, cfg, rows, work, resume)
     out = {
         "scene": name,
         "mesh": str(mesh),
@@ -518,7 +583,7 @@ def scene_table(res: dict[str, Any]) -> list[str]:
             r[key]
             for r in rows
             if r.get("ok")
-            and r["method"] != NEXT_ROW  # more photos than the others: not compared
+            and r["method"] not in EXTRA_ROWS  # more photos than the others: not compared
             and isinstance(r.get(key), (int, float))
             and not isinstance(r[key], bool)
         ]
@@ -568,7 +633,9 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             ("path_m", "path m"),
         ]
     methods = [
-        m for m in [*METHODS, NEXT_ROW] if any(r["method"] == m for s in results for r in s["rows"])
+        m
+        for m in [*METHODS, *EXTRA_ROWS]
+        if any(r["method"] == m for s in results for r in s["rows"])
     ]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
     width = 0.8 / max(len(methods), 1)
@@ -620,7 +687,7 @@ def write_doc(
     if not any(r.get("loop") for r in results):
         lines += [
             "The reconstruction columns (images registered, accuracy, completeness, F-score, "
-            "depth error, pixel completeness, sparse/dense) and ours after a next visit come "
+            "depth error, pixel completeness, sparse/dense) and ours at visits 2 and 3 come "
             "from the closed loop (fly, render, reconstruct, evaluate, next); this run did not "
             "include it (--no-loop or not in this build): they are left out, not estimated.",
             "",
@@ -630,8 +697,13 @@ def write_doc(
             "Loop columns: each plan flown by the simulated vehicle, its photos rendered from "
             "the true mesh, reconstructed (COLMAP through pycolmap) and evaluated against the "
             "true mesh (accuracy and completeness at evaluate.tau_m; depth error and pixel "
-            "completeness against the rendered depth). 'avr + next visit' adds the next visit "
-            "planned on our reconstruction (both visits reconstructed together). A model is "
+            "completeness against the rendered depth). 'ours, "
+            "visit 2' and 'ours, visit 3' follow the paper's explore-then-exploit protocol: "
+            "the zig-zag row's flight is visit 1, visit 2 is our plan on the proxy of its "
+            "reconstruction (never on the true mesh; its quality shares, being of that proxy, "
+            "are left out), visit 3 the next visit on the reconstruction of visits 1 and 2, "
+            "each reconstructed with the visits before it; their photo counts include the "
+            "earlier visits', so they are not marked best. A model is "
             "judged however few photos registered (three at least, for every method alike; "
             "'registered' says how many took part). 'photos "
             "taken' counts every capture the flight made: a view the vehicle missed or took out "
@@ -689,6 +761,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="planning.seed for every method")
     ap.add_argument("--config", type=Path, default=CONFIG, help="the one config of every scene")
     ap.add_argument("--no-loop", action="store_true", help="plans only: no fly/render/recon")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the reconstructions and evaluations an earlier run finished in --out "
+        "(same config and seed); plans are made again (they are deterministic)",
+    )
     ap.add_argument(
         "--scenes", default="", help="only these scenes (comma-separated names); none: sizes only"
     )
@@ -748,7 +826,9 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for scene in scenes:
         sys.stderr.write(f"scene {scene.name} ...\n")
-        results.append(run_scene(scene, cfg0, methods, args.out, not args.no_loop, overrides))
+        results.append(
+            run_scene(scene, cfg0, methods, args.out, not args.no_loop, overrides, args.resume)
+        )
         write_doc(
             results, [], args.doc, argv, args.config
         )  # partial results survive an interruption
