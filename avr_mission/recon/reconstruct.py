@@ -230,11 +230,17 @@ def reconstruct(
                     proxy, carried = with_earlier_faces(proxy, earlier, rc.carry_distance_m)
                 outside = 0
                 if area_en is not None:
+                    (x0, y0), (x1, y1) = proxy.bounds[0, :2], proxy.bounds[1, :2]
                     proxy, outside = crop_to_area(proxy, area_en)
                     if len(proxy.faces) == 0:
+                        (a0, b0), (a1, b1) = area_en.min(axis=0), area_en.max(axis=0)
                         raise ReconstructionError(
-                            f"{area}: no face of the {kind} proxy lies over this area; is it "
-                            "the site's polygon (WGS84 longitude, latitude)?"
+                            f"{area}: no face of the {kind} proxy (east {x0:.0f}..{x1:.0f}, "
+                            f"north {y0:.0f}..{y1:.0f} m) lies over this area (east "
+                            f"{a0:.0f}..{a1:.0f}, north {b0:.0f}..{b1:.0f} m); is it the site's "
+                            "polygon (WGS84 longitude, latitude)? If it is, the model is not "
+                            f"aligned to the site ({rec.num_reg_images()} photos registered): "
+                            "fly with more overlap"
                         )
                 evidence = face_evidence(proxy, points, rc.support_radius_m)
                 write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
