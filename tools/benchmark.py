@@ -164,19 +164,16 @@ def grounded_scene(name: str, source: Path, work: Path, cfg: cfgmod.Config) -> S
 
     folder = work / name
     folder.mkdir(parents=True, exist_ok=True)
-    if source.suffix.lower() == ".json":
+    synthetic = source.suffix.lower() != ".json"
+    if synthetic:
+        meta = {"main_file": str(source.resolve()), "ground": {"site": False}}
+    else:
         meta = json.loads(source.read_text(encoding="utf-8"))
         meta["main_file"] = str((source.parent / meta["main_file"]).resolve())
         meta["ground"] = {"site": True}
-    else:
-        meta = {"main_file": str(source.resolve()), "ground": {"site": False}}
     rendered = folder / "scene.json"
     rendered.write_text(json.dumps(meta, indent=1))
-    mesh = (
-        source
-        if source.suffix.lower() != ".json"
-        else write_truth(rendered, work / f"{name}.ply", cfg)
-    )
+    mesh = source if synthetic else write_truth(rendered, work / f"{name}.ply", cfg)
     lo, hi = trimesh.load(mesh, force="mesh").bounds
     frame = LocalFrame(Origin.from_site(cfg.site))
     corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
@@ -192,7 +189,7 @@ def grounded_scene(name: str, source: Path, work: Path, cfg: cfgmod.Config) -> S
             }
         )
     )
-    return Scene(name, mesh, source.suffix.lower() != ".json", rendered, area)
+    return Scene(name, mesh, synthetic, rendered, area)
 
 
 HOMES = {"tiny": [-15.0, -15.0, 0.0]}

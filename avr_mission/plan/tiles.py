@@ -190,7 +190,7 @@ def cut_site(
     parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
     for tile in tiles:
         tcfg = tile_config(cfg, tile, None)
-        box = grow(tile.fence, cfg.planning.clearance_m + 1.0)
+        box = _clip_box(tile, cfg)
         if site_home:  # the tile's proxy and fence must hold the way from home
             hx, hy = cfg.site.home_enu_m[0], cfg.site.home_enu_m[1]
             m = 2.0 * cfg.planning.clearance_m + d
@@ -301,16 +301,18 @@ def _site_layout(
     return layout(proxy.bounds[:, :2], tile_m, overlap, d + p["eps_d_m"]), overlap, d
 
 
+def _clip_box(tile: Tile, cfg: Config) -> tuple[float, float, float, float]:
+    """The box a tile's proxy is clipped to: its fence grown by the clearance and 1 m."""
+    return grow(tile.fence, cfg.planning.clearance_m + 1.0)
+
+
 def _cut_need(proxy: trimesh.Trimesh, tiles: list[Tile], cfg: Config) -> float:
-    """:func:`memory.cut_bytes` of cutting ``proxy`` into ``tiles`` (each clipped to its
-    fence grown by the clearance and 1 m, as :func:`cut_site` clips)."""
+    """:func:`memory.cut_bytes` of cutting ``proxy`` into ``tiles`` (each clipped to
+    :func:`_clip_box`, as :func:`cut_site` clips)."""
     bounds = np.asarray(proxy.bounds[:, :2], dtype=np.float64)
     site_area = max(float(np.prod(bounds[1] - bounds[0])), 1e-9)
-    grow_m = cfg.planning.clearance_m + 1.0
-    held = sum(
-        (t.fence[2] - t.fence[0] + 2 * grow_m) * (t.fence[3] - t.fence[1] + 2 * grow_m)
-        for t in tiles
-    )
+    boxes = [_clip_box(t, cfg) for t in tiles]
+    held = sum((b[2] - b[0]) * (b[3] - b[1]) for b in boxes)
     return memory.cut_bytes(len(proxy.faces), held / site_area)
 
 
