@@ -106,10 +106,14 @@ def test_match_overlaps_bisection() -> None:
     def count(front: float, side: float) -> int:
         return math.ceil(100 / (20 * (1 - side))) * math.ceil(80 / (15 * (1 - front)))
 
-    for target in (36, 57, 200, 640):
+    for target in (36, 57, 200, 640, 2000):
         front, side, n, ok = match_overlaps(count, target, 0.8, 0.7)
         assert ok and abs(n - target) <= COUNT_TOLERANCE * target, (target, n)
         assert 0.0 <= front <= 0.95 and 0.0 <= side <= 0.95
+        if target >= 200:
+            # scaled as a pilot scales a grid: both gaps by one factor, the config's ratio
+            # of photo spacing to line spacing kept (not 4 lines of photos 1 m apart)
+            assert (1 - front) / (1 - side) == pytest.approx(0.2 / 0.3, rel=1e-6), target
     *_, ok = match_overlaps(count, 1, 0.8, 0.7)
     assert not ok  # one photo is below the sparsest grid: reported, not faked
 

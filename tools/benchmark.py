@@ -31,6 +31,7 @@ construction and LKH (elkai) on the same views, and planning time against proxy 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import math
@@ -296,13 +297,30 @@ def judge_visits(
     return _loop_values(rec.report, m, out, all_visits)
 
 
-def reused_loop(out: Path) -> dict[str, Any] | None:
-    """The loop columns a finished earlier run left in ``out`` (``--resume``), else None."""
+def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[str, Any] | None:
+    """The loop columns a finished earlier run left in ``out`` (``--resume``), else None.
+
+    Only a run that flew these very ``missions`` (each visit's flight log names the sha256 of
+    its ``.plan``) after these ``earlier`` visits is reused: a plan that changed since is flown
+    again."""
+    from avr_mission.flight.log import read_flight_log
+    from avr_mission.flight.schemas import METADATA_NAME
+
     report, metrics = out / "recon" / "report.json", out / "eval" / "metrics.json"
     if not (report.is_file() and metrics.is_file()):
         return None
     rep = json.loads(report.read_text())
     visits = [Path(v) for v in rep["visits"]]
+    flown = visits[len(earlier) :]
+    if visits[: len(earlier)] != earlier or len(flown) != len(missions):
+        return None
+    for visit, mission in zip(flown, missions, strict=True):
+        log = visit / "flight.mcap"
+        if not log.is_file():
+            return None
+        meta = read_flight_log(log).metadata.get(METADATA_NAME, {})
+        if meta.get("mission_sha256") != hashlib.sha256(mission.read_bytes()).hexdigest():
+            return None
     return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
 
 
@@ -341,16 +359,17 @@ def run_loop(
     truth = write_truth(scene.render, work / name / "truth.ply", cfg)
 
     def loop(missions: list[Path], out: Path, base: Row | None = None) -> dict[str, Any]:
-        if resume and (done := reused_loop(out)) is not None:
-            return done
         earlier = base.values if base is not None else {}
+        before = [Path(v) for v in earlier.get("_visits", [])]
+        if resume and (done := reused_loop(out, missions, before)) is not None:
+            return done
         return loop_metrics(
             missions,
             scene.render,
             truth,
             cfg,
             out,
-            visits=[Path(v) for v in earlier.get("_visits", [])],
+            visits=before,
             from_recon=Path(earlier["_recon"]) if "_recon" in earlier else None,
             area=scene.area,
         )
@@ -762,7 +781,8 @@ def main(argv: list[str] | None = None) -> int:
         "--resume",
         action="store_true",
         help="reuse the reconstructions and evaluations an earlier run finished in --out "
-        "(same config and seed); plans are made again (they are deterministic)",
+        "(same config and seed) where its flight logs name the same mission files; plans are "
+        "made again (they are deterministic), and a changed plan is flown again",
     )
     ap.add_argument(
         "--scenes", default="", help="only these scenes (comma-separated names); none: sizes only"

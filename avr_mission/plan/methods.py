@@ -264,10 +264,13 @@ def match_overlaps(
 ) -> tuple[float, float, int, bool]:
     """Front and side overlaps whose photo count meets ``target`` within the tolerance.
 
-    The count grows with either overlap. Side overlaps are tried nearest the config's first
-    (``side0``, in steps of 0.01); for each, the front overlap is found by bisection on
-    [0, ``overlap_max``]. The first pair within :data:`COUNT_TOLERANCE` is returned, else the
-    closest count found.
+    A grid is scaled as a pilot scales it: both gaps between photos (``1 - overlap``) grow or
+    shrink by one factor, so the config's ratio of photo spacing to line spacing stays
+    (``front0`` / ``side0``). The factor is found by bisection, as the count falls with it.
+    Each overlap stops at 0 or ``overlap_max``; past that only the other one moves. Where the
+    count jumps over the tolerance between two factors (a line more or less), the front
+    overlap alone is bisected, at side overlaps nearest the bracket's. The first pair within
+    :data:`COUNT_TOLERANCE` is returned, else the closest count found.
 
     Returns
     -------
@@ -275,38 +278,57 @@ def match_overlaps(
     n : the photo count they give
     ok : whether ``n`` is within the tolerance of ``target``
     """
-    del front0  # the front overlap is what the bisection sets
+    gap_f, gap_s = max(1.0 - front0, 1e-3), max(1.0 - side0, 1e-3)
     cache: dict[tuple[float, float], int] = {}
+    best: list[tuple[float, float, int]] = []
 
-    def cached(front: float, side: float) -> int:
+    def tried(front: float, side: float) -> int:
         if (front, side) not in cache:
             cache[(front, side)] = count(front, side)
+            n = cache[(front, side)]
+            if not best or abs(n - target) < abs(best[0][2] - target):
+                best[:] = [(front, side, n)]
         return cache[(front, side)]
 
+    def scaled(k: float) -> tuple[float, float]:
+        def one(gap: float) -> float:
+            return float(np.clip(1.0 - gap * k, 0.0, overlap_max))
+
+        return one(gap_f), one(gap_s)
+
+    # from both overlaps at overlap_max (most photos) to both at 0 (fewest)
+    k_lo = (1.0 - overlap_max) / max(gap_f, gap_s)
+    k_hi = 1.0 / min(gap_f, gap_s)
+    for k in (k_lo, k_hi):
+        if within(target, tried(*scaled(k))):
+            return (*best[0], True)
+    if tried(*scaled(k_lo)) < target or tried(*scaled(k_hi)) > target:
+        return (*best[0], False)
+    for _ in range(40):
+        mid = 0.5 * (k_lo + k_hi)
+        n = tried(*scaled(mid))
+        if within(target, n):
+            return (*best[0], True)
+        k_lo, k_hi = (mid, k_hi) if n > target else (k_lo, mid)
+        if k_hi - k_lo < 1e-6 * k_hi:
+            break
+    # a line more or less jumps past the tolerance: the front overlap alone, at side
+    # overlaps nearest the bracket's (steps of 0.01)
+    side_k = scaled(k_lo)[1]
     sides = np.round(np.arange(0.0, overlap_max + 1e-9, 0.01), 2)
-    sides = sides[np.argsort(np.abs(sides - side0), kind="stable")]
-    best = (0.0, float(sides[0]), cached(0.0, float(sides[0])))
-    for side in sides.tolist():
+    for side in sides[np.argsort(np.abs(sides - side_k), kind="stable")].tolist():
         lo, hi = 0.0, overlap_max
-        n_lo, n_hi = cached(lo, side), cached(hi, side)
-        for f, n in ((lo, n_lo), (hi, n_hi)):
-            if abs(n - target) < abs(best[2] - target):
-                best = (f, side, n)
-            if within(target, n):
-                return f, side, n, True
-        if n_lo > target or n_hi < target:
+        if tried(lo, side) > target or tried(hi, side) < target:
             continue
         for _ in range(30):
             mid = 0.5 * (lo + hi)
-            n = cached(mid, side)
-            if abs(n - target) < abs(best[2] - target):
-                best = (mid, side, n)
+            n = tried(mid, side)
             if within(target, n):
-                return mid, side, n, True
+                return (*best[0], True)
             lo, hi = (mid, hi) if n < target else (lo, mid)
             if hi - lo < 1e-6:
                 break
-    return best[0], best[1], best[2], within(target, best[2])
+    return (*best[0], within(target, best[0][2]))
 
 
 def _t3(v: Any) -> tuple[float, float, float]:

@@ -9,9 +9,9 @@
 Both fly at the survey altitude of the config (``survey.altitude_m`` or ``survey.gsd_cm``),
 raised to clear the proxy's top by ``planning.clearance_m`` where it is lower ("a
 predetermined height that fully covers the scene"). With a target count the front and side
-overlaps are searched (:func:`methods.match_overlaps`, bisection on the front overlap) until
-the photo count of the safe views is within 5 % of it; without one the config's overlaps are
-flown.
+overlaps are scaled (:func:`methods.match_overlaps`: both gaps between photos by one factor,
+so the config's ratio of photo to line spacing stays) until the photo count of the safe views
+is within 5 % of it; without one the config's overlaps are flown.
 """
 
 from __future__ import annotations
