@@ -25,13 +25,12 @@ import numpy as np
 from mavsdk.asyncio import MavsdkError
 
 from avr_mission.config import Config
-from avr_mission.errors import MissionValidationError, VehicleError
+from avr_mission.errors import VehicleError
 from avr_mission.flight.captures import Leg, PhotoTracker, camera_report_fields
 from avr_mission.flight.items import (
     NAV_RETURN_TO_LAUNCH,
     MissionFile,
     PlannedPhoto,
-    planned_photos,
     route_with_photos,
 )
 from avr_mission.flight.link import MAVSDK_DROPS, Link, VehicleState
@@ -41,12 +40,10 @@ from avr_mission.flight.mavitems import (
     LegPlan,
     estimate_duration_s,
     first_error,
-    from_mavsdk,
     result_name,
-    same_items,
-    to_mavsdk,
 )
 from avr_mission.flight.preflight import check_ready
+from avr_mission.flight.upload import COMMAND_TIMEOUT_S, restore_params, set_params, upload_leg
 from avr_mission.geo import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -59,7 +56,6 @@ RETAKE_START_LIMIT_M = 5.0
 RETAKE_SETTLE_S = 1.0
 """NAV_DELAY after every retaken photo (seconds of vehicle time): the vehicle and gimbal stay
 at the view until PX4's deferred trigger has fired."""
-COMMAND_TIMEOUT_S = 10.0
 HOLD_RTL_S = 30.0
 """Vehicle seconds hovering in Hold after the mission before the executor commands RTL."""
 FLUSH_INTERVAL_S = 0.5
@@ -238,7 +234,9 @@ class Executor:
                     await self._fly(link)
                 finally:
                     if self.report.parameters_set and self.vs.link_up:
-                        await self._restore_params(link)
+                        await restore_params(
+                            link, self.report.parameters_set, self._bounded, self._event
+                        )
                     for t in tasks:
                         t.cancel()
         except BaseExceptionGroup as group:
@@ -277,7 +275,9 @@ class Executor:
                 "wait for a GPS fix and home, check the estimator" + self._status_hint(),
             )
             self.tracker.home_amsl_m = check_ready(self.vs, self.mission, self.frame, self.cfg)
-            await self._set_params(link)
+            self.report.parameters_set = await set_params(
+                link, self.cfg.flight.vehicle_params, self._bounded, self._event
+            )
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)
             try:
@@ -321,85 +321,13 @@ class Executor:
             State.UPLOAD if leg.name in ("mission", "resume") else State.RETAKE_UPLOAD,
             f"{leg.name}: {len(leg.items)} items, {len(leg.photos)} photos",
         )
-        if leg.from_file is not None:
-            try:
-                imported = await link.mission_raw.import_qgroundcontrol_mission(str(leg.from_file))
-            except MavsdkError as exc:
-                raise MissionValidationError(
-                    f"{leg.from_file}: MAVSDK cannot import the plan ({result_name(exc)})"
-                ) from None
-            mav_items = list(imported.mission_items)
-            uploaded = from_mavsdk(mav_items)
-            same_items(uploaded, leg.items, leg.from_file)
-            photos = planned_photos(
-                uploaded,
-                [p.view_id for p in leg.photos],  # type: ignore[misc]
-                where=str(leg.from_file),
-            )
-            leg.photos = [
-                p.__class__(**{**p.to_json(), "source_index": o.source_index})
-                for p, o in zip(photos, leg.photos, strict=True)
-            ]
-        else:
-            mav_items = to_mavsdk(leg.items)
-        t0 = time.monotonic()
-        try:
-            await self._bounded(
-                f"upload of {len(mav_items)} items",
-                self.cfg.flight.upload_timeout_s,
-                link.mission_raw.upload_mission(mav_items),
-            )
-        except MavsdkError as exc:
-            raise VehicleError(
-                f"the vehicle refused the mission upload ({result_name(exc)}); "
-                f"check the item count and the vehicle's mission "
-                f"limits{self._status_hint()}"
-            ) from None
-        except VehicleError:
-            with contextlib.suppress(MavsdkError):
-                await link.mission_raw.cancel_mission_upload()
-            raise
-        dt = time.monotonic() - t0
-        self.report.uploads.append((leg.name, len(mav_items), dt))
-        self._event("command", f"uploaded {len(mav_items)} items in {dt:.2f} s ({leg.name})")
+        n, dt = await upload_leg(
+            link, leg, self._bounded, self.cfg.flight.upload_timeout_s, self._status_hint
+        )
+        self.report.uploads.append((leg.name, n, dt))
+        self._event("command", f"uploaded {n} items in {dt:.2f} s ({leg.name})")
         self.tracker.start_leg(Leg(leg.name, leg.photos))
         self._leg = leg
-
-    async def _set_params(self, link: Link) -> None:
-        """Set ``flight.vehicle_params`` openly: each change is an event, kept in the report,
-        and undone by :meth:`_restore_params` after the flight."""
-        for name, value in self.cfg.flight.vehicle_params:
-            try:
-                before = await self._bounded(
-                    f"reading {name}", COMMAND_TIMEOUT_S, link.param.get_param_float(name)
-                )
-                if before == value:
-                    self._event("param", f"{name} is already {value:g}")
-                    continue
-                await self._bounded(
-                    f"setting {name}", COMMAND_TIMEOUT_S, link.param.set_param_float(name, value)
-                )
-            except MavsdkError as exc:
-                raise VehicleError(
-                    f"flight.vehicle_params: the vehicle refused {name} = {value:g} "
-                    f"({result_name(exc)}); remove it from the config or check its name"
-                ) from None
-            self.report.parameters_set[name] = (float(before), float(value))
-            self._event(
-                "param", f"{name} {before:g} -> {value:g} for this flight (restored afterwards)"
-            )
-
-    async def _restore_params(self, link: Link) -> None:
-        for name, (before, value) in self.report.parameters_set.items():
-            try:
-                await self._bounded(
-                    f"restoring {name}", COMMAND_TIMEOUT_S, link.param.set_param_float(name, before)
-                )
-                self._event("param", f"{name} {value:g} -> {before:g} (restored)")
-            except (MavsdkError, VehicleError) as exc:
-                self._event(
-                    "warning", f"could not restore {name} to {before:g} ({exc}); set it by hand"
-                )
 
     async def _disarm_if_on_ground(self, link: Link) -> None:
         if self.vs.armed and not self.vs.in_air:
