@@ -31,7 +31,6 @@ construction and LKH (elkai) on the same views, and planning time against proxy 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib.util
 import json
 import math
@@ -300,9 +299,11 @@ def judge_visits(
 def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[str, Any] | None:
     """The loop columns a finished earlier run left in ``out`` (``--resume``), else None.
 
-    Only a run that flew these very ``missions`` (each visit's flight log names the sha256 of
-    its ``.plan``) after these ``earlier`` visits is reused: a plan that changed since is flown
-    again."""
+    Only a run that flew the photos of these very ``missions`` (each visit's flight log holds
+    its planned photos, with the home) after these ``earlier`` visits is reused: a plan whose
+    photos changed since is flown again. (The ``.plan`` files themselves differ from run to
+    run: they carry the planning times.)"""
+    from avr_mission.flight.items import planned_photos, read_mission
     from avr_mission.flight.log import read_flight_log
     from avr_mission.flight.schemas import METADATA_NAME
 
@@ -314,12 +315,15 @@ def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[st
     flown = visits[len(earlier) :]
     if visits[: len(earlier)] != earlier or len(flown) != len(missions):
         return None
-    for visit, mission in zip(flown, missions, strict=True):
+    for visit, path in zip(flown, missions, strict=True):
         log = visit / "flight.mcap"
         if not log.is_file():
             return None
         meta = read_flight_log(log).metadata.get(METADATA_NAME, {})
-        if meta.get("mission_sha256") != hashlib.sha256(mission.read_bytes()).hexdigest():
+        mission = read_mission(path)
+        photos = [p.to_json() for p in planned_photos(mission.items, mission.view_ids)]
+        home = [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m]
+        if meta.get("planned_photos") != photos or meta.get("planned_home") != home:
             return None
     return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
 
@@ -781,8 +785,8 @@ def main(argv: list[str] | None = None) -> int:
         "--resume",
         action="store_true",
         help="reuse the reconstructions and evaluations an earlier run finished in --out "
-        "(same config and seed) where its flight logs name the same mission files; plans are "
-        "made again (they are deterministic), and a changed plan is flown again",
+        "(same config and seed) where its flight logs hold the same planned photos; plans are "
+        "made again (they are deterministic), and a plan whose photos changed is flown again",
     )
     ap.add_argument(
         "--scenes", default="", help="only these scenes (comma-separated names); none: sizes only"
