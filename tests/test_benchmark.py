@@ -69,3 +69,21 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     assert (tmp_path / "benchmark_metrics.png").stat().st_size > 1000
     t = res["tour"]
     assert t["ours_m"] <= t["paper_m"] + 1e-6 and t["ratio"] >= 1.0
+
+    # --resume reuses a row only where its flight log holds today's planned photos and home,
+    # after the same earlier visits
+    sys.path.insert(0, str(ROOT / "tools"))
+    import benchmark
+
+    site = tmp_path / "work" / "tiny"
+    zz = sorted((site / "zigzag").glob("mission*.plan"))
+    again = benchmark.reused_loop(site / "loop" / "zigzag", zz, [])
+    assert again is not None and again["completeness_pct"] == rows["zigzag"]["completeness_pct"]
+    moved = json.loads(zz[0].read_text())
+    moved["mission"]["plannedHomePosition"][2] += 1.0
+    (tmp_path / "moved.plan").write_text(json.dumps(moved))
+    assert benchmark.reused_loop(site / "loop" / "zigzag", [tmp_path / "moved.plan"], []) is None
+    v2 = sorted((site / "visit2").glob("mission*.plan"))
+    assert benchmark.reused_loop(site / "loop" / "visit2", v2, []) is None  # not after visit 1
+    first = [Path(v) for v in again["_visits"]]
+    assert benchmark.reused_loop(site / "loop" / "visit2", v2, first) is not None
