@@ -272,6 +272,22 @@ def test_refused_upload_leaves_the_vehicle_disarmed(tmp_path: Path, sim_factory:
     assert not f.sim.armed
 
 
+def test_a_refused_parameter_restores_the_ones_set_before_it(
+    tmp_path: Path, sim_factory: Any
+) -> None:
+    """flight.vehicle_params are set in order; when the vehicle refuses one, those already
+    changed are put back before the executor gives up, and it never arms."""
+    cfg = _cfg(vehicle_params=[["MIS_YAW_ERR", 7.0], ["NO_SUCH_PARAM", 1.0]])
+    f = sim_factory(cfg)
+    before = f.sim.params["MIS_YAW_ERR"]
+    assert before != 7.0
+    with pytest.raises(VehicleError, match="refused NO_SUCH_PARAM"):
+        fly(_plan(tmp_path), cfg, tmp_path / "f.mcap", connect_url=f.url)
+    assert f.sim.params["MIS_YAW_ERR"] == before and not f.sim.armed
+    texts = [m["text"] for _, m in read_flight_log(tmp_path / "f.mcap").topic("/events")]
+    assert any(f"MIS_YAW_ERR 7 -> {before:g} (restored)" in t for t in texts), texts
+
+
 def test_vehicle_without_position_is_never_armed(tmp_path: Path, sim_factory: Any) -> None:
     cfg = _cfg(health_timeout_s=1.0)
     f = sim_factory(cfg, ekf_ready_s=1e6)

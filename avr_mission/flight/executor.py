@@ -275,8 +275,12 @@ class Executor:
                 "wait for a GPS fix and home, check the estimator" + self._status_hint(),
             )
             self.tracker.home_amsl_m = check_ready(self.vs, self.mission, self.frame, self.cfg)
-            self.report.parameters_set = await set_params(
-                link, self.cfg.flight.vehicle_params, self._bounded, self._event
+            await set_params(
+                link,
+                self.cfg.flight.vehicle_params,
+                self.report.parameters_set,
+                self._bounded,
+                self._event,
             )
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)

@@ -41,17 +41,21 @@ Event = Callable[[str, str], None]
 
 
 async def set_params(
-    link: Link, params: tuple[tuple[str, float], ...], bounded: Bounded, event: Event
-) -> dict[str, tuple[float, float]]:
-    """Set each ``(name, value)`` the vehicle does not already have. Returns
-    ``{name: (before, value)}`` of the changes, for :func:`restore_params`.
+    link: Link,
+    params: tuple[tuple[str, float], ...],
+    changed: dict[str, tuple[float, float]],
+    bounded: Bounded,
+    event: Event,
+) -> None:
+    """Set each ``(name, value)`` the vehicle does not already have, recording
+    ``changed[name] = (before, value)`` as each is made (for :func:`restore_params`, also
+    when a later one is refused).
 
     Raises
     ------
     VehicleError
         When the vehicle refuses a parameter (unknown name, out of range).
     """
-    changed: dict[str, tuple[float, float]] = {}
     for name, value in params:
         try:
             before = await bounded(
@@ -70,7 +74,6 @@ async def set_params(
             ) from None
         changed[name] = (float(before), float(value))
         event("param", f"{name} {before:g} -> {value:g} for this flight (restored afterwards)")
-    return changed
 
 
 async def restore_params(
