@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -15,6 +17,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from avr_mission.errors import AvrMissionError
+
+log = logging.getLogger(__name__)
 
 
 class OutputError(AvrMissionError):
@@ -89,12 +93,16 @@ class StagedDir:
 
     Use as a context manager: files are written under :attr:`path`; on a clean exit every file
     is renamed into ``out``; on an exception nothing is moved and the stage is removed.
+    ``stale``: the names of the files this output owns in ``out`` (e.g. mission files); on a
+    clean exit those the stage did not write are removed, so an earlier run's ``mission.plan``
+    is not left beside today's ``mission_1.plan`` and ``mission_2.plan``.
     """
 
-    def __init__(self, out: str | Path) -> None:
+    def __init__(self, out: str | Path, stale: re.Pattern[str] | None = None) -> None:
         self.out = Path(out)
         _check_parent(self.out / "x")
         self.path = Path(tempfile.mkdtemp(prefix=".stage-", dir=self.out))
+        self.stale = stale
 
     def __enter__(self) -> StagedDir:
         return self
@@ -102,7 +110,14 @@ class StagedDir:
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         try:
             if exc_type is None:
+                written = set()
                 for item in sorted(self.path.iterdir()):
                     os.replace(item, self.out / item.name)
+                    written.add(item.name)
+                if self.stale is not None:
+                    for old in sorted(self.out.iterdir()):
+                        if self.stale.match(old.name) and old.name not in written and old.is_file():
+                            log.info("removing stale %s from an earlier run", old)
+                            old.unlink()
         finally:
             shutil.rmtree(self.path, ignore_errors=True)

@@ -9,6 +9,7 @@ simulated vehicle with every photo taken within 1 m of its pose.
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,27 @@ def test_match_and_unreachable_count(planned: dict[str, Path], tmp_path: Path) -
     m = Plan.read(few / "plan.json").method
     assert m["count_within_tolerance"] is False and "comes to 1 photos" in m["count_note"]
     assert main([*args, "--out", str(tmp_path / "x"), "--method", "spiral"]) == 2
+
+
+def test_planning_again_into_the_same_folder_leaves_no_stale_mission(
+    planned: dict[str, Path], tmp_path: Path
+) -> None:
+    """A plan split for a smaller flight-time budget replaces the earlier single mission: the
+    benchmark once re-planned an oblique grid into its folder, kept the old mission.plan
+    beside mission_1.plan and mission_2.plan, and flew all three."""
+    out = tmp_path / "zigzag"
+    shutil.copytree(planned["zigzag"], out)
+    assert (out / "mission.plan").is_file()
+    est = float(read_plan(out / "mission.plan").meta["estimatedFlightTime_s"])
+    cfg = cfgmod.load_config(planned["_cfg"])
+    cfg = cfgmod.replace(cfg, "mission", flight_time_budget_s=0.7 * est)
+    result = plan_to_dir(
+        planned["_mesh"], cfg, out, plot=False, method="zigzag", target_views=TARGET
+    )
+    missions = sorted(p.name for p in out.glob("mission*.plan"))
+    assert "mission.plan" not in missions and missions[0] == "mission_1.plan"
+    assert len(missions) >= 2
+    assert {p.name for p in out.iterdir()} == {p.name for p in result.files}
 
 
 def test_match_overlaps_bisection() -> None:

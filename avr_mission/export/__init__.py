@@ -33,6 +33,7 @@ from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan, jsonable
 
 __all__ = [
+    "MISSION_FILE",
     "gimbal_drops",
     "mission_names",
     "plan_sha256",
@@ -44,7 +45,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SUFFIXES = (".plan", ".waypoints", ".kml")
-_OUR_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml)$")
+MISSION_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml)$")
+"""The names of the mission files an export writes (:func:`mission_names`, ``SUFFIXES``)."""
 
 
 def plan_sha256(plan: Plan) -> str:
@@ -169,7 +171,7 @@ def write_missions(
     fence = _fence_lat_lon(cfg, frame)
     names = mission_names(len(missions))
     written: list[Path] = []
-    with StagedDir(out) as stage:
+    with StagedDir(out, stale=MISSION_FILE) as stage:
         for m, name in zip(missions, names, strict=True):
             write_plan(
                 stage.path / f"{name}.plan",
@@ -182,11 +184,6 @@ def write_missions(
             title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"
             write_kml(stage.path / f"{name}.kml", m, frame, title)
             written += [out / f"{name}{suffix}" for suffix in SUFFIXES]
-    keep = {p.name for p in written}
-    for old in sorted(out.iterdir()):
-        if _OUR_FILE.match(old.name) and old.name not in keep and old.is_file():
-            log.info("removing stale %s from an earlier export", old)
-            old.unlink()
     total = sum(m.estimated_flight_time_s for m in missions)
     log.info(
         "wrote %d mission(s), %d photos, estimated %.0f s in all",

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from avr_mission import __version__, mesh, quality
 from avr_mission.config import Config, config_to_dict
+from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan, Rectangle, View, jsonable
@@ -188,7 +189,7 @@ def next_visit(
     region_rows = regmod.region_table(proxy, labels, why, evidence, nx.min_region_area_m2, vis_new)
     result = NextResult(status, reason, visits, region_rows, quality_now)
     out = Path(out_dir)
-    with StagedDir(out) as stage:
+    with StagedDir(out, stale=MISSION_FILE) as stage:
         if new_views:
             result.plan_result = _plan(
                 index,

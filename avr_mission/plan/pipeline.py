@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from avr_mission import __version__, mesh, quality
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
+from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
 from avr_mission.model import Plan, Rectangle, TourReport, View, Waypoint
@@ -485,7 +486,7 @@ def plan_to_dir(
         proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     result = methods.plan_method(proxy, cfg, method, target_views, info, timer)
     out = Path(out_dir)
-    with StagedDir(out) as stage:
+    with StagedDir(out, stale=MISSION_FILE) as stage:
         write_plan_files(result, cfg, stage.path, timer, plot=plot, write_missions=write_missions)
         names = sorted(x.name for x in stage.path.iterdir())
     result.files = [out / n for n in names]

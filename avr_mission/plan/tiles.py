@@ -40,6 +40,7 @@ import trimesh
 from avr_mission import __version__
 from avr_mission.config import Config, config_from_dict, config_to_dict
 from avr_mission.errors import ConfigError, PlanError
+from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import Origin
 from avr_mission.plan import memory
@@ -276,7 +277,7 @@ def plan_tiled_to_dir(
             holder / memory.GIB,
         )
     out = Path(out_dir)
-    with StagedDir(out) as stage:
+    with StagedDir(out, stale=MISSION_FILE) as stage:
         folders = write_tasks(parts, stage.path, tiles_limit / n_jobs, site_home)
         del parts
         cut_peak = memory.peak_rss_bytes()
