@@ -28,8 +28,10 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console(stderr=False)
-err_console = Console(stderr=True)
+# soft_wrap: a line longer than the terminal is left whole for the terminal to wrap, never
+# broken by rich, so a path in it ("fly .../f.retake.plan") can be copied as it is
+console = Console(stderr=False, soft_wrap=True)
+err_console = Console(stderr=True, soft_wrap=True)
 
 _DEBUG = {"on": False}
 

@@ -266,4 +266,7 @@ def test_an_incomplete_flight_exits_3_and_names_the_retake_mission(tmp_path: Pat
     assert r.returncode == 3, (r.stdout, r.stderr)
     retake = log.with_suffix(".retake.plan")
     assert retake.is_file()
-    assert "flight incomplete" in r.stdout and f"fly {retake}" in " ".join(r.stdout.split())
+    assert "flight incomplete" in r.stdout
+    # the command to run next is one line, its path whole however long (rich once broke it
+    # as ".../f.retak" + newline + "e.plan" at 80 columns)
+    assert f"photo(s) missing: fly {retake} to take them (exit 3)\n" in r.stdout, r.stdout

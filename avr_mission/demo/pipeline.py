@@ -124,7 +124,7 @@ def run_demo(
     from avr_mission.recon.reconstruct import reconstruct
     from avr_mission.render.visit import render_visit
 
-    console = console or Console()
+    console = console or Console(soft_wrap=True)
     cfg = load_config(config_path)
     prepare_out(out)
     run = DemoRun(out=out, config_path=config_path, scene=scene)

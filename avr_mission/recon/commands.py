@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-console = Console()
+console = Console(soft_wrap=True)  # paths left whole, as avr_mission.cli.console
 
 
 def _fmt(v: object, spec: str = ".2f") -> str:
