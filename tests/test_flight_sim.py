@@ -6,6 +6,7 @@ through the MCAP log (replay), the vehicle's own state and the files written.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import socket
 from collections.abc import Iterator
@@ -19,11 +20,15 @@ from avr_mission.config import Config, config_from_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.export.validate import validate_plan_file
 from avr_mission.flight import fly, load_timeline, replay, summarize
+from avr_mission.flight.captures import PhotoTracker
 from avr_mission.flight.items import planned_photos, read_mission
+from avr_mission.flight.link import VehicleState
 from avr_mission.flight.log import read_flight_log
 from avr_mission.flight.schemas import METADATA_NAME
 from avr_mission.flight.synthetic import write_grid_mission
+from avr_mission.geo import LocalFrame, Origin
 from avr_mission.sim.faults import Faults
+from avr_mission.sim.gimbal import euler_to_quaternion
 from avr_mission.sim.vehicle import SimVehicle
 
 pytestmark = pytest.mark.timeout(180)
@@ -194,6 +199,79 @@ def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_fa
     s = summarize(tl)
     assert s.photos_taken == 4
     assert all(p.gimbal_error_deg is not None and p.gimbal_error_deg <= 2.0 for p in s.photos)
+
+
+def test_a_capture_reported_before_the_next_attitude_is_judged_at_its_own_time() -> None:
+    # The CI run that showed it: a retake photo aimed 88 deg (1.9 deg from the view) was
+    # judged at 113 deg, the heading of the attitude sample 1.5 s of vehicle time before it.
+    state = VehicleState(frame=LocalFrame(Origin(*HOME)))
+    state.heading_deg = 113.0
+    state.heading_history.extend([(149_000, 117.0), (150_000, 113.0)])
+
+    async def attitude_arrives() -> None:
+        await asyncio.sleep(0.05)
+        state.heading_history.append((151_000, 79.0))
+        state.heading_deg = 79.0
+
+    async def judge() -> float | None:
+        task = asyncio.create_task(attitude_arrives())
+        heading = await state.heading_at_capture(150_750)
+        await task
+        return heading
+
+    assert asyncio.run(judge()) == pytest.approx(87.5)
+    # nothing after it within the wait: the latest heading, as before
+    assert asyncio.run(state.heading_at_capture(160_000, wait_s=0.05)) == 79.0
+
+
+def test_the_cameras_own_attitude_decides_a_photo_the_autopilot_report_had_off(
+    tmp_path: Path,
+) -> None:
+    # The same CI run: the autopilot's report (vehicle heading + commanded gimbal angles) put
+    # the photo at 113 deg, the camera's own earth-frame quaternion at 88 deg (view: 90 deg).
+    mission = read_mission(_plan(tmp_path))
+    photos = planned_photos(mission.items, mission.view_ids)
+    tracker = PhotoTracker(photos, LocalFrame(mission.origin), HOME[2], 1.0)
+    p = photos[1]
+    assert (p.camera_yaw_deg, p.gimbal_pitch_deg) == (90.0, -75.0)
+
+    def report(image_index: int, q: list[float]) -> dict[str, Any]:
+        alt_amsl = HOME[2] + p.alt_m
+        return {
+            "image_index": image_index,
+            "time_boot_ms": 150_600,
+            "lat": round(p.latitude_deg * 1e7),
+            "lon": round(p.longitude_deg * 1e7),
+            "alt": round(alt_amsl * 1000),
+            "q": q,
+            "capture_result": 1,
+        }
+
+    pitch_only = list(euler_to_quaternion(0.0, -75.0, 0.0))
+    first = tracker.add(1, 1, report(4, pitch_only), p.item_index, 113.0)
+    assert first.status == "off" and first.gimbal_error_deg > 5.0
+    assert p in tracker.leg_missing() and p.index not in tracker.confirmed
+    cam = tracker.add(
+        2,
+        100,
+        report(4, list(euler_to_quaternion(0.0, -75.0, 88.0))),
+        p.item_index,
+        113.0,
+        q_is_earth=True,
+    )
+    assert cam.status == "ok" and cam.planned_photo == p.index
+    assert cam.gimbal_error_deg is not None and cam.gimbal_error_deg < 1.0
+    assert p.index in tracker.confirmed
+    # a camera report of a photo already good stays a second report
+    again = tracker.add(
+        3,
+        100,
+        report(5, list(euler_to_quaternion(0.0, -75.0, 60.0))),
+        p.item_index,
+        113.0,
+        q_is_earth=True,
+    )
+    assert again.status == "extra" and p.index in tracker.confirmed
 
 
 @pytest.mark.slow

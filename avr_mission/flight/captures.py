@@ -18,6 +18,10 @@ Two kinds of source report photos. PX4 itself (compid 1) puts the commanded gimb
 the capture's quaternion and applies the yaw relative to the vehicle (``DEPENDENCIES.md``), so
 the camera heading is the vehicle heading at the capture plus that yaw. A MAVLink camera
 (compid 100-105) reports its own earth-frame attitude, as the camera protocol defines ``q``.
+Where both report a photo, the first report is judged and the second is an "extra", except
+that a camera's report of a photo the autopilot's had off is judged too: its attitude is
+measured, where the autopilot's is reconstructed from attitude samples that a vehicle still
+swinging about its waypoint yaw outruns.
 """
 
 from __future__ import annotations
@@ -295,8 +299,15 @@ class PhotoTracker:
                 best, best_err, best_score = p, err, score
         duplicate_of = None
         if dup is not None and dup_err <= self.tolerance_m and best_err > self.tolerance_m:
-            # a second report of a photo this leg already has (another source, a resend)
-            best, duplicate_of = None, dup
+            dup_source = dup.source_index if dup.source_index is not None else dup.index
+            if q_is_earth and dup_source in self.off and dup_source not in self.ok:
+                # the camera's own attitude of a photo the autopilot's report had off: that
+                # was the vehicle heading (interpolated between attitude samples) plus the
+                # commanded gimbal angles; the camera's is measured, and it decides
+                best, best_err = dup, dup_err
+            else:
+                # a second report of a photo this leg already has (another source, a resend)
+                best, duplicate_of = None, dup
         gimbal_err = None
         status = "extra"
         source = None

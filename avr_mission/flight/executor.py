@@ -192,7 +192,9 @@ class Executor:
         self._follow_home()
         g = self.vs.gimbal_at(time.time_ns())
         boot = fields.get("time_boot_ms")
-        heading = self.vs.heading_at(int(boot) if isinstance(boot, int | float) else None)
+        heading = await self.vs.heading_at_capture(
+            int(boot) if isinstance(boot, int | float) else None
+        )
         cap = self.tracker.add(
             time.time_ns(),
             component_id,

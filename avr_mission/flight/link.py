@@ -44,6 +44,8 @@ logger = logging.getLogger(__name__)
 POSE_LOG_MAX_HZ = 50.0
 """Poses are logged as they arrive, at most this often (wall clock)."""
 HEADING_HISTORY_LEN = 400
+HEADING_WAIT_S = 0.5
+"""How long a capture waits (wall clock) for the first attitude sample after its own time."""
 TELEMETRY_STALE_S = 1.0
 """No position for this long (wall clock) counts as a lost link, like MAVSDK's heartbeat."""
 
@@ -157,6 +159,23 @@ class VehicleState:
                 d = (a1 - a0 + 180.0) % 360.0 - 180.0
                 return (a0 + d * (time_boot_ms - t0) / (t1 - t0)) % 360.0
         return h[-1][1]
+
+    async def heading_at_capture(
+        self, time_boot_ms: int | None, wait_s: float = HEADING_WAIT_S
+    ) -> float | None:
+        """:meth:`heading_at` once an attitude sample at or after ``time_boot_ms`` is in.
+
+        A capture report can arrive before the attitude that follows it; the latest heading
+        is then older than the photo, by a second of vehicle time or more on a loaded machine
+        at a high speed factor, and a vehicle still swinging about its waypoint yaw would be
+        judged by where it pointed before. Waits at most ``wait_s``, then takes what is there.
+        """
+        if time_boot_ms is not None:
+            deadline = time.monotonic() + wait_s
+            h = self.heading_history
+            while (not h or h[-1][0] < time_boot_ms) and time.monotonic() < deadline:
+                await asyncio.sleep(0.005)
+        return self.heading_at(time_boot_ms)
 
     def touch(self) -> None:
         self.changed.set()
