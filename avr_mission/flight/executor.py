@@ -53,9 +53,13 @@ CAPTURE_GRACE_S = 2.0
 """After the last capture item, wait this long (wall clock) for late capture messages."""
 RETAKE_START_LIMIT_M = 5.0
 """A retake is flown in the air only when the vehicle holds this close to the last view."""
-RETAKE_SETTLE_S = 1.0
-"""NAV_DELAY after every retaken photo (seconds of vehicle time): the vehicle and gimbal stay
-at the view until PX4's deferred trigger has fired."""
+RETAKE_SETTLE_S = 2.0
+"""Least hold at a retaken photo's waypoint and NAV_DELAY after its capture (seconds of vehicle
+time). A retake flies the route backwards, so a view can follow a 180 deg turn. PX4 accepts
+the arrive waypoint as the heading first crosses the view's, overshoots it by up to 14 deg
+0.5 s later and is back within 2 deg 1.3 s after the crossing (the recording); a 1 s hold
+let the trigger fire at 8 deg off heading (a stress run of
+test_dropped_triggers_are_reflown_before_landing)."""
 HOLD_RTL_S = 30.0
 """Vehicle seconds hovering in Hold after the mission before the executor commands RTL."""
 FLUSH_INTERVAL_S = 0.5

@@ -374,9 +374,11 @@ def route_with_photos(
     settle_s
         When > 0, every wanted photo is made to settle: one without a NAV_DELAY right after its
         capture gets one of this many seconds (PX4 fires the trigger up to 0.36 s after the
-        capture item while already heading for the next item), and one whose waypoint has no
-        arrive waypoint before it (an older export) gets one, a copy without hold, so the
-        waypoint's hold runs after the turn (docs/ARCHITECTURE.md: arrive, then settle).
+        capture item while already heading for the next item); its waypoint holds at least
+        this long (the retake comes from the other side: PX4 runs the hold from the moment
+        the position is reached, so a turn the mission did not have eats it); and one whose
+        waypoint has no arrive waypoint before it (an older export) gets one, a copy without
+        hold, so the hold runs after the turn (docs/ARCHITECTURE.md: arrive, then settle).
 
     Returns
     -------
@@ -439,14 +441,13 @@ def route_with_photos(
                     params=(settle_s, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0),
                 )
                 out.insert(at, delay)
+            at = next(i for i, it in enumerate(out) if it.seq == ph.waypoint_index)
+            wp = out[at]
+            p = wp.params
+            if not (math.isfinite(p[0]) and p[0] >= settle_s):
+                out[at] = replace(wp, params=(settle_s, *p[1:]))
             if ph.index not in arrive_of:
-                at = next(i for i, it in enumerate(out) if it.seq == ph.waypoint_index)
-                wp = out[at]
-                p = wp.params
-                arrive = replace(wp, seq=-1, params=(0.0, *p[1:]))
-                out.insert(at, arrive)
-                if not (math.isfinite(p[0]) and p[0] >= settle_s):
-                    out[at + 1] = replace(wp, params=(settle_s, *p[1:]))
+                out.insert(at, replace(wp, seq=-1, params=(0.0, *p[1:])))
             return out
         own = {ph.gimbal_index, ph.item_index, settle_of.get(ph.index), arrive_of.get(ph.index)}
         return [
