@@ -20,7 +20,7 @@ from avr_mission.config import Config, config_from_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.export.validate import validate_plan_file
 from avr_mission.flight import fly, load_timeline, replay, summarize
-from avr_mission.flight.captures import PhotoTracker
+from avr_mission.flight.captures import PhotoTracker, axis_angle_deg
 from avr_mission.flight.items import planned_photos, read_mission
 from avr_mission.flight.link import VehicleState
 from avr_mission.flight.log import read_flight_log
@@ -177,25 +177,37 @@ def test_dropped_triggers_are_reflown_before_landing(tmp_path: Path, sim_factory
 @pytest.mark.slow
 def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_factory: Any) -> None:
     # The architecture's layout (no delay after a capture, the next view's gimbal item right
-    # after it): PX4 triggers ~0.15 s after the capture item, while the vehicle already turns
-    # towards the next view, so those photos are aimed several degrees off.
+    # after it): PX4 triggers 4-52 ms (rarely 0.36 s) after the capture item, having already
+    # run the next view's gimbal item, so its report carries that view's gimbal angles: off.
+    # The camera's own report (its measured attitude) finds some of them good after all; the
+    # rest are re-flown.
     cfg = _cfg()
     plan = write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=4)
     f = sim_factory(cfg)
     log = tmp_path / "flight.mcap"
     result = fly(plan, cfg, log, connect_url=f.url)
     tl = load_timeline(log)
-    first = [c for c in tl.captures if c["leg"] == "mission" and c["status"] != "extra"]
-    assert len(first) == 4 and any(c["status"] == "off" for c in first)
-    for c in first:
+    autopilot = [c for c in tl.captures if c["leg"] == "mission" and c["component_id"] == 1]
+    assert len(autopilot) == 4 and any(c["status"] == "off" for c in autopilot)
+    for c in autopilot:
         if c["status"] == "off":
             assert c["gimbal_error_deg"] > 2.0
-    assert result.retake_rounds == 1
+    good = {
+        c["planned_photo"] for c in tl.captures if c["leg"] == "mission" and c["status"] == "ok"
+    }
     assert result.status == "complete", result
     retaken = {
         c["planned_photo"] for c in tl.captures if c["leg"] == "retake-1" and c["status"] == "ok"
     }
-    assert retaken == {c["planned_photo"] for c in first if c["status"] == "off"}
+    assert retaken == set(range(4)) - good
+    assert result.retake_rounds == (1 if retaken else 0)
+    # judged by where the camera really pointed (the simulated vehicle's own record)
+    mission = read_mission(plan)
+    for p, shot in zip(planned_photos(mission.items), f.sim.camera.captures[:4], strict=True):
+        assert p.gimbal_pitch_deg is not None
+        aim = (shot.pose.camera_yaw_deg, shot.pose.gimbal_pitch_deg)
+        err = axis_angle_deg(p.camera_yaw_deg, p.gimbal_pitch_deg, *aim)
+        assert (p.index in good) == (err <= 2.0) or abs(err - 2.0) < 0.1, (p.index, err)
     s = summarize(tl)
     assert s.photos_taken == 4
     assert all(p.gimbal_error_deg is not None and p.gimbal_error_deg <= 2.0 for p in s.photos)
@@ -249,7 +261,8 @@ def test_the_cameras_own_attitude_decides_a_photo_the_autopilot_report_had_off(
 
     pitch_only = list(euler_to_quaternion(0.0, -75.0, 0.0))
     first = tracker.add(1, 1, report(4, pitch_only), p.item_index, 113.0)
-    assert first.status == "off" and first.gimbal_error_deg > 5.0
+    assert first.status == "off"
+    assert first.gimbal_error_deg is not None and first.gimbal_error_deg > 5.0
     assert p in tracker.leg_missing() and p.index not in tracker.confirmed
     cam = tracker.add(
         2,

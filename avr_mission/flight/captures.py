@@ -19,9 +19,9 @@ the capture's quaternion and applies the yaw relative to the vehicle (``DEPENDEN
 the camera heading is the vehicle heading at the capture plus that yaw. A MAVLink camera
 (compid 100-105) reports its own earth-frame attitude, as the camera protocol defines ``q``.
 Where both report a photo, the first report is judged and the second is an "extra", except
-that a camera's report of a photo the autopilot's had off is judged too: its attitude is
-measured, where the autopilot's is reconstructed from attitude samples that a vehicle still
-swinging about its waypoint yaw outruns.
+where a camera's report finds good a photo the autopilot's had off: its attitude is measured,
+where the autopilot's is reconstructed from attitude samples that a vehicle still swinging
+about its waypoint yaw outruns.
 """
 
 from __future__ import annotations
@@ -297,17 +297,26 @@ class PhotoTracker:
             score = err + (0.0 if in_window else WINDOW_PENALTY_M)
             if score < best_score:
                 best, best_err, best_score = p, err, score
+        success = int(fields.get("capture_result", 1)) == 1
+
+        def judged(p: PlannedPhoto, err: float) -> tuple[float | None, bool]:
+            """(gimbal error, good) of this report as a photo of ``p``."""
+            g_err = None
+            if p.gimbal_pitch_deg is not None and not math.isnan(g_pitch):
+                g_err = axis_angle_deg(p.camera_yaw_deg, p.gimbal_pitch_deg, cam_yaw, g_pitch)
+            good = err <= self.tolerance_m and (g_err is None or g_err <= self.gimbal_tolerance_deg)
+            return g_err, good and success
+
         duplicate_of = None
         if dup is not None and dup_err <= self.tolerance_m and best_err > self.tolerance_m:
+            # a second report of a photo this leg already has (another source, a resend)
+            best, duplicate_of = None, dup
             dup_source = dup.source_index if dup.source_index is not None else dup.index
-            if q_is_earth and dup_source in self.off and dup_source not in self.ok:
+            if q_is_earth and dup_source in self.off and judged(dup, dup_err)[1]:
                 # the camera's own attitude of a photo the autopilot's report had off: that
                 # was the vehicle heading (interpolated between attitude samples) plus the
                 # commanded gimbal angles; the camera's is measured, and it decides
-                best, best_err = dup, dup_err
-            else:
-                # a second report of a photo this leg already has (another source, a resend)
-                best, duplicate_of = None, dup
+                best, best_err, duplicate_of = dup, dup_err, None
         gimbal_err = None
         status = "extra"
         source = None
@@ -316,15 +325,8 @@ class PhotoTracker:
             self._leg_done.add(best.index)
             source = best.source_index if best.source_index is not None else best.index
             view_id = best.view_id
-            if best.gimbal_pitch_deg is not None and not math.isnan(g_pitch):
-                gimbal_err = axis_angle_deg(
-                    best.camera_yaw_deg, best.gimbal_pitch_deg, cam_yaw, g_pitch
-                )
-            good = best_err <= self.tolerance_m and (
-                gimbal_err is None or gimbal_err <= self.gimbal_tolerance_deg
-            )
-            success = int(fields.get("capture_result", 1)) == 1
-            status = "ok" if good and success else "off"
+            gimbal_err, good = judged(best, best_err)
+            status = "ok" if good else "off"
             if status == "ok":
                 self.ok.add(source)
                 self.off.discard(source)
