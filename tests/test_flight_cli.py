@@ -233,7 +233,7 @@ def test_sigterm_returns_to_launch_with_a_clean_log(tmp_path: Path) -> None:
     )
     try:
         deadline = time.monotonic() + 120
-        while not (log.exists() and len(_ok_photos(log)) >= 2):
+        while not (log.exists() and len(_photos_so_far(log)) >= 2):
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.1)
         proc.send_signal(signal.SIGTERM)
