@@ -87,3 +87,16 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     assert benchmark.reused_loop(site / "loop" / "visit2", v2, []) is None  # not after visit 1
     first = [Path(v) for v in again["_visits"]]
     assert benchmark.reused_loop(site / "loop" / "visit2", v2, first) is not None
+
+    # the doc's results are kept beside it: --collect writes the same tables from them alone
+    again = tmp_path / "again.md"
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "benchmark.py"), "--collect",
+         str(tmp_path / "benchmark.json"), "--doc", str(again)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    first = text.splitlines()
+    second = again.read_text().replace("again_metrics.png", "benchmark_metrics.png").splitlines()
+    assert first[3:] == second[3:] and "--collect" in second[2]  # all but the command line
+    assert (tmp_path / "again_metrics.png").stat().st_size > 1000

@@ -26,6 +26,12 @@ construction and LKH (elkai) on the same views, and planning time against proxy 
     .venv/bin/python tools/benchmark.py --quick          # tiny site, small sizes (< 10 min)
     .venv/bin/python tools/benchmark.py                  # every scene, 10k..1M faces
     .venv/bin/python tools/benchmark.py my_site.ply      # plus your own mesh
+
+Every doc is written with its results beside it (``docs/benchmark.json`` for
+``docs/benchmark.md``), so ``--collect`` can write a doc again, or join scenes run apart,
+without the work folders:
+
+    .venv/bin/python tools/benchmark.py --collect docs/benchmark.json out/benchmark
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from avr_mission import config as cfgmod  # noqa: E402
 from avr_mission import quality  # noqa: E402
 from avr_mission.demo.pipeline import DEMO_AREA, DEMO_SCENE  # noqa: E402
 from avr_mission.errors import AvrMissionError  # noqa: E402
+from avr_mission.fileio import atomic_write_text  # noqa: E402
 from avr_mission.geo import LocalFrame, Origin  # noqa: E402
 from avr_mission.plan import tour  # noqa: E402
 from avr_mission.plan.methods import METHODS  # noqa: E402
@@ -665,8 +672,11 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             for s in results:
                 r = next((r for r in s["rows"] if r["method"] == m and r.get("ok")), None)
                 v = r.get(key) if r is not None else None
-                vals.append(float(v) if isinstance(v, (int, float)) else 0.0)
+                vals.append(float(v) if isinstance(v, (int, float)) else math.nan)
             ax.bar(np.arange(len(results)) + k * width, vals, width, label=m)
+        if key.endswith("_mm"):
+            # one misaligned model (hundreds of mm) would flatten the others' tens of mm
+            ax.set_yscale("log")
         ax.set_xticks(np.arange(len(results)) + 0.4 - width / 2)
         ax.set_xticklabels([s["scene"] for s in results], rotation=30, ha="right")
         ax.set_title(title)
@@ -684,6 +694,11 @@ def write_doc(
     config: Path = CONFIG,
 ) -> None:
     plot_path = doc.parent / f"{doc.stem}_metrics.png"
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(
+        doc.with_suffix(".json"),
+        json.dumps({"results": results, "sizes": sizes}, indent=1, default=float),
+    )
     if results:
         plot(results, plot_path)
     lines = [
@@ -758,6 +773,9 @@ def write_doc(
                 f"{t['ours_m']:,.1f} | {t['paper_m']:,.1f} | {_fmt('x', t['lkh_m'])} | "
                 f"{t['improved_by'] or 'paper'} |"
             )
+    if not sizes:
+        atomic_write_text(doc, "\n".join(lines) + "\n")
+        return
     size_cfgs = sorted({str(s.get("config", config.name)) for s in sizes}) or [config.name]
     lines += ["", "Planning time against proxy size (ours, end to end without plot; the village "
               f"scene refined; config {', '.join(size_cfgs)}):", "",
@@ -765,8 +783,33 @@ def write_doc(
     lines += [
         f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |" for s in sizes
     ]
-    doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text("\n".join(lines) + "\n")
+    atomic_write_text(doc, "\n".join(lines) + "\n")
+
+
+def collected(sources: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The scene results and size rows of work folders (``*/results.json``, ``sizes.json``)
+    and of docs' results (``benchmark.json``), in the order given; a scene met twice keeps its
+    later results in its first place."""
+    scenes: dict[str, dict[str, Any]] = {}
+    scaling: list[dict[str, Any]] = []
+    for src in sources:
+        if src.is_file():
+            kept = json.loads(src.read_text())
+            found, sizes = kept["results"], kept["sizes"]
+        elif src.is_dir():
+            found = [json.loads(p.read_text()) for p in sorted(src.glob("*/results.json"))]
+            sizes = (
+                json.loads((src / "sizes.json").read_text())
+                if (src / "sizes.json").exists()
+                else []
+            )
+        else:
+            raise SystemExit(
+                f"--collect: {src} is neither a work folder nor a doc's results (.json)"
+            )
+        scenes |= {res["scene"]: res for res in found}
+        scaling += sizes
+    return list(scenes.values()), scaling
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -796,23 +839,14 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         type=Path,
         default=None,
-        help="run nothing: write --doc from the results.json / sizes.json of these work folders",
+        help="run nothing: write --doc from these work folders (*/results.json, sizes.json) or "
+        "docs' results (benchmark.json, written beside every doc)",
     )
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
     args = ap.parse_args(argv)
     if args.collect:
-        results = [
-            json.loads(p.read_text())
-            for folder in args.collect
-            for p in sorted(folder.glob("*/results.json"))
-        ]
-        scaling = [
-            row
-            for folder in args.collect
-            if (folder / "sizes.json").exists()
-            for row in json.loads((folder / "sizes.json").read_text())
-        ]
+        results, scaling = collected(args.collect)
         write_doc(results, scaling, args.doc, argv, args.config)
         sys.stdout.write(args.doc.read_text())
         return 0
