@@ -96,6 +96,11 @@ class StagedDir:
     ``stale``: the names of the files this output owns in ``out`` (e.g. mission files); on a
     clean exit those the stage did not write are removed, so an earlier run's ``mission.plan``
     is not left beside today's ``mission_1.plan`` and ``mission_2.plan``.
+
+    A staged folder replaces the earlier run's folder of its name whole (a tiled plan's
+    ``tiles/``), so no tile of an earlier cut is left among today's. Where the earlier folder
+    holds files this run did not write (a flight log beside a tile's mission), it is kept as
+    ``<name>.earlier`` (``.earlier-2``, ...) with a warning, never deleted.
     """
 
     def __init__(self, out: str | Path, stale: re.Pattern[str] | None = None) -> None:
@@ -112,7 +117,11 @@ class StagedDir:
             if exc_type is None:
                 written = set()
                 for item in sorted(self.path.iterdir()):
-                    os.replace(item, self.out / item.name)
+                    target = self.out / item.name
+                    if item.is_dir() and target.is_dir() and not target.is_symlink():
+                        self._replace_dir(item, target)
+                    else:
+                        os.replace(item, target)
                     written.add(item.name)
                 if self.stale is not None:
                     for old in sorted(self.out.iterdir()):
@@ -121,3 +130,41 @@ class StagedDir:
                             old.unlink()
         finally:
             shutil.rmtree(self.path, ignore_errors=True)
+
+    def _replace_dir(self, new: Path, target: Path) -> None:
+        """Put the staged folder ``new`` in place of ``target``; keep ``target`` aside as
+        ``<name>.earlier`` where it holds files ``new`` does not name (the user's)."""
+        ours = {p.name for p in new.rglob("*") if p.is_file()}
+        theirs = sorted(
+            p.relative_to(target)
+            for p in target.rglob("*")
+            if p.is_file()
+            and p.name not in ours
+            and not (self.stale is not None and self.stale.match(p.name))
+        )
+        aside = Path(tempfile.mkdtemp(prefix=".earlier-", dir=self.out))
+        parked = aside / target.name
+        os.replace(target, parked)
+        try:
+            os.replace(new, target)
+        except BaseException:
+            os.replace(parked, target)
+            aside.rmdir()
+            raise
+        if theirs:
+            kept = self.out / f"{target.name}.earlier"
+            n = 1
+            while kept.exists():
+                n += 1
+                kept = self.out / f"{target.name}.earlier-{n}"
+            os.replace(parked, kept)
+            log.warning(
+                "%s: the earlier run's folder holds %d file(s) this run did not write "
+                "(%s%s); it is kept as %s, delete it when they are no longer needed",
+                target,
+                len(theirs),
+                theirs[0],
+                ", ..." if len(theirs) > 1 else "",
+                kept,
+            )
+        shutil.rmtree(aside, ignore_errors=True)
