@@ -254,9 +254,6 @@ def reconstruct(
             if dense_skipped:
                 report["dense_skipped"] = dense_skipped
             atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
-            old = out / "sparse"
-            if old.is_dir():  # a re-run into the same --out replaces the old model
-                shutil.rmtree(old)
         ok = True
     finally:
         steps.close(ok)
