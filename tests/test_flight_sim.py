@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
 
+import numpy as np
 import pytest
 
 from avr_mission.config import Config, config_from_dict
@@ -285,6 +286,44 @@ def test_the_cameras_own_attitude_decides_a_photo_the_autopilot_report_had_off(
         q_is_earth=True,
     )
     assert again.status == "extra" and p.index in tracker.confirmed
+
+
+def test_the_cameras_report_of_a_photo_is_not_taken_for_the_next_view_a_metre_away(
+    tmp_path: Path,
+) -> None:
+    # gvs views lie 1 m apart, inside the 1 m tolerance: the camera's (compid 100) report of
+    # the photo the autopilot reported a moment before, 0.15 m from it, was matched to the next
+    # view (judged off there), and every capture after it to the view after its own: 21 of 97
+    # views re-flown on the truss bridge
+    plan = write_grid_mission(tmp_path / "dense.plan", *HOME, n_views=4, spacing_m=0.8)
+    mission = read_mission(plan)
+    photos = planned_photos(mission.items, mission.view_ids)
+    frame = LocalFrame(mission.origin)
+    tracker = PhotoTracker(photos, frame, HOME[2], 1.0)
+
+    def report(p: Any, image_index: int, east_m: float = 0.0) -> dict[str, Any]:
+        enu = frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, HOME[2] + p.alt_m])[0]
+        lat, lon, alt = frame.enu_to_geodetic([enu + np.array([east_m, 0.0, 0.0])])[0]
+        return {
+            "image_index": image_index,
+            "time_boot_ms": 100_000 + 5_000 * image_index,
+            "lat": round(lat * 1e7),
+            "lon": round(lon * 1e7),
+            "alt": round(alt * 1000),
+            "q": list(euler_to_quaternion(0.0, p.gimbal_pitch_deg or 0.0, p.gimbal_yaw_deg or 0.0)),
+            "capture_result": 1,
+        }
+
+    for k, p in enumerate(photos):
+        pilot = tracker.add(2 * k, 1, report(p, k), p.item_index, p.vehicle_yaw_deg)
+        cam = report(p, k, east_m=0.15)  # the camera's own position, 0.15 m off
+        cam["q"] = list(
+            euler_to_quaternion(0.0, p.gimbal_pitch_deg or 0.0, p.camera_yaw_deg or 0.0)
+        )
+        second = tracker.add(2 * k + 1, 100, cam, p.item_index, p.vehicle_yaw_deg, q_is_earth=True)
+        assert (pilot.status, pilot.planned_photo) == ("ok", p.index), pilot
+        assert (second.status, second.planned_photo) == ("extra", p.index), second
+    assert tracker.confirmed == {p.index for p in photos} and not tracker.off
 
 
 @pytest.mark.slow

@@ -664,7 +664,7 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
         for m in [*METHODS, *EXTRA_ROWS]
         if any(r["method"] == m for s in results for r in s["rows"])
     ]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6))
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 4.0))
     width = 0.8 / max(len(methods), 1)
     for ax, (key, title) in zip(axes, keys, strict=True):
         for k, m in enumerate(methods):
@@ -680,8 +680,10 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
         ax.set_xticks(np.arange(len(results)) + 0.4 - width / 2)
         ax.set_xticklabels([s["scene"] for s in results], rotation=30, ha="right")
         ax.set_title(title)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    # below the panels, where no bar is hidden behind it
+    fig.legend(handles, labels, loc="lower center", ncol=len(methods), fontsize=8)
+    fig.tight_layout(rect=(0.0, 0.08, 1.0, 1.0))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -21,7 +21,10 @@ the camera heading is the vehicle heading at the capture plus that yaw. A MAVLin
 Where both report a photo, the first report is judged and the second is an "extra", except
 where a camera's report finds good a photo the autopilot's had off: its attitude is measured,
 where the autopilot's is reconstructed from attitude samples that a vehicle still swinging
-about its waypoint yaw outruns.
+about its waypoint yaw outruns. The second report is paired with the first by where it was
+taken (the nearest recent report of the other source, within :data:`PAIR_M`), not matched
+afresh: views closer together than the tolerance (greedy view selection's, 1 m apart) would
+otherwise take it for the next view's photo.
 """
 
 from __future__ import annotations
@@ -41,6 +44,11 @@ WINDOW_BEHIND = 3
 WINDOW_AHEAD = 1
 WINDOW_PENALTY_M = 1000.0
 GIMBAL_TOLERANCE_DEG = 2.0
+PAIR_M = 0.5
+"""Two sources' reports this close together (metres) are of one photo; the two of one trigger
+lie 0.15 m apart in the simulation, two views at least a metre."""
+PAIR_LOOKBACK = 6
+"""The other source's report of a photo is among the latest this many captures."""
 """A photo aimed further than this from its planned optical axis counts as missed."""
 
 
@@ -172,6 +180,9 @@ class PhotoTracker:
         self.leg = Leg("mission", photos)
         self._leg_done: set[int] = set()
         self._seen: set[tuple[int, int]] = set()
+        self._paired: set[int] = set()
+        self._matched: dict[int, PlannedPhoto] = {}
+        """capture_index -> the leg photo the capture was matched to (or is a report of)."""
         self._planned_cache: tuple[float, str, np.ndarray] | None = None
 
     @property
@@ -235,6 +246,22 @@ class PhotoTracker:
 
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
+
+    def _partner(self, component_id: int, pos_enu: np.ndarray) -> Capture | None:
+        """The other source's report of the photo this one reports: the nearest of the latest
+        captures of this leg from another component, not yet paired, within :data:`PAIR_M`."""
+        best, best_d = None, PAIR_M
+        for c in self.captures[-PAIR_LOOKBACK:]:
+            if (
+                c.leg != self.leg.name
+                or c.component_id == component_id
+                or c.capture_index in self._paired
+            ):
+                continue
+            d = float(np.linalg.norm(np.asarray(c.position_enu_m) - pos_enu))
+            if d <= best_d:
+                best, best_d = c, d
+        return best
 
     def add(
         self,
@@ -308,7 +335,15 @@ class PhotoTracker:
             return g_err, good and success
 
         duplicate_of = None
-        if dup is not None and dup_err <= self.tolerance_m and best_err > self.tolerance_m:
+        partner = self._partner(component_id, pos_enu)
+        twin = None if partner is None else self._matched.get(partner.capture_index)
+        if partner is not None:
+            self._paired |= {partner.capture_index, len(self.captures)}
+        if twin is not None:  # the other source's report of this photo came first
+            dup, dup_err = twin, float(errs[self.leg.photos.index(twin)])
+        elif dup_err > self.tolerance_m or best_err <= self.tolerance_m:
+            dup = None
+        if dup is not None:
             # a second report of a photo this leg already has (another source, a resend)
             best, duplicate_of = None, dup
             dup_source = dup.source_index if dup.source_index is not None else dup.index
@@ -339,6 +374,9 @@ class PhotoTracker:
                 else duplicate_of.index
             )
             view_id = duplicate_of.view_id
+        matched = best if best is not None else duplicate_of
+        if matched is not None:
+            self._matched[len(self.captures)] = matched
         boot = fields.get("time_boot_ms")
         cap = Capture(
             t_ns=t_ns,
