@@ -292,21 +292,23 @@ def test_the_cameras_report_of_a_photo_is_not_taken_for_the_next_view_a_metre_aw
     tmp_path: Path,
 ) -> None:
     # gvs views lie 1 m apart, inside the 1 m tolerance: the camera's (compid 100) report of
-    # the photo the autopilot reported a moment before, 0.15 m from it, was matched to the next
-    # view (judged off there), and every capture after it to the view after its own: 21 of 97
-    # views re-flown on the truss bridge
+    # the photo the autopilot reported a moment before, 0.1-0.7 m from it, was matched to the
+    # next view (judged off there), and every capture after it to the view after its own: 21
+    # of 97 views re-flown on the truss bridge. Paired by time_utc where both carry it (the
+    # camera 0.6 m off, nearer the next view than its own), else by position (0.15 m off).
     plan = write_grid_mission(tmp_path / "dense.plan", *HOME, n_views=4, spacing_m=0.8)
     mission = read_mission(plan)
     photos = planned_photos(mission.items, mission.view_ids)
     frame = LocalFrame(mission.origin)
     tracker = PhotoTracker(photos, frame, HOME[2], 1.0)
 
-    def report(p: Any, image_index: int, east_m: float = 0.0) -> dict[str, Any]:
+    def report(p: Any, image_index: int, east_m: float = 0.0, utc_us: int = 0) -> dict[str, Any]:
         enu = frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, HOME[2] + p.alt_m])[0]
         lat, lon, alt = frame.enu_to_geodetic([enu + np.array([east_m, 0.0, 0.0])])[0]
         return {
             "image_index": image_index,
             "time_boot_ms": 100_000 + 5_000 * image_index,
+            "time_utc": utc_us,
             "lat": round(lat * 1e7),
             "lon": round(lon * 1e7),
             "alt": round(alt * 1000),
@@ -314,9 +316,12 @@ def test_the_cameras_report_of_a_photo_is_not_taken_for_the_next_view_a_metre_aw
             "capture_result": 1,
         }
 
+    t0_us = 1_797_498_441_000_000
     for k, p in enumerate(photos):
-        pilot = tracker.add(2 * k, 1, report(p, k), p.item_index, p.vehicle_yaw_deg)
-        cam = report(p, k, east_m=0.15)  # the camera's own position, 0.15 m off
+        utc_us = t0_us + 200_000 * k if k % 2 == 0 else 0  # 0.2 s apart: speed factor 20
+        pilot = tracker.add(2 * k, 1, report(p, k, utc_us=utc_us), p.item_index, p.vehicle_yaw_deg)
+        # the camera's own position and clock
+        cam = report(p, k, east_m=0.6, utc_us=utc_us + 500) if utc_us else report(p, k, 0.15)
         cam["q"] = list(
             euler_to_quaternion(0.0, p.gimbal_pitch_deg or 0.0, p.camera_yaw_deg or 0.0)
         )

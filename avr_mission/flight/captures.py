@@ -21,10 +21,11 @@ the camera heading is the vehicle heading at the capture plus that yaw. A MAVLin
 Where both report a photo, the first report is judged and the second is an "extra", except
 where a camera's report finds good a photo the autopilot's had off: its attitude is measured,
 where the autopilot's is reconstructed from attitude samples that a vehicle still swinging
-about its waypoint yaw outruns. The second report is paired with the first by where it was
-taken (the nearest recent report of the other source, within :data:`PAIR_M`), not matched
+about its waypoint yaw outruns. The second report is paired with the first, not matched
 afresh: views closer together than the tolerance (greedy view selection's, 1 m apart) would
-otherwise take it for the next view's photo.
+otherwise take it for the next view's photo. The pair is the other source's recent report
+nearest in ``time_utc`` (within :data:`PAIR_S`), else, where a clock is missing or off, the
+nearest in position (within :data:`PAIR_M`).
 """
 
 from __future__ import annotations
@@ -44,9 +45,14 @@ WINDOW_BEHIND = 3
 WINDOW_AHEAD = 1
 WINDOW_PENALTY_M = 1000.0
 GIMBAL_TOLERANCE_DEG = 2.0
+PAIR_S = 0.3
+"""Two sources' reports this close in ``time_utc`` (seconds) can be of one photo: the two of one
+trigger lie a millisecond apart in the simulation, the next trigger a second or more of vehicle
+time later (at a speed factor of 20, 0.2 s: the nearest is taken)."""
 PAIR_M = 0.5
-"""Two sources' reports this close together (metres) are of one photo; the two of one trigger
-lie 0.15 m apart in the simulation, two views at least a metre."""
+"""Without comparable clocks, two sources' reports this close together (metres) are of one
+photo; the two of one trigger lie 0.1-0.7 m apart in the simulation (the autopilot's estimate
+against the camera's true position), two views a metre or more."""
 PAIR_LOOKBACK = 6
 """The other source's report of a photo is among the latest this many captures."""
 """A photo aimed further than this from its planned optical axis counts as missed."""
@@ -181,6 +187,8 @@ class PhotoTracker:
         self._leg_done: set[int] = set()
         self._seen: set[tuple[int, int]] = set()
         self._paired: set[int] = set()
+        self._utc_us: dict[int, int] = {}
+        """capture_index -> its report's ``time_utc`` (0 and absent: unknown)."""
         self._matched: dict[int, PlannedPhoto] = {}
         """capture_index -> the leg photo the capture was matched to (or is a report of)."""
         self._planned_cache: tuple[float, str, np.ndarray] | None = None
@@ -247,21 +255,28 @@ class PhotoTracker:
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
 
-    def _partner(self, component_id: int, pos_enu: np.ndarray) -> Capture | None:
-        """The other source's report of the photo this one reports: the nearest of the latest
-        captures of this leg from another component, not yet paired, within :data:`PAIR_M`."""
-        best, best_d = None, PAIR_M
-        for c in self.captures[-PAIR_LOOKBACK:]:
-            if (
-                c.leg != self.leg.name
-                or c.component_id == component_id
-                or c.capture_index in self._paired
-            ):
-                continue
-            d = float(np.linalg.norm(np.asarray(c.position_enu_m) - pos_enu))
-            if d <= best_d:
-                best, best_d = c, d
-        return best
+    def _partner(self, component_id: int, pos_enu: np.ndarray, utc_us: int) -> Capture | None:
+        """The other source's report of the photo this one reports: of the latest captures of
+        this leg from another component, not yet paired, the nearest in ``time_utc`` within
+        :data:`PAIR_S`, else the nearest in position within :data:`PAIR_M`."""
+        others = [
+            c
+            for c in self.captures[-PAIR_LOOKBACK:]
+            if c.leg == self.leg.name
+            and c.component_id != component_id
+            and c.capture_index not in self._paired
+        ]
+        timed = [
+            (abs(self._utc_us[c.capture_index] - utc_us) / 1e6, c)
+            for c in others
+            if utc_us and self._utc_us.get(c.capture_index)
+        ]
+        near = [(float(np.linalg.norm(np.asarray(c.position_enu_m) - pos_enu)), c) for c in others]
+        for pairs, limit in ((timed, PAIR_S), (near, PAIR_M)):
+            within = [(d, c.capture_index, c) for d, c in pairs if d <= limit]
+            if within:
+                return min(within)[2]
+        return None
 
     def add(
         self,
@@ -335,7 +350,9 @@ class PhotoTracker:
             return g_err, good and success
 
         duplicate_of = None
-        partner = self._partner(component_id, pos_enu)
+        utc_us = int(fields.get("time_utc") or 0)
+        self._utc_us[len(self.captures)] = utc_us
+        partner = self._partner(component_id, pos_enu, utc_us)
         twin = None if partner is None else self._matched.get(partner.capture_index)
         if partner is not None:
             self._paired |= {partner.capture_index, len(self.captures)}
