@@ -699,7 +699,9 @@ def write_doc(
     doc.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(
         doc.with_suffix(".json"),
-        json.dumps({"results": results, "sizes": sizes}, indent=1, default=float),
+        json.dumps(
+            {"config": config.name, "results": results, "sizes": sizes}, indent=1, default=float
+        ),
     )
     if results:
         plot(results, plot_path)
@@ -788,16 +790,28 @@ def write_doc(
     atomic_write_text(doc, "\n".join(lines) + "\n")
 
 
-def collected(sources: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def collected(
+    sources: list[Path],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], set[str]]:
     """The scene results and size rows of work folders (``*/results.json``, ``sizes.json``)
-    and of docs' results (``benchmark.json``), in the order given; a scene met twice keeps its
-    later results in its first place."""
+    and of docs' results (``benchmark.json``), in the order given (a scene met twice keeps its
+    later results in its first place), and the config names the docs' results were run with."""
     scenes: dict[str, dict[str, Any]] = {}
     scaling: list[dict[str, Any]] = []
+    configs: set[str] = set()
     for src in sources:
         if src.is_file():
-            kept = json.loads(src.read_text())
+            try:
+                kept = json.loads(src.read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"--collect: {src} is not JSON ({exc})") from None
+            if not isinstance(kept, dict) or not {"results", "sizes"} <= set(kept):
+                raise ValueError(
+                    f"--collect: {src} has no 'results' and 'sizes': "
+                    "give a doc's results (benchmark.json) or a work folder"
+                )
             found, sizes = kept["results"], kept["sizes"]
+            configs |= {kept["config"]} if kept.get("config") else set()
         elif src.is_dir():
             found = [json.loads(p.read_text()) for p in sorted(src.glob("*/results.json"))]
             sizes = (
@@ -806,12 +820,12 @@ def collected(sources: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str,
                 else []
             )
         else:
-            raise SystemExit(
+            raise ValueError(
                 f"--collect: {src} is neither a work folder nor a doc's results (.json)"
             )
         scenes |= {res["scene"]: res for res in found}
         scaling += sizes
-    return list(scenes.values()), scaling
+    return list(scenes.values()), scaling, configs
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -848,8 +862,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
     args = ap.parse_args(argv)
     if args.collect:
-        results, scaling = collected(args.collect)
-        write_doc(results, scaling, args.doc, argv, args.config)
+        try:
+            results, scaling, configs = collected(args.collect)
+        except ValueError as exc:
+            ap.error(str(exc))
+        config = args.config
+        if "--config" not in argv and len(configs) == 1:
+            config = Path(configs.pop())  # what the collected results were run with
+        write_doc(results, scaling, args.doc, argv, config)
         sys.stdout.write(args.doc.read_text())
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
