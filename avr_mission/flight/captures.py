@@ -45,6 +45,7 @@ WINDOW_BEHIND = 3
 WINDOW_AHEAD = 1
 WINDOW_PENALTY_M = 1000.0
 GIMBAL_TOLERANCE_DEG = 2.0
+"""A photo aimed further than this from its planned optical axis counts as missed."""
 PAIR_S = 0.3
 """Two sources' reports this close in ``time_utc`` (seconds) can be of one photo: the two of one
 trigger lie a millisecond apart in the simulation, the next trigger a second or more of vehicle
@@ -55,7 +56,6 @@ photo; the two of one trigger lie 0.1-0.7 m apart in the simulation (the autopil
 against the camera's true position), two views a metre or more."""
 PAIR_LOOKBACK = 6
 """The other source's report of a photo is among the latest this many captures."""
-"""A photo aimed further than this from its planned optical axis counts as missed."""
 
 
 def quat_to_euler_deg(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -246,11 +246,7 @@ class PhotoTracker:
     def leg_missing(self) -> list[PlannedPhoto]:
         """Photos of the current leg without a good photo (none, or only off ones)."""
         done = self.confirmed
-        return [
-            p
-            for p in self.leg.photos
-            if (p.source_index if p.source_index is not None else p.index) not in done
-        ]
+        return [p for p in self.leg.photos if p.original_index not in done]
 
     def is_duplicate(self, component_id: int, image_index: int) -> bool:
         return (component_id, image_index) in self._seen
@@ -363,8 +359,7 @@ class PhotoTracker:
         if dup is not None:
             # a second report of a photo this leg already has (another source, a resend)
             best, duplicate_of = None, dup
-            dup_source = dup.source_index if dup.source_index is not None else dup.index
-            if q_is_earth and dup_source in self.off and judged(dup, dup_err)[1]:
+            if q_is_earth and dup.original_index in self.off and judged(dup, dup_err)[1]:
                 # the camera's own attitude of a photo the autopilot's report had off: that
                 # was the vehicle heading (interpolated between attitude samples) plus the
                 # commanded gimbal angles; the camera's is measured, and it decides
@@ -375,7 +370,7 @@ class PhotoTracker:
         view_id = None
         if best is not None:
             self._leg_done.add(best.index)
-            source = best.source_index if best.source_index is not None else best.index
+            source = best.original_index
             view_id = best.view_id
             gimbal_err, good = judged(best, best_err)
             status = "ok" if good else "off"
@@ -385,11 +380,7 @@ class PhotoTracker:
             elif source not in self.ok:
                 self.off.add(source)
         elif duplicate_of is not None:
-            source = (
-                duplicate_of.source_index
-                if duplicate_of.source_index is not None
-                else duplicate_of.index
-            )
+            source = duplicate_of.original_index
             view_id = duplicate_of.view_id
         matched = best if best is not None else duplicate_of
         if matched is not None:

@@ -101,6 +101,11 @@ class PlannedPhoto:
     """Index of this photo in the original mission (a sub-mission's photos keep it)."""
 
     @property
+    def original_index(self) -> int:
+        """Index of this photo in the original mission (``source_index``, else ``index``)."""
+        return self.source_index if self.source_index is not None else self.index
+
+    @property
     def camera_yaw_deg(self) -> float | None:
         """Planned camera heading clockwise from north, from the gimbal flags' meaning."""
         g = 0.0 if self.gimbal_yaw_deg is None else self.gimbal_yaw_deg
