@@ -265,26 +265,17 @@ def test_the_cameras_own_attitude_decides_a_photo_the_autopilot_report_had_off(
     assert first.status == "off"
     assert first.gimbal_error_deg is not None and first.gimbal_error_deg > 5.0
     assert p in tracker.leg_missing() and p.index not in tracker.confirmed
-    cam = tracker.add(
-        2,
-        100,
-        report(4, list(euler_to_quaternion(0.0, -75.0, 88.0))),
-        p.item_index,
-        113.0,
-        q_is_earth=True,
-    )
+
+    def camera(t_ns: int, image_index: int, yaw_deg: float) -> Any:
+        q = list(euler_to_quaternion(0.0, -75.0, yaw_deg))  # earth-frame, as a camera has it
+        return tracker.add(t_ns, 100, report(image_index, q), p.item_index, 113.0, q_is_earth=True)
+
+    cam = camera(2, 4, 88.0)
     assert cam.status == "ok" and cam.planned_photo == p.index
     assert cam.gimbal_error_deg is not None and cam.gimbal_error_deg < 1.0
     assert p.index in tracker.confirmed
     # a camera report of a photo already good stays a second report
-    again = tracker.add(
-        3,
-        100,
-        report(5, list(euler_to_quaternion(0.0, -75.0, 60.0))),
-        p.item_index,
-        113.0,
-        q_is_earth=True,
-    )
+    again = camera(3, 5, 60.0)
     assert again.status == "extra" and p.index in tracker.confirmed
 
 
