@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 console = Console(soft_wrap=True)  # paths left whole, as avr_mission.cli.console
+
+
+def _models(parts: list[dict[str, Any]]) -> str:
+    """'2 (64 + 19 photos), 1 dropped': the mapper's models kept and joined."""
+    kept = [str(p["images"]) for p in parts if p["kept"]]
+    text = f"{len(kept)} ({' + '.join(kept)} photos)"
+    dropped = len(parts) - len(kept)
+    return text + (f", {dropped} dropped" if dropped else "")
 
 
 def _fmt(v: object, spec: str = ".2f") -> str:
@@ -87,6 +95,7 @@ def register(app: typer.Typer) -> None:
         rows = [
             ("model", r["model"].upper()),
             ("photos registered", f"{r['images_registered']} / {r['images_total']}"),
+            ("models joined", _models(r.get("models", []))),
             ("photos extracted now", str(r["images_extracted"])),
             ("image pairs matched", str(r["image_pairs_matched"])),
             ("points", str(r["points"])),

@@ -9,9 +9,13 @@ The steps, each a function over the COLMAP database (``database.db``):
    its nearest logged neighbours), with COLMAP's watermark check off (it drops true nadir
    pairs). COLMAP skips pairs the database already holds, so a later visit matches only the
    new pairs.
-3. :func:`map_and_align` — incremental mapping, the largest model kept, a Sim3 that aligns the
-   camera centres to the logged positions (``align_reconstruction_to_locations``, RANSAC), then
-   bundle adjustment in the mission's ENU frame.
+3. :func:`map_and_align` — incremental mapping; every model COLMAP makes is aligned by a Sim3
+   of its camera centres to their logged positions (``align_reconstruction_to_locations``,
+   RANSAC) and bundle-adjusted in the mission's ENU frame, and the models are joined into one.
+   Photos that do not connect to the largest model (a run of low views under a deck, say)
+   form models of their own; the logged positions put them in the same frame, so they are
+   kept rather than dropped. A model whose camera centres lie nearly on one line is dropped:
+   a Sim3 from them leaves the roll about that line free.
 
 Image names are ``<visit folder name>/<photo>``; the photos are reached through an image root
 of symbolic links (one per visit) made for the run, so the visits may live anywhere.
@@ -24,6 +28,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -166,16 +171,40 @@ def match(db_path: Path, cfg: ReconConfig) -> int:
         db.close()
 
 
+MIN_MODEL_SPREAD_M = 0.5
+"""A model besides the largest is kept only when its logged camera positions spread at least
+this far (RMS, metres) across their main line: a Sim3 fitted to a nearly straight row of
+cameras cannot fix the model's roll about that row. (Measured on the truss bridge: a model of
+11 low views with a spread of 0.77 m placed its shared photo 0.20 m and 2.9 deg from the
+largest model's estimate of it.)"""
+
+
+@dataclass
+class ModelPart:
+    """One COLMAP model of a mapping run, as it was judged."""
+
+    images: int
+    kept: bool
+    align_rms_m: float | None
+    why: str
+    """Why it was dropped; empty when kept."""
+
+    def to_json(self) -> dict[str, Any]:
+        rms = None if self.align_rms_m is None else round(self.align_rms_m, 4)
+        return {"images": self.images, "kept": self.kept, "align_rms_m": rms, "why": self.why}
+
+
 @dataclass
 class MappedModel:
     """The mapped, aligned and adjusted model and what each step took."""
 
     reconstruction: pycolmap.Reconstruction
-    enu_from_model: pycolmap.Sim3d
-    """The Sim3 that took the mapper's frame to ENU metres."""
+    """Every kept model in ENU metres, joined."""
     align_residual_m: float
     """RMS distance of the registered camera centres to their logged positions after BA."""
     times_s: dict[str, float]
+    parts: list[ModelPart]
+    """The mapper's models, largest first: the first is the one the others were joined to."""
 
 
 def map_and_align(
@@ -186,7 +215,8 @@ def map_and_align(
     cfg: ReconConfig,
     earlier_model: Path | None = None,
 ) -> MappedModel:
-    """Incremental mapping, Sim3 alignment to the logged positions, bundle adjustment.
+    """Incremental mapping, Sim3 alignment of each model to the logged positions, bundle
+    adjustment, and the models joined into one.
 
     With ``earlier_model`` (the COLMAP model of an earlier reconstruction whose database this
     one extends) the mapper starts from it and registers only the new photos, instead of
@@ -196,7 +226,7 @@ def map_and_align(
     ------
     ReconstructionError
         No model, fewer than ``cfg.min_registered_fraction`` of the photos registered, or no
-        alignment to the logged positions.
+        alignment of the largest model to the logged positions.
     """
     times: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -221,38 +251,138 @@ def map_and_align(
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
     where = ", ".join(dict.fromkeys(str(p.file.parent) for p in photos))
-    rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
-    n_reg = rec.num_reg_images() if rec is not None else 0
-    if rec is None or n_reg < need:
-        raise ReconstructionError(
+    ranked = sorted(models.values(), key=lambda r: r.num_reg_images(), reverse=True)
+
+    def too_few(n_reg: int) -> ReconstructionError:
+        return ReconstructionError(
             f"{where}: only {n_reg} of {len(photos)} photos registered (need {need}, "
             f"recon.min_registered_fraction = {cfg.min_registered_fraction}); the photos "
             "overlap too little or lack texture, fly with more overlap"
         )
-    t0 = time.perf_counter()
+
+    if not ranked:
+        raise too_few(0)
     priors = {p.name: p.prior_position_enu_m for p in photos}
-    names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
-    locations = np.array([priors[n] for n in names], dtype=np.float64)
-    ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
-    sim3 = pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
-    if sim3 is None:
-        raise ReconstructionError(
-            f"{db_path}: the model cannot be aligned to the logged positions (no Sim3 with "
-            f"3 cameras within recon.align_max_error_m = {cfg.align_max_error_m} m); check "
-            "the photos' prior_position_enu_m"
-        )
-    rec.transform(sim3)
-    times["align"] = time.perf_counter() - t0
+    t_align = t_ba = 0.0
+    parts: list[ModelPart] = []
+    kept: list[pycolmap.Reconstruction] = []
+    for k, rec in enumerate(ranked):
+        t0 = time.perf_counter()
+        names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
+        locations = np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
+        why = "" if k == 0 else _unfit_to_align(locations)
+        sim3 = None
+        if not why:
+            ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
+            sim3 = pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
+        if sim3 is None:
+            if k == 0:
+                raise ReconstructionError(
+                    f"{db_path}: the model cannot be aligned to the logged positions (no Sim3 "
+                    f"with 3 cameras within recon.align_max_error_m = {cfg.align_max_error_m} "
+                    "m); check the photos' prior_position_enu_m"
+                )
+            why = why or (
+                f"no Sim3 with 3 cameras within recon.align_max_error_m = {cfg.align_max_error_m} m"
+            )
+            t_align += time.perf_counter() - t0
+            parts.append(ModelPart(len(names), False, None, why))
+            log.info("dropped a model of %d photos: %s", len(names), why)
+            continue
+        rec.transform(sim3)
+        t_align += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        _adjust(rec, cfg)
+        t_ba += time.perf_counter() - t0
+        parts.append(ModelPart(len(names), True, _rms(rec, names, locations), ""))
+        kept.append(rec)
     t0 = time.perf_counter()
+    joined = kept[0]
+    for other in kept[1:]:
+        join_model(joined, other)
+    times["align"] = t_align + time.perf_counter() - t0
+    times["ba"] = t_ba
+    n_reg = joined.num_reg_images()
+    if n_reg < need:
+        raise too_few(n_reg)
+    names = [img.name for img in joined.images.values() if img.has_pose and img.name in priors]
+    locations = np.array([priors[n] for n in names], dtype=np.float64)
+    residual = _rms(joined, names, locations)
+    log.info(
+        "aligned %d cameras in %d model(s) to their logged positions: RMS %.3f m",
+        len(names),
+        len(kept),
+        residual,
+    )
+    return MappedModel(joined, residual, times, parts)
+
+
+def _unfit_to_align(locations: np.ndarray) -> str:
+    """Why a Sim3 from these logged camera positions would not fix a model; empty when it would."""
+    if len(locations) < 3:
+        return f"{len(locations)} photo(s) with a logged position, a Sim3 needs 3"
+    spread = np.linalg.svd(locations - locations.mean(axis=0), compute_uv=False)
+    across = float(spread[1] / np.sqrt(len(locations)))
+    if across < MIN_MODEL_SPREAD_M:
+        return (
+            f"its cameras lie on a line ({across:.2f} m across it, MIN_MODEL_SPREAD_M = "
+            f"{MIN_MODEL_SPREAD_M} m): the roll about it is free"
+        )
+    return ""
+
+
+def _adjust(rec: pycolmap.Reconstruction, cfg: ReconConfig) -> None:
+    """Bundle adjustment of every registered image, the intrinsics fixed, the gauge fixed by
+    two cameras: what ``pycolmap.bundle_adjustment`` does, without the heading it logs at glog
+    INFO whatever ``minloglevel`` says."""
     ba = pycolmap.BundleAdjustmentOptions(
         refine_focal_length=False, refine_principal_point=False, refine_extra_params=False
     )
     ba.print_summary = False
     ba.ceres.solver_options.num_threads = cfg.num_threads
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        config.add_image(image_id)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     quiet_glog()
-    pycolmap.bundle_adjustment(rec, ba)
-    times["ba"] = time.perf_counter() - t0
+    pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+
+
+def _rms(rec: pycolmap.Reconstruction, names: list[str], locations: np.ndarray) -> float:
+    """RMS distance (m) of the named images' camera centres to ``locations``."""
     centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
-    residual = float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1))))
-    log.info("aligned %d cameras to their logged positions: RMS %.3f m", len(names), residual)
-    return MappedModel(rec, sim3, residual, times)
+    return float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1))))
+
+
+def join_model(into: pycolmap.Reconstruction, other: pycolmap.Reconstruction) -> int:
+    """Add ``other``'s registered images and its points to ``into`` (both in one frame).
+
+    COLMAP's models may share a few images (``max_model_overlap``): ``into`` keeps its own
+    pose of those, and ``other``'s points keep only their observations in the images they
+    bring (a point left with fewer than two is not added). Returns the images added."""
+    added = []
+    for image_id, img in other.images.items():
+        if not img.has_pose or into.exists_image(image_id):
+            continue
+        src = other.frames[img.frame_id]
+        frame = pycolmap.Frame(
+            frame_id=src.frame_id, rig_id=src.rig_id, rig_from_world=src.rig_from_world
+        )
+        for data_id in src.data_ids:
+            frame.add_data_id(data_id)
+        into.add_frame(frame)
+        points2d = pycolmap.Point2DList([pycolmap.Point2D(p.xy) for p in img.points2D])
+        copy = pycolmap.Image(
+            name=img.name, points2D=points2d, camera_id=img.camera_id, image_id=image_id
+        )
+        copy.frame_id = img.frame_id
+        into.add_image(copy)
+        into.register_frame(src.frame_id)
+        added.append(image_id)
+    new = set(added)
+    for point in other.points3D.values():
+        track = [e for e in point.track.elements if e.image_id in new]
+        if len(track) >= 2:
+            into.add_point3D(point.xyz, pycolmap.Track(track), point.color)
+    into.update_point_3d_errors()
+    return len(added)
