@@ -83,6 +83,10 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     moved["mission"]["plannedHomePosition"][2] += 1.0
     (tmp_path / "moved.plan").write_text(json.dumps(moved))
     assert benchmark.reused_loop(site / "loop" / "zigzag", [tmp_path / "moved.plan"], []) is None
+    # --rejudge reconstructs again from a flight only where it flew today's mission
+    flown = site / "loop" / "zigzag" / "zigzag"
+    assert benchmark.flown_as_planned(flown, zz[0])
+    assert not benchmark.flown_as_planned(flown, tmp_path / "moved.plan")
     v2 = sorted((site / "visit2").glob("mission*.plan"))
     assert benchmark.reused_loop(site / "loop" / "visit2", v2, []) is None  # not after visit 1
     first = [Path(v) for v in again["_visits"]]

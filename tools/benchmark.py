@@ -259,14 +259,17 @@ def loop_metrics(
     visits: list[Path] | None = None,
     from_recon: Path | None = None,
     area: Path | None = None,
+    reuse_flights: bool = False,
 ) -> dict[str, Any]:
     """fly (simulated PX4) -> render the photos -> reconstruct -> evaluate, one plan.
 
     Each of the plan's ``missions`` (one per battery) is flown and rendered as a visit of its
     own; all are reconstructed together. ``scene``: what the camera renders (a mesh or a
     ``scene.json``). ``visits`` / ``from_recon``: earlier visits reconstructed together with
-    this one (visits 2 and 3); ``area``: the site's polygon the proxy is cropped to.
-    Returns the table's loop columns, the recon folder and the visits.
+    this one (visits 2 and 3); ``area``: the site's polygon the proxy is cropped to;
+    ``reuse_flights``: a visit folder that already holds this mission flown and rendered
+    (:func:`flown_as_planned`) is not flown again. Returns the table's loop columns, the recon
+    folder and the visits.
     """
     from avr_mission.flight.fly import fly
     from avr_mission.render.visit import render_visit
@@ -275,8 +278,9 @@ def loop_metrics(
     for k, one in enumerate(missions, start=1):
         # visit folders are named apart: COLMAP stores photos as <visit folder>/<photo>
         visit = out / (out.name if len(missions) == 1 else f"{out.name}-{k}")
-        fly(one, cfg, log_path=visit / "flight.mcap", sitl="builtin")
-        render_visit(visit / "flight.mcap", scene, visit, cfg)
+        if not (reuse_flights and flown_as_planned(visit, one)):
+            fly(one, cfg, log_path=visit / "flight.mcap", sitl="builtin")
+            render_visit(visit / "flight.mcap", scene, visit, cfg)
         flown.append(visit)
     return judge_visits([*(visits or []), *flown], truth, cfg, out, from_recon, area)
 
@@ -303,17 +307,31 @@ def judge_visits(
     return _loop_values(rec.report, m, out, all_visits)
 
 
-def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[str, Any] | None:
-    """The loop columns a finished earlier run left in ``out`` (``--resume``), else None.
-
-    Only a run that flew the photos of these very ``missions`` (each visit's flight log holds
-    its planned photos, with the home) after these ``earlier`` visits is reused: a plan whose
-    photos changed since is flown again. (The ``.plan`` files themselves differ from run to
-    run: they carry the planning times.)"""
+def flown_as_planned(visit: Path, mission_path: Path) -> bool:
+    """Whether ``visit`` holds this mission flown and rendered: its flight log holds the
+    mission's planned photos and home, and its ``photos.json`` (written last) is there. (The
+    ``.plan`` files themselves differ from run to run: they carry the planning times.)"""
     from avr_mission.flight.items import planned_photos, read_mission
     from avr_mission.flight.log import read_flight_log
     from avr_mission.flight.schemas import METADATA_NAME
+    from avr_mission.render.visit import MANIFEST
 
+    log = visit / "flight.mcap"
+    if not (log.is_file() and (visit / MANIFEST).is_file()):
+        return False
+    meta = read_flight_log(log).metadata.get(METADATA_NAME, {})
+    mission = read_mission(mission_path)
+    photos = [p.to_json() for p in planned_photos(mission.items, mission.view_ids)]
+    home = [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m]
+    return bool(meta.get("planned_photos") == photos and meta.get("planned_home") == home)
+
+
+def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[str, Any] | None:
+    """The loop columns a finished earlier run left in ``out`` (``--resume``), else None.
+
+    Only a run that flew the photos of these very ``missions`` (:func:`flown_as_planned`)
+    after these ``earlier`` visits is reused: a plan whose photos changed since is flown
+    again."""
     report, metrics = out / "recon" / "report.json", out / "eval" / "metrics.json"
     if not (report.is_file() and metrics.is_file()):
         return None
@@ -322,16 +340,8 @@ def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[st
     flown = visits[len(earlier) :]
     if visits[: len(earlier)] != earlier or len(flown) != len(missions):
         return None
-    for visit, path in zip(flown, missions, strict=True):
-        log = visit / "flight.mcap"
-        if not log.is_file():
-            return None
-        meta = read_flight_log(log).metadata.get(METADATA_NAME, {})
-        mission = read_mission(path)
-        photos = [p.to_json() for p in planned_photos(mission.items, mission.view_ids)]
-        home = [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m]
-        if meta.get("planned_photos") != photos or meta.get("planned_home") != home:
-            return None
+    if not all(flown_as_planned(v, m) for v, m in zip(flown, missions, strict=True)):
+        return None
     return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
 
 
@@ -357,13 +367,21 @@ def _loop_values(
 
 
 def run_loop(
-    scene: Scene, cfg: cfgmod.Config, rows: list[Row], work: Path, resume: bool = False
+    scene: Scene,
+    cfg: cfgmod.Config,
+    rows: list[Row],
+    work: Path,
+    resume: bool = False,
+    rejudge: bool = False,
 ) -> list[Row]:
     """The loop columns of every row, and the paper's protocol: ours planned on the zig-zag's
     reconstruction (visit 2), then its next visit (visit 3).
 
     ``resume``: rows whose reconstruction and evaluation an earlier run finished in ``work``
-    are read back, not run again."""
+    are read back, not run again. ``rejudge``: every row is reconstructed and evaluated
+    again, from the flights an earlier run left in ``work`` where they fly today's missions
+    (after a change to the reconstruction or the evaluation). With either, a flight that
+    matches is not flown again."""
     from avr_mission.demo.pipeline import write_truth
 
     name = scene.name
@@ -372,7 +390,7 @@ def run_loop(
     def loop(missions: list[Path], out: Path, base: Row | None = None) -> dict[str, Any]:
         earlier = base.values if base is not None else {}
         before = [Path(v) for v in earlier.get("_visits", [])]
-        if resume and (done := reused_loop(out, missions, before)) is not None:
+        if resume and not rejudge and (done := reused_loop(out, missions, before)):
             return done
         return loop_metrics(
             missions,
@@ -383,6 +401,7 @@ def run_loop(
             visits=before,
             from_recon=Path(earlier["_recon"]) if "_recon" in earlier else None,
             area=scene.area,
+            reuse_flights=resume or rejudge,
         )
 
     for row in rows:
@@ -501,9 +520,10 @@ def run_scene(
     loop: bool = True,
     overrides: dict[str, dict[str, Any]] | None = None,
     resume: bool = False,
+    rejudge: bool = False,
 ) -> dict[str, Any]:
     """Every method on one scene at our photo count, and the tour comparison; ``overrides``
-    (already applied to ``cfg0``) are recorded with the results; ``resume``: see
+    (already applied to ``cfg0``) are recorded with the results; ``resume``, ``rejudge``: see
     :func:`run_loop`."""
     name, mesh = scene.name, scene.mesh
     home = HOMES.get(name) or home_for(mesh, scene.synthetic)
@@ -536,7 +556,7 @@ def run_scene(
         row, _ = plan_one(mesh, cfg, method, target, work / name / method)
         rows.append(row)
     if loop and loop_stages_available():
-        rows = run_loop(scene, cfg, rows, work, resume)
+        rows = run_loop(scene, cfg, rows, work, resume, rejudge)
     out = {
         "scene": name,
         "mesh": str(mesh),
@@ -848,6 +868,13 @@ def main(argv: list[str] | None = None) -> int:
         "made again (they are deterministic), and a plan whose photos changed is flown again",
     )
     ap.add_argument(
+        "--rejudge",
+        action="store_true",
+        help="as --resume, but reconstruct and evaluate every row again from the flights and "
+        "photos an earlier run left in --out (after a change to reconstruct or evaluate); "
+        "a plan whose photos changed is flown again",
+    )
+    ap.add_argument(
         "--scenes", default="", help="only these scenes (comma-separated names); none: sizes only"
     )
     ap.add_argument(
@@ -904,7 +931,16 @@ def main(argv: list[str] | None = None) -> int:
     for scene in scenes:
         sys.stderr.write(f"scene {scene.name} ...\n")
         results.append(
-            run_scene(scene, cfg0, methods, args.out, not args.no_loop, overrides, args.resume)
+            run_scene(
+                scene,
+                cfg0,
+                methods,
+                args.out,
+                not args.no_loop,
+                overrides,
+                args.resume,
+                args.rejudge,
+            )
         )
         write_doc(
             results, [], args.doc, argv, args.config
