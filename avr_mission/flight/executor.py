@@ -21,18 +21,13 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
-import numpy as np
 from mavsdk.asyncio import MavsdkError
 
 from avr_mission.config import Config
 from avr_mission.errors import VehicleError
+from avr_mission.flight import retake
 from avr_mission.flight.captures import Leg, PhotoTracker, camera_report_fields
-from avr_mission.flight.items import (
-    NAV_RETURN_TO_LAUNCH,
-    MissionFile,
-    PlannedPhoto,
-    route_with_photos,
-)
+from avr_mission.flight.items import NAV_RETURN_TO_LAUNCH, MissionFile, PlannedPhoto
 from avr_mission.flight.link import MAVSDK_DROPS, Link, VehicleState
 from avr_mission.flight.log import FlightLogWriter
 from avr_mission.flight.mavitems import (
@@ -51,15 +46,6 @@ T = TypeVar("T")
 
 CAPTURE_GRACE_S = 2.0
 """After the last capture item, wait this long (wall clock) for late capture messages."""
-RETAKE_START_LIMIT_M = 5.0
-"""A retake is flown in the air only when the vehicle holds this close to the last view."""
-RETAKE_SETTLE_S = 2.0
-"""Least hold at a retaken photo's waypoint and NAV_DELAY after its capture (seconds of vehicle
-time). A retake flies the route backwards, so a view can follow a 180 deg turn. PX4 accepts
-the arrive waypoint as the heading first crosses the view's, overshoots it by up to 14 deg
-0.5 s later and is back within 2 deg 1.3 s after the crossing (the recording); a 1 s hold
-let the trigger fire at 8 deg off heading (a stress run of
-test_dropped_triggers_are_reflown_before_landing)."""
 HOLD_RTL_S = 30.0
 """Vehicle seconds hovering in Hold after the mission before the executor commands RTL."""
 FLUSH_INTERVAL_S = 0.5
@@ -495,14 +481,10 @@ class Executor:
             and pos is not None
         )
         if can and pos is not None:
-            last = self._leg.photos[-1]
-            here = self.frame.latlon_amsl_to_enu([pos[0], pos[1], pos[2]])[0]
-            alt = last.alt_m + (
-                self.tracker.home_amsl_m if last.alt_reference == "relative" else 0.0
+            dist = retake.off_route_m(
+                self.frame, pos, self._leg.photos[-1], self.tracker.home_amsl_m
             )
-            there = self.frame.latlon_amsl_to_enu([last.latitude_deg, last.longitude_deg, alt])[0]
-            dist = float(np.linalg.norm(here - there))
-            if dist > RETAKE_START_LIMIT_M:
+            if dist > retake.RETAKE_START_LIMIT_M:
                 self._event(
                     "warning",
                     f"holding {dist:.1f} m from the last view: no retake in "
@@ -515,24 +497,17 @@ class Executor:
             )
             return Outcome.PHOTOS_DONE
         self.report.retake_rounds += 1
-        wanted = {p.index for p in missing}
-        items, photos = route_with_photos(
-            tuple(self._leg.items),
-            self._leg.photos,
-            wanted,
-            in_air=True,
-            reverse=True,
-            settle_s=RETAKE_SETTLE_S,
+        leg = retake.air_leg(self._leg, missing, self.report.retake_rounds)
+        self._event(
+            "command", f"retake of views {ids}: {len(leg.items)} items back along the route"
         )
-        leg = LegPlan(f"retake-{self.report.retake_rounds}", items, photos)
-        self._event("command", f"retake of views {ids}: {len(items)} items back along the route")
         try:
             await self._upload(link, leg)
             await self._bounded("retake start", COMMAND_TIMEOUT_S, link.mission_raw.start_mission())
         except (MavsdkError, VehicleError) as exc:
             await self._return(link, f"retake upload/start failed ({exc})")
             return Outcome.PHOTOS_DONE
-        self._goto(State.RETAKE, f"{len(photos)} photo(s)")
+        self._goto(State.RETAKE, f"{len(leg.photos)} photo(s)")
         self._paused = False
         return await self._follow(link)
 

@@ -31,15 +31,15 @@ from avr_mission import __version__
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.fileio import atomic_write_text
+from avr_mission.flight import retake
 from avr_mission.flight.captures import PhotoTracker
-from avr_mission.flight.executor import RETAKE_SETTLE_S, Executor
+from avr_mission.flight.executor import Executor
 from avr_mission.flight.items import (
     MissionFile,
     PlannedPhoto,
     check_items,
     planned_photos,
     read_mission,
-    route_with_photos,
     write_mission,
 )
 from avr_mission.flight.log import FlightLogWriter, read_flight_log
@@ -418,9 +418,7 @@ def fly(
             writer.add_metadata(RESULT_METADATA_NAME, _result_meta(result))
             return result
         if taken:
-            items, sub = route_with_photos(
-                mission.items, photos, {p.index for p in remaining}, settle_s=RETAKE_SETTLE_S
-            )
+            items, sub = retake.route(mission.items, photos, {p.index for p in remaining})
             first = LegPlan("resume", items, sub)
         else:
             first = LegPlan("mission", list(mission.items), photos, from_file=mission_path)
@@ -534,9 +532,7 @@ def _run(
         home_amsl_m=tracker.home_amsl_m,
     )
     if missing:
-        items, sub = route_with_photos(
-            mission.items, photos, set(missing), settle_s=RETAKE_SETTLE_S
-        )
+        items, sub = retake.route(mission.items, photos, set(missing))
         kind = "retake" if status == "incomplete" else "remainder"
         out = writer.path.with_suffix(f".{kind}.plan")
         write_mission(out, mission, items, sub, kind=kind)
