@@ -2,7 +2,7 @@
 
 The logs hold what the executor writes for each photo (``/camera/image_captured`` from both
 components, ``/camera/capture``), so rendering replays them without a simulator. The visit
-folder must follow CONTRACTS.md 1, the MCAP with photos must open in mcap's reader with
+folder must follow ``docs/CONTRACTS.md`` 1, the MCAP with photos must open in mcap's reader with
 Foxglove's schema, and bad input must exit 2 naming the file, inputs untouched.
 """
 

@@ -10,4 +10,4 @@ the evaluation against the true mesh.
 """
 
 REPORT_FORMAT = "avr-mission recon 1"
-"""The ``format`` of ``recon.json`` (kept here, where readers of the report need no pycolmap)."""
+"""The ``format`` of ``report.json`` (kept here, where readers of the report need no pycolmap)."""

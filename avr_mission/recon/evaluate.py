@@ -1,6 +1,6 @@
 """``avr-mission evaluate RECON --truth TRUE.ply --out EVAL``: the reconstruction against truth.
 
-Figures (``metrics.json``, CONTRACTS.md section 4):
+Figures (``metrics.json``, ``docs/CONTRACTS.md`` section 4):
 
 - **accuracy**: distance of every reconstructed point to the true surface (exact closest
   point), mm: mean, median, p90; **precision** at tau: share of points within tau. Both over

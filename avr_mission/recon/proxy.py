@@ -48,7 +48,8 @@ EVIDENCE_PROPS = (
     "tri_angle_deg_median",
     "reproj_error_px_mean",
 )
-"""The per-face properties of ``proxy.ply`` (CONTRACTS.md section 2), 0 where no support."""
+"""The per-face properties of ``proxy.ply`` (``docs/CONTRACTS.md`` section 2), 0 where no
+support."""
 
 MIN_POINTS = 20
 """Fewer reconstructed points than this cannot make a proxy."""

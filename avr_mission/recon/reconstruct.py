@@ -143,7 +143,7 @@ def reconstruct(
     on_step: Callable[[str], None] | None = None,
     area: Path | None = None,
 ) -> ReconResult:
-    """Reconstruct one or more visits into ``out`` (CONTRACTS.md section 2).
+    """Reconstruct one or more visits into ``out`` (``docs/CONTRACTS.md`` section 2).
 
     Parameters
     ----------

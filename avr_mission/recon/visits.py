@@ -1,4 +1,4 @@
-"""Visit folders as ``reconstruct`` reads them (CONTRACTS.md section 1).
+"""Visit folders as ``reconstruct`` reads them (``docs/CONTRACTS.md`` section 1).
 
 A visit is ``VISIT/photos.json`` plus the JPEGs under ``VISIT/photos/``. Reconstruction uses
 only what a real flight knows: the photos, the camera intrinsics and the logged pose priors

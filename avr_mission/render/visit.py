@@ -1,4 +1,4 @@
-"""``render``: a flight log and the true mesh in, a visit folder out (``CONTRACTS.md`` 1).
+"""``render``: a flight log and the true mesh in, a visit folder out (``docs/CONTRACTS.md`` 1).
 
 The visit folder::
 
