@@ -334,6 +334,20 @@ def test_bad_reconstruction_exits_2_and_touches_nothing(
         code = main(["next", str(recon), "--config", str(cfg_path), "--out", str(out)])
         return code, capsys.readouterr().err
 
+    # a photo whose log had no heading at its capture, not registered: no look to judge it by
+    manifest = tmp_path / "visit1" / "photos.json"
+    good = manifest.read_text()
+    photos = json.loads(good)
+    photos["photos"][0]["prior_yaw_deg"] = None
+    manifest.write_text(json.dumps(photos))
+    report = json.loads((recon / "report.json").read_text())
+    report["images"][0]["registered"] = False
+    (recon / "report.json").write_text(json.dumps(report))
+    before = _tree_hash(tmp_path)
+    code, err = run()
+    assert code == 2 and "IMG_00001.jpg" in err and "prior_yaw_deg None" in err, err
+    assert _tree_hash(tmp_path) == before and not out.exists()
+    manifest.write_text(good)
     # a proxy without the reconstruction's evidence
     (recon / "proxy.ply").write_text(
         (recon / "proxy.ply").read_text().replace("point_density_per_m2", "density")

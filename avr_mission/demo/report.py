@@ -293,11 +293,9 @@ def plot_photos(run: DemoRun, path: Path, per_visit: int = 3) -> Path:
                 photo = photos[int(picks[j])]
                 with Image.open(Path(v["visit_dir"]) / "photos" / photo["name"]) as im:
                     ax.imshow(np.asarray(im))
-                ax.set_title(
-                    f"visit {v['visit']}: {photo['name']} (pitch "
-                    f"{photo.get('prior_pitch_deg', 0):.0f} deg)",
-                    fontsize=8,
-                )
+                pitch = photo.get("prior_pitch_deg")  # null where the log had no gimbal pitch
+                aim = "pitch not logged" if pitch is None else f"pitch {pitch:.0f} deg"
+                ax.set_title(f"visit {v['visit']}: {photo['name']} ({aim})", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""What the next visit reads from a reconstruction folder (CONTRACTS.md section 2).
+"""What the next visit reads from a reconstruction folder (``docs/CONTRACTS.md`` section 2).
 
 - ``RECON/proxy.ply``: the proxy mesh in ENU metres with the reconstruction's evidence per
   face (:data:`EVIDENCE_PROPS`).
@@ -174,6 +174,18 @@ def _photo_priors(visit: Path) -> dict[str, dict[str, Any]]:
     return {str(p.get("name")): p for p in photos if isinstance(p, dict)}
 
 
+def _logged_attitude(prior: dict[str, Any] | None) -> tuple[float, float] | None:
+    """(yaw, pitch) in degrees of a photos.json entry; None where either is missing, null
+    (``render`` writes null where the log had no heading or gimbal pitch) or not finite."""
+    if prior is None:
+        return None
+    try:
+        yaw, pitch = float(prior["prior_yaw_deg"]), float(prior["prior_pitch_deg"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return (yaw, pitch) if math.isfinite(yaw) and math.isfinite(pitch) else None
+
+
 def _captured_views(report: dict[str, Any], where: Path) -> CapturedViews:
     camera = photo_camera(report, where)
     visits = report.get("visits")
@@ -203,10 +215,19 @@ def _captured_views(report: dict[str, Any], where: Path) -> CapturedViews:
                 f"{where}: images[{i}] ({name}): visit {k} or position {p} is not valid"
             )
         prior = priors[k].get(Path(name).name)
-        if prior is not None:
-            look = _look(float(prior["prior_yaw_deg"]), float(prior["prior_pitch_deg"]))
+        attitude = _logged_attitude(prior)
+        if attitude is not None:
+            look = _look(*attitude)
         elif im.get("registered") and im.get("R_enu_from_cam") is not None:
             look = np.asarray(im["R_enu_from_cam"], dtype=np.float64)[:, 2]
+        elif prior is not None:
+            raise NextVisitError(
+                f"{folders[k] / 'photos.json'}: {Path(name).name} has no logged attitude "
+                f"(prior_yaw_deg {prior.get('prior_yaw_deg')!r}, prior_pitch_deg "
+                f"{prior.get('prior_pitch_deg')!r}: the flight log had no heading or gimbal "
+                "pitch at its capture) and it did not register; drop the photo from the "
+                "visit or reconstruct with it registered"
+            )
         else:
             raise NextVisitError(
                 f"{where}: images[{i}] ({name}): its logged attitude is not in "
