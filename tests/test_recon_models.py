@@ -77,9 +77,10 @@ def test_both_grids_register_in_one_model_in_enu(three_groups: tuple[dict, Path]
         if img["registered"]:
             registered[_group(img["name"])] += 1
             # each group sits where it was flown, though nothing ties it to the other
-            assert np.linalg.norm(
-                np.subtract(img["position_enu_m"], img["prior_position_enu_m"])
-            ) < 0.1
+            assert (
+                np.linalg.norm(np.subtract(img["position_enu_m"], img["prior_position_enu_m"]))
+                < 0.1
+            )
     assert registered["A"] >= 10 and registered["B"] >= 10
     rec = pycolmap.Reconstruction(out / "sparse" / "0")
     assert rec.num_reg_images() == report["images_registered"] == registered["A"] + registered["B"]
@@ -97,6 +98,4 @@ def test_the_row_of_photos_on_a_line_is_dropped_and_the_report_says_why(
     dropped = [m for m in report["models"] if not m["kept"]]
     assert len(dropped) == 1 and "line" in dropped[0]["why"], report["models"]
     assert dropped[0]["align_rms_m"] is None
-    assert not any(
-        img["registered"] for img in report["images"] if _group(img["name"]) == "C"
-    )
+    assert not any(img["registered"] for img in report["images"] if _group(img["name"]) == "C")
