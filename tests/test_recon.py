@@ -194,6 +194,35 @@ def test_second_visit_reuses_features_and_raises_completeness(runs: Runs) -> Non
     assert runs.metrics2["completeness"] > runs.metrics1["completeness"]
 
 
+def test_the_same_photos_reconstruct_the_same(runs: Runs, tmp_path: Path) -> None:
+    # the benchmark's figures must be repeatable: image ids in flight order (not in the order
+    # the extractor's threads finish), seeded two-view RANSAC, seeded mapping
+    again = reconstruct([runs.visit1], tmp_path / "again", runs.cfg).out
+    db1 = pycolmap.Database.open(runs.recon1 / "database.db")
+    db2 = pycolmap.Database.open(again / "database.db")
+    try:
+        names = [i.name for i in sorted(db1.read_all_images(), key=lambda i: i.image_id)]
+        assert names == sorted(names)  # flight order
+        assert {i.image_id: i.name for i in db2.read_all_images()} == dict(
+            enumerate(names, start=1)
+        )
+        pairs = [db.read_two_view_geometries() for db in (db1, db2)]
+        assert pairs[0][0] == pairs[1][0]
+        assert [len(g.inlier_matches) for g in pairs[0][1]] == [
+            len(g.inlier_matches) for g in pairs[1][1]
+        ]
+    finally:
+        db1.close()
+        db2.close()
+    a = pycolmap.Reconstruction(runs.recon1 / "sparse" / "0")
+    b = pycolmap.Reconstruction(again / "sparse" / "0")
+    assert a.num_points3D() == b.num_points3D() and a.num_reg_images() == b.num_reg_images()
+    # Ceres' two threads may sum in another order: the same model to far below a millimetre
+    for img in a.images.values():
+        other = b.find_image_with_name(img.name)
+        assert np.allclose(img.projection_center(), other.projection_center(), atol=1e-6)
+
+
 def _eave_points() -> np.ndarray:
     """(n, 2) xy points all around the house under the overhang (outside the walls)."""
     t = np.linspace(-0.8, 0.8, 11)

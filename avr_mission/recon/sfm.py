@@ -80,6 +80,29 @@ def _camera_id(db: pycolmap.Database, camera: Intrinsics) -> int:
     return int(db.write_camera(new))
 
 
+def _register_in_order(db: pycolmap.Database, camera_id: int, names: list[str]) -> None:
+    """Write the photos the database lacks, each with its frame, in flight order, before
+    extraction. The extractor's threads write new images in the order they finish, so the
+    image ids (and with them the mapper's choices) would change from run to run; with the
+    images there, it only adds their features."""
+    sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id)
+    rig = db.read_rig_with_sensor(sensor)
+    if rig is None:
+        new_rig = pycolmap.Rig()
+        new_rig.add_ref_sensor(sensor)
+        rig_id = int(db.write_rig(new_rig))
+    else:
+        rig_id = int(rig.rig_id)
+    for name in names:
+        if db.exists_image(name):
+            continue
+        image_id = db.write_image(pycolmap.Image(name=name, camera_id=camera_id))
+        frame = pycolmap.Frame()
+        frame.rig_id = rig_id
+        frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=image_id))
+        db.write_frame(frame)
+
+
 def extract(
     db_path: Path, image_root: Path, photos: list[Photo], camera: Intrinsics, cfg: ReconConfig
 ) -> int:
@@ -97,6 +120,7 @@ def extract(
         if not new:
             return 0
         camera_id = _camera_id(db, camera)
+        _register_in_order(db, camera_id, [p.name for p in new])
     finally:
         db.close()
     reader = pycolmap.ImageReaderOptions(
@@ -156,6 +180,7 @@ def match(db_path: Path, cfg: ReconConfig) -> int:
         num_threads=cfg.num_threads,
     )
     verification = pycolmap.TwoViewGeometryOptions(detect_watermark=False)
+    verification.ransac.random_seed = 0  # -1 (the default) seeds from the clock
     quiet_glog()
     pycolmap.match_spatial(
         db_path,
