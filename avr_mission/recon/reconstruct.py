@@ -1,7 +1,7 @@
 """``avr-mission reconstruct VISIT... --out RECON``: the stage as a readable list of steps.
 
 read visits -> database (copied from ``--from RECON`` when given) -> extract the new photos ->
-spatial matching of the new pairs -> mapping, Sim3 to ENU, bundle adjustment -> sparse/0 and
+spatial matching of the new pairs -> mapping, each model's Sim3 to ENU, joined -> sparse/0 and
 points.ply -> (dense MVS where CUDA is present) -> proxy.ply -> report.json.
 
 Everything is written under a hidden stage folder and moved into ``RECON`` at the end, so a
@@ -41,7 +41,7 @@ from avr_mission.recon.visits import Visit, read_visits
 
 log = logging.getLogger(__name__)
 
-STEPS = ("extract", "match", "map", "align", "ba", "dense", "mesh")
+STEPS = ("extract", "match", "map", "align", "dense", "mesh")
 
 
 @dataclass
@@ -200,9 +200,8 @@ def reconstruct(
                 model = sfm.map_and_align(
                     db, image_root, photos, Path(tmp) / "mapping", rc, earlier_model
                 )
-            for k in ("align", "ba"):
-                steps.times_s[k] = model.times_s[k]
-            steps.times_s["map"] -= model.times_s["align"] + model.times_s["ba"]
+            steps.times_s["align"] = model.times_s["align"]
+            steps.times_s["map"] -= model.times_s["align"]
             rec = model.reconstruction
             sparse = stage.path / "sparse" / "0"
             sparse.mkdir(parents=True)

@@ -11,7 +11,11 @@ The steps, each a function over the COLMAP database (``database.db``):
    new pairs.
 3. :func:`map_and_align` — incremental mapping; every model COLMAP makes is aligned by a Sim3
    of its camera centres to their logged positions (``align_reconstruction_to_locations``,
-   RANSAC) and bundle-adjusted in the mission's ENU frame, and the models are joined into one.
+   RANSAC) into the mission's ENU frame, and the models are joined into one. No bundle
+   adjustment follows the Sim3: the mapper's model is adjusted already, and a further one
+   left the reprojection error as it was (0.1422 px before and after, on the plant) while it
+   moved the model off its logged positions along the gauge (camera centres 0.25 -> 1.52 m RMS,
+   scale 4.5 % off), which put most of its points outside the site.
    Photos that do not connect to the largest model (a run of low views under a deck, say)
    form models of their own; the logged positions put them in the same frame, so they are
    kept rather than dropped. A model whose camera centres lie nearly on one line is dropped:
@@ -221,12 +225,12 @@ class ModelPart:
 
 @dataclass
 class MappedModel:
-    """The mapped, aligned and adjusted model and what each step took."""
+    """The mapped and aligned model and what each step took."""
 
     reconstruction: pycolmap.Reconstruction
     """Every kept model in ENU metres, joined."""
     align_residual_m: float
-    """RMS distance of the registered camera centres to their logged positions after BA."""
+    """RMS distance of the registered camera centres to their logged positions in ENU."""
     times_s: dict[str, float]
     parts: list[ModelPart]
     """The mapper's models, largest first: the first is the one the others were joined to."""
@@ -240,8 +244,8 @@ def map_and_align(
     cfg: ReconConfig,
     earlier_model: Path | None = None,
 ) -> MappedModel:
-    """Incremental mapping, Sim3 alignment of each model to the logged positions, bundle
-    adjustment, and the models joined into one.
+    """Incremental mapping, a Sim3 of each model to the logged positions, and the models
+    joined into one.
 
     With ``earlier_model`` (the COLMAP model of an earlier reconstruction whose database this
     one extends) the mapper starts from it and registers only the new photos, instead of
@@ -288,7 +292,7 @@ def map_and_align(
     if not ranked:
         raise too_few(0)
     priors = {p.name: p.prior_position_enu_m for p in photos}
-    t_align = t_ba = 0.0
+    t_align = 0.0
     parts: list[ModelPart] = []
     kept: list[pycolmap.Reconstruction] = []
     for k, rec in enumerate(ranked):
@@ -316,9 +320,6 @@ def map_and_align(
             continue
         rec.transform(sim3)
         t_align += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        _adjust(rec, cfg)
-        t_ba += time.perf_counter() - t0
         parts.append(ModelPart(len(names), True, _rms(rec, names, locations), ""))
         kept.append(rec)
     t0 = time.perf_counter()
@@ -326,7 +327,6 @@ def map_and_align(
     for other in kept[1:]:
         join_model(joined, other)
     times["align"] = t_align + time.perf_counter() - t0
-    times["ba"] = t_ba
     n_reg = joined.num_reg_images()
     if n_reg < need:
         raise too_few(n_reg)
@@ -354,23 +354,6 @@ def _unfit_to_align(locations: np.ndarray) -> str:
             f"{MIN_MODEL_SPREAD_M} m): the roll about it is free"
         )
     return ""
-
-
-def _adjust(rec: pycolmap.Reconstruction, cfg: ReconConfig) -> None:
-    """Bundle adjustment of every registered image, the intrinsics fixed, the gauge fixed by
-    two cameras: what ``pycolmap.bundle_adjustment`` does, without the heading it logs at glog
-    INFO whatever ``minloglevel`` says."""
-    ba = pycolmap.BundleAdjustmentOptions(
-        refine_focal_length=False, refine_principal_point=False, refine_extra_params=False
-    )
-    ba.print_summary = False
-    ba.ceres.solver_options.num_threads = cfg.num_threads
-    config = pycolmap.BundleAdjustmentConfig()
-    for image_id in rec.reg_image_ids():
-        config.add_image(image_id)
-    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    quiet_glog()
-    pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
 
 
 def _rms(rec: pycolmap.Reconstruction, names: list[str], locations: np.ndarray) -> float:
