@@ -99,3 +99,17 @@ def test_the_row_of_photos_on_a_line_is_dropped_and_the_report_says_why(
     assert len(dropped) == 1 and "line" in dropped[0]["why"], report["models"]
     assert dropped[0]["align_rms_m"] is None
     assert not any(img["registered"] for img in report["images"] if _group(img["name"]) == "C")
+
+
+def test_a_model_off_its_logged_positions_is_named() -> None:
+    from avr_mission.recon.sfm import off_its_positions
+
+    logged = np.array([[float(k), 0.0, 10.0] for k in range(20)])
+    # a good model: every camera within a few decimetres
+    good = logged + np.array([0.3, -0.2, 0.1])
+    assert off_its_positions(good, logged, 1.0) == ""
+    # half of an orbit mirrored to the far side (the truss's exhaustive structure scan)
+    bad = logged.copy()
+    bad[10:, 1] += 35.0
+    why = off_its_positions(bad, logged, 1.0)
+    assert "10 of 20 cameras within recon.align_max_error_m = 1.0 m" in why

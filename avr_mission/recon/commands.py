@@ -109,6 +109,8 @@ def register(app: typer.Typer) -> None:
             table.add_row(*row)
         table.caption = "files: " + ", ".join(str(p.relative_to(out)) for p in result.files)
         console.print(table)
+        for warning in r.get("warnings", []):
+            console.print(f"[bold yellow]warning[/]: {warning}")
         if r["model"] == "sparse":
             why = result.dense_skipped or "run with --dense on a CUDA build for a dense model"
             console.print(f"[bold yellow]the model is SPARSE[/] (SfM points only): {why}")

@@ -315,6 +315,7 @@ def _report(
         else 0.0,
         "align_rms_m": model.align_residual_m,
         "models": [part.to_json() for part in model.parts],
+        "warnings": list(model.warnings),
         "proxy": kind,
         "dense_points": dense_file,
         "times_s": {k: round(float(v), 3) for k, v in times_s.items()},

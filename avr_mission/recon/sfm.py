@@ -234,6 +234,8 @@ class MappedModel:
     times_s: dict[str, float]
     parts: list[ModelPart]
     """The mapper's models, largest first: the first is the one the others were joined to."""
+    warnings: list[str]
+    """What the user should know about the model (the largest one far from its positions)."""
 
 
 def map_and_align(
@@ -294,6 +296,7 @@ def map_and_align(
     priors = {p.name: p.prior_position_enu_m for p in photos}
     t_align = 0.0
     parts: list[ModelPart] = []
+    warnings: list[str] = []
     kept: list[pycolmap.Reconstruction] = []
     for k, rec in enumerate(ranked):
         t0 = time.perf_counter()
@@ -320,7 +323,21 @@ def map_and_align(
             continue
         rec.transform(sim3)
         t_align += time.perf_counter() - t0
-        parts.append(ModelPart(len(names), True, _rms(rec, names, locations), ""))
+        centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+        rms = _rms(rec, names, locations)
+        misfit = off_its_positions(centres, locations, cfg.align_max_error_m)
+        if misfit and k > 0:
+            parts.append(ModelPart(len(names), False, rms, misfit))
+            log.info("dropped a model of %d photos: %s", len(names), misfit)
+            continue
+        if misfit:
+            warnings.append(
+                f"the largest model ({len(names)} photos) is {misfit}: it is most likely "
+                "wrong (repeated structure matched to the wrong side, or a bent chain); "
+                "fly with more overlap or from fewer directions at a time"
+            )
+            log.warning(warnings[-1])
+        parts.append(ModelPart(len(names), True, rms, ""))
         kept.append(rec)
     t0 = time.perf_counter()
     joined = kept[0]
@@ -339,7 +356,31 @@ def map_and_align(
         len(kept),
         residual,
     )
-    return MappedModel(joined, residual, times, parts)
+    return MappedModel(joined, residual, times, parts, warnings)
+
+
+FIT_SHARE = 0.9
+"""An aligned model whose cameras lie within ``recon.align_max_error_m`` of their logged
+positions for less than this share of its photos does not fit them. Measured: in all 24
+models of the benchmark (three scenes, eight rows each) every camera lay within 1 m (at most
+0.77 m). The truss bridge's structure scan, matched exhaustively, registered all 96 photos in
+one model 22.4 m RMS from its positions (54 within 1 m; the inward-looking orbits matched the
+truss's far side to its near side), and the plant's model moved along the gauge by a bundle
+adjustment had 56 of 121 within 1 m."""
+
+
+def off_its_positions(centres: np.ndarray, locations: np.ndarray, max_error_m: float) -> str:
+    """Why a model's aligned camera ``centres`` do not fit their logged ``locations``; empty
+    when at least :data:`FIT_SHARE` of them lie within ``max_error_m``."""
+    d = np.linalg.norm(np.asarray(centres) - np.asarray(locations), axis=1)
+    within = int((d <= max_error_m).sum())
+    if within >= FIT_SHARE * len(d):
+        return ""
+    rms = float(np.sqrt(np.mean(d**2)))
+    return (
+        f"off its logged positions: {within} of {len(d)} cameras within "
+        f"recon.align_max_error_m = {max_error_m} m, RMS {rms:.1f} m"
+    )
 
 
 def _unfit_to_align(locations: np.ndarray) -> str:
