@@ -70,7 +70,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, ENU alignment, BA); write the COLMAP model, points.ply, proxy.ply and report.json."""  # noqa: E501
+        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined); write the COLMAP model, points.ply, proxy.ply and report.json."""  # noqa: E501
         from avr_mission import config as cfgmod
         from avr_mission.errors import ConfigError
         from avr_mission.recon.reconstruct import reconstruct as run
