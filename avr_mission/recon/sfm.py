@@ -323,8 +323,8 @@ def map_and_align(
             continue
         rec.transform(sim3)
         t_align += time.perf_counter() - t0
-        centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
-        rms = _rms(rec, names, locations)
+        centres = _centres(rec, names)
+        rms = _rms(centres, locations)
         misfit = off_its_positions(centres, locations, cfg.align_max_error_m)
         if misfit and k > 0:
             parts.append(ModelPart(len(names), False, rms, misfit))
@@ -349,7 +349,7 @@ def map_and_align(
         raise too_few(n_reg)
     names = [img.name for img in joined.images.values() if img.has_pose and img.name in priors]
     locations = np.array([priors[n] for n in names], dtype=np.float64)
-    residual = _rms(joined, names, locations)
+    residual = _rms(_centres(joined, names), locations)
     log.info(
         "aligned %d cameras in %d model(s) to their logged positions: RMS %.3f m",
         len(names),
@@ -397,9 +397,13 @@ def _unfit_to_align(locations: np.ndarray) -> str:
     return ""
 
 
-def _rms(rec: pycolmap.Reconstruction, names: list[str], locations: np.ndarray) -> float:
-    """RMS distance (m) of the named images' camera centres to ``locations``."""
-    centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+def _centres(rec: pycolmap.Reconstruction, names: list[str]) -> np.ndarray:
+    """(n, 3) camera centres of the named images."""
+    return np.array([rec.find_image_with_name(n).projection_center() for n in names])
+
+
+def _rms(centres: np.ndarray, locations: np.ndarray) -> float:
+    """RMS distance (m) of camera ``centres`` to ``locations``."""
     return float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1))))
 
 
