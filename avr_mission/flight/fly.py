@@ -556,6 +556,8 @@ async def _with_signals(executor: Executor) -> Any:
 
     installed = []
     for sig in (signal.SIGINT, signal.SIGTERM):
+        # no handler where the loop cannot take one: Windows' event loops raise
+        # NotImplementedError, a loop outside the main thread RuntimeError
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, on_signal, sig.name)
             installed.append(sig)
