@@ -176,7 +176,10 @@ def extract(
 
 def match(db_path: Path, cfg: ReconConfig) -> int:
     """Spatial matching from the pose priors; returns the number of image pairs in the database."""
-    matching = pycolmap.FeatureMatchingOptions(num_threads=cfg.num_threads)
+    # one thread: the two-view RANSAC's seeded generator is per thread, so with two the
+    # inliers of a pair depend on which pairs that thread verified before (measured: 2 of
+    # the truss zig-zag's 1102 pairs differed between two runs on two threads)
+    matching = pycolmap.FeatureMatchingOptions(num_threads=1)
     pairing = pycolmap.SpatialPairingOptions(
         ignore_z=False,
         max_num_neighbors=cfg.spatial_neighbors,
