@@ -111,6 +111,7 @@ def test_mavsdk_uploads_flies_photographs_and_returns():
     assert [(d.x, d.y) for d in down] == [(it.x, it.y) for it in items]
     assert out["progress"][-1] == (len(items) - 1, len(items))
     frame = LocalFrame(Origin(*HOME))
+    home_amsl_m = next(alt for _, why, alt in sim.nav.home_updates if why == "take-off")
     autopilot = [(t, c) for t, c in out["captures"] if c.component_id == 1]
     camera = [c for _, c in out["captures"] if c.component_id == 100]
     assert [c.index for _, c in autopilot] == [0, 1, 2] == [c.index for c in camera]
@@ -120,8 +121,11 @@ def test_mavsdk_uploads_flies_photographs_and_returns():
         enu = frame.latlon_amsl_to_enu([(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])[
             0
         ]
-        assert math.dist(enu, view.enu_m) < 1.0
+        # Relative-altitude items fly against the home PX4 set at take-off from its noisy GPS
+        # altitude (0.5 m std), so the height is judged against that home, not the true one.
+        assert math.dist(enu[:2], view.enu_m[:2]) < 1.0
         assert p.relative_altitude_m == pytest.approx(view.enu_m[2], abs=1.0)
+        assert p.absolute_altitude_m - home_amsl_m == pytest.approx(view.enu_m[2], abs=1.0)
         assert cap.attitude_euler_angle.pitch_deg == pytest.approx(view.pitch_deg, abs=2.0)
         before = [pitch for t, pitch in out["gimbal"] if t <= t_wall]
         assert before and abs(before[-1] - view.pitch_deg) < 2.0  # gimbal attitude at photo
