@@ -223,18 +223,17 @@ def test_a_capture_reported_before_the_next_attitude_is_judged_at_its_own_time()
 
     async def attitude_arrives() -> None:
         await asyncio.sleep(0.05)
-        state.heading_history.append((151_000, 79.0))
-        state.heading_deg = 79.0
+        state.add_heading(151_000, 79.0)
 
-    async def judge() -> float | None:
+    async def judge() -> tuple[float | None, float | None]:
         task = asyncio.create_task(attitude_arrives())
         heading = await state.heading_at_capture(150_750)
         await task
-        return heading
+        # nothing after it within the wait: the latest heading, as before
+        return heading, await state.heading_at_capture(160_000, wait_s=0.05)
 
-    assert asyncio.run(judge()) == pytest.approx(87.5)
-    # nothing after it within the wait: the latest heading, as before
-    assert asyncio.run(state.heading_at_capture(160_000, wait_s=0.05)) == 79.0
+    at_its_time, latest = asyncio.run(judge())
+    assert at_its_time == pytest.approx(87.5) and latest == 79.0
 
 
 def test_the_cameras_own_attitude_decides_a_photo_the_autopilot_report_had_off(

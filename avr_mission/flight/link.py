@@ -9,6 +9,7 @@ and wakes the executor (``VehicleState.changed``).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -142,6 +143,14 @@ class VehicleState:
         default_factory=lambda: deque(maxlen=HEADING_HISTORY_LEN)
     )
     """(vehicle time_boot_ms, heading_deg) of recent attitude messages."""
+    heading_in: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set on every attitude sample; not ``changed``, whose waiters would wake at its rate."""
+
+    def add_heading(self, time_boot_ms: int, heading_deg: float) -> None:
+        """Record an attitude sample's heading and wake :meth:`heading_at_capture`."""
+        self.heading_deg = heading_deg
+        self.heading_history.append((time_boot_ms, heading_deg))
+        self.heading_in.set()
 
     def heading_at(self, time_boot_ms: int | None) -> float | None:
         """Vehicle heading at the vehicle's ``time_boot_ms`` (interpolated), else the latest.
@@ -170,11 +179,13 @@ class VehicleState:
         at a high speed factor, and a vehicle still swinging about its waypoint yaw would be
         judged by where it pointed before. Waits at most ``wait_s``, then takes what is there.
         """
+        h = self.heading_history
         if time_boot_ms is not None:
-            deadline = time.monotonic() + wait_s
-            h = self.heading_history
-            while (not h or h[-1][0] < time_boot_ms) and time.monotonic() < deadline:
-                await asyncio.sleep(0.005)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(wait_s):
+                    while not h or h[-1][0] < time_boot_ms:
+                        self.heading_in.clear()
+                        await self.heading_in.wait()
         return self.heading_at(time_boot_ms)
 
     def touch(self) -> None:
@@ -403,9 +414,11 @@ class Link:
             async for q in tel.subscribe_attitude_quaternion():
                 state.q_ned = (q.w, q.x, q.y, q.z)
                 r = quat_to_matrix(q.w, q.x, q.y, q.z)
-                state.heading_deg = math.degrees(math.atan2(r[1, 0], r[0, 0])) % 360.0
+                heading = math.degrees(math.atan2(r[1, 0], r[0, 0])) % 360.0
                 if q.timestamp_us:
-                    state.heading_history.append((int(q.timestamp_us) // 1000, state.heading_deg))
+                    state.add_heading(int(q.timestamp_us) // 1000, heading)
+                else:
+                    state.heading_deg = heading
 
         async def home() -> None:
             async for h in tel.subscribe_home():
