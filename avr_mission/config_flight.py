@@ -57,9 +57,9 @@ class MissionConfig:
     descent_speed_m_s: float = 1.0
     """Vertical descent speed in m/s for the flight-time estimate (PX4 MPC_Z_VEL_MAX_DN), also
     used for the landing at the end of return to launch."""
-    accel_m_s2: float = 2.0
-    """Horizontal acceleration in m/s^2 for the flight-time estimate: every waypoint is
-    flown as a stop (accelerate, cruise, brake)."""
+    accel_m_s2: float = 3.0
+    """Horizontal acceleration in m/s^2 for the flight-time estimate (the vehicle's
+    MPC_ACC_HOR; PX4's default is 3): every waypoint is flown as a stop."""
 
 
 @dataclass(frozen=True)
@@ -139,10 +139,21 @@ class SimConfig:
     """Hover endurance on a full battery in seconds."""
     wind_m_s: tuple[float, float] = (0.0, 0.0)
     """Steady wind (east, north) in m/s."""
-    gps_noise_m: float = 0.2
+    gps_noise_m: float = 0.1
     """Standard deviation of the estimator's horizontal position error in metres (a
-    Gauss-Markov process, 5 s correlation; the vehicle flies its estimate). 0.2 spreads the
-    horizontal error at the trigger as recorded with PX4 SIH (p90 0.43 m, median 0.28 m)."""
+    Gauss-Markov process, 5 s correlation; the vehicle flies its estimate). With the velocity
+    error below, 0.1 spreads the horizontal error at the trigger as recorded with PX4 SIH
+    (median 0.27 m, p90 0.43 m; simulated 0.29-0.32 m and 0.46-0.50 m)."""
+    velocity_bias_m_s: float = 0.2
+    """Standard deviation of the estimator's horizontal velocity error in m/s (a Gauss-Markov
+    process of ``velocity_bias_tau_s``). The velocity loop holds the estimate, so the vehicle
+    drifts by the error and the position loop pulls it back at MPC_XY_TRAJ_P: a waypoint's
+    0.5 m acceptance radius can take seconds to reach. In the recording the estimated position
+    moves against the estimated velocity at 0.20-0.26 m/s (std per axis, ~3 s correlation),
+    and 12 % of the photos came more than 8 s after the one before; with 0 the simulated
+    vehicle flew that mission 15 % faster than PX4 (1210 s against 1418 s)."""
+    velocity_bias_tau_s: float = 3.0
+    """Correlation time of the velocity error, seconds."""
     home_alt_noise_m: float = 0.5
     """Standard deviation of the home altitude PX4 sets (continually while disarmed, then at
     arming and at take-off) from its noisy GPS altitude, metres; 0.5 as recorded with PX4 SIH.

@@ -7,6 +7,8 @@ No tests live here; test_sim_px4_calibration and tools/bench_flight.py import it
 
 from __future__ import annotations
 
+import csv
+import gzip
 import math
 import os
 from dataclasses import dataclass
@@ -139,3 +141,30 @@ def describe(f: PhotoFigures) -> str:
         f"{f.vertical_vs_plan_m.mean():+.2f} m (home {f.home_amsl_m:.2f} m), outside tolerance "
         f"{f.outside_tolerance():.1%}"
     )
+
+
+def _ulog_rows(topic: str) -> list[dict[str, str]]:
+    with gzip.open(FLIGHT / "ulog" / f"{topic}.csv.gz", "rt", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def recorded_photo_times_s() -> np.ndarray:
+    """PX4's time (seconds since boot) of every trigger of the mission leg: ``camera_trigger``
+    between the start of Mission mode (nav_state 3) and the first mode after it in
+    ``vehicle_status`` (254 triggers, the first 72.5 s, the last 1490.5 s)."""
+    status = [
+        (int(r["timestamp"]) / 1e6, int(r["nav_state"])) for r in _ulog_rows("vehicle_status")
+    ]
+    start = next(t for t, state in status if state == 3)
+    end = next(t for t, state in status if t > start and state != 3)
+    t = np.array([int(r["timestamp"]) / 1e6 for r in _ulog_rows("camera_trigger")])
+    return t[(t > start) & (t < end)]
+
+
+def simulated_photo_times_s(captures: list[Capture]) -> np.ndarray:
+    """The simulated vehicle's time of the first trigger of each photo item, in order."""
+    first: dict[int, float] = {}
+    for c in captures:
+        if c.compid == 1 and c.pose.mission_seq is not None:
+            first.setdefault(c.pose.mission_seq, c.pose.t_s)
+    return np.array(sorted(first.values()))

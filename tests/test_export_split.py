@@ -14,7 +14,7 @@ from avr_mission.export import prepare_missions, write_missions
 from avr_mission.export.items import MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT
 from avr_mission.export.qgc import read_plan
 from avr_mission.export.split import usable_budget_s
-from avr_mission.export.timing import flight_time_s, horizontal_time_s, leg_times_s
+from avr_mission.export.timing import flight_time_s, horizontal_time_s, leg_times_s, motions
 from avr_mission.export.validate import validate_plan_file
 from tests.test_export_fixtures import make_config, ring_plan
 
@@ -37,15 +37,31 @@ def tower_check(enu: np.ndarray) -> list[tuple[int, str]]:
     return out
 
 
-def test_timing_formula() -> None:
-    cfg = make_config(planning={"cruise_speed_m_s": 5.0}, mission={"accel_m_s2": 2.0})
-    # long leg: d / v + v / a ; short leg: 2 sqrt(d / a)
-    assert horizontal_time_s(100.0, 5.0, 2.0) == pytest.approx(20.0 + 2.5)
-    assert horizontal_time_s(8.0, 5.0, 2.0) == pytest.approx(2 * math.sqrt(4.0))
-    legs = leg_times_s([[0, 0, 10], [0, 0, 40], [0, 0, 10], [100, 0, 10]], cfg)
-    np.testing.assert_allclose(legs, [30.0 / 3.0, 30.0 / 1.0, 22.5])
-    t = flight_time_s([[0, 0, 10], [100, 0, 10], [0, 0, 10]], [0, 2.0, 0], cfg, (0, 0, 0))
-    assert t == pytest.approx(10 / 3.0 + 2 * 22.5 + 2.0 + cfg.mission.rtl_delay_s + 10 / 1.0)
+def test_timing_tables_fly_each_motion_as_the_simulated_px4() -> None:
+    cfg = make_config(planning={"cruise_speed_m_s": 5.0}, mission={"accel_m_s2": 3.0})
+    m = motions(cfg)
+    # past the tables a longer leg adds its excess at cruise speed; never quicker for longer
+    t = horizontal_time_s([100.0, 200.0], cfg)
+    assert t[1] - t[0] == pytest.approx(100.0 / 5.0, rel=1e-6)
+    assert np.all(np.diff(m.horizontal(np.linspace(0.0, 150.0, 301))) >= 0.0)
+    # a 2 m hop: PX4 pauses, starts under its jerk limit and creeps in at MPC_XY_TRAJ_P, far
+    # slower than the closed formula 2 sqrt(d / a) (1.6 s)
+    assert float(horizontal_time_s(2.0, cfg)) > 3.0
+    assert 0.3 <= m.acceptance_wait_s <= 1.5  # the wandering estimate, at 0.5 m
+    # a turn in place at MPC_YAWRAUTO_MAX (45 deg/s), settled within MIS_YAW_ERR (1 deg)
+    assert 3.5 <= float(m.turn(180.0)) <= 6.0
+    nan = math.nan
+    path = [[0, 0, 10], [0, 0, 40], [0, 0, 10], [100, 0, 10], [100, 0, 10]]
+    legs = leg_times_s(path, cfg, [nan, nan, nan, 0.0, 180.0])
+    wait = m.acceptance_wait_s
+    assert legs[0] - wait == pytest.approx(30.0 / 3.0, abs=1.5)  # climb speed
+    assert legs[1] - wait == pytest.approx(30.0 / 1.0, abs=1.5)  # descent speed
+    assert legs[2] == pytest.approx(float(t[0]) + wait)
+    assert legs[3] == pytest.approx(float(m.turn(180.0)))  # turning in place: no wait
+    t_all = flight_time_s(path, [0, 0, 0, 2.0, 1.0], cfg, (0, 0, 0))
+    # climb to the first point, the legs, holds and delays, back home (100 m), land
+    legs_s = float(leg_times_s(path, cfg).sum())
+    assert t_all == pytest.approx(10 / 3.0 + legs_s + 3.0 + float(t[0]) + 10 / 1.0)
 
 
 def test_split_missions_cover_the_photos_in_order_each_within_budget(tmp_path: Path) -> None:

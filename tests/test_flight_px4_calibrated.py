@@ -29,6 +29,8 @@ from tests.px4_recording import FLIGHT
 from tests.test_sim_support import free_udp_port
 
 RECORDED_PLAN = FLIGHT / "mission.plan"
+BUDGET_S = 2400.0
+"""A flight-time budget the recorded mission fits (PX4 took 1437 s for its mission leg)."""
 needs_recording = pytest.mark.skipif(
     not RECORDED_PLAN.exists(), reason="../shared/px4-reference not present"
 )
@@ -40,6 +42,11 @@ def test_without_config_the_plan_is_its_own_site() -> None:
     with pytest.raises(MissionChecksFailed, match=r"42\.4 m from the config's home"):
         validate_plan_file(RECORDED_PLAN, Config())  # the old behaviour of fly without -c
     cfg = config_for_plan(Config(), mission)
+    # PX4 flew it in 24 min (its own estimate said 16): more than the default budget's 16 min
+    # usable, which the checks now say
+    with pytest.raises(MissionChecksFailed, match=r"estimated flight time 1\d\d\d s exceeds 960 s"):
+        validate_plan_file(RECORDED_PLAN, cfg)
+    cfg = replace(cfg, "mission", flight_time_budget_s=BUDGET_S)
     validate_plan_file(RECORDED_PLAN, cfg)
     origin = Origin.from_site(cfg.site)
     assert (origin.latitude_deg, origin.longitude_deg) == (
@@ -72,6 +79,7 @@ def test_recorded_mission_gets_every_photo_on_the_calibrated_vehicle(tmp_path: P
     # No --config (the site comes from the plan); PX4's pace makes this a 25 min flight, so
     # the simulated battery holds an hour (PX4 SIH's never drops below 50 %).
     cfg = replace(Config(), "sim", speed_factor=12.0, battery_capacity_s=3600.0)
+    cfg = replace(cfg, "mission", flight_time_budget_s=BUDGET_S)
     log = tmp_path / "flight.mcap"
     result = fly(RECORDED_PLAN, cfg, log, sitl="builtin")
     assert result.photos_planned == 254

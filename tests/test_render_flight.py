@@ -130,11 +130,12 @@ def test_fly_sitl_scene_renders_through_the_simulated_camera(tmp_path: Path) -> 
     assert r.returncode == 0, r.stderr
     assert "finishing" in (visit / "flight.sim.log").read_text()  # the hook rendered them
     m = json.loads((visit / "photos.json").read_text())
-    assert [p["name"] for p in m["photos"]] == ["IMG_00001.jpg", "IMG_00002.jpg"]
-    assert sorted(p.name for p in (visit / "photos").iterdir()) == [
-        "IMG_00001.jpg",
-        "IMG_00002.jpg",
-    ]
+    names = [p["name"] for p in m["photos"]]
+    # both views, and any photo the executor took again in flight (a capture out of
+    # tolerance while the vehicle wandered about its waypoint), each rendered once
+    assert len({p["view_id"] for p in m["photos"]}) == 2
+    assert names == [f"IMG_{k:05d}.jpg" for k in range(1, len(names) + 1)]
+    assert sorted(p.name for p in (visit / "photos").iterdir()) == names
     assert (visit / "flight-photos.mcap").is_file()
     r = cli("render", visit / "flight.mcap", "--scene", scene, "-o", tmp_path / "again")
     assert r.returncode == 0, r.stderr

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from avr_mission.config import SimConfig
 from avr_mission.sim.dynamics import Multicopter, Setpoint
 from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
+from avr_mission.sim.params import Params
 
 DT = 0.02
 
@@ -35,7 +36,7 @@ def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ..
     yaw=st.floats(0, 359),
 )
 def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
-    cfg = SimConfig(gps_noise_m=0.0)  # ideal kinematics (no estimator error)
+    cfg = SimConfig(gps_noise_m=0.0, velocity_bias_m_s=0.0)  # ideal: no estimator error
     body = Multicopter(cfg)
     sp = Setpoint((x, y, z), speed, yaw_deg=yaw, climb_m_s=3.0, descend_m_s=1.5)
     trace = fly(body, sp, math.dist((0, 0, 0), (x, y, z)) / min(speed, 1.5) + 15.0)
@@ -48,7 +49,7 @@ def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
 
 
 def test_wind_is_rejected_after_a_transient():
-    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0), gps_noise_m=0.0))
+    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0), gps_noise_m=0.0, velocity_bias_m_s=0.0))
     sp = Setpoint((0.0, 0.0, 10.0), 5.0)
     fly(body, sp, 5.0)
     assert math.dist(body.pos_enu_m, (0.0, 0.0, 10.0)) > 0.15  # the wind pushed it away
@@ -58,7 +59,7 @@ def test_wind_is_rejected_after_a_transient():
 
 
 def test_battery_drains_in_flight_and_idles_on_the_ground():
-    cfg = SimConfig(battery_capacity_s=100.0, gps_noise_m=0.0)
+    cfg = SimConfig(battery_capacity_s=100.0, gps_noise_m=0.0, velocity_bias_m_s=0.0)
     body = Multicopter(cfg)
     for _ in range(50):
         body.step(DT, None, armed=True)
@@ -79,6 +80,32 @@ def test_estimator_error_has_the_configured_size_and_is_seeded():
     rms, tail = run(1)
     assert 0.3 < rms < 0.7
     assert run(1)[1] == tail and run(2)[1] != tail
+
+
+def test_the_velocity_error_makes_a_holding_vehicle_wander_about_its_setpoint():
+    """PX4's estimated velocity is off by a slowly changing error (0.2 m/s); the velocity loop
+    holds the estimate, so a vehicle told to hold a point drifts and is pulled back at
+    MPC_XY_TRAJ_P: its estimate is outside a 0.5 m acceptance radius a good part of the time
+    (28-33 % over three seeds), which is why PX4 can take seconds to accept a waypoint."""
+
+    def run(seed: int, sigma: float) -> list[float]:
+        body = Multicopter(SimConfig(gps_noise_m=0.0, velocity_bias_m_s=sigma, seed=seed), Params())
+        body.pos_enu_m = [0.0, 0.0, 10.0]
+        body.on_ground = False
+        sp = Setpoint((0.0, 0.0, 10.0), 5.0, yaw_deg=0.0)
+        off = []
+        for _ in range(30_000):  # 10 min
+            body.step(DT, sp, armed=True)
+            est = body.est_pos_enu_m
+            off.append(math.hypot(est[0], est[1]))
+        return off
+
+    off = run(1, 0.2)
+    share = sum(d > 0.5 for d in off) / len(off)
+    assert 0.15 < share < 0.5
+    assert max(off) < 3.0
+    assert run(1, 0.2)[-5:] == off[-5:] and run(2, 0.2)[-5:] != off[-5:]  # seeded
+    assert max(run(1, 0.0)) < 1e-9  # no error: it holds the point exactly
 
 
 def test_gimbal_slews_at_its_rate_and_reports_the_commanded_angles():

@@ -11,7 +11,10 @@ the trigger must match the recording within the margins below:
   MIS_YAW_ERR (12 deg), so photos after a long turn are taken still turning (p90 8.6 deg);
 - the share of photos outside the executor's tolerance (1 m, 2 deg) when judged right;
 - the vertical offset mechanism: the photos sit at relative altitude above the home PX4 set
-  (at arming, again at take-off) from noisy GPS, not above the plannedHomePosition.
+  (at arming, again at take-off) from noisy GPS, not above the plannedHomePosition;
+- the pace: the mission leg takes as long as PX4's (1418 s from the first photo to the last),
+  with as many slow photos: PX4's estimate wanders, so the 0.5 m acceptance radius can take
+  seconds to reach (12 % of the photos came more than 8 s after the one before).
 """
 
 from __future__ import annotations
@@ -21,9 +24,12 @@ import math
 import numpy as np
 import pytest
 
-from avr_mission.config import SimConfig
+from avr_mission.config import Config, SimConfig, replace
+from avr_mission.export.qgc import read_plan
+from avr_mission.export.validate import check_items
+from avr_mission.flight.fly import config_for_plan
 from avr_mission.flight.items import GLOBAL_FRAMES, planned_photos, read_mission
-from avr_mission.geo import LocalFrame
+from avr_mission.geo import LocalFrame, Origin
 from avr_mission.sim import modes
 from avr_mission.sim.vehicle import SimVehicle
 from tests.px4_recording import (
@@ -31,7 +37,9 @@ from tests.px4_recording import (
     PhotoFigures,
     describe,
     recorded_figures,
+    recorded_photo_times_s,
     simulated_figures,
+    simulated_photo_times_s,
 )
 from tests.test_sim_support import Gcs, MissionItemSpec, arm_and_start
 
@@ -86,6 +94,8 @@ def fly_raw(seed: int) -> tuple[SimVehicle, list[object]]:
                 lambda: sim.nav.mission_finished or sim.nav.mode == modes.RTL_MODE, 240.0
             )
             assert done, f"mission not finished at item {sim.current_seq}"
+            landed = gcs.pump_until(lambda: sim.landed_state == modes.ON_GROUND, 30.0)
+            assert landed, "no landing after the mission's return to launch"
             return sim, sim.captures  # type: ignore[return-value]
     finally:
         gcs.close()
@@ -126,6 +136,46 @@ def test_raw_vehicle_matches_the_recording(raw_flight: tuple[SimVehicle, list[ob
     assert got.heading_deg.max() <= 20.0  # accepted within MIS_YAW_ERR plus the overshoot
     # share outside the executor's tolerance (judged against the vehicle's home)
     assert -0.03 <= got.outside_tolerance() - ref.outside_tolerance() <= 0.12
+
+
+def test_raw_vehicle_flies_the_mission_at_px4s_pace(
+    raw_flight: tuple[SimVehicle, list[object]],
+) -> None:
+    _, captures = raw_flight
+    got = simulated_photo_times_s(captures)  # type: ignore[arg-type]
+    ref = recorded_photo_times_s()
+    assert len(ref) == 254 and len(got) >= 250
+    span_got, span_ref = got[-1] - got[0], ref[-1] - ref[0]
+    slow_got, slow_ref = (np.diff(got) > 8.0).mean(), (np.diff(ref) > 8.0).mean()
+    print(f"mission leg: simulated {span_got:.0f} s, recorded {span_ref:.0f} s")
+    print(f"photos > 8 s after the one before: simulated {slow_got:.3f}, recorded {slow_ref:.3f}")
+    # Over seeds 3-7 the simulated leg took 1348-1486 s (mean 1417 s) and 8.7-17.4 % of its
+    # photos were slow; before the velocity error was modelled it took 1210 s, with 0.4 %.
+    assert 0.93 * span_ref <= span_got <= 1.12 * span_ref
+    assert 0.5 * slow_ref <= slow_got <= 2.0 * slow_ref
+    assert abs(np.median(np.diff(got)) - np.median(np.diff(ref))) <= 0.5
+
+
+def test_the_flight_time_estimate_is_what_the_vehicle_flies(
+    raw_flight: tuple[SimVehicle, list[object]],
+) -> None:
+    """Take-off to landing against the estimate the mission checks use (with PX4's own
+    MIS_YAW_ERR, as the raw vehicle flies): the plan's own figure, from a formula without
+    turns or PX4's approach, was 933 s for this mission."""
+    sim, _ = raw_flight
+    said = {text: t for t, _, text in sim.statustexts_log}
+    flown = said["Landing detected"] - said["Takeoff detected"]
+    plan = read_plan(FLIGHT / "mission.plan")
+    cfg = replace(
+        config_for_plan(Config(), read_mission(FLIGHT / "mission.plan")),
+        "flight",
+        vehicle_params=(("MIS_YAW_ERR", 12.0), ("MIS_YAW_TMT", -1.0)),
+    )
+    _, estimated = check_items(
+        plan.items, plan.home_lat_lon_amsl, cfg, LocalFrame(Origin.from_site(cfg.site))
+    )
+    print(f"take-off to landing: flown {flown:.0f} s, estimated {estimated:.0f} s")
+    assert abs(estimated - flown) <= 0.1 * flown
 
 
 def test_vertical_offset_is_the_home_set_from_noisy_gps(

@@ -260,7 +260,7 @@ def photo_holds_s(
     ----------
     path_enu_m : (len(stops) + 1, 3) float, the take-off point then the stops.
     """
-    legs = leg_times_s(path_enu_m, cfg)
+    legs = leg_times_s(path_enu_m, cfg, stop_yaws_deg(stops))
     holds = np.zeros(len(stops))
     pitch_prev = 0.0
     for i, s in enumerate(stops):
@@ -271,6 +271,12 @@ def photo_holds_s(
         holds[i] = math.ceil((cfg.mission.hold_s + extra) * 10.0 - 1e-9) / 10.0
         pitch_prev = s.pitch_deg
     return holds
+
+
+def stop_yaws_deg(stops: Sequence[Stop]) -> NDArray[np.float64]:
+    """(len(stops) + 1,) float: NaN for the take-off point, then each stop's heading (NaN at
+    transits), as :func:`~avr_mission.export.timing.leg_times_s` takes them."""
+    return np.array([math.nan, *[s.yaw_deg for s in stops]], dtype=np.float64)
 
 
 def photo_mask(stops: Sequence[Stop]) -> NDArray[np.float64]:
@@ -391,7 +397,8 @@ def build_mission(
         MissionItem(MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION, (0.0,) * 7),
     ]
     all_holds = np.concatenate([[0.0], holds + photo_mask(stops) * mis.capture_delay_s])
-    t = flight_time_s(path, all_holds, cfg, home_enu_m)
+    all_holds[-1] += mis.rtl_delay_s
+    t = flight_time_s(path, all_holds, cfg, home_enu_m, stop_yaws_deg(stops))
     return BuiltMission(
         items=items,
         home_lat_lon_amsl=home,

@@ -28,6 +28,7 @@ from avr_mission.export.items import (
     home_air_enu,
     photo_holds_s,
     photo_mask,
+    stop_yaws_deg,
 )
 from avr_mission.export.timing import flight_time_s, leg_times_s
 from avr_mission.export.validate import LegRouter, PathCheck
@@ -106,7 +107,8 @@ def split_stops(
     pos = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
     top_z = min(float(pos[:, 2].max()), float(home_enu_m[2]) + cfg.planning.max_altitude_m)
     legs = _Legs(home_air, top_z, path_check, route)
-    leg_in = leg_times_s(pos, cfg)  # leg_in[i]: into stop i
+    yaw = stop_yaws_deg(stops)
+    leg_in = leg_times_s(pos, cfg, yaw)  # leg_in[i]: into stop i
     cum = np.concatenate([[0.0], np.cumsum(leg_in[1:])])  # cum[i]: stop 0 -> stop i
     hold_bound = _hold_bounds(stops, cfg, leg_in)
     hold_cum = np.concatenate([[0.0], np.cumsum([hold_bound[i] for i in photos])])
@@ -125,8 +127,13 @@ def split_stops(
         first, last = photos[a], photos[b]
         out = _approach(a, first)
         back = _return(b, last) if routed or b == len(photos) - 1 else []
+        nan = [math.nan] * (len(out) + 1)
         t_out = float(
-            leg_times_s(np.array([home_air, *out, stops[first].position_enu_m]), cfg).sum()
+            leg_times_s(
+                np.array([home_air, *out, stops[first].position_enu_m]),
+                cfg,
+                [*nan, stops[first].yaw_deg],
+            ).sum()
         )
         t_back = float(
             leg_times_s(np.array([stops[last].position_enu_m, *back, home_air]), cfg).sum()
@@ -202,7 +209,8 @@ def _estimate(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float]) -
     path = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
     holds = photo_holds_s(path, stops, cfg) + photo_mask(stops) * cfg.mission.capture_delay_s
     holds = np.concatenate([[0.0], holds])
-    return flight_time_s(path, holds, cfg, home_enu_m)
+    holds[-1] += cfg.mission.rtl_delay_s
+    return flight_time_s(path, holds, cfg, home_enu_m, stop_yaws_deg(stops))
 
 
 def build_missions(

@@ -32,6 +32,7 @@ from avr_mission.export.items import (
     MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
     MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
     MAV_CMD_IMAGE_START_CAPTURE,
+    MAV_CMD_NAV_DELAY,
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
     MAV_CMD_NAV_TAKEOFF,
     MAV_CMD_NAV_WAYPOINT,
@@ -101,7 +102,9 @@ class FlownPath:
     """(n, 3) float, ENU metres: take-off point, then each NAV_WAYPOINT."""
     item_index: list[int]
     hold_s: NDArray[np.float64]
-    """(n,) float, hold time at each position."""
+    """(n,) float, time spent at each position: its hold and the NAV_DELAYs after it."""
+    yaw_deg: NDArray[np.float64]
+    """(n,) float, heading each position sets (NaN where none)."""
     alt_above_home_m: NDArray[np.float64]
     """(n,) float, ellipsoidal height above home (what a relative altitude means)."""
 
@@ -115,8 +118,11 @@ def flown_path(
     rows: list[tuple[float, float, float]] = []
     idx: list[int] = []
     holds: list[float] = []
+    yaws: list[float] = []
     bad: list[Violation] = []
     for i, it in enumerate(items):
+        if it.command == MAV_CMD_NAV_DELAY and holds and math.isfinite(it.params[0]):
+            holds[-1] += max(it.params[0], 0.0)  # waited where the last position left it
         if not it.is_position:
             continue
         lat, lon, alt = it.params[4], it.params[5], it.params[6]
@@ -143,15 +149,17 @@ def flown_path(
             rows.append((lat, lon, h))
             idx.append(i)
             holds.append(it.params[0] if it.command == MAV_CMD_NAV_WAYPOINT else 0.0)
+            yaws.append(it.params[3] if it.command == MAV_CMD_NAV_WAYPOINT else math.nan)
             continue
         # keep numbering aligned even for invalid rows
         idx.append(i)
         rows.append((math.nan, math.nan, math.nan))
         holds.append(0.0)
+        yaws.append(math.nan)
     geo = np.array(rows, dtype=np.float64).reshape(-1, 3)
     enu = frame.geodetic_to_enu(geo) if len(geo) else np.zeros((0, 3))
     hold_arr = np.nan_to_num(np.array(holds, dtype=np.float64))
-    path = FlownPath(enu, idx, hold_arr, geo[:, 2] - home_h)
+    path = FlownPath(enu, idx, hold_arr, np.array(yaws, dtype=np.float64), geo[:, 2] - home_h)
     return path, bad
 
 
@@ -281,7 +289,7 @@ def check_items(
                 out.append(Violation("clearance", f"{rule} (path point {wp})"))
     t = math.nan
     if len(good) and ok.all():
-        t = flight_time_s(path.enu_m, path.hold_s, cfg, home_enu)
+        t = flight_time_s(path.enu_m, path.hold_s, cfg, home_enu, path.yaw_deg)
         usable = mis.flight_time_budget_s * (1.0 - mis.battery_reserve_fraction)
         if t > usable + 1e-6:
             out.append(

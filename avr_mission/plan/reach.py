@@ -58,7 +58,7 @@ def reach_report(
     views_needed = None if closure is None else n_views - len(search.views) + closure
     pre_done = float(areas[open_mask].sum()) - float(areas[open_mask & search.deficient_mask].sum())
     at_closure = (pre_done + search.done_m2_at_closure) / open_area if open_area > 0 else 0.0
-    per_view_s = _seconds_per_view(waypoints, n_views, home_enu_m, cfg)
+    per_view_s = _seconds_per_view(views, waypoints, n_views, home_enu_m, cfg)
     from avr_mission.export.split import usable_budget_s
 
     flights = (
@@ -83,7 +83,11 @@ def reach_report(
 
 
 def _seconds_per_view(
-    waypoints: list[Waypoint], n_views: int, home_enu_m: tuple[float, float, float], cfg: Config
+    views: list[View],
+    waypoints: list[Waypoint],
+    n_views: int,
+    home_enu_m: tuple[float, float, float],
+    cfg: Config,
 ) -> float:
     """Flight time of the plan's path per view (legs, holds and capture delays included)."""
     from avr_mission.export.timing import flight_time_s
@@ -97,7 +101,12 @@ def _seconds_per_view(
             for w in waypoints
         ]
     )
-    return flight_time_s(path, holds, cfg, home_enu_m) / n_views
+    holds[-1] += cfg.mission.rtl_delay_s
+    yaw = {v.id: v.yaw_deg for v in views}
+    yaws = np.array(
+        [math.nan if w.view_id is None else yaw.get(w.view_id, math.nan) for w in waypoints]
+    )
+    return flight_time_s(path, holds, cfg, home_enu_m, yaws) / n_views
 
 
 def summary_rows(q: dict[str, Any]) -> list[tuple[str, str]]:

@@ -120,7 +120,9 @@ class Multicopter:
         """The yaw setpoint after PX4's rate limit (None: none yet)."""
         self._wind_est = [0.0, 0.0]
         self._est_error_m = [0.0, 0.0, 0.0]
+        self._vel_error_m_s = [0.0, 0.0]
         self._rng = random.Random(cfg.seed)
+        self._vel_rng = random.Random(f"{cfg.seed}/velocity")
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -183,7 +185,9 @@ class Multicopter:
         wind_e, wind_n = cfg.wind_m_s
         air = [self.vel_enu_m_s[0] - wind_e, self.vel_enu_m_s[1] - wind_n, self.vel_enu_m_s[2]]
         air_cmd = [vdx - self._wind_est[0], vdy - self._wind_est[1], vdz]
-        acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, air, strict=True)]
+        # the velocity loop holds the *estimated* velocity, off the true one by its error
+        seen = [air[0] + self._vel_error_m_s[0], air[1] + self._vel_error_m_s[1], air[2]]
+        acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, seen, strict=True)]
         acc_h = math.hypot(acc[0], acc[1])
         if acc_h > acc_max:
             acc[0] *= acc_max / acc_h
@@ -271,7 +275,21 @@ class Multicopter:
             0.0, self.battery_fraction - load * dt_s / self.cfg.battery_capacity_s
         )
 
+    def draw_estimator_errors(self) -> None:
+        """Start the estimator's position and velocity errors from their steady spread (as if
+        the vehicle had flown for a while) instead of zero."""
+        for i in range(2):
+            self._est_error_m[i] = self._rng.gauss(0.0, self.cfg.gps_noise_m)
+            self._vel_error_m_s[i] = self._vel_rng.gauss(0.0, self.cfg.velocity_bias_m_s)
+
     def _step_noise(self, dt_s: float) -> None:
+        sigma_v = self.cfg.velocity_bias_m_s
+        if sigma_v > 0.0:
+            a = dt_s / self.cfg.velocity_bias_tau_s
+            k = sigma_v * math.sqrt(2.0 * a)
+            for i in range(2):
+                e = self._vel_error_m_s[i]
+                self._vel_error_m_s[i] = e - e * a + k * self._vel_rng.gauss(0.0, 1.0)
         sigma = self.cfg.gps_noise_m
         if sigma <= 0.0:
             return
