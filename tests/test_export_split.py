@@ -14,7 +14,15 @@ from avr_mission.export import prepare_missions, write_missions
 from avr_mission.export.items import MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_WAYPOINT
 from avr_mission.export.qgc import read_plan
 from avr_mission.export.split import usable_budget_s
-from avr_mission.export.timing import flight_time_s, horizontal_time_s, leg_times_s, motions
+from avr_mission.export.timing import (
+    ACCEPTANCE_WAIT_S,
+    RADII_M,
+    arrival_waits_s,
+    flight_time_s,
+    horizontal_time_s,
+    leg_times_s,
+    motions,
+)
 from avr_mission.export.validate import validate_plan_file
 from tests.test_export_fixtures import make_config, ring_plan
 
@@ -64,6 +72,16 @@ def test_timing_tables_fly_each_motion_as_the_simulated_px4() -> None:
     assert t_all == pytest.approx(10 / 3.0 + legs_s + 3.0 + float(t[0]) + 10 / 1.0)
 
 
+def test_the_acceptance_wait_is_what_the_wandering_vehicle_takes() -> None:
+    """The table tools/acceptance_wait.py measured (3000 arrivals) against 300 seeded
+    arrivals of today's simulated vehicle: a change to its estimator errors shows here."""
+    assert RADII_M[1] == 0.5
+    waits = arrival_waits_s(make_config(), 0.5, 300)
+    assert abs(float(waits.mean()) - ACCEPTANCE_WAIT_S[1]) <= 0.3
+    assert float(np.median(waits)) < 0.5 * ACCEPTANCE_WAIT_S[1]  # heavy-tailed: rare long waits
+    assert list(ACCEPTANCE_WAIT_S) == sorted(ACCEPTANCE_WAIT_S, reverse=True)  # wider: sooner
+
+
 def test_split_missions_cover_the_photos_in_order_each_within_budget(tmp_path: Path) -> None:
     cfg = make_config(mission={"flight_time_budget_s": 200.0, "battery_reserve_fraction": 0.25})
     plan = ring_plan(cfg, n_views=24, radius_m=60.0)
@@ -111,7 +129,7 @@ def test_blocked_straight_legs_go_over_the_top(tmp_path: Path) -> None:
     over it (transits at 24 m); the split missions' own legs must do the same."""
     from avr_mission.model import Waypoint
 
-    cfg = make_config(mission={"flight_time_budget_s": 130.0})
+    cfg = make_config(mission={"flight_time_budget_s": 150.0})
     plan = ring_plan(cfg, n_views=24, radius_m=15.0, z_m=12.0, center_en=(60.0, 45.0))
     plan.waypoints.insert(1, Waypoint((0.0, 0.0, 24.0)))
     plan.waypoints.insert(len(plan.waypoints) - 1, Waypoint((0.0, 0.0, 24.0)))

@@ -13,12 +13,13 @@ The tables take the mission's cruise speed, ``mission.accel_m_s2`` as MPC_ACC_HO
 and descent speeds, the executor's MIS_YAW_ERR and MIS_YAW_TMT (``flight.vehicle_params``)
 and PX4's defaults for the rest. Every stop after a move also waits for PX4's wandering estimate
 to come within the acceptance radius: the mean over seeded arrivals with the estimator errors
-of :class:`~avr_mission.config.SimConfig`'s defaults (0.7 s at 0.5 m).
+of :class:`~avr_mission.config.SimConfig`'s defaults (0.95 s at 0.5 m, measured offline:
+:data:`ACCEPTANCE_WAIT_S`).
 
 Add the take-off climb, the holds and delays, the flight home and the landing. Wind is not
 modelled: the battery reserve covers it.
 
-On the recorded flight's 251 photo-to-photo legs this predicts 1345 s where PX4 took 1399 s.
+On the recorded flight's 251 photo-to-photo legs this predicts 1397 s where PX4 took 1399 s.
 The closed formula it replaced (``d / v + v / a`` per leg, no turns) estimated the whole
 mission at 933 s, and PX4 flew its mission leg in 1437 s.
 """
@@ -47,8 +48,13 @@ _ALT_RAD_M = 0.8
 _SAME_PLACE_M = 0.01
 """A point this close to the last one is reached as soon as the last one is."""
 _WAIT_LEG_M = 2.0
-_WAIT_SAMPLES = 48
-"""Seeded arrivals whose mean gives the acceptance wait (its standard error is ~0.2 s)."""
+RADII_M = (0.25, 0.5, 1.0, 2.0, 4.0)
+ACCEPTANCE_WAIT_S = (3.78, 0.95, 0.19, 0.0, 0.0)
+"""Mean wait PX4's wandering estimate adds before a stop's acceptance radius (``RADII_M``) is
+reached, seconds, as ``tools/acceptance_wait.py`` measured it (3000 seeded arrivals per radius;
+the radii of 2 and 4 m came out at -0.09 and -0.11 s and are kept at 0). The waits are
+heavy-tailed (at 0.5 m: median 0.20 s, p90 3.94 s), so a few hundred arrivals give too small
+a mean: 0.73 s from 48."""
 _PX4_YAW_ERR_DEG = 12.0
 _PX4_YAW_TMT_S = -1.0
 
@@ -103,103 +109,99 @@ def _lookup(
     return inside + np.maximum(x - size[-1], 0.0) / slope_m_s
 
 
-def motions(cfg: Config) -> Motions:
-    """The motion tables of ``cfg``'s mission (cached per set of speeds and acceptances)."""
+@dataclasses.dataclass(frozen=True)
+class _Vehicle:
+    """What a tabulated leg is flown with."""
+
+    cruise_m_s: float
+    accel_m_s2: float
+    climb_m_s: float
+    descent_m_s: float
+    acceptance_m: float
+    yaw_err_deg: float
+
+
+def _vehicle(cfg: Config, acceptance_m: float | None = None) -> _Vehicle:
     v, a, up, down = _speeds(cfg)
     params = dict(cfg.flight.vehicle_params)
-    return _motions(
-        v,
-        a,
-        up,
-        down,
-        cfg.mission.acceptance_radius_m,
-        float(params.get("MIS_YAW_ERR", _PX4_YAW_ERR_DEG)),
-        float(params.get("MIS_YAW_TMT", _PX4_YAW_TMT_S)),
-    )
+    acc = cfg.mission.acceptance_radius_m if acceptance_m is None else acceptance_m
+    return _Vehicle(v, a, up, down, acc, float(params.get("MIS_YAW_ERR", _PX4_YAW_ERR_DEG)))
 
 
-@functools.lru_cache(maxsize=16)
-def _motions(
-    cruise_m_s: float,
-    accel_m_s2: float,
-    climb_m_s: float,
-    descent_m_s: float,
-    acceptance_m: float,
-    yaw_err_deg: float,
-    yaw_timeout_s: float,
-) -> Motions:
+def _fly_leg(
+    veh: _Vehicle, target: tuple[float, float, float], yaw_deg: float, seed: int | None = None
+) -> float:
+    """Seconds from rest until PX4 would accept a waypoint at ``target`` (ENU offset, metres)
+    with heading ``yaw_deg``: the calm simulated vehicle, or with ``seed`` the one with PX4's
+    estimator errors (SimConfig's defaults), drawn from their steady spread."""
     from avr_mission.sim.dynamics import Multicopter, Setpoint, wrap_180
     from avr_mission.sim.params import Params
 
-    calm = dataclasses.replace(
-        SimConfig(),
-        gps_noise_m=0.0,
-        velocity_bias_m_s=0.0,
+    px4 = SimConfig()
+    sim = dataclasses.replace(
+        px4,
+        gps_noise_m=0.0 if seed is None else px4.gps_noise_m,
+        velocity_bias_m_s=0.0 if seed is None else px4.velocity_bias_m_s,
+        seed=0 if seed is None else seed,
         wind_m_s=(0.0, 0.0),
-        max_speed_m_s=max(cruise_m_s, SimConfig().max_speed_m_s),
-        max_climb_m_s=max(climb_m_s, descent_m_s),
-        max_accel_m_s2=max(accel_m_s2, SimConfig().max_accel_m_s2),
+        max_speed_m_s=max(veh.cruise_m_s, px4.max_speed_m_s),
+        max_climb_m_s=max(veh.climb_m_s, veh.descent_m_s),
+        max_accel_m_s2=max(veh.accel_m_s2, px4.max_accel_m_s2),
     )
-    params = Params({"MPC_ACC_HOR": accel_m_s2})
+    body = Multicopter(sim, Params({"MPC_ACC_HOR": veh.accel_m_s2}))
+    body.pos_enu_m = [0.0, 0.0, 100.0]
+    body.on_ground = False
+    body.draw_estimator_errors()
+    goal = (target[0], target[1], 100.0 + target[2])
+    sp = Setpoint(
+        goal, veh.cruise_m_s, yaw_deg=yaw_deg, climb_m_s=veh.climb_m_s, descend_m_s=veh.descent_m_s
+    )
+    t = 0.0
+    while t < _LIMIT_S:
+        p = body.est_pos_enu_m
+        if (
+            math.hypot(goal[0] - p[0], goal[1] - p[1]) <= veh.acceptance_m
+            and abs(goal[2] - p[2]) <= _ALT_RAD_M
+            and abs(wrap_180(yaw_deg - body.yaw_deg)) < veh.yaw_err_deg
+        ):
+            return t
+        body.step(STEP_S, sp, True)
+        t += STEP_S
+    return _LIMIT_S
 
-    def fly(target: tuple[float, float, float], yaw_deg: float, sim: SimConfig = calm) -> float:
-        body = Multicopter(sim, params)
-        body.pos_enu_m = [0.0, 0.0, 100.0]
-        body.on_ground = False
-        body.draw_estimator_errors()
-        sp = Setpoint(
-            (target[0], target[1], 100.0 + target[2]),
-            cruise_m_s,
-            yaw_deg=yaw_deg,
-            climb_m_s=climb_m_s,
-            descend_m_s=descent_m_s,
-        )
-        t = 0.0
-        while t < _LIMIT_S:
-            p = body.est_pos_enu_m
-            if (
-                math.hypot(sp.pos_enu_m[0] - p[0], sp.pos_enu_m[1] - p[1]) <= acceptance_m
-                and abs(sp.pos_enu_m[2] - p[2]) <= _ALT_RAD_M
-                and abs(wrap_180(yaw_deg - body.yaw_deg)) < yaw_err_deg
-            ):
-                return t
-            body.step(STEP_S, sp, True)
-            t += STEP_S
-        return _LIMIT_S
 
+def arrival_waits_s(cfg: Config, acceptance_m: float, samples: int) -> NDArray[np.float64]:
+    """(samples,) float: what PX4's wandering estimate added to a leg at ``acceptance_m``,
+    one seeded arrival each (``tools/acceptance_wait.py`` makes :data:`ACCEPTANCE_WAIT_S`)."""
+    veh = _vehicle(cfg, acceptance_m)
+    leg = (max(_WAIT_LEG_M, 4.0 * acceptance_m), 0.0, 0.0)  # a leg that ends outside the radius
+    calm = _fly_leg(veh, leg, 0.0)
+    waits = [_fly_leg(veh, leg, 0.0, seed) - calm for seed in range(samples)]
+    return np.array(waits, dtype=np.float64)
+
+
+def motions(cfg: Config) -> Motions:
+    """The motion tables of ``cfg``'s mission (cached per set of speeds and acceptances)."""
+    params = dict(cfg.flight.vehicle_params)
+    return _motions(_vehicle(cfg), float(params.get("MIS_YAW_TMT", _PX4_YAW_TMT_S)))
+
+
+@functools.lru_cache(maxsize=16)
+def _motions(veh: _Vehicle, yaw_timeout_s: float) -> Motions:
     size = np.concatenate([[0.0], np.geomspace(0.1, _TABLE_MAX_M, 32)])
     turn = np.linspace(0.0, 180.0, 37)
-    # PX4's estimate wanders (SimConfig's defaults, calibrated against the recording), so the
-    # acceptance radius takes longer to reach than the calm vehicle's: the mean over seeded
-    # arrivals, added to every leg.
-    legs = [
-        fly((_WAIT_LEG_M, 0.0, 0.0), 0.0, _px4_noise(calm, seed)) for seed in range(_WAIT_SAMPLES)
-    ]
-    wait = max(0.0, float(np.mean(legs)) - fly((_WAIT_LEG_M, 0.0, 0.0), 0.0))
     # A longer motion is never taken as quicker (a vehicle that overshoots a nearer point
     # and swings back into the acceptance radius can beat one that crawls into it).
     return Motions(
         size_m=size,
-        horizontal_s=np.maximum.accumulate([fly((d, 0.0, 0.0), 0.0) for d in size]),
-        up_s=np.maximum.accumulate([fly((0.0, 0.0, d), 0.0) for d in size]),
-        down_s=np.maximum.accumulate([fly((0.0, 0.0, -d), 0.0) for d in size]),
+        horizontal_s=np.maximum.accumulate([_fly_leg(veh, (d, 0.0, 0.0), 0.0) for d in size]),
+        up_s=np.maximum.accumulate([_fly_leg(veh, (0.0, 0.0, d), 0.0) for d in size]),
+        down_s=np.maximum.accumulate([_fly_leg(veh, (0.0, 0.0, -d), 0.0) for d in size]),
         turn_deg=turn,
-        turn_s=np.maximum.accumulate([fly((0.0, 0.0, 0.0), float(y)) for y in turn]),
-        acceptance_wait_s=wait,
-        speeds_m_s=(cruise_m_s, climb_m_s, descent_m_s),
+        turn_s=np.maximum.accumulate([_fly_leg(veh, (0.0, 0.0, 0.0), float(y)) for y in turn]),
+        acceptance_wait_s=float(np.interp(veh.acceptance_m, RADII_M, ACCEPTANCE_WAIT_S)),
+        speeds_m_s=(veh.cruise_m_s, veh.climb_m_s, veh.descent_m_s),
         yaw_timeout_s=yaw_timeout_s,
-    )
-
-
-def _px4_noise(calm: SimConfig, seed: int) -> SimConfig:
-    """``calm`` with the estimator errors of PX4 as recorded (SimConfig's defaults)."""
-    px4 = SimConfig()
-    return dataclasses.replace(
-        calm,
-        gps_noise_m=px4.gps_noise_m,
-        velocity_bias_m_s=px4.velocity_bias_m_s,
-        velocity_bias_tau_s=px4.velocity_bias_tau_s,
-        seed=seed,
     )
 
 
