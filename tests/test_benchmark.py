@@ -51,6 +51,8 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         )
         assert 0.0 < r["completeness_pct"] <= 100.0 and r["accuracy_median_mm"] > 0.0
         assert r["depth_error_mean_mm"] > 0.0 and r["model"] in {"sparse", "dense"}
+        # flown take-off to landing, against the mission's estimate (retakes on top)
+        assert 0.8 * r["flight_min"] <= r["flown_min"] <= 1.6 * r["flight_min"], r
     # visit 2: ours planned on the zig-zag's reconstruction, reconstructed with it
     v2, v3 = rows["ours, visit 2"], rows["ours, visit 3"]
     assert "loop_error" not in v2, v2.get("loop_error")

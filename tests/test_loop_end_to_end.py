@@ -97,6 +97,12 @@ def test_plan_fly_replay(tmp_path: Path) -> None:
     run = _fly(mission, cfg, log)
     assert run.returncode == 0, run.stderr[-2000:]
     _assert_every_photo_taken(log, plan.photo_order)
+    # the mission's flight-time estimate is what the vehicle flew, take-off to landing
+    # (retakes, when a photo is taken again in flight, come on top)
+    estimated = float(read_plan(mission).meta["estimatedFlightTime_s"])
+    flown = summarize(load_timeline(log)).airborne_s
+    print(f"take-off to landing: flown {flown} s, estimated {estimated:.0f} s")
+    assert flown is not None and 0.85 * estimated <= flown <= 1.4 * estimated
     # replay as a user runs it writes its exports
     assert main(["replay", str(log), "--out", str(tmp_path / "replay"), "--no-plot"]) == 0
     track = json.loads((tmp_path / "replay" / "track.geojson").read_text())

@@ -95,7 +95,7 @@ COLUMNS: list[tuple[str, str, str]] = [
     ("photos", "photos", ""),
     ("count_ok", "equal count", ""),
     ("path_m", "path m", "min"),
-    ("flight_min", "flight min", "min"),
+    ("flight_min", "flight min (estimated)", "min"),
     ("missions", "missions", ""),
     ("plan_s", "planning s", "min"),
     ("kappa_t", ">= t views %", "max"),
@@ -238,6 +238,7 @@ EXTRA_ROWS = (VISIT2_ROW, VISIT3_ROW)
 """Rows with more photos than the target (earlier visits' included): never marked best."""
 
 LOOP_COLUMNS: list[tuple[str, str, str]] = [
+    ("flown_min", "flight min (flown)", "min"),
     ("photos_taken", "photos taken", ""),
     ("images_registered", "registered", "max"),
     ("accuracy_mean_mm", "accuracy mean mm", "min"),
@@ -352,6 +353,7 @@ def _loop_values(
         return None if x is None else 100.0 * float(x)
 
     return {
+        "flown_min": flown_minutes([v for v in all_visits if v.parent == out]),
         "photos_taken": report.get("images_total"),
         "images_registered": report.get("images_registered"),
         "accuracy_mean_mm": m["accuracy_mm"]["mean"],
@@ -364,6 +366,25 @@ def _loop_values(
         "_recon": str(out / "recon"),
         "_visits": [str(v) for v in all_visits],
     }
+
+
+def flown_minutes(visits: list[Path]) -> float | None:
+    """Take-off to landing of the flights in these visit folders, summed, in the vehicle's
+    minutes (:attr:`~avr_mission.flight.replay.Timeline.airborne_s`); None when a log lacks
+    it."""
+    from avr_mission.flight.replay import load_timeline
+
+    total_s = 0.0
+    for visit in visits:
+        air = load_timeline(visit / "flight.mcap").airborne_s
+        if air is None:
+            return None
+        total_s += air
+    return total_s / 60.0 if visits else None
+
+
+LOOP_FOLDERS = {VISIT2_ROW: "visit2", VISIT3_ROW: "visit3"}
+"""The loop folder (``<scene>/loop/<folder>``) of a row other than a method's."""
 
 
 def run_loop(
@@ -714,6 +735,7 @@ def write_doc(
     doc: Path,
     argv: list[str],
     config: Path = CONFIG,
+    note: str = "",
 ) -> None:
     plot_path = doc.parent / f"{doc.stem}_metrics.png"
     doc.parent.mkdir(parents=True, exist_ok=True)
@@ -731,6 +753,7 @@ def write_doc(
         f"`python tools/benchmark.py {' '.join(argv)}`, "
         + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "",
+        *([note, ""] if note else []),
         f"Hardware: {hardware()}. Times are wall-clock; other work may have shared the two "
         "cores while this ran, so planning times vary from run to run.",
         "",
@@ -767,7 +790,10 @@ def write_doc(
             "'registered' says how many took part). 'photos "
             "taken' counts every capture the flight made: a view the vehicle missed or took out "
             "of tolerance is taken again in flight (both photos kept, as in any visit), and a "
-            "view it never reached is missing.",
+            "view it never reached is missing. 'flight min (estimated)' is the mission files' "
+            "own estimate (`estimatedFlightTime_s`, what splitting for the battery uses), "
+            "'flight min (flown)' the simulated vehicle's take-off to landing, retakes "
+            "included, summed over the row's own flights (for visits 2 and 3, that visit's).",
             "",
             "Every scene is rendered with a ground around it (`scene.json` key `ground`), so "
             "no photo sees the camera sky past the model's edge: the synthetic sites bring "
@@ -834,6 +860,8 @@ def collected(
             configs |= {kept["config"]} if kept.get("config") else set()
         elif src.is_dir():
             found = [json.loads(p.read_text()) for p in sorted(src.glob("*/results.json"))]
+            for res in found:
+                _flown_from_logs(res, src / res["scene"] / "loop")
             sizes = (
                 json.loads((src / "sizes.json").read_text())
                 if (src / "sizes.json").exists()
@@ -846,6 +874,16 @@ def collected(
         scenes |= {res["scene"]: res for res in found}
         scaling += sizes
     return list(scenes.values()), scaling, configs
+
+
+def _flown_from_logs(res: dict[str, Any], loop: Path) -> None:
+    """Fill in the flown minutes of rows judged before the column existed, from the flight
+    logs the run left in its work folder."""
+    for row in res.get("rows", []):
+        folder = loop / LOOP_FOLDERS.get(row["method"], row["method"])
+        if "flown_min" not in row and "photos_taken" in row and folder.is_dir():
+            visits = sorted(p.parent for p in folder.glob("*/flight.mcap"))
+            row["flown_min"] = flown_minutes(visits)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -887,6 +925,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
+    ap.add_argument(
+        "--note",
+        default="",
+        help="with --collect: a paragraph under the doc's title (which code the runs used)",
+    )
     args = ap.parse_args(argv)
     if args.collect:
         try:
@@ -896,7 +939,8 @@ def main(argv: list[str] | None = None) -> int:
         config = args.config
         if "--config" not in argv and len(configs) == 1:
             config = Path(configs.pop())  # what the collected results were run with
-        write_doc(results, scaling, args.doc, argv, config)
+        shown = [a for a in argv if a != args.note and a != "--note"]  # the note is printed
+        write_doc(results, scaling, args.doc, shown, config, args.note)
         sys.stdout.write(args.doc.read_text())
         return 0
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]

@@ -142,9 +142,10 @@ def register(app: typer.Typer) -> None:
         s = replay_stage(log, out_dir, plot=plot)
         err = "-" if s.max_position_error_m is None else f"{s.max_position_error_m:.2f} m"
         gim = "-" if s.max_gimbal_error_deg is None else f"{s.max_gimbal_error_deg:.2f} deg"
+        air = "" if s.airborne_s is None else f" ({s.airborne_s / 60:.1f} min in the air)"
         console.print(
             f"{log}: {'complete' if s.complete_log else 'truncated'} log, "
-            f"{s.duration_s:.1f} s, {s.distance_m:.0f} m flown, photos "
+            f"{s.duration_s:.1f} s{air}, {s.distance_m:.0f} m flown, photos "
             f"{s.photos_taken}/{s.photos_planned} ({s.duplicates} duplicates), max "
             f"error {err}, gimbal {gim}, poses {s.pose_rate_hz:.1f} Hz (max gap "
             f"{s.max_pose_gap_s:.2f} s); wrote {out_dir}"

@@ -63,6 +63,25 @@ class Timeline:
     link: list[tuple[int, bool]]
     battery: list[tuple[int, float | None]]
     flight_modes: list[tuple[int, str]]
+    in_air: list[tuple[int, bool]] = field(default_factory=list)
+    """(t_ns, in_air) where the telemetry reported it."""
+
+    @property
+    def airborne_s(self) -> float | None:
+        """Time in the air, take-off to landing, in the vehicle's seconds: wall time times the
+        simulator's speed factor for a simulated flight (``sitl`` and ``speed_factor`` in the
+        metadata); None when the log never saw the vehicle land after taking off."""
+        total_ns, up = 0, None
+        for t, flying in self.in_air:
+            if flying and up is None:
+                up = t
+            elif not flying and up is not None:
+                total_ns += t - up
+                up = None
+        if total_ns == 0 or up is not None:
+            return None
+        speed = self.metadata.get("speed_factor") if self.metadata.get("sitl") else None
+        return total_ns / 1e9 * (float(speed) if speed else 1.0)
 
     @property
     def capture_t_ns(self) -> NDArray[np.int64]:
@@ -121,6 +140,11 @@ def load_timeline(log: str | Path | FlightLog) -> Timeline:
         link=[(t, bool(m.get("connected"))) for t, m in fl.topic("/link/state")],
         battery=[(t, m.get("remaining_percent")) for t, m in fl.topic("/vehicle/battery")],
         flight_modes=[(t, m.get("flight_mode", "")) for t, m in fl.topic("/vehicle/flight_mode")],
+        in_air=[
+            (t, bool(m["in_air"]))
+            for t, m in fl.topic("/vehicle/flight_mode")
+            if isinstance(m.get("in_air"), bool)
+        ],
     )
 
 
@@ -147,6 +171,9 @@ class ReplaySummary:
     log: str
     complete_log: bool
     duration_s: float
+    """Wall-clock length of the log."""
+    airborne_s: float | None
+    """Take-off to landing in the vehicle's seconds (see :attr:`Timeline.airborne_s`)."""
     distance_m: float
     photos_planned: int
     photos_taken: int
@@ -259,6 +286,7 @@ def summarize(tl: Timeline, tolerance_m: float | None = None) -> ReplaySummary:
         log=str(tl.path),
         complete_log=tl.complete,
         duration_s=duration,
+        airborne_s=tl.airborne_s,
         distance_m=distance,
         photos_planned=len(tl.planned),
         photos_taken=sum(c.taken for c in checks),
