@@ -20,8 +20,9 @@ from avr_mission.errors import VehicleError
 from avr_mission.export.validate import MissionChecksFailed, validate_plan_file
 from avr_mission.flight import fly
 from avr_mission.flight.fly import config_for_plan
-from avr_mission.flight.items import read_mission
+from avr_mission.flight.items import planned_photos, read_mission
 from avr_mission.flight.log import read_flight_log
+from avr_mission.flight.mavitems import LegPlan, leg_flight_time_s
 from avr_mission.flight.synthetic import write_grid_mission
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.sim.vehicle import SimVehicle
@@ -70,6 +71,25 @@ def test_a_vehicle_far_from_the_planned_home_is_refused_naming_both(tmp_path: Pa
     assert "\n" not in text
     assert f"{home[0]:.7f}" in text and f"{lat:.5f}" in text  # both positions
     assert "plannedHomePosition" in text and "home_mismatch_limit_m" in text
+
+
+@needs_recording
+def test_the_executors_watchdog_expects_px4s_pace() -> None:
+    """The executor gives a leg twice its estimate (plus 2 min) before it calls the flight
+    stuck and returns; the estimate is the mission checks' own, so it must be PX4's pace.
+    PX4 flew this mission from take-off to its last photo in 1438 s. The rough formula used
+    before said 459 s, three times which plus 2 min gave 1498 s: 4 % over PX4's pace."""
+    mission = read_mission(RECORDED_PLAN)
+    cfg = replace(
+        config_for_plan(Config(), mission),
+        "flight",
+        vehicle_params=(("MIS_YAW_ERR", 12.0), ("MIS_YAW_TMT", -1.0)),  # as PX4 flew it
+    )
+    photos = planned_photos(mission.items, mission.view_ids)
+    leg = LegPlan("mission", list(mission.items), photos)
+    estimate = leg_flight_time_s(leg, mission, cfg, LocalFrame(mission.origin))
+    # it adds the flight home and the landing to what PX4 flew
+    assert 1438.0 <= estimate <= 1.1 * 1438.0, estimate
 
 
 @pytest.mark.slow

@@ -212,6 +212,18 @@ def _layout(items: Sequence[MissionItem], n_view_ids: int | None) -> list[Violat
     return out
 
 
+def estimated_flight_time_s(
+    items: Sequence[MissionItem], home_lat_lon_amsl: Sequence[float], cfg: Config, frame: LocalFrame
+) -> float:
+    """The flight-time estimate of a mission's items, seconds (the one :func:`check_items`
+    judges against the budget); NaN when an item has no valid position."""
+    path, bad = flown_path(items, home_lat_lon_amsl, frame)
+    if bad or not len(path.enu_m) or not np.all(np.isfinite(path.enu_m)):
+        return math.nan
+    home_enu = frame.latlon_amsl_to_enu([[float(v) for v in home_lat_lon_amsl]])[0]
+    return flight_time_s(path.enu_m, path.hold_s, cfg, home_enu, path.yaw_deg)
+
+
 def check_items(
     items: Sequence[MissionItem],
     home_lat_lon_amsl: Sequence[float],

@@ -33,8 +33,8 @@ from avr_mission.flight.log import FlightLogWriter
 from avr_mission.flight.mavitems import (
     ExecutorReport,
     LegPlan,
-    estimate_duration_s,
     first_error,
+    leg_flight_time_s,
     result_name,
 )
 from avr_mission.flight.preflight import check_ready
@@ -357,7 +357,8 @@ class Executor:
         rtl_item = next(
             (it.seq for it in leg.items if it.command == NAV_RETURN_TO_LAUNCH), len(leg.items)
         )
-        budget = self._scaled(estimate_duration_s(leg.items, self.frame)) * 3.0 + 120.0
+        estimate = leg_flight_time_s(leg, self.mission, self.cfg, self.frame)
+        budget = self._scaled(estimate) * 2.0 + 120.0
         deadline = time.monotonic() + budget
         end_seen: float | None = None
         self._paused = paused = False

@@ -10,15 +10,15 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from mavsdk.plugins.mission_raw import MissionItem as MavMissionItem
 
+from avr_mission import config as cfgmod
+from avr_mission.config import Config
 from avr_mission.errors import AvrMissionError, MissionValidationError
 from avr_mission.flight.items import (
     DO_CHANGE_SPEED,
     GLOBAL_FRAMES,
-    NAV_TAKEOFF,
-    NAV_WAYPOINT,
+    MissionFile,
     PlannedPhoto,
     RawItem,
 )
@@ -104,23 +104,28 @@ def from_mavsdk(items: list[MavMissionItem]) -> list[RawItem]:
     return out
 
 
-def estimate_duration_s(items: list[RawItem], home_frame: LocalFrame) -> float:
-    """Rough flight time of a mission in seconds (path at cruise speed, holds, climbs)."""
-    speed = 5.0
-    total = 0.0
-    prev: np.ndarray | None = None
-    for it in items:
-        if it.command == DO_CHANGE_SPEED and it.params[1] > 0:
-            speed = it.params[1]
-        if it.command in (NAV_WAYPOINT, NAV_TAKEOFF) and it.frame in GLOBAL_FRAMES:
-            p = home_frame.latlon_amsl_to_enu([it.params[4], it.params[5], it.params[6]])[0]
-            if prev is not None:
-                total += float(np.linalg.norm(p - prev)) / speed
-            else:
-                total += it.params[6] / 1.5
-            prev = p
-            total += max(0.0, it.params[0]) if it.command == NAV_WAYPOINT else 0.0
-    return total + 60.0
+LEG_TIME_FALLBACK_S = 3600.0
+"""A leg's flight time when its items give no estimate."""
+
+
+def leg_flight_time_s(leg: LegPlan, mission: MissionFile, cfg: Config, frame: LocalFrame) -> float:
+    """The flight-time estimate of a leg's items in vehicle seconds: the one the mission checks
+    use (:func:`~avr_mission.export.validate.estimated_flight_time_s`), at the leg's own cruise
+    speed (its DO_CHANGE_SPEED, as PX4 flies it)."""
+    from avr_mission.export.items import MissionItem
+    from avr_mission.export.validate import estimated_flight_time_s
+
+    speeds = [it.params[1] for it in leg.items if it.command == DO_CHANGE_SPEED]
+    speed = next((v for v in speeds if v > 0), None)
+    if speed is not None:
+        cfg = cfgmod.replace(cfg, "planning", cruise_speed_m_s=speed)
+    t = estimated_flight_time_s(
+        [MissionItem(it.command, it.frame, it.params, it.autocontinue) for it in leg.items],
+        (mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m),
+        cfg,
+        frame,
+    )
+    return t if math.isfinite(t) else LEG_TIME_FALLBACK_S
 
 
 def same_items(a: list[RawItem], b: list[RawItem], where: Path) -> None:
