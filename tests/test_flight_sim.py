@@ -214,6 +214,27 @@ def test_photos_taken_turning_away_are_caught_and_reflown(tmp_path: Path, sim_fa
     assert all(p.gimbal_error_deg is not None and p.gimbal_error_deg <= 2.0 for p in s.photos)
 
 
+@pytest.mark.slow
+def test_a_late_progress_report_of_the_last_mission_does_not_end_the_retake(
+    tmp_path: Path, sim_factory: Any
+) -> None:
+    # The CI run that showed it: 0.8 s after the retake leg started, a MISSION_CURRENT of the
+    # main mission came in; the executor took the retake as past its photos, paused it, and
+    # waited with the vehicle holding until the battery ran down to 20 %.
+    cfg = _cfg()
+    plan = write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=4)  # photos go "off"
+    f = sim_factory(cfg, Faults(stale_mission_current=True))
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.retake_rounds == 1
+    assert result.status == "complete", result
+    tl = load_timeline(log)
+    retaken = [c for c in tl.captures if c["leg"] == "retake-1" and c["status"] == "ok"]
+    assert retaken and summarize(tl).photos_taken == 4
+    # paused on the late report, then went on: the vehicle had not flown the photos yet
+    assert any("the photos are still ahead" in text for _, _, text in tl.events)
+
+
 def test_a_capture_reported_before_the_next_attitude_is_judged_at_its_own_time() -> None:
     # The CI run that showed it: a retake photo aimed 88 deg (1.9 deg from the view) was
     # judged at 113 deg, the heading of the attitude sample 1.5 s of vehicle time before it.

@@ -317,6 +317,9 @@ class Executor:
             State.UPLOAD if leg.name in ("mission", "resume") else State.RETAKE_UPLOAD,
             f"{leg.name}: {len(leg.items)} items, {len(leg.photos)} photos",
         )
+        # the progress so far is the last mission's: a retake leg must not be taken as past
+        # its photos because the main mission was (see _follow)
+        self.vs.mission_current = -1
         n, dt = await upload_leg(
             link, leg, self._bounded, self.cfg.flight.upload_timeout_s, self._status_hint
         )
@@ -429,6 +432,14 @@ class Executor:
                 and was_in_air
             )
             if not past_photos:
+                if paused and vs.flight_mode == "HOLD" and vs.mission_current >= 0:
+                    # paused on a late progress report (of the mission before, held up on a
+                    # loaded link): the vehicle has not flown these photos yet. The CI run that
+                    # showed it held a retake leg until the battery ran low.
+                    self._paused = paused = False
+                    end_seen = None
+                    again = State.RETAKE if leg.name.startswith("retake") else State.MISSION
+                    await self._resume_mission(link, "the photos are still ahead", again)
                 continue
             missing = self.tracker.leg_missing()
             if not missing:
@@ -454,12 +465,17 @@ class Executor:
             if not self.tracker.leg_pending() or now - end_seen >= CAPTURE_GRACE_S:
                 return Outcome.PHOTOS_DONE
 
-    async def _resume_mission(self, link: Link) -> None:
+    async def _resume_mission(
+        self,
+        link: Link,
+        why: str = "continuing the mission to its return",
+        state: State = State.MISSION,
+    ) -> None:
         try:
             await self._bounded(
                 "mission continue", COMMAND_TIMEOUT_S, link.mission_raw.start_mission()
             )
-            self._goto(State.MISSION, "continuing the mission to its return")
+            self._goto(state, why)
         except (MavsdkError, VehicleError) as exc:
             await self._return(link, f"could not continue the mission ({exc})")
 

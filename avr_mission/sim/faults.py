@@ -27,6 +27,10 @@ class Faults:
     """At this sim time the battery drops to ``low_battery_percent``."""
     low_battery_percent: float = 10.0
     """Remaining charge in percent after the ``low_battery_at_s`` drop (PX4 warns below 15 %)."""
+    stale_mission_current: bool = False
+    """2 s after a mission replaces another, a MISSION_CURRENT at the new mission's item before
+    its return to launch arrives: the late report of the mission before, paused at its end, as
+    a datagram held up on a loaded link would come (the executor took a retake as done)."""
     seed: int = 0
     """Seed of the packet-loss draws."""
 
