@@ -80,8 +80,11 @@ def test_hook_and_log_render_give_identical_photos(tmp_path: Path) -> None:
     assert result.status == "complete"
     assert not sink.errors
     hooked = sorted(p.name for p in (visit / "photos").iterdir())
-    assert hooked == ["IMG_00001.jpg", "IMG_00002.jpg", "IMG_00003.jpg"]
+    # the three views, and any photo taken again in flight (out of tolerance while the
+    # vehicle wandered about its waypoint)
+    assert len(hooked) >= 3 and hooked == [f"IMG_{k:05d}.jpg" for k in range(1, len(hooked) + 1)]
     manifest = json.loads(finish_visit(visit / "flight.mcap", scene, cfg).read_text())
+    assert len({p["view_id"] for p in manifest["photos"]}) == 3
 
     again = tmp_path / "again"
     render_visit(visit / "flight.mcap", scene, again, cfg)
