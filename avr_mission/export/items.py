@@ -279,6 +279,18 @@ def stop_yaws_deg(stops: Sequence[Stop]) -> NDArray[np.float64]:
     return np.array([math.nan, *[s.yaw_deg for s in stops]], dtype=np.float64)
 
 
+def path_times_s(
+    holds_s: NDArray[np.float64], stops: Sequence[Stop], cfg: Config
+) -> NDArray[np.float64]:
+    """(len(stops) + 1,) float: the time spent at the take-off point (none) and at each stop,
+    as :func:`~avr_mission.export.timing.flight_time_s` takes it: the stop's hold
+    (``holds_s``, from :func:`photo_holds_s`), the capture delay after a photo and, after the
+    last stop, the delay before return to launch."""
+    out = np.concatenate([[0.0], holds_s + photo_mask(stops) * cfg.mission.capture_delay_s])
+    out[-1] += cfg.mission.rtl_delay_s
+    return out
+
+
 def photo_mask(stops: Sequence[Stop]) -> NDArray[np.float64]:
     """(len(stops),) float, 1 at photo stops and 0 at transits (for per-photo time terms)."""
     return np.array([s.view_id is not None for s in stops], dtype=np.float64)
@@ -396,9 +408,7 @@ def build_mission(
         ),
         MissionItem(MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION, (0.0,) * 7),
     ]
-    all_holds = np.concatenate([[0.0], holds + photo_mask(stops) * mis.capture_delay_s])
-    all_holds[-1] += mis.rtl_delay_s
-    t = flight_time_s(path, all_holds, cfg, home_enu_m, stop_yaws_deg(stops))
+    t = flight_time_s(path, path_times_s(holds, stops, cfg), cfg, home_enu_m, stop_yaws_deg(stops))
     return BuiltMission(
         items=items,
         home_lat_lon_amsl=home,

@@ -26,8 +26,8 @@ from avr_mission.export.items import (
     Stop,
     build_mission,
     home_air_enu,
+    path_times_s,
     photo_holds_s,
-    photo_mask,
     stop_yaws_deg,
 )
 from avr_mission.export.timing import flight_time_s, leg_times_s
@@ -207,9 +207,7 @@ def _estimate(stops: Sequence[Stop], cfg: Config, home_enu_m: Sequence[float]) -
     """Flight time of one mission over ``stops``, exactly as :func:`build_mission` finds it."""
     home_air = home_air_enu(home_enu_m, cfg)
     path = np.array([home_air, *[s.position_enu_m for s in stops]], dtype=np.float64)
-    holds = photo_holds_s(path, stops, cfg) + photo_mask(stops) * cfg.mission.capture_delay_s
-    holds = np.concatenate([[0.0], holds])
-    holds[-1] += cfg.mission.rtl_delay_s
+    holds = path_times_s(photo_holds_s(path, stops, cfg), stops, cfg)
     return flight_time_s(path, holds, cfg, home_enu_m, stop_yaws_deg(stops))
 
 
