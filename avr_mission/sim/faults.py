@@ -8,6 +8,8 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import development as mavlink
+
 from avr_mission.errors import ConfigError
 
 
@@ -79,6 +81,28 @@ class LinkGate:
             self.dropped += 1
             return False
         return True
+
+
+class LateReports:
+    """The ``stale_mission_current`` fault: the MISSION_CURRENT to send late, and when."""
+
+    def __init__(self, faults: Faults) -> None:
+        self.enabled = faults.stale_mission_current
+        self._pending: tuple[float, mavlink.MAVLink_message] | None = None
+
+    def new_mission(self, commands: list[int], replaces_one: bool, t_s: float) -> None:
+        """A mission of these item commands replaced another (``replaces_one``) at ``t_s``."""
+        rtl = next((i for i, c in enumerate(commands) if c == 20), None)
+        if self.enabled and replaces_one and rtl:
+            late = mavlink.MAVLink_mission_current_message(rtl - 1, len(commands), 0, 0)
+            self._pending = (t_s + 2.0, late)
+
+    def due(self, t_s: float) -> mavlink.MAVLink_message | None:
+        """The late report once its time has come (once), else None."""
+        if self._pending is None or t_s < self._pending[0]:
+            return None
+        msg, self._pending = self._pending[1], None
+        return msg
 
 
 FAULT_HELP = (

@@ -42,7 +42,7 @@ from avr_mission.sim.camera import (
     autopilot_captured_message,
 )
 from avr_mission.sim.dynamics import Multicopter
-from avr_mission.sim.faults import Faults, LinkGate
+from avr_mission.sim.faults import Faults, LateReports, LinkGate
 from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
 from avr_mission.sim.link import MavlinkEndpoint, StreamScheduler
 from avr_mission.sim.mission_protocol import MissionServer, StoredItem
@@ -149,7 +149,7 @@ class SimVehicle:
         self.ping_seq = 0
         self.captures_log: list[Capture] = []
         self.statustexts_log: list[tuple[float, int, str]] = []
-        self._stale_current: tuple[float, mavlink.MAVLink_message] | None = None
+        self._late = LateReports(self.faults)
         self._photo_requests = 0
         self._statustext_id = 0
         self._battery_fault_done = False
@@ -340,9 +340,8 @@ class SimVehicle:
                     )
                 )
             self.nav.step(self.t_s, dt)
-            if self._stale_current is not None and self.t_s >= self._stale_current[0]:
-                self._emit(self._stale_current[1])
-                self._stale_current = None
+            if (late := self._late.due(self.t_s)) is not None:
+                self._emit(late)
         self._geo_cache = None
 
     def geodetic(self) -> tuple[float, float, float]:
@@ -437,10 +436,7 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ receiving
     def _on_new_mission(self, items: list[StoredItem]) -> None:
-        rtl = next((i for i, it in enumerate(items) if it.command == 20), None)
-        if self.faults.stale_mission_current and self.nav.items and rtl:
-            late = mavlink.MAVLink_mission_current_message(rtl - 1, len(items), 0, 0)
-            self._stale_current = (self.t_s + 2.0, late)
+        self._late.new_mission([it.command for it in items], bool(self.nav.items), self.t_s)
         self.nav.set_mission(items)
 
     def _dispatch(self, msg: mavlink.MAVLink_message) -> None:
