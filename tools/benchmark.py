@@ -612,7 +612,12 @@ def run_sizes(sizes: tuple[int, ...], cfg0: cfgmod.Config, work: Path) -> list[d
             path = Path(tmp) / "proxy.ply"
             proxy_with_faces(n).export(path)
             t0 = time.perf_counter()
-            res = plan_to_dir(path, cfg, Path(tmp) / "out", plot=False)
+            try:
+                res = plan_to_dir(path, cfg, Path(tmp) / "out", plot=False)
+            except AvrMissionError as exc:  # the config cannot plan this proxy: say so
+                print(f"sizes: {n:,} faces: {exc}", file=sys.stderr)
+                out.append({"faces": n, "error": str(exc)})
+                continue
             total = time.perf_counter() - t0
         out.append(
             {"faces": len(res.proxy.faces), "views": len(res.plan.views), "plan_s": total,
@@ -831,7 +836,10 @@ def write_doc(
               f"scene refined; config {', '.join(size_cfgs)}):", "",
               "| faces | views | planning s | l_f / LB |", "|---:|---:|---:|---:|"]  # fmt: skip
     lines += [
-        f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |" for s in sizes
+        f"| {s['faces']:,} | not planned: {s['error']} | - | - |"
+        if "error" in s
+        else f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |"
+        for s in sizes
     ]
     atomic_write_text(doc, "\n".join(lines) + "\n")
 
