@@ -121,3 +121,35 @@ def test_gimbal_slews_at_its_rate_and_reports_the_commanded_angles():
     g.configure(-3, -3, (9, 9))  # someone else cannot release it
     assert g.primary == (1, 1)
     assert not g.pitch_yaw(0.0, 0.0, 12, (245, 190))
+
+
+@settings(max_examples=25, deadline=None)
+@given(length=st.floats(1.0, 60.0), bearing=st.floats(0.0, 359.0), bias=st.floats(0.0, 0.4))
+def test_a_long_leg_stops_at_its_waypoint_as_px4_brakes(length, bearing, bias):
+    # PX4 brakes before a stop on a jerk-limited trajectory: it neither passes the waypoint nor
+    # its cruise speed. A vehicle that braked at a constant deceleration and met the jerk limit
+    # only when it got there ran 0.3 m past a 12 m leg's waypoint at 5.1 m/s, and 1.4 m past a
+    # 14 m one with a velocity error of 0.4 m/s (2 sigma), so its photo there was off by that
+    # after the 1 s hold: what failed test_dropped_triggers_are_reflown_before_landing in CI.
+    cfg = SimConfig(gps_noise_m=0.0, velocity_bias_m_s=0.0)
+    body = Multicopter(cfg, Params({}))
+    body.pos_enu_m = [0.0, 0.0, 20.0]
+    body.on_ground = False
+    ux, uy = math.sin(math.radians(bearing)), math.cos(math.radians(bearing))
+    body._vel_error_m_s = [-bias * ux, -bias * uy]  # the true velocity runs ahead by ``bias``
+    goal = (length * ux, length * uy, 20.0)
+    sp = Setpoint(goal, 5.0, yaw_deg=bearing)
+    along, speed, arrived = [], [], None
+    for i in range(int((length / 2.0 + 15.0) / DT)):
+        body.step(DT, sp, armed=True)
+        p = body.est_pos_enu_m
+        along.append(p[0] * ux + p[1] * uy)
+        speed.append(body.ground_speed_m_s)
+        if arrived is None and math.hypot(goal[0] - p[0], goal[1] - p[1]) <= 0.5:
+            arrived = i
+    assert arrived is not None
+    end_of_hold = along[min(arrived + int(1.0 / DT), len(along) - 1)]
+    assert abs(end_of_hold - length) <= 0.5  # still within the acceptance radius
+    if bias == 0.0:
+        assert max(along) <= length + 0.05
+    assert max(speed) <= 5.0 + abs(bias) + 0.05

@@ -49,11 +49,11 @@ _SAME_PLACE_M = 0.01
 """A point this close to the last one is reached as soon as the last one is."""
 _WAIT_LEG_M = 2.0
 RADII_M = (0.25, 0.5, 1.0, 2.0, 4.0)
-ACCEPTANCE_WAIT_S = (3.78, 0.95, 0.19, 0.0, 0.0)
+ACCEPTANCE_WAIT_S = (3.80, 0.96, 0.01, 0.0, 0.0)
 """Mean wait PX4's wandering estimate adds before a stop's acceptance radius (``RADII_M``) is
 reached, seconds, as ``tools/acceptance_wait.py`` measured it (3000 seeded arrivals per radius;
-the radii of 2 and 4 m came out at -0.09 and -0.11 s and are kept at 0). The waits are
-heavy-tailed (at 0.5 m: median 0.20 s, p90 3.94 s), so a few hundred arrivals give too small
+the radii of 2 and 4 m came out at -0.12 and -0.22 s and are kept at 0). The waits are
+heavy-tailed (at 0.5 m: median 0.21 s, p90 3.94 s), so a few hundred arrivals give too small
 a mean: 0.73 s from 48."""
 _PX4_YAW_ERR_DEG = 12.0
 _PX4_YAW_TMT_S = -1.0

@@ -12,7 +12,10 @@ With a PX4 parameter table (:class:`~avr_mission.sim.params.Params`) the limits 
 measured in ``px4-reference/project-mission-flight`` (PX4 v1.15.4 SIH, our 254-photo mission):
 
 - horizontal acceleration MPC_ACC_HOR (3 m/s^2) with its rate of change limited by
-  MPC_JERK_AUTO (4 m/s^3), cruise MPC_XY_CRUISE;
+  MPC_JERK_AUTO (4 m/s^3), cruise MPC_XY_CRUISE, and PX4's braking speed before a stop
+  (:func:`braking_speed_m_s`), so a long leg ends without overshooting the waypoint: the
+  recording's 12 m leg peaks at 3.9 m/s and takes 7.8 s to the 0.5 m radius (simulated 4.4 m/s,
+  6.7 s; the braking of a constant deceleration overshot by 0.3 m at 5.1 m/s in 4.3 s);
 - the last metres before a stop are flown at MPC_XY_TRAJ_P (0.5 /s) times the distance: the
   recording approaches a photo waypoint at 0.5 m/s from 0.9 m and 0.25 m/s at the trigger, so
   after a 0.5 m acceptance radius and a 1 s hold the vehicle is still 0.27 m (median) short;
@@ -77,6 +80,15 @@ class Setpoint:
     """Largest upward speed, m/s."""
     descend_m_s: float = 1.5
     """Largest downward speed, m/s."""
+
+
+def braking_speed_m_s(jerk: float, accel: float, distance_m: float, final_m_s: float) -> float:
+    """The fastest a vehicle may fly ``distance_m`` before a point it must pass at ``final_m_s``
+    (PX4's ``computeMaxSpeedFromDistance``): it brakes at ``accel`` after the 2 accel / jerk it
+    takes to build that deceleration up, so v^2 + (4 accel^2 / jerk) v = 2 accel d + v_f^2."""
+    b = 4.0 * accel * accel / jerk
+    c = 2.0 * accel * distance_m + final_m_s * final_m_s
+    return max(0.5 * (-b + math.sqrt(b * b + 4.0 * c)), final_m_s)
 
 
 def wrap_180(angle_deg: float) -> float:
@@ -164,7 +176,11 @@ class Multicopter:
         brake = 0.7 * acc_max
         dist_h = math.hypot(ex, ey)
         speed_h = min(sp.speed_m_s, cfg.max_speed_m_s)
-        v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
+        jerk = self._param("MPC_JERK_AUTO", math.inf)
+        if math.isfinite(jerk) and jerk > 0:
+            v_h = min(speed_h, braking_speed_m_s(jerk, acc_max, dist_h, sp.arrive_speed_m_s))
+        else:
+            v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
         if sp.arrive_speed_m_s <= 0.0:
             v_h = min(v_h, self._param("MPC_XY_TRAJ_P", _POSITION_GAIN_1_S) * dist_h)
         if self.params is not None:
@@ -189,10 +205,15 @@ class Multicopter:
         seen = [air[0] + self._vel_error_m_s[0], air[1] + self._vel_error_m_s[1], air[2]]
         acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, seen, strict=True)]
         acc_h = math.hypot(acc[0], acc[1])
-        if acc_h > acc_max:
-            acc[0] *= acc_max / acc_h
-            acc[1] *= acc_max / acc_h
-        jerk = self._param("MPC_JERK_AUTO", math.inf)
+        limit = acc_max
+        if math.isfinite(jerk) and jerk > 0:
+            # no more acceleration than the jerk limit can take back by the time the demand is
+            # met (PX4's jerk-limited trajectory does not overshoot its speed)
+            short = math.hypot(air_cmd[0] - seen[0], air_cmd[1] - seen[1])
+            limit = min(limit, math.sqrt(2.0 * jerk * short))
+        if acc_h > limit:
+            acc[0] *= limit / acc_h
+            acc[1] *= limit / acc_h
         if math.isfinite(jerk) and jerk > 0 and dt_s > 0:
             dax, day = acc[0] - self.accel_enu_m_s2[0], acc[1] - self.accel_enu_m_s2[1]
             d = math.hypot(dax, day)
