@@ -306,3 +306,39 @@ def test_amsl_frames_yaw_along_track_and_hold_at_mission_end(gcs):
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         assert gcs.pump_until(lambda: not sim.armed, timeout_s=30)
         assert dist(sim.position_enu_m, (0.0, 0.0, 0.0)) < 2.5
+
+
+def test_transit_corners_are_flown_through_at_px4s_corner_speed(gcs):
+    """PX4 passes a waypoint without hold on the arc tangent to both legs within its acceptance
+    radius, at sqrt(MPC_ACC_HOR x MPC_XY_TRAJ_P x radius x tan(opening / 2)) (1.35 m/s at a
+    45 deg turn and 0.5 m, 0.87 m/s at 90 deg), and its triplet's next setpoint skips the DO
+    items in between (the recording, seq 108), so a transit before a photo's gimbal item is
+    flown through too. The vehicle once took the turn from its wandering estimate (2.6 m/s
+    through this 45 deg corner in one run, 0.09 m/s in another) and stopped at every transit
+    before a gimbal item."""
+    with make_vehicle(gcs.port, speed=40, trigger_latency_s=0.0) as sim:
+        trace: list[tuple[int, tuple[float, float, float], float]] = []
+        step = sim.nav.step
+
+        def traced(t_s: float, dt_s: float) -> None:
+            step(t_s, dt_s)
+            trace.append(
+                (sim.nav.current_seq, sim.nav.body.est_pos_enu_m, sim.nav.body.ground_speed_m_s)
+            )
+
+        sim.nav.step = traced  # type: ignore[method-assign]
+        views = [View((0.0, 20.0, 10.0), -90.0, 0.0), View((40.0, 40.0, 10.0), -90.0, 90.0)]
+        corners = [(10.0, 30.0, 10.0), (30.0, 30.0, 10.0), (30.0, 40.0, 10.0)]
+        items = layout_mission(views, transit=corners)
+        assert gcs.wait("HEARTBEAT") is not None
+        assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
+        arm_and_start(gcs)
+        assert gcs.pump_until(lambda: len(sim.captures) == 2, timeout_s=60)
+    transits = [i for i, it in enumerate(items) if it.command == 16 and it.p1 == 0]
+    assert [items[s + 1].command for s in transits] == [16, 16, 1000]
+    passed = []
+    for seq, corner in zip(transits, corners, strict=True):
+        rows = [r for r in trace if r[0] == seq]
+        passed.append(min(rows, key=lambda r: dist(r[1][:2], corner[:2]))[2])
+    assert 0.6 <= passed[0] <= 2.0  # 45 deg
+    assert 0.4 <= passed[1] <= 1.5 and 0.4 <= passed[2] <= 1.5  # 90 deg, the last before a DO

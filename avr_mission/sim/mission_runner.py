@@ -8,7 +8,8 @@ moment the position was reached, as PX4 v1.15 does (``navigator_mission_item`` a
 comes within 12 deg). The DO items after it then run at once and
 MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to the next NAV item.
 A photo item commands the trigger, which fires ``trigger_latency_s`` later. A waypoint with
-no hold is flown through, slower the sharper the turn after it. When the last item is done
+no hold is flown through at PX4's corner speed (the arc within its acceptance radius), even with
+DO items before the next waypoint. When the last item is done
 PX4 says "Mission finished, loitering", levels and releases the gimbal and switches to Hold.
 """
 
@@ -23,7 +24,7 @@ from pymavlink.dialects.v20 import development as mavlink
 
 from avr_mission.geo import LocalFrame
 from avr_mission.sim import modes
-from avr_mission.sim.dynamics import Multicopter, Setpoint, wrap_180
+from avr_mission.sim.dynamics import Multicopter, Setpoint, braking_speed_m_s, wrap_180
 from avr_mission.sim.gimbal import Gimbal
 from avr_mission.sim.mission_protocol import StoredItem
 from avr_mission.sim.params import Params
@@ -61,6 +62,7 @@ class MissionRunner:
     _hold_target: tuple[float, float, float]
     _item_reached_t: float | None
     _item_started_t: float
+    _item_start_enu_m: tuple[float, float, float]
     _mission_takeoff_target: tuple[float, float, float]
     _pending_triggers: list[tuple[float, int | None]]
 
@@ -156,6 +158,7 @@ class MissionRunner:
         self.current_seq = seq
         self._item_reached_t = None
         self._item_started_t = self.t_s
+        self._item_start_enu_m = self.body.est_pos_enu_m
         it = self.items[seq]
         self._emit(self.mission_current())
         if it.command == 22:
@@ -230,38 +233,53 @@ class MissionRunner:
         if it.command == 93:
             return True
         est = self.body.est_pos_enu_m
-        acc = (
-            it.param2
-            if it.command == 16 and math.isfinite(it.param2) and it.param2 > 0
-            else self.params["NAV_ACC_RAD"]
-        )
-        if math.hypot(target[0] - est[0], target[1] - est[1]) > acc:
+        if math.hypot(target[0] - est[0], target[1] - est[1]) > self._acceptance_m(it):
             return False
         return abs(target[2] - est[2]) <= self.params["NAV_MC_ALT_RAD"]
 
+    def _acceptance_m(self, it: StoredItem) -> float:
+        """A waypoint's horizontal acceptance radius: param2, else NAV_ACC_RAD."""
+        if it.command == 16 and math.isfinite(it.param2) and it.param2 > 0:
+            return float(it.param2)
+        return float(self.params["NAV_ACC_RAD"])
+
     def _pass_through_speed(self, seq: int) -> float:
-        """Speed allowed at a waypoint with no hold: slower the sharper the turn after it."""
+        """Speed allowed at a waypoint with no hold, as PX4's mission flight task sets it
+        (``computeXYSpeedFromWaypoints``): the arc tangent to both legs within the acceptance
+        radius flown at MPC_ACC_HOR x MPC_XY_TRAJ_P, and no faster than the vehicle can still
+        stop within the next leg. The corner's angle is that of the legs (from the previous
+        waypoint, PX4's triplet), not of the vehicle's wandering estimate. The recorded flight
+        shows the triplet's next setpoint valid across a gimbal item (seq 108), so DO items
+        between the two waypoints do not make it a stop."""
         it = self.items[seq]
         if math.isfinite(it.param1) and it.param1 > 0:
             return 0.0
         nxt = next((i for i in range(seq + 1, len(self.items)) if self.items[i].is_nav), None)
-        if (
-            nxt is None
-            or self.items[nxt].command != 16
-            or any(not self.items[i].is_nav for i in range(seq + 1, nxt))
-        ):
-            return 0.0
+        if nxt is None or self.items[nxt].command != 16:
+            return 0.0  # the DO items in between do not stop it: PX4's triplet skips them
         here, there = self.targets_enu_m[seq], self.targets_enu_m[nxt]
         if here is None or there is None:
             return 0.0
-        est = self.body.est_pos_enu_m
-        a = (here[0] - est[0], here[1] - est[1])
+        came = next(
+            (self.targets_enu_m[i] for i in range(seq - 1, -1, -1) if self.targets_enu_m[i]),
+            self._item_start_enu_m,
+        )
+        a = (here[0] - came[0], here[1] - came[1])
         b = (there[0] - here[0], there[1] - here[1])
         na, nb = math.hypot(*a), math.hypot(*b)
         if na < 1e-6 or nb < 1e-6:
             return 0.0
-        cos_turn = (a[0] * b[0] + a[1] * b[1]) / (na * nb)
-        return self.cruise_m_s * max(0.0, cos_turn) ** 2
+        cos_turn = max(-1.0, min(1.0, (a[0] * b[0] + a[1] * b[1]) / (na * nb)))
+        opening = math.pi - math.acos(cos_turn)  # between the legs: pi = straight on
+        p = self.params
+        accel = self.body.accel_limit_m_s2
+        v_turn = (
+            math.sqrt(accel * p["MPC_XY_TRAJ_P"] * self._acceptance_m(it) * math.tan(opening / 2.0))
+            if opening < math.pi - 1e-6
+            else math.inf
+        )
+        v_exit = braking_speed_m_s(p["MPC_JERK_AUTO"], accel, nb, 0.0)
+        return min(self.cruise_m_s, v_turn, v_exit)
 
     def _complete_item(self, seq: int) -> None:
         """A NAV item is done: run the DO items after it, then go to the next NAV item."""

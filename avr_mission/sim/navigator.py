@@ -85,6 +85,7 @@ class Navigator(MissionRunner):
         self._hold_speed_m_s = self.cruise_m_s
         self._item_reached_t: float | None = None
         self._item_started_t = 0.0
+        self._item_start_enu_m = (0.0, 0.0, 0.0)
         self._phase = ""
         self._takeoff_alt_rel_m = params["MIS_TAKEOFF_ALT"]
         self._armed_t = 0.0
