@@ -260,10 +260,11 @@ class MissionRunner:
         here, there = self.targets_enu_m[seq], self.targets_enu_m[nxt]
         if here is None or there is None:
             return 0.0
-        came = next(
-            (self.targets_enu_m[i] for i in range(seq - 1, -1, -1) if self.targets_enu_m[i]),
-            self._item_start_enu_m,
-        )
+        came = self._item_start_enu_m
+        for i in range(seq - 1, -1, -1):
+            if (prev := self.targets_enu_m[i]) is not None:
+                came = prev
+                break
         a = (here[0] - came[0], here[1] - came[1])
         b = (there[0] - here[0], there[1] - here[1])
         na, nb = math.hypot(*a), math.hypot(*b)
