@@ -85,8 +85,9 @@ class Setpoint:
 def braking_speed_m_s(jerk: float, accel: float, distance_m: float, final_m_s: float) -> float:
     """The fastest a vehicle may fly ``distance_m`` before a point it must pass at ``final_m_s``
     (PX4's ``computeMaxSpeedFromDistance``): it brakes at ``accel`` after the 2 accel / jerk it
-    takes to build that deceleration up, so v^2 + (4 accel^2 / jerk) v = 2 accel d + v_f^2."""
-    b = 4.0 * accel * accel / jerk
+    takes to build that deceleration up, so v^2 + (4 accel^2 / jerk) v = 2 accel d + v_f^2.
+    Without a jerk limit (``jerk`` infinite, or <= 0) that is v^2 = 2 accel d + v_f^2."""
+    b = 4.0 * accel * accel / jerk if 0.0 < jerk < math.inf else 0.0
     c = 2.0 * accel * distance_m + final_m_s * final_m_s
     return max(0.5 * (-b + math.sqrt(b * b + 4.0 * c)), final_m_s)
 
@@ -177,10 +178,13 @@ class Multicopter:
         dist_h = math.hypot(ex, ey)
         speed_h = min(sp.speed_m_s, cfg.max_speed_m_s)
         jerk = self._param("MPC_JERK_AUTO", math.inf)
-        if math.isfinite(jerk) and jerk > 0:
-            v_h = min(speed_h, braking_speed_m_s(jerk, acc_max, dist_h, sp.arrive_speed_m_s))
-        else:
-            v_h = min(speed_h, math.sqrt(sp.arrive_speed_m_s**2 + 2.0 * brake * dist_h))
+        jerk_limited = math.isfinite(jerk) and jerk > 0
+        v_h = min(
+            speed_h,
+            braking_speed_m_s(
+                jerk, acc_max if jerk_limited else brake, dist_h, sp.arrive_speed_m_s
+            ),
+        )
         if sp.arrive_speed_m_s <= 0.0:
             v_h = min(v_h, self._param("MPC_XY_TRAJ_P", _POSITION_GAIN_1_S) * dist_h)
         if self.params is not None:
@@ -206,7 +210,7 @@ class Multicopter:
         acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, seen, strict=True)]
         acc_h = math.hypot(acc[0], acc[1])
         limit = acc_max
-        if math.isfinite(jerk) and jerk > 0:
+        if jerk_limited:
             # no more acceleration than the jerk limit can take back by the time the demand is
             # met (PX4's jerk-limited trajectory does not overshoot its speed)
             short = math.hypot(air_cmd[0] - seen[0], air_cmd[1] - seen[1])
@@ -214,7 +218,7 @@ class Multicopter:
         if acc_h > limit:
             acc[0] *= limit / acc_h
             acc[1] *= limit / acc_h
-        if math.isfinite(jerk) and jerk > 0 and dt_s > 0:
+        if jerk_limited and dt_s > 0:
             dax, day = acc[0] - self.accel_enu_m_s2[0], acc[1] - self.accel_enu_m_s2[1]
             d = math.hypot(dax, day)
             if d > jerk * dt_s:

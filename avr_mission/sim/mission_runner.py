@@ -279,10 +279,7 @@ class MissionRunner:
             if opening < math.pi - 1e-6
             else math.inf
         )
-        jerk = p["MPC_JERK_AUTO"]
-        v_exit = (
-            braking_speed_m_s(jerk, accel, nb, 0.0) if jerk > 0 else math.sqrt(2.0 * accel * nb)
-        )
+        v_exit = braking_speed_m_s(p["MPC_JERK_AUTO"], accel, nb, 0.0)
         return min(self.cruise_m_s, v_turn, v_exit)
 
     def _complete_item(self, seq: int) -> None:
