@@ -154,6 +154,14 @@ class SimConfig:
     vehicle flew that mission 15 % faster than PX4 (1210 s against 1418 s)."""
     velocity_bias_tau_s: float = 3.0
     """Correlation time of the velocity error, seconds."""
+    climb_bias_m_s: float = 0.11
+    """Standard deviation of the estimator's vertical velocity error in m/s (a Gauss-Markov
+    process of ``climb_bias_tau_s``): the vehicle holds a biased climb rate, so its altitude
+    wanders about the setpoint. In the recording the estimated altitude moves against the
+    estimated climb rate at 0.11 m/s (std), correlated over ~5 s (0.66 at 3 s, 0.43 at 5 s),
+    and the photos' height scatters 0.17 m; with 0 the simulated photos sat within 0.004 m."""
+    climb_bias_tau_s: float = 5.0
+    """Correlation time of the vertical velocity error, seconds."""
     home_alt_noise_m: float = 0.5
     """Standard deviation of the home altitude PX4 sets (continually while disarmed, then at
     arming and at take-off) from its noisy GPS altitude, metres; 0.5 as recorded with PX4 SIH.

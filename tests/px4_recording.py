@@ -46,6 +46,9 @@ class PhotoFigures:
     """(n,) float: camera heading off the planned one, absolute."""
     axis_deg: np.ndarray
     """(n,) float: optical axis off the planned one (heading and gimbal pitch)."""
+    climb_m: np.ndarray
+    """(n,) float: the planned altitude change from the mission's photo before (0 for the
+    first): PX4 ends a climb still below its waypoint and a descent above it."""
     home_amsl_m: float
     """The home the vehicle flew relative altitudes against."""
 
@@ -58,14 +61,16 @@ class PhotoFigures:
 
 
 def _figures(
+    photos: list[PlannedPhoto],
     frame: LocalFrame,
     planned_home_amsl_m: float,
     home_amsl_m: float,
     rows: list[tuple[PlannedPhoto, float, float, float, float, float]],
 ) -> PhotoFigures:
     """rows: (photo, lat, lon, alt_amsl, camera_yaw_deg, gimbal_pitch_deg)."""
-    h, vp, vh, hd, ax = [], [], [], [], []
+    h, vp, vh, hd, ax, climb = [], [], [], [], [], []
     for p, lat, lon, amsl, cam_yaw, pitch in rows:
+        climb.append(p.alt_m - photos[p.index - 1].alt_m if p.index > 0 else 0.0)
         flown = frame.latlon_amsl_to_enu([lat, lon, amsl])[0]
         plan = frame.latlon_amsl_to_enu([p.latitude_deg, p.longitude_deg, p.alt_m])[0]
         h.append(math.hypot(*(flown - plan)[:2]))
@@ -75,7 +80,13 @@ def _figures(
         hd.append(abs((cam_yaw - want + 180.0) % 360.0 - 180.0))
         ax.append(axis_angle_deg(want, p.gimbal_pitch_deg or 0.0, cam_yaw, pitch))
     return PhotoFigures(
-        np.array(h), np.array(vp), np.array(vh), np.array(hd), np.array(ax), home_amsl_m
+        np.array(h),
+        np.array(vp),
+        np.array(vh),
+        np.array(hd),
+        np.array(ax),
+        np.array(climb),
+        home_amsl_m,
     )
 
 
@@ -102,7 +113,11 @@ def recorded_figures() -> PhotoFigures:
             )
         )
     return _figures(
-        LocalFrame(mission.origin), mission.home_alt_amsl_m, RECORDED_HOME_AT_TAKEOFF_AMSL_M, rows
+        photos,
+        LocalFrame(mission.origin),
+        mission.home_alt_amsl_m,
+        RECORDED_HOME_AT_TAKEOFF_AMSL_M,
+        rows,
     )
 
 
@@ -128,7 +143,7 @@ def simulated_figures(
         rows.append(
             (p, pose.lat_deg, pose.lon_deg, pose.alt_amsl_m, cam_yaw, pose.commanded_pitch_deg)
         )
-    return _figures(frame, planned_home_amsl_m, home_amsl_m, rows)
+    return _figures(photos, frame, planned_home_amsl_m, home_amsl_m, rows)
 
 
 def describe(f: PhotoFigures) -> str:

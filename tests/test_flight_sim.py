@@ -381,19 +381,21 @@ def test_long_link_outage_returns_and_writes_the_remainder(
 
 @pytest.mark.slow
 def test_low_battery_returns_and_writes_the_remainder(tmp_path: Path, sim_factory: Any) -> None:
-    # the drop comes at a fixed sim time: at 10x (not 20x) a loaded machine's slower
-    # executor still photographs some views before it (a CI run at 20x had taken none)
+    # The drop comes at a fixed sim time since boot, and the vehicle sits on the ground for
+    # 5-40 sim s while the executor connects (at 10x, more on a loaded machine): 80 s leaves
+    # 40-75 s in the air for 16 views, a few of them photographed before it, never all (at
+    # 40 s and 8 views a take-off as slow as PX4's had left none).
     cfg = _cfg(speed_factor=10.0)
-    plan = _plan(tmp_path, n_views=8)
-    f = sim_factory(cfg, Faults(low_battery_at_s=40.0, low_battery_percent=10.0))
+    plan = _plan(tmp_path, n_views=16)
+    f = sim_factory(cfg, Faults(low_battery_at_s=80.0, low_battery_percent=10.0))
     log = tmp_path / "flight.mcap"
     result = fly(plan, cfg, log, connect_url=f.url)
     assert result.status == "low_battery"
-    assert 0 < result.photos_confirmed < 8
+    assert 0 < result.photos_confirmed < 16
     assert result.remainder_path is not None
     rest = read_mission(result.remainder_path)
     taken = {c["view_id"] for c in load_timeline(log).captures if c["status"] == "ok"}
-    assert set(rest.view_ids or ()) == {100 + k for k in range(8)} - taken
+    assert set(rest.view_ids or ()) == {100 + k for k in range(16)} - taken
     validate_plan_file(result.remainder_path, cfg)  # flyable as it is, by the same checks
     assert not f.sim.armed and f.sim.landed_state == 1
 

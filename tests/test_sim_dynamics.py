@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -13,6 +14,11 @@ from avr_mission.sim.gimbal import Gimbal, euler_to_quaternion
 from avr_mission.sim.params import Params
 
 DT = 0.02
+
+
+def calm(**kwargs: Any) -> SimConfig:
+    """No estimator error: the vehicle flies exactly where it believes it is."""
+    return SimConfig(gps_noise_m=0.0, velocity_bias_m_s=0.0, climb_bias_m_s=0.0, **kwargs)
 
 
 def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ...]]:
@@ -36,7 +42,7 @@ def fly(body: Multicopter, sp: Setpoint, seconds: float) -> list[tuple[float, ..
     yaw=st.floats(0, 359),
 )
 def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
-    cfg = SimConfig(gps_noise_m=0.0, velocity_bias_m_s=0.0)  # ideal: no estimator error
+    cfg = calm()
     body = Multicopter(cfg)
     sp = Setpoint((x, y, z), speed, yaw_deg=yaw, climb_m_s=3.0, descend_m_s=1.5)
     trace = fly(body, sp, math.dist((0, 0, 0), (x, y, z)) / min(speed, 1.5) + 15.0)
@@ -49,7 +55,7 @@ def test_limits_hold_and_the_setpoint_is_reached(x, y, z, speed, yaw):
 
 
 def test_wind_is_rejected_after_a_transient():
-    body = Multicopter(SimConfig(wind_m_s=(4.0, -2.0), gps_noise_m=0.0, velocity_bias_m_s=0.0))
+    body = Multicopter(calm(wind_m_s=(4.0, -2.0)))
     sp = Setpoint((0.0, 0.0, 10.0), 5.0)
     fly(body, sp, 5.0)
     assert math.dist(body.pos_enu_m, (0.0, 0.0, 10.0)) > 0.15  # the wind pushed it away
@@ -59,7 +65,7 @@ def test_wind_is_rejected_after_a_transient():
 
 
 def test_battery_drains_in_flight_and_idles_on_the_ground():
-    cfg = SimConfig(battery_capacity_s=100.0, gps_noise_m=0.0, velocity_bias_m_s=0.0)
+    cfg = calm(battery_capacity_s=100.0)
     body = Multicopter(cfg)
     for _ in range(50):
         body.step(DT, None, armed=True)
@@ -131,12 +137,12 @@ def test_a_long_leg_stops_at_its_waypoint_as_px4_brakes(length, bearing, bias):
     # only when it got there ran 0.3 m past a 12 m leg's waypoint at 5.1 m/s, and 1.4 m past a
     # 14 m one with a velocity error of 0.4 m/s (2 sigma), so its photo there was off by that
     # after the 1 s hold: what failed test_dropped_triggers_are_reflown_before_landing in CI.
-    cfg = SimConfig(gps_noise_m=0.0, velocity_bias_m_s=0.0)
+    cfg = calm()
     body = Multicopter(cfg, Params({}))
     body.pos_enu_m = [0.0, 0.0, 20.0]
     body.on_ground = False
     ux, uy = math.sin(math.radians(bearing)), math.cos(math.radians(bearing))
-    body._vel_error_m_s = [-bias * ux, -bias * uy]  # the true velocity runs ahead by ``bias``
+    body._vel_error_m_s = [-bias * ux, -bias * uy, 0.0]  # the true velocity runs ahead by ``bias``
     goal = (length * ux, length * uy, 20.0)
     sp = Setpoint(goal, 5.0, yaw_deg=bearing)
     along, speed, arrived = [], [], None
@@ -153,3 +159,22 @@ def test_a_long_leg_stops_at_its_waypoint_as_px4_brakes(length, bearing, bias):
     if bias == 0.0:
         assert max(along) <= length + 0.05
     assert max(speed) <= 5.0 + abs(bias) + 0.05
+
+
+@settings(max_examples=10, deadline=None)
+@given(step=st.sampled_from([-3.5, -2.0, 2.0, 3.5]), across=st.floats(0.0, 2.0))
+def test_a_photos_altitude_is_braked_into_as_px4_does(step, across):
+    # PX4's jerk-limited trajectory brakes into a new altitude as into a position (MPC_ACC_UP_MAX,
+    # MPC_ACC_DOWN_MAX, MPC_JERK_AUTO), so the last half metre takes seconds: after a 2 m step
+    # between photos the recording is still 0.3-0.5 m away at 3 s and 0.1-0.3 m at 4 s, when
+    # PX4 has accepted the waypoint (NAV_MC_ALT_RAD 0.8 m) and held it for 1 s. A vehicle that
+    # closed in at 1.8 /s was 0.04 m away at 3 s: every photo sat at its planned height.
+    cfg = calm()
+    body = Multicopter(cfg, Params({}))
+    body.pos_enu_m = [0.0, 0.0, 20.0]
+    body.on_ground = False
+    sp = Setpoint((across, 0.0, 20.0 + step), 5.0, climb_m_s=3.0, descend_m_s=1.5)
+    fly(body, sp, 3.0)
+    assert 0.1 * abs(step) <= abs(20.0 + step - body.pos_enu_m[2]) <= 0.35 * abs(step)
+    fly(body, sp, 12.0)
+    assert abs(20.0 + step - body.pos_enu_m[2]) < 0.02

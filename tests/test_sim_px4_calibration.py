@@ -10,6 +10,8 @@ the trigger must match the recording within the margins below:
 - heading error: the hold runs from position arrival and the heading is accepted within
   MIS_YAW_ERR (12 deg), so photos after a long turn are taken still turning (p90 8.6 deg);
 - the share of photos outside the executor's tolerance (1 m, 2 deg) when judged right;
+- the vertical scatter: PX4 brakes into a photo's altitude and its climb rate wanders, so the
+  photos sit 0.17 m (std) about their height, low after a climb and high after a descent;
 - the vertical offset mechanism: the photos sit at relative altitude above the home PX4 set
   (at arming, again at take-off) from noisy GPS, not above the plannedHomePosition;
 - the pace: the mission leg takes as long as PX4's (1418 s from the first photo to the last),
@@ -196,15 +198,28 @@ def test_vertical_offset_is_the_home_set_from_noisy_gps(
     assert abs(got.vertical_vs_home_m.mean()) <= 0.1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not modelled yet: the simulated vehicle holds its altitude at the trigger exactly "
-    "(std 0.004 m against the home) where PX4 SIH scattered 0.17 m about it",
-)
 def test_vertical_scatter_at_the_trigger_matches_the_recording(
     raw_flight: tuple[SimVehicle, list[object]],
 ) -> None:
+    """PX4 brakes into a photo's altitude as into its position and its estimate wanders
+    vertically too: against the home at take-off, the recorded photos scatter 0.17 m (0.13 m
+    after a level leg), sit 0.17 m low after a climb of over 1 m and 0.17 m high after such a
+    descent. A vehicle that holds its altitude exactly (std 0.004 m, as this one did) is kinder."""
     sim, captures = raw_flight
     got = _figures_of(captures, sim.nav.home_updates[1][2])
     ref = recorded_figures()
-    assert abs(got.vertical_vs_home_m.std() - ref.vertical_vs_home_m.std()) <= 0.15
+    print("vertical vs home: PX4", _vertical(ref), "| simulated", _vertical(got))
+    assert abs(got.vertical_vs_home_m.std() - ref.vertical_vs_home_m.std()) <= 0.05
+    for f in (ref, got):
+        level = np.abs(f.climb_m) < 0.2
+        assert 0.08 <= f.vertical_vs_home_m[level].std() <= 0.2
+        assert -0.35 <= f.vertical_vs_home_m[f.climb_m > 1.0].mean() <= -0.1
+        assert 0.03 <= f.vertical_vs_home_m[f.climb_m < -1.0].mean() <= 0.3
+
+
+def _vertical(f: PhotoFigures) -> str:
+    v, c = f.vertical_vs_home_m, f.climb_m
+    return (
+        f"std {v.std():.3f} m, level legs {v[np.abs(c) < 0.2].std():.3f} m, after climbs "
+        f"{v[c > 1.0].mean():+.3f} m, after descents {v[c < -1.0].mean():+.3f} m"
+    )

@@ -143,6 +143,7 @@ def _fly_leg(
         px4,
         gps_noise_m=0.0 if seed is None else px4.gps_noise_m,
         velocity_bias_m_s=0.0 if seed is None else px4.velocity_bias_m_s,
+        climb_bias_m_s=0.0 if seed is None else px4.climb_bias_m_s,
         seed=0 if seed is None else seed,
         wind_m_s=(0.0, 0.0),
         max_speed_m_s=max(veh.cruise_m_s, px4.max_speed_m_s),

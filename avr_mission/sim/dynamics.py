@@ -20,6 +20,11 @@ measured in ``px4-reference/project-mission-flight`` (PX4 v1.15.4 SIH, our 254-p
   recording approaches a photo waypoint at 0.5 m/s from 0.9 m and 0.25 m/s at the trigger, so
   after a 0.5 m acceptance radius and a 1 s hold the vehicle is still 0.27 m (median) short;
   it sets off ``_START_DELAY_S`` after the setpoint moves on;
+- vertically a trajectory brakes into the target altitude the same way (MPC_ACC_UP_MAX,
+  MPC_ACC_DOWN_MAX, MPC_JERK_AUTO) and the vehicle tracks it at MPC_Z_P, against a climb-rate
+  error (``SimConfig.climb_bias_m_s``): the recording's photos scatter 0.17 m about their
+  height, 0.17 m low after a climb of over 1 m and high after a descent, and its take-off
+  brakes into its altitude over the last 1.5 m;
 - the yaw setpoint turns at MPC_YAWRAUTO_MAX (45 deg/s) and stops at the target, and the
   vehicle follows it with a limited yaw acceleration (``_YAW_ACCEL_DEG_S2``) that overshoots
   by 14 deg after a long turn, as ``vehicle_attitude`` shows at the photos taken off heading.
@@ -133,9 +138,13 @@ class Multicopter:
         """The yaw setpoint after PX4's rate limit (None: none yet)."""
         self._wind_est = [0.0, 0.0]
         self._est_error_m = [0.0, 0.0, 0.0]
-        self._vel_error_m_s = [0.0, 0.0]
+        self._vel_error_m_s = [0.0, 0.0, 0.0]
+        self._z_traj: list[float] | None = None
+        """PX4's vertical trajectory [altitude m, climb rate m/s] that the vehicle tracks at
+        MPC_Z_P (None: on the ground; it starts from the vehicle's own state)."""
         self._rng = random.Random(cfg.seed)
         self._vel_rng = random.Random(f"{cfg.seed}/velocity")
+        self._climb_rng = random.Random(f"{cfg.seed}/vertical velocity")
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -155,6 +164,12 @@ class Multicopter:
     def accel_limit_m_s2(self) -> float:
         """Horizontal acceleration limit: MPC_ACC_HOR, at most ``cfg.max_accel_m_s2``."""
         return min(self.cfg.max_accel_m_s2, self._param("MPC_ACC_HOR", self.cfg.max_accel_m_s2))
+
+    def _vertical_accel_m_s2(self, upward: float) -> float:
+        """Vertical acceleration limit towards ``upward``'s sign: MPC_ACC_UP_MAX up,
+        MPC_ACC_DOWN_MAX down, at most ``cfg.max_accel_m_s2``."""
+        name = "MPC_ACC_UP_MAX" if upward > 0 else "MPC_ACC_DOWN_MAX"
+        return min(self.cfg.max_accel_m_s2, self._param(name, self.cfg.max_accel_m_s2))
 
     @property
     def yaw_rate_limit_deg_s(self) -> float:
@@ -195,18 +210,18 @@ class Multicopter:
             if self._since_target_s < _START_DELAY_S:  # PX4 is still re-planning: coast
                 v_h = min(v_h, self.ground_speed_m_s)
         vdx, vdy = (ex / dist_h * v_h, ey / dist_h * v_h) if dist_h > 1e-9 else (0.0, 0.0)
-        v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
-        vdz = (
-            min(v_z_mag, sp.climb_m_s, cfg.max_climb_m_s)
-            if ez > 0
-            else -min(v_z_mag, sp.descend_m_s, cfg.max_climb_m_s)
-        )
+        up, down = min(sp.climb_m_s, cfg.max_climb_m_s), min(sp.descend_m_s, cfg.max_climb_m_s)
+        if jerk_limited:
+            vdz = self._track_vertical_trajectory(dt_s, sp.pos_enu_m[2], est[2], jerk, up, down)
+        else:
+            v_z_mag = min(math.sqrt(2.0 * brake * abs(ez)), _POSITION_GAIN_1_S * abs(ez))
+            vdz = min(v_z_mag, up) if ez > 0 else -min(v_z_mag, down)
         # Track the demand in the air frame (the controller subtracts its wind estimate).
         wind_e, wind_n = cfg.wind_m_s
         air = [self.vel_enu_m_s[0] - wind_e, self.vel_enu_m_s[1] - wind_n, self.vel_enu_m_s[2]]
         air_cmd = [vdx - self._wind_est[0], vdy - self._wind_est[1], vdz]
         # the velocity loop holds the *estimated* velocity, off the true one by its error
-        seen = [air[0] + self._vel_error_m_s[0], air[1] + self._vel_error_m_s[1], air[2]]
+        seen = [a + e for a, e in zip(air, self._vel_error_m_s, strict=True)]
         acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, seen, strict=True)]
         acc_h = math.hypot(acc[0], acc[1])
         limit = acc_max
@@ -224,6 +239,13 @@ class Multicopter:
             if d > jerk * dt_s:
                 acc[0] = self.accel_enu_m_s2[0] + dax * jerk * dt_s / d
                 acc[1] = self.accel_enu_m_s2[1] + day * jerk * dt_s / d
+        if jerk_limited:
+            short_z = air_cmd[2] - seen[2]
+            limit_z = min(self._vertical_accel_m_s2(short_z), math.sqrt(2.0 * jerk * abs(short_z)))
+            acc[2] = max(-limit_z, min(limit_z, acc[2]))
+            if dt_s > 0:
+                dz_acc = acc[2] - self.accel_enu_m_s2[2]
+                acc[2] = self.accel_enu_m_s2[2] + max(-jerk * dt_s, min(jerk * dt_s, dz_acc))
         acc[2] = max(-cfg.max_accel_m_s2, min(cfg.max_accel_m_s2, acc[2]))
         air = [a + da * dt_s for a, da in zip(air, acc, strict=True)]
         self.vel_enu_m_s = [air[0] + wind_e, air[1] + wind_n, air[2]]
@@ -240,8 +262,31 @@ class Multicopter:
         self._set_tilt(acc, air)
         self._drain(dt_s, in_air=not self.on_ground, air_speed_m_s=math.hypot(air[0], air[1]))
 
+    def _track_vertical_trajectory(
+        self, dt_s: float, target_m: float, est_m: float, jerk: float, up: float, down: float
+    ) -> float:
+        """The climb-rate demand of PX4's vertical control: a trajectory brakes into the target
+        altitude as into a position (MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX, MPC_JERK_AUTO, no faster
+        than ``up`` / ``down``), and the vehicle tracks it with its rate plus MPC_Z_P times the
+        estimate's distance from it. The recording's 2 m steps between photos are 0.3-0.5 m
+        short of their height at 3 s, and its estimate holds within 0.13 m (std) of a level
+        photo's height against a climb-rate error of 0.11 m/s."""
+        if self._z_traj is None:
+            self._z_traj = [est_m, self.vel_enu_m_s[2]]
+        z, v = self._z_traj
+        gap = target_m - z
+        want = braking_speed_m_s(jerk, self._vertical_accel_m_s2(gap), abs(gap), 0.0)
+        want = min(want, up) if gap > 0 else -min(want, down)
+        step = self._vertical_accel_m_s2(want - v) * dt_s
+        v += max(-step, min(step, want - v))
+        z += v * dt_s
+        self._z_traj = [z, v]
+        demand = v + self._param("MPC_Z_P", _POSITION_GAIN_1_S) * (z - est_m)
+        return max(-down, min(up, demand))
+
     def _rest(self, dt_s: float, armed: bool) -> None:
         """On the ground (or idle): no motion; an armed vehicle still draws idle power."""
+        self._z_traj = None
         if self.pos_enu_m[2] <= 0.05:
             self.pos_enu_m[2] = 0.0
             self.on_ground = True
@@ -306,6 +351,7 @@ class Multicopter:
         for i in range(2):
             self._est_error_m[i] = self._rng.gauss(0.0, self.cfg.gps_noise_m)
             self._vel_error_m_s[i] = self._vel_rng.gauss(0.0, self.cfg.velocity_bias_m_s)
+        self._vel_error_m_s[2] = self._climb_rng.gauss(0.0, self.cfg.climb_bias_m_s)
 
     def _step_noise(self, dt_s: float) -> None:
         sigma_v = self.cfg.velocity_bias_m_s
@@ -315,6 +361,13 @@ class Multicopter:
             for i in range(2):
                 e = self._vel_error_m_s[i]
                 self._vel_error_m_s[i] = e - e * a + k * self._vel_rng.gauss(0.0, 1.0)
+        sigma_z = self.cfg.climb_bias_m_s
+        if sigma_z > 0.0:
+            a = dt_s / self.cfg.climb_bias_tau_s
+            e = self._vel_error_m_s[2]
+            self._vel_error_m_s[2] = (
+                e - e * a + sigma_z * math.sqrt(2.0 * a) * self._climb_rng.gauss(0.0, 1.0)
+            )
         sigma = self.cfg.gps_noise_m
         if sigma <= 0.0:
             return
