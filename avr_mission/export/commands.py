@@ -98,8 +98,7 @@ def register(app: typer.Typer) -> None:
             typer.Option("--cross-hatch/--no-cross-hatch", help="Override survey.cross_hatch."),
         ] = None,
     ) -> None:
-        """Plan the first visit, a lawnmower survey; write survey.json and the mission files
-        (.plan, .waypoints, .kml)."""
+        """Plan the first visit, a lawnmower survey; write survey.json and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
         from avr_mission.plan.survey import survey_to_dir
@@ -135,8 +134,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Re-write the mission files of a plan (validated first; nothing written on
-        failure)."""
+        """Re-write the mission files of a plan (validated first; nothing written on failure)."""
         from avr_mission.cli import console
         from avr_mission.config import load_config
         from avr_mission.export import write_missions
