@@ -19,7 +19,7 @@ of :class:`~avr_mission.config.SimConfig`'s defaults (0.96 s at 0.5 m, measured 
 Add the take-off climb, the holds and delays, the flight home and the landing. Wind is not
 modelled: the battery reserve covers it.
 
-On the recorded flight's 251 photo-to-photo legs this predicts 1417 s where PX4 took 1399 s
+On the recorded flight's 251 photo-to-photo legs this predicts 1419 s where PX4 took 1399 s
 (by leg length: 1-2 m 5.39 s against 5.42 s flown, 4-8 m 7.35 s against 5.94 s, 10 legs).
 The closed formula it replaced (``d / v + v / a`` per leg, no turns) estimated the whole
 mission at 933 s, and PX4 flew its mission leg in 1437 s.
