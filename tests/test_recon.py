@@ -290,6 +290,11 @@ def test_evaluate_figures_on_a_known_case(runs: Runs, tmp_path: Path) -> None:
         assert known["completeness"] > 0.99 and known["f_score"] > 0.99
         assert known["points_outside_crop"] == len(backdrop)
         assert known["accuracy_mm"]["median"] == pytest.approx(shift_m * 1000, abs=0.5)
+    # the F-score's recall is the whole true surface's completeness (Tanks and Temples), not
+    # that of the faces this flight's photos saw, so methods that see less are not let off
+    p, c = m["precision"], m["completeness"]
+    assert m["completeness_observed"] > c
+    assert m["f_score"] == pytest.approx(2 * p * c / (p + c))
     # the sparse points' depths at their pixels agree with the rendered depth maps
     assert m["model"] == "sparse" and "sparse" in m["note"]
     assert m["depth_error_mm"]["median"] < 20.0

@@ -185,7 +185,10 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
     precision = float(np.mean(dist_m <= ev.tau_m))
     completeness = float(np.mean(covered))
     completeness_seen = float(np.mean(covered[seen])) if seen.any() else None
-    recall = completeness_seen if completeness_seen is not None else completeness
+    # Recall over the whole true surface, as Tanks and Temples defines the F-score: over the
+    # faces a method's own photos saw, a method that photographs little is judged on little
+    # (gvs on the plant saw 9 % of the surface and scored the best F-score of all).
+    recall = completeness
     f_score = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
     depth = depth_samples(rec, photos, ev.max_depth_m)
     metrics: dict[str, Any] = {
