@@ -62,7 +62,9 @@ def test_timing_tables_fly_each_motion_as_the_simulated_px4() -> None:
     path = [[0, 0, 10], [0, 0, 40], [0, 0, 10], [100, 0, 10], [100, 0, 10]]
     legs = leg_times_s(path, cfg, [nan, nan, nan, 0.0, 180.0])
     wait = m.acceptance_wait_s
-    assert legs[0] - wait == pytest.approx(30.0 / 3.0, abs=1.5)  # climb speed
+    # at the climb speed, plus PX4's jerk-limited start (1.7 s to 3 m/s at MPC_JERK_AUTO 4) and
+    # its braking into the altitude (MPC_ACC_UP_MAX), about 2.5 s in all
+    assert 30.0 / 3.0 + 0.5 <= legs[0] - wait <= 30.0 / 3.0 + 3.5
     assert legs[1] - wait == pytest.approx(30.0 / 1.0, abs=1.5)  # descent speed
     assert legs[2] == pytest.approx(float(t[0]) + wait)
     assert legs[3] == pytest.approx(float(m.turn(180.0)))  # turning in place: no wait
