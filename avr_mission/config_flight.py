@@ -151,7 +151,7 @@ class SimConfig:
     0.5 m acceptance radius can take seconds to reach. In the recording the estimated position
     moves against the estimated velocity at 0.20-0.26 m/s (std per axis, ~3 s correlation),
     and 12 % of the photos came more than 8 s after the one before; with 0 the simulated
-    vehicle flew that mission 15 % faster than PX4 (1210 s against 1418 s)."""
+    vehicle flew that mission 15 % faster than PX4 (1210 s against 1423 s)."""
     velocity_bias_tau_s: float = 3.0
     """Correlation time of the velocity error, seconds."""
     climb_bias_m_s: float = 0.11

@@ -166,7 +166,7 @@ def _ulog_rows(topic: str) -> list[dict[str, str]]:
 def recorded_photo_times_s() -> np.ndarray:
     """PX4's time (seconds since boot) of every trigger of the mission leg: ``camera_trigger``
     between the start of Mission mode (nav_state 3) and the first mode after it in
-    ``vehicle_status`` (254 triggers, the first 72.5 s, the last 1490.5 s)."""
+    ``vehicle_status`` (254 triggers, the first 72.5 s, the last 1495.0 s: 1423 s apart)."""
     status = [
         (int(r["timestamp"]) / 1e6, int(r["nav_state"])) for r in _ulog_rows("vehicle_status")
     ]

@@ -14,7 +14,7 @@ the trigger must match the recording within the margins below:
   photos sit 0.17 m (std) about their height, low after a climb and high after a descent;
 - the vertical offset mechanism: the photos sit at relative altitude above the home PX4 set
   (at arming, again at take-off) from noisy GPS, not above the plannedHomePosition;
-- the pace: the mission leg takes as long as PX4's (1418 s from the first photo to the last),
+- the pace: the mission leg takes as long as PX4's (1423 s from the first photo to the last),
   with as many slow photos: PX4's estimate wanders, so the 0.5 m acceptance radius can take
   seconds to reach (12 % of the photos came more than 8 s after the one before).
 """
