@@ -97,6 +97,43 @@ def braking_speed_m_s(jerk: float, accel: float, distance_m: float, final_m_s: f
     return max(0.5 * (-b + math.sqrt(b * b + 4.0 * c)), final_m_s)
 
 
+def _limit_acceleration(
+    acc: list[float],
+    prev: list[float],
+    short_m_s: float,
+    limit_m_s2: float,
+    jerk: float,
+    dt_s: float,
+) -> list[float]:
+    """``acc`` (a horizontal or vertical acceleration demand) within ``limit_m_s2`` and, with a
+    jerk limit (``jerk`` finite and > 0), within what that limit can take back by the time the
+    velocity is ``short_m_s`` further on (PX4's jerk-limited trajectory does not overshoot its
+    speed), changed from ``prev`` by no more than ``jerk`` x ``dt_s``."""
+    jerk_limited = 0.0 < jerk < math.inf
+    if jerk_limited:
+        limit_m_s2 = min(limit_m_s2, math.sqrt(2.0 * jerk * short_m_s))
+    size = math.hypot(*acc)
+    if size > limit_m_s2:
+        acc = [a * limit_m_s2 / size for a in acc]
+    if jerk_limited and dt_s > 0:
+        change = [a - p for a, p in zip(acc, prev, strict=True)]
+        d = math.hypot(*change)
+        if d > jerk * dt_s:
+            acc = [p + c * jerk * dt_s / d for p, c in zip(prev, change, strict=True)]
+    return acc
+
+
+def _gauss_markov(
+    value: float, dt_s: float, sigma: float, tau_s: float, rng: random.Random
+) -> float:
+    """One ``dt_s`` step of a first-order Gauss-Markov process of steady spread ``sigma`` and
+    correlation time ``tau_s`` (unchanged, and no draw, when ``sigma`` <= 0)."""
+    if sigma <= 0.0:
+        return value
+    a = dt_s / tau_s
+    return value - value * a + sigma * math.sqrt(2.0 * a) * rng.gauss(0.0, 1.0)
+
+
 def wrap_180(angle_deg: float) -> float:
     """Wrap an angle to [-180, 180) degrees."""
     return (angle_deg + 180.0) % 360.0 - 180.0
@@ -223,29 +260,15 @@ class Multicopter:
         # the velocity loop holds the *estimated* velocity, off the true one by its error
         seen = [a + e for a, e in zip(air, self._vel_error_m_s, strict=True)]
         acc = [(c - a) / _VELOCITY_TAU_S for c, a in zip(air_cmd, seen, strict=True)]
-        acc_h = math.hypot(acc[0], acc[1])
-        limit = acc_max
-        if jerk_limited:
-            # no more acceleration than the jerk limit can take back by the time the demand is
-            # met (PX4's jerk-limited trajectory does not overshoot its speed)
-            short = math.hypot(air_cmd[0] - seen[0], air_cmd[1] - seen[1])
-            limit = min(limit, math.sqrt(2.0 * jerk * short))
-        if acc_h > limit:
-            acc[0] *= limit / acc_h
-            acc[1] *= limit / acc_h
-        if jerk_limited and dt_s > 0:
-            dax, day = acc[0] - self.accel_enu_m_s2[0], acc[1] - self.accel_enu_m_s2[1]
-            d = math.hypot(dax, day)
-            if d > jerk * dt_s:
-                acc[0] = self.accel_enu_m_s2[0] + dax * jerk * dt_s / d
-                acc[1] = self.accel_enu_m_s2[1] + day * jerk * dt_s / d
+        prev = self.accel_enu_m_s2
+        acc[:2] = _limit_acceleration(
+            acc[:2], prev[:2], math.dist(air_cmd[:2], seen[:2]), acc_max, jerk, dt_s
+        )
         if jerk_limited:
             short_z = air_cmd[2] - seen[2]
-            limit_z = min(self._vertical_accel_m_s2(short_z), math.sqrt(2.0 * jerk * abs(short_z)))
-            acc[2] = max(-limit_z, min(limit_z, acc[2]))
-            if dt_s > 0:
-                dz_acc = acc[2] - self.accel_enu_m_s2[2]
-                acc[2] = self.accel_enu_m_s2[2] + max(-jerk * dt_s, min(jerk * dt_s, dz_acc))
+            acc[2:] = _limit_acceleration(
+                acc[2:], prev[2:], abs(short_z), self._vertical_accel_m_s2(short_z), jerk, dt_s
+            )
         acc[2] = max(-cfg.max_accel_m_s2, min(cfg.max_accel_m_s2, acc[2]))
         air = [a + da * dt_s for a, da in zip(air, acc, strict=True)]
         self.vel_enu_m_s = [air[0] + wind_e, air[1] + wind_n, air[2]]
@@ -354,24 +377,16 @@ class Multicopter:
         self._vel_error_m_s[2] = self._climb_rng.gauss(0.0, self.cfg.climb_bias_m_s)
 
     def _step_noise(self, dt_s: float) -> None:
-        sigma_v = self.cfg.velocity_bias_m_s
-        if sigma_v > 0.0:
-            a = dt_s / self.cfg.velocity_bias_tau_s
-            k = sigma_v * math.sqrt(2.0 * a)
-            for i in range(2):
-                e = self._vel_error_m_s[i]
-                self._vel_error_m_s[i] = e - e * a + k * self._vel_rng.gauss(0.0, 1.0)
-        sigma_z = self.cfg.climb_bias_m_s
-        if sigma_z > 0.0:
-            a = dt_s / self.cfg.climb_bias_tau_s
-            e = self._vel_error_m_s[2]
-            self._vel_error_m_s[2] = (
-                e - e * a + sigma_z * math.sqrt(2.0 * a) * self._climb_rng.gauss(0.0, 1.0)
+        cfg = self.cfg
+        vel = self._vel_error_m_s
+        for i in range(2):
+            vel[i] = _gauss_markov(
+                vel[i], dt_s, cfg.velocity_bias_m_s, cfg.velocity_bias_tau_s, self._vel_rng
             )
-        sigma = self.cfg.gps_noise_m
-        if sigma <= 0.0:
-            return
-        a = dt_s / _NOISE_TAU_S
-        k = sigma * math.sqrt(2.0 * a)
+        vel[2] = _gauss_markov(
+            vel[2], dt_s, cfg.climb_bias_m_s, cfg.climb_bias_tau_s, self._climb_rng
+        )
         for i in range(2):  # horizontal; the altitude's GPS noise shows in the home instead
-            self._est_error_m[i] += -self._est_error_m[i] * a + k * self._rng.gauss(0.0, 1.0)
+            self._est_error_m[i] = _gauss_markov(
+                self._est_error_m[i], dt_s, cfg.gps_noise_m, _NOISE_TAU_S, self._rng
+            )
