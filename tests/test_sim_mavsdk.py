@@ -123,8 +123,12 @@ def test_mavsdk_uploads_flies_photographs_and_returns():
         ]
         # Relative-altitude items fly against the home PX4 set at take-off from its noisy GPS
         # altitude (0.5 m std), so the height is judged against that home, not the true one.
+        # The autopilot's relative_alt is its distance to the ground (flat at the boot home),
+        # as PX4 v1.15 sends it: the height plus the take-off home's offset from that ground
+        # (-0.97 m in a run that judged it against the bare height and failed at 8.86 m).
         assert math.dist(enu[:2], view.enu_m[:2]) < 1.0
-        assert p.relative_altitude_m == pytest.approx(view.enu_m[2], abs=1.0)
+        ground_offset_m = home_amsl_m - HOME[2]
+        assert p.relative_altitude_m == pytest.approx(view.enu_m[2] + ground_offset_m, abs=1.0)
         assert p.absolute_altitude_m - home_amsl_m == pytest.approx(view.enu_m[2], abs=1.0)
         assert cap.attitude_euler_angle.pitch_deg == pytest.approx(view.pitch_deg, abs=2.0)
         before = [pitch for t, pitch in out["gimbal"] if t <= t_wall]
