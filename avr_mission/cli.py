@@ -68,11 +68,16 @@ def _root(
     level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
     from rich.logging import RichHandler
 
+    from avr_mission.logs import SayOnce
+
+    handler = RichHandler(console=err_console, show_path=debug)
+    handler.addFilter(SayOnce())  # a worker process loading the same file warns again
+
     logging.basicConfig(
         level=level,
         format="%(message)s",
         datefmt="[%X]",
-        handlers=[RichHandler(console=err_console, show_path=debug)],
+        handlers=[handler],
     )
 
 

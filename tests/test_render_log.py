@@ -241,3 +241,31 @@ def test_rendering_again_leaves_only_this_logs_photos(
     ]
     assert len(list((visit / "truth").iterdir())) == 4
     assert len(json.loads((visit / "photos.json").read_text())["photos"]) == 2
+
+
+def test_a_warning_of_the_render_workers_is_said_once(tmp_path: Path) -> None:
+    """The scene's loader warns of a degenerate face in the CLI and in each of the two render
+    worker processes: the user reads it once, through the CLI's handler (the demo printed it
+    three times, twice raw from the workers)."""
+    # enough photos for two worker processes (render.visit.POOL_MIN_SHOTS_PER_WORKER each)
+    views = [((x, -12.0, 10.0), 0.0, -45.0) for x in np.linspace(-8.0, 8.0, 8)]
+    log = write_log(tmp_path / "flight.mcap", views)
+    mesh = trimesh.load_mesh(_scene(tmp_path / "clean.ply"), process=False)
+    v = len(mesh.vertices)
+    bad = trimesh.Trimesh(
+        np.vstack([mesh.vertices, [[30.0, 30.0, 0.0], [31.0, 30.0, 0.0], [32.0, 30.0, 0.0]]]),
+        np.vstack([mesh.faces, [[v, v + 1, v + 2]]]),  # collinear: zero area
+        process=False,
+    )
+    scene = tmp_path / "true.ply"
+    bad.export(scene)
+    config = tmp_path / "two_workers.toml"
+    config.write_text("[render]\nworkers = 2\n")
+    r = _cli(
+        "render", log, "--scene", scene, "-o", tmp_path / "visit", "--config", config,
+        "--width", "64", "--height", "48",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    said = " ".join(r.stderr.split())  # rich wraps long lines
+    assert said.count("dropped 1 degenerate and 0 duplicate faces") == 1, r.stderr
+    assert (tmp_path / "visit" / "photos.json").is_file()

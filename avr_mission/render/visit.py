@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from avr_mission import logs
 from avr_mission.config import CameraConfig, Config, RenderConfig, config_from_dict
 from avr_mission.errors import AvrMissionError, FlightLogError
 from avr_mission.fileio import atomic_open, atomic_write_bytes, atomic_write_text
@@ -109,7 +110,8 @@ def write_shot(renderer: Renderer, setup: RenderSetup, shot: Shot, visit: Path) 
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(setup: RenderSetup) -> None:
+def _worker_init(setup: RenderSetup, log_queue: Any, log_level: int) -> None:
+    logs.worker_initializer(log_queue, log_level)
     scene = load_scene(setup.scene_path, setup.render.base_rgb)
     _WORKER["renderer"] = Renderer(scene, setup.render)
     _WORKER["setup"] = setup
@@ -120,12 +122,15 @@ def _worker_render(shot: Shot, visit: str) -> str:
 
 
 def render_pool(setup: RenderSetup, workers: int) -> ProcessPoolExecutor:
-    """Worker processes that each hold the scene (Embree holds the GIL, so not threads)."""
+    """Worker processes that each hold the scene (Embree holds the GIL, so not threads); what
+    they log reaches this process's handlers (:mod:`avr_mission.logs`)."""
+    ctx = multiprocessing.get_context("spawn")
+    level = logging.getLogger().getEffectiveLevel()
     return ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
+        mp_context=ctx,
         initializer=_worker_init,
-        initargs=(setup,),
+        initargs=(setup, logs.parent_queue(ctx), level),
     )
 
 
