@@ -54,6 +54,7 @@ import trimesh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hardware import hardware  # noqa: E402
+from provenance import command, record, shown_path  # noqa: E402
 
 from avr_mission import config as cfgmod  # noqa: E402
 from avr_mission import quality  # noqa: E402
@@ -542,10 +543,12 @@ def run_scene(
     overrides: dict[str, dict[str, Any]] | None = None,
     resume: bool = False,
     rejudge: bool = False,
+    run: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """Every method on one scene at our photo count, and the tour comparison; ``overrides``
-    (already applied to ``cfg0``) are recorded with the results; ``resume``, ``rejudge``: see
-    :func:`run_loop`."""
+    (already applied to ``cfg0``) and ``run`` (the commit and command, :func:`provenance.record`)
+    are recorded with the results, its paths as a reader can follow them (relative to the
+    repository or to ``work``); ``resume``, ``rejudge``: see :func:`run_loop`."""
     name, mesh = scene.name, scene.mesh
     home = HOMES.get(name) or home_for(mesh, scene.synthetic)
     cfg = cfgmod.replace(cfg0, "site", home_enu_m=tuple(home))
@@ -580,9 +583,10 @@ def run_scene(
         rows = run_loop(scene, cfg, rows, work, resume, rejudge)
     out = {
         "scene": name,
-        "mesh": str(mesh),
-        "rendered": str(scene.render),
-        "area": None if scene.area is None else str(scene.area),
+        "mesh": shown_path(mesh, work),
+        "rendered": shown_path(scene.render, work),
+        "area": None if scene.area is None else shown_path(scene.area, work),
+        "provenance": run or {},
         "home_enu_m": list(cfg.site.home_enu_m),
         "target_views": target,
         "loop": bool(loop and loop_stages_available()),
@@ -741,7 +745,11 @@ def write_doc(
     argv: list[str],
     config: Path = CONFIG,
     note: str = "",
+    work: Path | None = None,
 ) -> None:
+    """Write ``doc`` (and its results beside it, ``.json``) from ``results`` and ``sizes``;
+    ``argv`` is the command that wrote it, ``work`` its work folder (None for ``--collect``,
+    whose scenes each carry their own run's command and commit)."""
     plot_path = doc.parent / f"{doc.stem}_metrics.png"
     doc.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(
@@ -752,14 +760,23 @@ def write_doc(
     )
     if results:
         plot(results, plot_path)
+    ran_on = {(r.get("provenance") or {}).get("hardware") for r in [*results, *sizes]}
+    machines = hardware() if work is not None else "; ".join(sorted(str(h) for h in ran_on))
     lines = [
         "# Benchmark: ours against the baselines at equal photo count",
         "",
-        f"`python tools/benchmark.py {' '.join(argv)}`, "
-        + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        (
+            f"Written by `{command(argv, work)}`"
+            if work is not None
+            else f"Collected by `{command(argv)}` from the scenes' own runs (under each "
+            "scene: the command and commit that produced it; WORK is that run's --out folder)"
+        )
+        + ", "
+        + time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        + ".",
         "",
         *([note, ""] if note else []),
-        f"Hardware: {hardware()}. Times are wall-clock; other work may have shared the two "
+        f"Hardware: {machines}. Times are wall-clock; other work may have shared the two "
         "cores while this ran, so planning times vary from run to run.",
         "",
         f"Config: `{config.name}` for every scene; only home changes. Every baseline is "
@@ -805,16 +822,24 @@ def write_doc(
             "their own ground patch and get only a backdrop past it (rendered, not judged); a "
             "shared model without ground gets the bundled gas station's ground, whose 3 m "
             "beside the model are part of the truth every method plans on. Reconstructions "
-            "are cropped to the truth's footprint. "
+            "are cropped to the truth's footprint; `WORK/NAME.ply` is the truth a run wrote "
+            "there from the scene (the model and its ground within 3 m). "
             + ", ".join(f"`{a}` is the bundled `{b}`" for a, b in SAME_AS_BUNDLED.items())
             + " (run once).",
             "",
         ]
     for res in results:
         shown = res.get("rendered") or res["mesh"]
-        lines += [f"## {res['scene']}", "", f"planned on `{res['mesh']}`, rendered from "
-                  f"`{shown}`, home {res['home_enu_m']}, target {res['target_views']} photos",
-                  ""]  # fmt: skip
+        run = res.get("provenance") or {}
+        made = (
+            f"Run: `{run['command']}` on commit {run['commit']}, {run['date']}."
+            if run
+            else "Run: its command and commit were not recorded."
+        )
+        home = ", ".join(f"{v:.2f}" for v in res["home_enu_m"])
+        lines += [f"## {res['scene']}", "", f"Planned on `{res['mesh']}`, rendered from "
+                  f"`{shown}`, home ({home}) m ENU, target {res['target_views']} photos. "
+                  f"{made}", ""]  # fmt: skip
         lines += [*scene_table(res), ""]
     if results:
         lines += [f"![metrics per method per scene]({plot_path.name})", ""]
@@ -841,6 +866,9 @@ def write_doc(
         else f"| {s['faces']:,} | {s['views']} | {s['plan_s']:.1f} | {s['ratio']:.2f} |"
         for s in sizes
     ]
+    runs = sorted({f"`{s['provenance']['command']}` on commit {s['provenance']['commit']}"
+                   for s in sizes if s.get("provenance")})  # fmt: skip
+    lines += ["", f"Run: {'; '.join(runs)}." if runs else "Run: not recorded."]
     atomic_write_text(doc, "\n".join(lines) + "\n")
 
 
@@ -879,6 +907,11 @@ def collected(
             raise ValueError(
                 f"--collect: {src} is neither a work folder nor a doc's results (.json)"
             )
+        work = src if src.is_dir() else None
+        for res in found:  # results written before their paths were kept as shown
+            for key in ("mesh", "rendered", "area"):
+                if res.get(key):
+                    res[key] = shown_path(res[key], work)
         scenes |= {res["scene"]: res for res in found}
         scaling += sizes
     return list(scenes.values()), scaling, configs
@@ -980,6 +1013,7 @@ def main(argv: list[str] | None = None) -> int:
                 scenes.append(grounded_scene(name, p, args.out, cfg0))
     scenes += [Scene(p.stem, p, False, p) for p in args.meshes]
     results = []
+    run = record(argv, args.out)
     for scene in scenes:
         sys.stderr.write(f"scene {scene.name} ...\n")
         results.append(
@@ -992,11 +1026,11 @@ def main(argv: list[str] | None = None) -> int:
                 overrides,
                 args.resume,
                 args.rejudge,
+                run,
             )
         )
-        write_doc(
-            results, [], args.doc, argv, args.config
-        )  # partial results survive an interruption
+        # partial results survive an interruption
+        write_doc(results, [], args.doc, argv, args.config, work=args.out)
     sizes: tuple[int, ...]
     if args.sizes == "none":
         sizes = ()
@@ -1004,9 +1038,12 @@ def main(argv: list[str] | None = None) -> int:
         sizes = tuple(int(s) for s in args.sizes.split(","))
     else:
         sizes = QUICK_SIZES if args.quick else SIZES
-    scaling = [row | {"config": args.config.name} for row in run_sizes(sizes, cfg0, args.out)]
+    scaling = [
+        row | {"config": args.config.name, "provenance": run}
+        for row in run_sizes(sizes, cfg0, args.out)
+    ]
     (args.out / "sizes.json").write_text(json.dumps(scaling, indent=1))
-    write_doc(results, scaling, args.doc, argv, args.config)
+    write_doc(results, scaling, args.doc, argv, args.config, work=args.out)
     sys.stdout.write(args.doc.read_text())
     return 0
 
