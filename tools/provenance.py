@@ -18,7 +18,7 @@ WORK = "WORK"
 def shown_path(path: str | Path, work: Path | None = None) -> str:
     """``path`` as a reader of the doc can follow it: relative to the repository, to the
     shared folder beside it, or to the work folder ``work`` (as ``WORK/...``). A path
-    that is none of those keeps only its name, marked as outside."""
+    that is none of those keeps only its name (``.../NAME``)."""
     p = Path(path)
     if not p.is_absolute():
         return p.as_posix()
@@ -30,8 +30,10 @@ def shown_path(path: str | Path, work: Path | None = None) -> str:
     for base, prefix in bases:
         if p.is_relative_to(base):
             rel = p.relative_to(base).as_posix()
+            if rel == ".":
+                return prefix or "."
             return f"{prefix}/{rel}" if prefix else rel
-    return f"{p.name} (outside the repository)"
+    return f".../{p.name}"
 
 
 def commit() -> str:
