@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from avr_mission.config_dji import DjiConfig, check_dji
 from avr_mission.config_flight import (
     FlightConfig,
     GimbalConfig,
@@ -224,6 +225,7 @@ class Config:
     recon: ReconConfig = field(default_factory=ReconConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    dji: DjiConfig = field(default_factory=DjiConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -450,6 +452,12 @@ def validate(cfg: Config) -> Config:
     if cfg.evaluate.surface_samples < 1000:
         raise ConfigError(f"{src}: evaluate.surface_samples must be >= 1000")
     _check_render(cfg.render, src)
+    check_dji(
+        cfg.dji,
+        src,
+        cruise_speed_m_s=pl.cruise_speed_m_s,
+        takeoff_altitude_m=mis.takeoff_altitude_m,
+    )
     return cfg
 
 
