@@ -58,9 +58,10 @@ def written(request: pytest.FixtureRequest, tmp_path: Path):
     return cfg, plan, paths
 
 
-def test_write_missions_writes_the_three_formats(written) -> None:
+def test_write_missions_writes_the_four_formats(written) -> None:
     _, _, paths = written
-    assert [p.name for p in paths] == ["mission.plan", "mission.waypoints", "mission.kml"]
+    names = [p.name for p in paths]
+    assert names == ["mission.plan", "mission.waypoints", "mission.kml", "mission.kmz"]
     assert all(p.stat().st_size > 0 for p in paths)
     assert not [p for p in paths[0].parent.iterdir() if p.name.startswith(".")]
 

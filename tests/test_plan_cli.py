@@ -18,7 +18,7 @@ from avr_mission.raycast import SceneIndex
 from tests.test_mesh import ascii_ply
 
 EXPECTED = {"plan.json", "quality.ply", "plan.png"}
-MISSION_FILES = (".plan", ".waypoints", ".kml")
+MISSION_FILES = (".plan", ".waypoints", ".kml", ".kmz")
 
 
 def _write_config(tmp: Path, body: str = "") -> Path:

@@ -139,6 +139,7 @@ def test_survey_to_dir_from_the_example_geojson(tmp_path: Path) -> None:
         "mission.plan",
         "mission.waypoints",
         "mission.kml",
+        "mission.kmz",
     ]
     plan = Plan.read(files[0])
     q = validate_plan_file(files[1], cfg)

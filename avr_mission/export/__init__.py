@@ -1,4 +1,5 @@
-"""Mission files from a plan: QGroundControl ``.plan``, WPL 110 ``.waypoints`` and KML.
+"""Mission files from a plan: QGroundControl ``.plan``, WPL 110 ``.waypoints``, KML and the
+DJI WPML KMZ.
 
 :func:`write_missions` is the export stage: it turns the plan's tour into the item layout of
 ``docs/ARCHITECTURE.md``, splits it when it exceeds the flight-time budget, validates every
@@ -28,6 +29,7 @@ from avr_mission.export.validate import (
     validate_plan_file,
 )
 from avr_mission.export.wpl import write_wpl
+from avr_mission.export.wpml import kmz_bytes, write_kmz
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan, jsonable
@@ -44,8 +46,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-SUFFIXES = (".plan", ".waypoints", ".kml")
-MISSION_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml)$")
+SUFFIXES = (".plan", ".waypoints", ".kml", ".kmz")
+MISSION_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml|kmz)$")
 """The names of the mission files an export writes (:func:`mission_names`, ``SUFFIXES``)."""
 
 
@@ -139,10 +141,12 @@ def write_missions(
     path_check: PathCheck | None = None,
     route: LegRouter | None = None,
 ) -> list[Path]:
-    """Validate the plan's missions, then write ``.plan``, ``.waypoints`` and ``.kml`` files.
+    """Validate the plan's missions, then write ``.plan``, ``.waypoints``, ``.kml`` and
+    ``.kmz`` (DJI WPML) files.
 
-    One mission gives ``mission.plan``, ``mission.waypoints``, ``mission.kml``; a tour split
-    for the flight-time budget gives ``mission_1.*`` .. ``mission_n.*``. All files appear
+    One mission gives ``mission.plan``, ``mission.waypoints``, ``mission.kml``,
+    ``mission.kmz``; a tour split for the flight-time budget gives ``mission_1.*`` ..
+    ``mission_n.*``, the KMZ of each the same mission as its ``.plan``. All files appear
     together (staged, then renamed); mission files of an earlier export in ``out_dir`` that
     this one does not replace are removed, so no stale mission is left next to the new ones.
 
@@ -158,18 +162,19 @@ def write_missions(
     Returns
     -------
     list of Path
-        The written files, mission by mission (.plan, .waypoints, .kml).
+        The written files, mission by mission (.plan, .waypoints, .kml, .kmz).
 
     Raises
     ------
     MissionValidationError
-        A check failed; nothing is written.
+        A check failed (DJI WPML's limits included); nothing is written.
     """
     out = Path(out_dir)
     missions, frame = prepare_missions(plan, cfg, path_check, route)
     sha = plan_sha256(plan)
     fence = _fence_lat_lon(cfg, frame)
     names = mission_names(len(missions))
+    kmz = [kmz_bytes(m, cfg, frame, name) for m, name in zip(missions, names, strict=True)]
     written: list[Path] = []
     with StagedDir(out, stale=MISSION_FILE) as stage:
         for m, name in zip(missions, names, strict=True):
@@ -183,6 +188,7 @@ def write_missions(
             write_wpl(stage.path / f"{name}.waypoints", m.items, m.home_lat_lon_amsl)
             title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"
             write_kml(stage.path / f"{name}.kml", m, frame, title)
+            write_kmz(stage.path / f"{name}.kmz", kmz[m.index - 1])
             written += [out / f"{name}{suffix}" for suffix in SUFFIXES]
     total = sum(m.estimated_flight_time_s for m in missions)
     log.info(
