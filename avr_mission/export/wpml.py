@@ -128,7 +128,8 @@ class _Wayline:
 
 def wayline(mission: BuiltMission, frame: LocalFrame) -> _Wayline:
     """The wayline: the path's points as the ``.plan`` writes them (take-off point, then each
-    NAV_WAYPOINT) and the take-off point again, with heights and the photo at each."""
+    NAV_WAYPOINT, the last of which is the take-off point again), with heights and the photo
+    at each."""
     relative = mission.alt_reference == "relative"
     n_sep = frame.origin.geoid_separation_m
     h_home = mission.home_lat_lon_amsl[2] + n_sep
@@ -137,7 +138,8 @@ def wayline(mission: BuiltMission, frame: LocalFrame) -> _Wayline:
     for idx in mission.path_item_index:
         lat, lon, alt = mission.items[idx].params[4:7]
         raw.append((lat, lon, alt, photo_at.get(idx)))
-    raw.append((*raw[0][:3], None))  # back above home before goHome
+    if raw[-1][:3] != raw[0][:3]:
+        raw.append((*raw[0][:3], None))  # back above home before goHome
     out: list[_Point] = []
     heading = math.nan
     for lat, lon, alt, photo in raw:
@@ -175,13 +177,18 @@ def check_limits(mission: BuiltMission, cfg: Config, name: str) -> None:
         )
     lo, hi = spec.pitch_range_deg
     for k, ph in enumerate(mission.photos):
-        if not lo - PITCH_TOLERANCE_DEG <= ph.gimbal_pitch_deg <= hi + PITCH_TOLERANCE_DEG:
+        pitch = ph.gimbal_pitch_deg
+        if not lo - PITCH_TOLERANCE_DEG <= pitch <= hi + PITCH_TOLERANCE_DEG:
+            fix = (
+                f"gimbal.pitch_max_deg <= {hi:g}"
+                if pitch > hi
+                else f"gimbal.pitch_min_deg >= {lo:g}"
+            )
             raise MissionValidationError(
-                f"{name}: photo {k} (view {ph.view_id}) needs gimbal pitch "
-                f"{ph.gimbal_pitch_deg:.1f} deg, outside the {spec.label}'s [{lo:g}, {hi:g}] "
-                f"deg (DJI WPML gimbalPitchRotateAngle, dji.preset = {cfg.dji.preset!r}); set "
-                "gimbal.pitch_min_deg / pitch_max_deg within it (such views are then dropped) "
-                "or choose another dji.preset"
+                f"{name}: photo {k} (view {ph.view_id}) needs gimbal pitch {pitch:.1f} deg, "
+                f"outside the {spec.label}'s [{lo:g}, {hi:g}] deg (DJI WPML "
+                f"gimbalPitchRotateAngle, dji.preset = {cfg.dji.preset!r}); set {fix} (the "
+                "planner then drops such views) or choose another dji.preset"
             )
         if not math.isfinite(ph.yaw_deg):
             raise MissionValidationError(
