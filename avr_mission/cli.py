@@ -123,7 +123,7 @@ def plan(
         typer.Option("--match", help="Take the target photo count from this plan.json."),
     ] = None,
 ) -> None:
-    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml); large sites in tiles (tiles/NN/)."""  # noqa: E501
+    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml, .kmz); large sites in tiles (tiles/NN/)."""  # noqa: E501
     from avr_mission import config as cfgmod
     from avr_mission.errors import ConfigError
     from avr_mission.plan import tiles

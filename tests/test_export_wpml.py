@@ -480,3 +480,68 @@ def test_bad_dji_config_exits_2_on_the_cli(
     err = capsys.readouterr().err.strip()
     assert "dji.speed_m_s = 25.0" in err and len(err.splitlines()) == 1, err
     assert not out.exists() or not any(out.iterdir())
+
+
+def _kmz_pairs(out: Path) -> list[Path]:
+    """The KMZ files of an output folder, each beside its .plan of the same name."""
+    kmzs = sorted(out.glob("mission*.kmz"))
+    plans = sorted(out.glob("mission*.plan"))
+    assert kmzs and [p.stem for p in kmzs] == [p.stem for p in plans]
+    return kmzs
+
+
+def test_plan_and_next_visit_write_the_kmz(tmp_path: Path) -> None:
+    """``plan`` on a block, then ``next`` on a reconstruction whose photos are the plan's
+    views on the south side (the scene of tests/test_nextvisit.py): both write a KMZ per .plan
+    that agrees with it."""
+    from avr_mission.config import load_config
+    from avr_mission.model import Plan
+    from tests.test_nextvisit import DENSE, _building, _config, _write_recon
+
+    cfg_path = _config(tmp_path)
+    cfg = load_config(cfg_path)
+    mesh_path = tmp_path / "block.ply"
+    building = _building()
+    building.export(mesh_path)
+    out = tmp_path / "plan"
+    assert main(["plan", str(mesh_path), "--config", str(cfg_path), "--out", str(out)]) == 0
+    for kmz in _kmz_pairs(out):
+        assert_kmz_matches_plan(kmz, kmz.with_suffix(".plan"), cfg)
+
+    views = Plan.read(out / "plan.json").views
+    south = [v for v in views if v.look_enu[1] > -0.3]
+    o = cfg.site
+    origin = {
+        "lat_deg": o.origin_latitude_deg,
+        "lon_deg": o.origin_longitude_deg,
+        "alt_amsl_m": o.origin_height_m,
+    }
+    density = np.full(len(building.faces), DENSE)
+    recon = _write_recon(tmp_path / "r", building, density, [south], origin)
+    nxt = tmp_path / "visit2"
+    assert main(["next", str(recon), "--config", str(cfg_path), "--out", str(nxt)]) == 0
+    assert json.loads((nxt / "next.json").read_text())["status"] == "planned"
+    for kmz in _kmz_pairs(nxt):
+        assert_kmz_matches_plan(kmz, kmz.with_suffix(".plan"), cfg)
+
+
+def test_survey_writes_the_kmz(tmp_path: Path) -> None:
+    area = Path(__file__).resolve().parents[1] / "missions" / "survey_area.geojson"
+    toml = tmp_path / "c.toml"
+    toml.write_text('[dji]\npreset = "m30"\n')
+    out = tmp_path / "survey"
+    assert (
+        main(["survey", str(area), "--config", str(toml), "--altitude", "30", "--out", str(out)])
+        == 0
+    )
+    cfg = config_from_dict({"dji": {"preset": "m30"}, "survey": {"altitude_m": 30.0}})
+    for kmz in _kmz_pairs(out):
+        k = assert_kmz_matches_plan(kmz, kmz.with_suffix(".plan"), cfg)
+        mc = k["template.kml"]["mission"]
+        assert _text(mc, "droneInfo/wpml:droneEnumValue") == "67"
+        assert _text(mc, "payloadInfo/wpml:payloadEnumValue") == "52"
+        # M30 is among the aircraft the reference lists wpml:takeOffRefPoint for
+        lat, lon, h = (float(v) for v in _text(mc, "takeOffRefPoint").split(","))
+        home = plan_json(kmz.with_suffix(".plan"))["home"]
+        assert (lat, lon) == pytest.approx((home[0], home[1]), abs=1e-9)
+        assert h == pytest.approx(home[2] + cfg.site.geoid_separation_m, abs=0.01)

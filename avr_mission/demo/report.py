@@ -144,8 +144,8 @@ def report_markdown(run: DemoRun, cfg: Config, plots: list[str]) -> str:
         "## Where everything is",
         "",
         "- `planK/`: plan.json (or survey.json) and the mission files of visit K "
-        "(`.plan`, `.waypoints`, `.kml`); `plan3/next.json` and `visits.csv`: the low-quality "
-        "regions and the verdict",
+        "(`.plan`, `.waypoints`, `.kml`, `.kmz`); `plan3/next.json` and `visits.csv`: the "
+        "low-quality regions and the verdict",
         "- `visitK/`: `flight.mcap` (the flight log), `photos/` (JPEG with EXIF/XMP), `truth/` "
         "(depth and face-id maps), `photos.json`, `flight-photos.mcap` (with photo previews "
         "for Foxglove)",

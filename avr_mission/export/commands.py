@@ -98,7 +98,7 @@ def register(app: typer.Typer) -> None:
             typer.Option("--cross-hatch/--no-cross-hatch", help="Override survey.cross_hatch."),
         ] = None,
     ) -> None:
-        """Plan the first visit, a lawnmower survey; write survey.json and the mission files (.plan, .waypoints, .kml)."""  # noqa: E501
+        """Plan the first visit, a lawnmower survey; write survey.json and the mission files (.plan, .waypoints, .kml, .kmz)."""  # noqa: E501
         from avr_mission.cli import console
         from avr_mission.config import load_config, replace
         from avr_mission.plan.survey import survey_to_dir
