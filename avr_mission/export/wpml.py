@@ -211,7 +211,9 @@ def _mission_config(doc: ET.Element, cfg: Config, line: _Wayline, template: bool
     _sub(mc, "exitOnRCLost", dji.exit_on_rc_lost)
     _sub(mc, "executeRCLostAction", dji.rc_lost_action)
     security = dji.takeoff_security_height_m
-    _sub(mc, "takeOffSecurityHeight", security or cfg.mission.takeoff_altitude_m)
+    if security is None:
+        security = cfg.mission.takeoff_altitude_m
+    _sub(mc, "takeOffSecurityHeight", security)
     if template and spec.takeoff_ref_point:
         # Template.kml: "latitude,longitude,height" with the ellipsoid height of home (for
         # planning only: the aircraft flies from where it takes off)
@@ -225,7 +227,7 @@ def _mission_config(doc: ET.Element, cfg: Config, line: _Wayline, template: bool
         rth = dji.rth_height_m
         if rth is None:
             rth = max(p.ellipsoid_height_m for p in line.points) - line.home_ellipsoid_height_m
-        _sub(mc, "globalRTHHeight", round(rth, 1))
+        _sub(mc, "globalRTHHeight", math.ceil(rth * 10.0 - 1e-9) / 10.0)
     drone = _sub(mc, "droneInfo")  # Common Elements, <wpml:droneInfo>
     _sub(drone, "droneEnumValue", str(spec.drone_enum_value))
     _sub(drone, "droneSubEnumValue", str(spec.drone_sub_enum_value))
