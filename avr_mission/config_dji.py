@@ -56,7 +56,7 @@ PRESETS: dict[str, DjiPreset] = {
 }
 """The model presets ``dji.preset`` names (enumeration values from Common Elements)."""
 
-PresetName = Literal["m3e", "m3t", "m30", "m30t", "m300_h20", "m350_h20", "m350_h20t"]
+PresetName = Literal["m3e", "m3t", "m30", "m30t", "m300_h20", "m350_h20", "m350_h20t", "none"]
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,8 @@ class DjiConfig:
     """Aircraft and camera: "m3e", "m3t" (Mavic 3 Enterprise / Thermal), "m30", "m30t"
     (Matrice 30 / 30T), "m300_h20", "m350_h20", "m350_h20t" (Matrice 300 / 350 RTK with a
     Zenmuse H20 / H20T). Sets the drone and payload enumeration values and the gimbal range
-    the photos are checked against."""
+    the photos are checked against. "none": no KMZ is written (a fleet without DJI aircraft,
+    whose gimbal may reach past every preset's range)."""
     payload_position_index: int = 0
     """Gimbal port of the camera (``wpml:payloadPositionIndex``): 0 = the main gimbal (on
     M300/M350 the front left port), 1 = front right, 2 = top (M300/M350 only)."""
@@ -115,7 +116,10 @@ def check_dji(
 ) -> None:
     """Check values that types cannot, and the values the defaults take from
     ``planning.cruise_speed_m_s`` and ``mission.takeoff_altitude_m``; raise
-    :class:`ConfigError` naming the key."""
+    :class:`ConfigError` naming the key. Nothing is checked where ``dji.preset`` is "none"
+    (no KMZ is written)."""
+    if dji.preset == "none":
+        return
     if dji.payload_position_index not in (0, 1, 2):
         raise ConfigError(
             f"{src}: dji.payload_position_index = {dji.payload_position_index}: must be 0, 1 "

@@ -442,6 +442,13 @@ def test_a_pitch_past_the_presets_gimbal_is_refused_and_nothing_written(
     m30 = make_config(gimbal={"pitch_max_deg": 45.0}, dji={"preset": "m30"})
     paths = write_missions(plan, m30, tmp_path / "m30")
     assert_kmz_matches_plan(tmp_path / "m30" / "mission.kmz", paths[0], m30)
+    # a fleet without DJI aircraft: no KMZ, and neither its limits nor DJI's speed cap apply
+    px4 = make_config(
+        gimbal={"pitch_max_deg": 45.0}, planning={"cruise_speed_m_s": 20.0}, dji={"preset": "none"}
+    )
+    paths = write_missions(plan, px4, tmp_path / "px4")
+    assert sorted(p.name for p in paths) == ["mission.kml", "mission.plan", "mission.waypoints"]
+    assert sorted(p.name for p in (tmp_path / "px4").iterdir()) == [p.name for p in sorted(paths)]
 
 
 @pytest.mark.parametrize(

@@ -174,7 +174,8 @@ def write_missions(
     sha = plan_sha256(plan)
     fence = _fence_lat_lon(cfg, frame)
     names = mission_names(len(missions))
-    kmz = [kmz_bytes(m, cfg, frame, name) for m, name in zip(missions, names, strict=True)]
+    dji = cfg.dji.preset != "none"
+    kmz = [kmz_bytes(m, cfg, frame, name) for m, name in zip(missions, names, strict=True) if dji]
     written: list[Path] = []
     with StagedDir(out, stale=MISSION_FILE) as stage:
         for m, name in zip(missions, names, strict=True):
@@ -188,8 +189,9 @@ def write_missions(
             write_wpl(stage.path / f"{name}.waypoints", m.items, m.home_lat_lon_amsl)
             title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"
             write_kml(stage.path / f"{name}.kml", m, frame, title)
-            write_kmz(stage.path / f"{name}.kmz", kmz[m.index - 1])
-            written += [out / f"{name}{suffix}" for suffix in SUFFIXES]
+            if dji:
+                write_kmz(stage.path / f"{name}.kmz", kmz[m.index - 1])
+            written += [out / f"{name}{s}" for s in SUFFIXES if dji or s != ".kmz"]
     total = sum(m.estimated_flight_time_s for m in missions)
     log.info(
         "wrote %d mission(s), %d photos, estimated %.0f s in all",

@@ -188,7 +188,8 @@ def check_limits(mission: BuiltMission, cfg: Config, name: str) -> None:
                 f"{name}: photo {k} (view {ph.view_id}) needs gimbal pitch {pitch:.1f} deg, "
                 f"outside the {spec.label}'s [{lo:g}, {hi:g}] deg (DJI WPML "
                 f"gimbalPitchRotateAngle, dji.preset = {cfg.dji.preset!r}); set {fix} (the "
-                "planner then drops such views) or choose another dji.preset"
+                "planner then drops such views), choose another dji.preset, or set "
+                'dji.preset = "none" to write no KMZ'
             )
         if not math.isfinite(ph.yaw_deg):
             raise MissionValidationError(
