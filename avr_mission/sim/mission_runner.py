@@ -1,12 +1,26 @@
 """Mission execution of the simulated autopilot (the Mission mode of PX4's navigator).
 
 A NAV item is current (MISSION_CURRENT) until it is reached: position within the acceptance
-radius (param2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD, heading within MIS_YAW_ERR when param4
-gives one (given up after MIS_YAW_TMT when > 0), and the hold time (param1) counted from the
-moment the position was reached, as PX4 v1.15 does (``navigator_mission_item`` and
-``vehicle_attitude`` of the recorded flight: after a long turn the photo fires as the heading
-comes within 12 deg). The DO items after it then run at once and
-MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to the next NAV item.
+radius (param2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD, then the heading, then the hold time
+(param1) counted from the moment the position was reached, as PX4 v1.15 does
+(``mission_block.cpp``, ``MissionBlock::is_mission_item_reached_or_completed``; the recorded
+flight's ``navigator_mission_item`` and ``vehicle_attitude``: after a long turn the photo fires
+as the heading comes within 12 deg). The heading of a param4 yaw is checked only while
+MIS_YAW_TMT is off (<= 0): it must come within MIS_YAW_ERR once (then it stays accepted, even
+as the turn overshoots). With MIS_YAW_TMT > 0 PX4 "ignores not forced headings": the yaw is
+accepted at once, and only a forced heading (the one PX4 adds itself when it resumes a
+mission, below) is waited for, the mission failing after MIS_YAW_TMT. The DO items after it
+then run at once and MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to
+the next NAV item.
+
+A mission paused (Hold) and continued resumes as PX4's ``MissionBase::on_activation`` does
+(``mission_base.cpp``): where the last camera trigger item before the item it was paused at is
+an IMAGE_START_CAPTURE (``cameraWasTriggering``), it goes back to the position item before the
+pause, reaches it twice (``_align_heading_necessary``: reached, then reset and reached again,
+its hold run again; a waypoint without a yaw is given the bearing to the next one as a forced
+heading), and once past it replays the cached trigger item beside the capture item after it:
+two photos of that view, 48 ms apart in the recorded flight (triggers 343 and 344 at 2612.8 s,
+after the resume at 2609.3 s). The cached gimbal and speed items are replayed at the resume.
 A photo item commands the trigger, which fires ``trigger_latency_s`` later. A waypoint with
 no hold is flown through at PX4's corner speed (the arc within its acceptance radius), even with
 DO items before the next waypoint. When the last item is done
@@ -30,6 +44,25 @@ from avr_mission.sim.mission_protocol import StoredItem
 from avr_mission.sim.params import Params
 
 log = logging.getLogger(__name__)
+
+_CMD_IMAGE_STOP, _CMD_TRIGGER_CONTROL, _CMD_CAM_TRIGG_DIST = 2001, 2003, 206
+_POSITION_COMMANDS = (16, 17, 19, 21, 22, 31)
+"""PX4's ``MissionBlock::item_contains_position`` (waypoint, loiters, land, take-off)."""
+
+
+def _is_position(it: StoredItem) -> bool:
+    return it.command in _POSITION_COMMANDS
+
+
+def _was_triggering(trigger: StoredItem | None) -> bool:
+    """PX4's ``MissionBase::cameraWasTriggering`` of the cached trigger item."""
+    if trigger is None:
+        return False
+    if trigger.command == _CMD_TRIGGER_CONTROL:
+        return int(trigger.param1 + 0.5) == 1
+    if trigger.command == _CMD_CAM_TRIGG_DIST:
+        return trigger.param1 > 0.0
+    return trigger.command == modes.CMD_IMAGE_START
 
 
 class MissionRunner:
@@ -65,6 +98,11 @@ class MissionRunner:
     _item_start_enu_m: tuple[float, float, float]
     _mission_takeoff_target: tuple[float, float, float]
     _pending_triggers: list[tuple[float, int | None]]
+    _yaw_accepted: bool
+    _forced_yaw_deg: float | None
+    _inactivation_seq: int | None
+    _align_heading_seq: int | None
+    _replay_trigger: tuple[int, StoredItem] | None
 
     @property
     def home_alt_amsl_m(self) -> float:
@@ -89,6 +127,9 @@ class MissionRunner:
         self._convert_targets()
         self.current_seq = 0
         self.mission_finished = False
+        self._inactivation_seq = None  # a new mission starts afresh: nothing to resume
+        self._align_heading_seq = None
+        self._replay_trigger = None
         if self.mode == modes.MISSION_MODE and self.armed:
             self._start_mission_at(0)
 
@@ -157,6 +198,8 @@ class MissionRunner:
     def _begin_item(self, seq: int) -> None:
         self.current_seq = seq
         self._item_reached_t = None
+        self._yaw_accepted = False
+        self._forced_yaw_deg = None
         self._item_started_t = self.t_s
         self._item_start_enu_m = self.body.est_pos_enu_m
         it = self.items[seq]
@@ -198,36 +241,122 @@ class MissionRunner:
                 return self._land_setpoint(target[0], target[1])
             return Setpoint((target[0], target[1], est[2]), self.cruise_m_s, **base)
         yaw = it.param4 if it.command in (16, 17, 19) and math.isfinite(it.param4) else None
+        forced = self._forced_yaw_deg is not None
+        if forced:
+            yaw = self._forced_yaw_deg
         arrive = self._pass_through_speed(seq) if it.command == 16 else 0.0
         sp = self._guarded(
             Setpoint(target, self.cruise_m_s, arrive_speed_m_s=arrive, yaw_deg=yaw, **base)
         )
-        # PX4 v1.15 (MissionBlock::is_mission_item_reached): the hold time runs from the moment
-        # the position is reached; the heading must then also be within MIS_YAW_ERR (given up
-        # after MIS_YAW_TMT when > 0). A long turn thus eats the hold, and the item completes as
-        # soon as the heading comes within 12 deg, still turning: the recording's photos up to
-        # 14 deg off heading.
+        # PX4 v1.15 (MissionBlock::is_mission_item_reached_or_completed): the hold time runs
+        # from the moment the position is reached; the heading must have been accepted too
+        # (_yaw_reached). A long turn thus eats the hold, and the item completes as soon as the
+        # heading comes within 12 deg, still turning: the recording's photos up to 14 deg off.
         if self._item_reached_t is None and self._position_reached(it, target):
             self._item_reached_t = self.t_s
-        if self._item_reached_t is not None and self._yaw_reached(yaw):
+        if self._item_reached_t is not None and not self._yaw_accepted:
+            self._yaw_accepted = self._yaw_reached(yaw, forced)
+        if self._item_reached_t is not None and self._yaw_accepted:
             wait = it.param1 if it.command in (16, 19, 93) and math.isfinite(it.param1) else 0.0
             if it.command == 17:
                 wait = math.inf
             if self.t_s - self._item_reached_t >= max(wait, 0.0):
-                self._complete_item(seq)
+                if self._align_heading_seq == seq:
+                    self._align_heading(seq)
+                else:
+                    self._complete_item(seq)
         return sp
 
-    def _yaw_reached(self, yaw: float | None) -> bool:
+    def _yaw_reached(self, yaw: float | None, forced: bool) -> bool:
+        """Whether PX4 accepts the heading now: within MIS_YAW_ERR, or at once where MIS_YAW_TMT
+        > 0 and the heading is not forced ("accept yaw if reached or if timeout is set in which
+        case we ignore not forced headings"). A forced heading not reached within MIS_YAW_TMT
+        fails the mission ("unable to reach heading within timeout"): the vehicle holds."""
         if yaw is None:
             return True
+        if abs(wrap_180(yaw - self.body.yaw_deg)) < self.params["MIS_YAW_ERR"]:
+            return True
         timeout = self.params["MIS_YAW_TMT"]
+        if timeout > 0 and not forced:
+            return True
         if (
-            timeout > 0
+            forced
+            and timeout > 0
             and self._item_reached_t is not None
             and self.t_s - self._item_reached_t >= timeout
         ):
-            return True
-        return abs(wrap_180(yaw - self.body.yaw_deg)) < self.params["MIS_YAW_ERR"]
+            self._say(
+                "Mission failed: unable to reach heading within timeout",
+                mavlink.MAV_SEVERITY_CRITICAL,
+            )
+            self.mode = modes.HOLD_MODE
+            self._enter_hold()
+        return False
+
+    # ------------------------------------------------------------------ pause and resume
+    def _leave_mission(self) -> None:
+        """The Mission mode is left (Hold, RTL, Land, a reposition): PX4's ``on_inactivation``
+        keeps the item it was at, ``_inactivation_index``."""
+        if self.mode == modes.MISSION_MODE and not self.mission_finished and self.items:
+            self._inactivation_seq = self.current_seq
+
+    def _cached(self, end: int) -> dict[str, StoredItem]:
+        """PX4's item cache (``MissionBase::cacheItem``) of the items before ``end``: the last
+        gimbal configure, gimbal pitch/yaw, speed change and camera trigger item."""
+        kinds = {
+            modes.CMD_CONFIGURE: "configure",
+            modes.CMD_PITCHYAW: "pitchyaw",
+            modes.CMD_CHANGE_SPEED: "speed",
+            modes.CMD_IMAGE_START: "trigger",
+            _CMD_IMAGE_STOP: "trigger",
+            _CMD_TRIGGER_CONTROL: "trigger",
+            _CMD_CAM_TRIGG_DIST: "trigger",
+        }
+        out: dict[str, StoredItem] = {}
+        for it in self.items[: max(end, 0)]:
+            kind = kinds.get(it.command)
+            if kind is not None:
+                out[kind] = it
+        return out
+
+    def _resume_mission(self) -> None:
+        """Mission mode entered again, armed, the mission not finished (see the module)."""
+        seq = self.current_seq
+        inactivated, self._inactivation_seq = self._inactivation_seq, None
+        cache = self._cached(seq)
+        for kind in ("configure", "pitchyaw", "speed"):  # replayed at once (the recording)
+            if kind in cache:
+                self._do_item(cache[kind])
+        trigger = cache.get("trigger")
+        if inactivated is not None and inactivated > 0 and _was_triggering(trigger):
+            back = next(
+                (i for i in range(inactivated - 1, -1, -1) if _is_position(self.items[i])), None
+            )
+            if back is not None and trigger is not None:
+                self._align_heading_seq = back
+                self._replay_trigger = (back, trigger)
+                self._begin_item(back)
+                return
+        self._start_mission_at(seq)
+
+    def _align_heading(self, seq: int) -> None:
+        """The resume item is reached the first time (``_align_heading_necessary``): without a
+        yaw of its own it gets the bearing to the next position item, forced; either way it must
+        be reached again, its hold run again."""
+        self._align_heading_seq = None
+        it = self.items[seq]
+        nxt = next(
+            (i for i in range(seq + 1, len(self.items)) if _is_position(self.items[i])), None
+        )
+        here = self.targets_enu_m[seq]
+        there = None if nxt is None else self.targets_enu_m[nxt]
+        own_yaw = it.command in (16, 17, 19) and math.isfinite(it.param4)
+        if not own_yaw and here is not None and there is not None:
+            self._forced_yaw_deg = (
+                math.degrees(math.atan2(there[0] - here[0], there[1] - here[1])) % 360.0
+            )
+        self._item_reached_t = None
+        self._yaw_accepted = False
 
     def _position_reached(self, it: StoredItem, target: tuple[float, float, float]) -> bool:
         if it.command == 93:
@@ -290,6 +419,11 @@ class MissionRunner:
             self._do_item(self.items[i])
             last = i
             i += 1
+        if self._replay_trigger is not None and self._replay_trigger[0] == seq:
+            # past the resume item: PX4 replays the cached trigger item (on_active,
+            # replayCachedTriggerItems), beside the capture item just run
+            self._do_item(self._replay_trigger[1])
+            self._replay_trigger = None
         self._report_reached(last)
         if i >= len(self.items):
             self._finish_mission(last)

@@ -92,6 +92,11 @@ class Navigator(MissionRunner):
         self._took_off = False
         self._landed_t: float | None = None
         self._pending_triggers: list[tuple[float, int | None]] = []
+        self._yaw_accepted = False
+        self._forced_yaw_deg: float | None = None
+        self._inactivation_seq: int | None = None
+        self._align_heading_seq: int | None = None
+        self._replay_trigger: tuple[int, StoredItem] | None = None
         self._battery_level = 0  # battery.OK
         self._rtl_alt_rel_m = 0.0
         self._rtl_start_xy = (0.0, 0.0)
@@ -158,12 +163,16 @@ class Navigator(MissionRunner):
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             self.mode = mode
             if self.armed:
+                self._say("Executing Mission", mavlink.MAV_SEVERITY_INFO)
                 if self.mission_finished:
                     self.current_seq = 0
                     self.mission_finished = False
-                self._say("Executing Mission", mavlink.MAV_SEVERITY_INFO)
-                self._start_mission_at(self.current_seq)
+                    self._inactivation_seq = None
+                    self._start_mission_at(0)
+                else:
+                    self._resume_mission()
             return mavlink.MAV_RESULT_ACCEPTED
+        self._leave_mission()
         if mode in (modes.HOLD_MODE, modes.POSCTL_MODE):
             self.mode = mode
             self._enter_hold()
@@ -195,6 +204,7 @@ class Navigator(MissionRunner):
         speed_m_s: float | None,
     ) -> int:
         """DO_REPOSITION: fly to a point and hold there (mode Hold)."""
+        self._leave_mission()
         self.mode = modes.HOLD_MODE
         self._hold_target = target_enu_m
         self._hold_yaw_deg = yaw_deg
@@ -203,6 +213,7 @@ class Navigator(MissionRunner):
 
     def start_rtl(self) -> None:
         """Return to launch: climb, fly home, land."""
+        self._leave_mission()
         self.mode = modes.RTL_MODE
         self._cancel_triggers()
         self.gimbal.neutral()
@@ -224,6 +235,7 @@ class Navigator(MissionRunner):
 
     def start_land(self) -> None:
         """Land where the vehicle is."""
+        self._leave_mission()
         self.mode = modes.LAND_MODE
         self._cancel_triggers()
         self.gimbal.neutral()
