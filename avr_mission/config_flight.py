@@ -103,12 +103,16 @@ class FlightConfig:
     """At or below this remaining battery the executor returns to launch."""
     capture_tolerance_m: float = 1.0
     """A capture further than this from its planned position counts as missed."""
-    vehicle_params: tuple[tuple[str, float], ...] = (("MIS_YAW_ERR", 1.0), ("MIS_YAW_TMT", 10.0))
+    vehicle_params: tuple[tuple[str, float], ...] = (("MIS_YAW_ERR", 1.0), ("MIS_YAW_TMT", -1.0))
     """PX4 parameters the executor sets for the flight and restores afterwards, as [name, value]
     pairs (REAL32 parameters). The defaults make PX4 v1.15 settle the heading before a photo:
     it accepts a waypoint's heading within MIS_YAW_ERR (12 deg by default, which the recorded
-    flight shows photos taken up to 14 deg off, still turning), and MIS_YAW_TMT gives up
-    waiting for the heading after that many seconds so a gusty day cannot stall the mission.
+    flight shows photos taken up to 14 deg off, still turning), but only while MIS_YAW_TMT is
+    off (-1): with a timeout set, PX4 accepts every heading it does not force at once
+    (mission_block.cpp, is_mission_item_reached_or_completed: "if timeout is set ... we
+    ignore not forced headings"; a mission waypoint's never is), so MIS_YAW_TMT = 10 let a
+    photo fire 36 deg off its heading. A heading that never comes within MIS_YAW_ERR holds
+    the leg until the executor's leg deadline returns the vehicle.
     Every change is logged in /events and listed in the summary. Empty: change nothing."""
     home_mismatch_limit_m: float = 10.0
     """The executor refuses to fly when the home the vehicle reports is further than this

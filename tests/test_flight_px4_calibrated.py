@@ -105,7 +105,9 @@ def test_recorded_mission_gets_every_photo_on_the_calibrated_vehicle(tmp_path: P
     assert result.photos_planned == 254
     assert result.photos_confirmed >= math.ceil(0.99 * 254), result.missing_view_ids
     assert result.retake_rounds <= 1
-    assert result.parameters_set == {"MIS_YAW_ERR": (12.0, 1.0), "MIS_YAW_TMT": (-1.0, 10.0)}
+    # MIS_YAW_TMT is PX4's -1 already, as the flight wants it (a timeout set would have PX4
+    # accept every waypoint's heading at once)
+    assert result.parameters_set == {"MIS_YAW_ERR": (12.0, 1.0)}
     if result.photos_confirmed < 254:
         assert result.status == "incomplete" and result.retake_path is not None
         assert result.retake_path.is_file()
@@ -116,7 +118,7 @@ def test_recorded_mission_gets_every_photo_on_the_calibrated_vehicle(tmp_path: P
     assert result.callback_drops <= 3
     if result.callback_drops:
         assert f"MAVSDK dropped {result.callback_drops} telemetry callbacks" in events
-    assert "MIS_YAW_ERR 1 -> 12 (restored)" in events
+    assert "MIS_YAW_ERR 1 -> 12 (restored)" in events and "MIS_YAW_TMT is already -1" in events
     assert any(t.startswith("relative altitudes are judged against") for t in events)
     # judged in the mission's frame: against the home the vehicle reported
     assert result.home_amsl_m is not None and abs(result.home_amsl_m - 488.0) < 2.0

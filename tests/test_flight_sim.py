@@ -17,7 +17,7 @@ from xml.etree import ElementTree
 import numpy as np
 import pytest
 
-from avr_mission.config import Config, config_from_dict
+from avr_mission.config import Config, config_from_dict, replace
 from avr_mission.errors import FlightLogError, MissionValidationError, VehicleError
 from avr_mission.export.validate import validate_plan_file
 from avr_mission.flight import fly, load_timeline, replay, summarize
@@ -26,7 +26,11 @@ from avr_mission.flight.items import planned_photos, read_mission
 from avr_mission.flight.link import VehicleState
 from avr_mission.flight.log import read_flight_log
 from avr_mission.flight.schemas import METADATA_NAME
-from avr_mission.flight.synthetic import write_grid_mission
+from avr_mission.flight.synthetic import (
+    views_mission_items,
+    write_grid_mission,
+    write_items_plan,
+)
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.sim.faults import Faults
 from avr_mission.sim.gimbal import euler_to_quaternion
@@ -115,7 +119,12 @@ def test_small_mission_end_to_end(tmp_path: Path, sim_factory: Any) -> None:
     assert result.photos_confirmed == result.photos_planned == N_VIEWS
     assert result.retake_path is None and result.remainder_path is None
     assert not f.sim.armed and f.sim.landed_state == 1  # on the ground, disarmed
-    assert len(f.sim.captures) == N_VIEWS  # the vehicle took each photo exactly once
+    # the vehicle took each photo once; where the executor paused for the last photo's late
+    # report and let the mission go on, PX4 took the last view twice more (it resumes at the
+    # position item before the pause and replays the capture item beside running it)
+    again = 2 if "pause" in result.states else 0
+    seqs = [c.pose.mission_seq for c in f.sim.captures]
+    assert len(seqs) == N_VIEWS + again, (seqs, result.states)
 
     s = _assert_all_photos_within(log)
     assert s.complete_log and s.status == "complete"
@@ -233,6 +242,103 @@ def test_a_late_progress_report_of_the_last_mission_does_not_end_the_retake(
     assert retaken and summarize(tl).photos_taken == 4
     # paused on the late report, then went on: the vehicle had not flown the photos yet
     assert any("the photos are still ahead" in text for _, _, text in tl.events)
+
+
+def _turning_plan(tmp_path: Path) -> Path:
+    """Three views; the second (view 101, heading 180) is flown to heading north on the mission
+    and north-north-west on the retake from the third, whose transit point lies 1 m from it: a
+    long turn on a short leg either way. The third is far off and faces the way it is flown."""
+    views = np.array([[0.0, 2.0, 10.0], [0.0, 8.0, 10.0], [6.0, -16.0, 10.0]])
+    b_to_c = views[2] - views[1]
+    yaws = [0.0, 180.0, float(np.degrees(np.arctan2(b_to_c[0], b_to_c[1])) % 360.0)]
+    items = views_mission_items(
+        *HOME,
+        views,
+        yaws,
+        hold_s=2.0,
+        transits=True,
+        settle_s=0.5,
+        transit_fractions=[0.5, 0.5, 1.0 / float(np.linalg.norm(b_to_c))],
+        arrive=True,
+    )
+    return write_items_plan(tmp_path / "turns.plan", items, *HOME)
+
+
+def _turning_cfg(yaw_timeout_s: float) -> Config:
+    """PX4's yaw rate lowered to a heavier airframe's 20 deg/s, so the turns outlast the holds
+    as photo 60's did on real PX4; a calm estimator, so each hold starts where it starts
+    (the wandering one makes the 0.5 m radius take seconds more to reach, the turn done)."""
+    cfg = _cfg(
+        vehicle_params=[
+            ["MIS_YAW_ERR", 1.0],
+            ["MIS_YAW_TMT", yaw_timeout_s],
+            ["MPC_YAWRAUTO_MAX", 20.0],
+        ]
+    )
+    return replace(cfg, "sim", gps_noise_m=0.0, velocity_bias_m_s=0.0, climb_bias_m_s=0.0)
+
+
+@pytest.mark.slow
+def test_a_view_photographed_again_after_the_executor_moved_on_is_credited(
+    tmp_path: Path, sim_factory: Any
+) -> None:
+    # Issue 24's second run on real PX4 v1.15.4 with MIS_YAW_TMT = 10: PX4 then accepts a
+    # waypoint's heading at once, so photo 60 fired 36 deg off; its retake fired 12 deg off;
+    # the executor paused and continued the retake to its return, and PX4, resuming at the
+    # position item before the pause, took the view twice more within 52 ms, both good. They
+    # came after the executor had moved on and were never credited: 148 of 149, exit 3.
+    cfg = _turning_cfg(10.0)
+    plan = _turning_plan(tmp_path)
+    f = sim_factory(cfg)
+    log = tmp_path / "flight.mcap"
+    result = fly(plan, cfg, log, connect_url=f.url)
+    assert result.status == "complete", result
+    assert result.photos_confirmed == result.photos_planned == 3
+    assert result.retake_rounds == 1 and result.retake_path is None
+    tl = load_timeline(log)
+    view = [c for c in tl.captures if c["planned_photo"] == 1 and c["component_id"] == 1]
+    assert [(c["leg"], c["status"]) for c in view[:3]] == [
+        ("mission", "off"),
+        ("retake-1", "off"),
+        ("retake-1", "ok"),
+    ], view
+    assert all(c["status"] == "extra" for c in view[3:])
+    # the early triggers were judged on the heading (still turning), not the position
+    assert all(c["position_error_m"] <= 1.0 and c["gimbal_error_deg"] > 2.0 for c in view[:2])
+    # the good ones came after the executor had moved on to the return, as two photos of one
+    # resume within 0.1 s of vehicle time
+    moved_on = next(
+        t for t, kind, text in tl.events if "continuing the mission to its return" in text
+    )
+    late = view[2:]
+    assert len(late) == 2 and all(c["t_ns"] > moved_on for c in late)
+    assert abs(late[1]["time_boot_ms"] - late[0]["time_boot_ms"]) <= 100
+    assert any(text.startswith("view 101: good photo during") for _, _, text in tl.events)
+    # the vehicle's own record: its two last photos of the view were aimed right
+    for c in late:
+        shot = next(s for s in f.sim.camera.captures if s.image_index == c["image_index"])
+        assert abs(shot.pose.camera_yaw_deg % 360.0 - 180.0) <= 2.0, shot.pose
+    assert result.states[-2:] == ["landed", "done"]
+
+
+@pytest.mark.slow
+def test_the_default_params_make_px4_settle_the_heading_before_each_photo(
+    tmp_path: Path, sim_factory: Any
+) -> None:
+    # MIS_YAW_TMT = -1 (the default): PX4 waits at each arrive waypoint for its heading
+    # within MIS_YAW_ERR, then holds, so the same turns give good photos the first time
+    cfg = _turning_cfg(-1.0)
+    plan = _turning_plan(tmp_path)
+    f = sim_factory(cfg)
+    result = fly(plan, cfg, tmp_path / "flight.mcap", connect_url=f.url)
+    assert result.status == "complete" and result.retake_rounds == 0, result
+    tl = load_timeline(tmp_path / "flight.mcap")
+    first = {}
+    for c in tl.captures:
+        if c["component_id"] == 1:
+            first.setdefault(c["planned_photo"], c)
+    assert sorted(first) == [0, 1, 2]
+    assert all(c["status"] == "ok" and c["gimbal_error_deg"] <= 2.0 for c in first.values())
 
 
 def test_a_capture_reported_before_the_next_attitude_is_judged_at_its_own_time() -> None:

@@ -26,6 +26,13 @@ afresh: views closer together than the tolerance (greedy view selection's, 1 m a
 otherwise take it for the next view's photo. The pair is the other source's recent report
 nearest in ``time_utc`` (within :data:`PAIR_S`), else, where a clock is missing or off, the
 nearest in position (within :data:`PAIR_M`).
+
+Another photo of a view (not the other source's report of the same photo) is judged as a photo
+of its own while the view has no good one; once it has, it is an "extra". Real PX4 takes a
+view again after a pause: a paused mission continued goes back to the position item before
+the pause and replays the cached capture item beside the capture item itself, two photos
+within 52 ms, after the executor had judged the first photo off and moved on (the 149-photo
+flight of issue 24: both good, never credited).
 """
 
 from __future__ import annotations
@@ -357,9 +364,15 @@ class PhotoTracker:
         elif dup_err > self.tolerance_m or best_err <= self.tolerance_m:
             dup = None
         if dup is not None:
-            # a second report of a photo this leg already has (another source, a resend)
+            # a second report of a view this leg already has a photo of
             best, duplicate_of = None, dup
-            if q_is_earth and dup.original_index in self.off and judged(dup, dup_err)[1]:
+            if twin is None and dup.original_index not in self.confirmed:
+                # another photo of a view without a good one yet, not the other source's report
+                # of the same photo: PX4 takes the view again when a paused mission continues
+                # (it goes back to the position item before the pause and replays the capture
+                # item beside running it again), and fires twice at times. It is judged.
+                best, best_err, duplicate_of = dup, dup_err, None
+            elif q_is_earth and dup.original_index in self.off and judged(dup, dup_err)[1]:
                 # the camera's own attitude of a photo the autopilot's report had off: that
                 # was the vehicle heading (interpolated between attitude samples) plus the
                 # commanded gimbal angles; the camera's is measured, and it decides

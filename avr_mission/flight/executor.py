@@ -37,7 +37,7 @@ from avr_mission.flight.mavitems import (
     leg_flight_time_s,
     result_name,
 )
-from avr_mission.flight.preflight import check_ready
+from avr_mission.flight.preflight import check_ready, heading_warning
 from avr_mission.flight.upload import COMMAND_TIMEOUT_S, restore_params, set_params, upload_leg
 from avr_mission.geo import LocalFrame
 
@@ -45,7 +45,8 @@ logger = logging.getLogger(__name__)
 T = TypeVar("T")
 
 CAPTURE_GRACE_S = 2.0
-"""After the last capture item, wait this long (wall clock) for late capture messages."""
+"""After a leg's last capture item, wait this long (wall clock) for late reports of its photos
+still missing, unreported or off (PX4 can take a view again)."""
 HOLD_RTL_S = 30.0
 """Vehicle seconds hovering in Hold after the mission before the executor commands RTL."""
 FLUSH_INTERVAL_S = 0.5
@@ -195,6 +196,8 @@ class Executor:
             q_is_earth=CAMERA_COMPIDS[0] <= component_id <= CAMERA_COMPIDS[1],
         )
         self.log.write("/camera/capture", cap.to_json(), cap.t_ns)
+        if cap.status == "ok" and self.state not in (State.MISSION, State.RETAKE):
+            self._event("capture", f"view {cap.view_id}: good photo during {self.state.value}")
         err = "-" if cap.position_error_m is None else f"{cap.position_error_m:.2f} m"
         logger.info(
             "photo %d (image %d) -> view %s, %s, %s",
@@ -274,6 +277,8 @@ class Executor:
                 self._bounded,
                 self._event,
             )
+            if (warning := heading_warning(self.cfg)) is not None:
+                self._event("warning", warning)
             await self._upload(link, self.first_leg)
             self._goto(State.ARM)
             try:
@@ -462,7 +467,7 @@ class Executor:
                 continue
             if end_seen is None:
                 end_seen = now
-            if not self.tracker.leg_pending() or now - end_seen >= CAPTURE_GRACE_S:
+            if now - end_seen >= CAPTURE_GRACE_S:  # still missing: bounded, as every leg
                 return Outcome.PHOTOS_DONE
 
     async def _resume_mission(
@@ -587,11 +592,6 @@ class Executor:
             ) from None
 
     def _update_progress(self) -> None:
-        if self.progress is None:
-            return
-        self.progress(
-            self.vs.mission_current,
-            self.vs.mission_total,
-            len(self.tracker.confirmed),
-            len(self.photos),
-        )
+        if self.progress is not None:
+            vs, n_ok = self.vs, len(self.tracker.confirmed)
+            self.progress(vs.mission_current, vs.mission_total, n_ok, len(self.photos))

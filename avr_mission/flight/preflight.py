@@ -48,3 +48,21 @@ def check_ready(vs: VehicleState, mission: MissionFile, frame: LocalFrame, cfg: 
             f"flight.low_battery_percent = {low:g}; charge or swap it"
         )
     return float(vs.home[2])
+
+
+def heading_warning(cfg: Config) -> str | None:
+    """Why the photos may be taken still turning with ``flight.vehicle_params``, or None.
+
+    PX4 v1.15 waits for a waypoint's heading (within MIS_YAW_ERR) only while MIS_YAW_TMT is
+    off: with a timeout set it accepts at once every heading it does not force itself
+    (``mission_block.cpp``, ``is_mission_item_reached_or_completed``), and a mission
+    waypoint's is never forced.
+    """
+    yaw_timeout_s = dict(cfg.flight.vehicle_params).get("MIS_YAW_TMT", -1.0)
+    if yaw_timeout_s <= 0:
+        return None
+    return (
+        f"flight.vehicle_params MIS_YAW_TMT = {yaw_timeout_s:g} s: PX4 v1.15 then accepts a "
+        "waypoint's heading at once (it waits only for headings it forces), so photos can be "
+        "taken still turning; set it to -1"
+    )

@@ -63,8 +63,47 @@ def grid_mission_items(
     PX4 fires the trigger about 0.2 s after the capture item, by which time the vehicle is
     already turning and the gimbal slewing towards the next view.
     """
-    frame = LocalFrame(Origin(home_lat_deg, home_lon_deg, home_alt_amsl_m))
     views = grid_views_enu(n_views, spacing_m, alt_m)
+    yaws = [(90.0 * k) % 360.0 for k in range(n_views)]
+    return views_mission_items(
+        home_lat_deg,
+        home_lon_deg,
+        home_alt_amsl_m,
+        views,
+        yaws,
+        alt_m=alt_m,
+        speed_m_s=speed_m_s,
+        hold_s=hold_s,
+        transits=transits,
+        rtl_delay_s=rtl_delay_s,
+        settle_s=settle_s,
+    )
+
+
+def views_mission_items(
+    home_lat_deg: float,
+    home_lon_deg: float,
+    home_alt_amsl_m: float,
+    views_enu_m: np.ndarray,
+    yaws_deg: list[float],
+    alt_m: float = 10.0,
+    speed_m_s: float = 5.0,
+    hold_s: float = 1.0,
+    transits: bool = False,
+    rtl_delay_s: float = 1.0,
+    settle_s: float = 0.0,
+    transit_fractions: list[float] | None = None,
+    arrive: bool = False,
+) -> list[RawItem]:
+    """The items of a mission of the given views ((n, 3) ENU metres, the height above home)
+    with the given headings, in the layout of :func:`grid_mission_items`; the transit point
+    before view k lies ``transit_fractions[k]`` of the way from the view before (default
+    half way). ``arrive``: each view's waypoint follows an arrive waypoint (the same place and
+    heading, no hold), as the exporter writes them (docs/ARCHITECTURE.md: arrive, then
+    settle)."""
+    frame = LocalFrame(Origin(home_lat_deg, home_lon_deg, home_alt_amsl_m))
+    views = np.asarray(views_enu_m, dtype=np.float64).reshape(-1, 3)
+    n_views = len(views)
     geo = frame.enu_to_geodetic(views)
     items: list[tuple[int, int, tuple[float, ...]]] = [
         (NAV_TAKEOFF, 3, (0, 0, 0, NAN, home_lat_deg, home_lon_deg, alt_m)),
@@ -74,14 +113,17 @@ def grid_mission_items(
     prev = np.array([0.0, 0.0, alt_m])
     for k, (p, g) in enumerate(zip(views, geo, strict=True)):
         if transits and k > 0:
-            mid = (prev + p) / 2.0
+            frac = 0.5 if transit_fractions is None else float(transit_fractions[k])
+            mid = prev + frac * (p - prev)
             mg = frame.enu_to_geodetic(mid)[0]
             items.append((NAV_WAYPOINT, 3, (0, 1.0, 0, NAN, mg[0], mg[1], float(mid[2]))))
-        yaw_deg = (90.0 * k) % 360.0
+        yaw_deg = float(yaws_deg[k])
         pitch_deg = -90.0 + 15.0 * (k % 5)
         items.append(
             (DO_GIMBAL_MANAGER_PITCHYAW, FRAME_MISSION, (pitch_deg, 0.0, NAN, NAN, 12, 0, 0))
         )
+        if arrive:
+            items.append((NAV_WAYPOINT, 3, (0, 0.5, 0, yaw_deg, g[0], g[1], float(p[2]))))
         items.append((NAV_WAYPOINT, 3, (hold_s, 0.5, 0, yaw_deg, g[0], g[1], float(p[2]))))
         items.append((IMAGE_START_CAPTURE, FRAME_MISSION, (0, 0, 1, 0, 0, 0, NAN)))
         if settle_s > 0 and k < n_views - 1:
@@ -106,6 +148,20 @@ def write_grid_mission(
 ) -> Path:
     """Write a grid mission as a QGroundControl ``.plan`` (see :func:`grid_mission_items`)."""
     items = grid_mission_items(home_lat_deg, home_lon_deg, home_alt_amsl_m, n_views, **kwargs)  # type: ignore[arg-type]
+    return write_items_plan(path, items, home_lat_deg, home_lon_deg, home_alt_amsl_m, **kwargs)
+
+
+def write_items_plan(
+    path: str | Path,
+    items: list[RawItem],
+    home_lat_deg: float,
+    home_lon_deg: float,
+    home_alt_amsl_m: float,
+    **kwargs: float | bool,
+) -> Path:
+    """Write the items of :func:`grid_mission_items` or :func:`views_mission_items` as a
+    QGroundControl ``.plan`` (view ids 100, 101, ...)."""
+    n_views = sum(1 for it in items if it.command == IMAGE_START_CAPTURE)
     plan = {
         "fileType": "Plan",
         "version": 1,
