@@ -342,3 +342,35 @@ def test_transit_corners_are_flown_through_at_px4s_corner_speed(gcs):
         passed.append(min(rows, key=lambda r: dist(r[1][:2], corner[:2]))[2])
     assert 0.6 <= passed[0] <= 2.0  # 45 deg
     assert 0.4 <= passed[1] <= 1.5 and 0.4 <= passed[2] <= 1.5  # 90 deg, the last before a DO
+
+
+def test_a_paused_mission_continued_takes_the_view_before_the_pause_again(gcs):
+    """PX4 v1.15 (mission_base.cpp, MissionBase::on_activation): continued after a pause whose
+    last camera item was an IMAGE_START_CAPTURE, the mission goes back to the position item
+    before the pause, reaches it twice (its hold runs twice) and replays the cached capture
+    item beside running it: two photos of that view at once. Recorded: resume at 2609.3 s,
+    back to seq 524 (1 s hold), triggers 343 and 344 48 ms apart at 2612.8 s."""
+    with make_vehicle(gcs.port, speed=40, trigger_latency_s=0.0) as sim:
+        items = layout_mission(VIEWS, settle_delay_s=20.0)
+        assert gcs.wait("HEARTBEAT") is not None
+        assert gcs.upload(items) == M.MAV_MISSION_ACCEPTED
+        arm_and_start(gcs)
+        assert gcs.pump_until(lambda: len(sim.captures) == 3, timeout_s=60)
+        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # pause: AUTO.LOITER
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        paused_at = sim.nav.current_seq
+        assert items[paused_at].command == 93  # in the settle delay after the last photo
+        assert gcs.pump_until(lambda: sim.nav.mode_name == "HOLD", timeout_s=5)
+        resumed_s = sim.nav.t_s
+        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4)  # continue: AUTO.MISSION
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert gcs.pump_until(lambda: len(sim.captures) == 5, timeout_s=30)
+        again = sim.captures[3:]
+    capture_item = paused_at - 1
+    assert items[capture_item].command == 2000 and items[capture_item - 1].command == 16
+    assert [c.pose.mission_seq for c in again] == [capture_item, capture_item]
+    assert again[0].pose.t_s == again[1].pose.t_s  # one resume, two photos
+    hold_s = items[capture_item - 1].p1
+    assert again[0].pose.t_s - resumed_s >= 2 * hold_s  # reached twice
+    last = VIEWS[-1]
+    assert dist(again[0].pose.pos_enu_m, last.enu_m) < 1.0
