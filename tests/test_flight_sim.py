@@ -297,21 +297,20 @@ def test_a_view_photographed_again_after_the_executor_moved_on_is_credited(
     assert result.retake_rounds == 1 and result.retake_path is None
     tl = load_timeline(log)
     view = [c for c in tl.captures if c["planned_photo"] == 1 and c["component_id"] == 1]
-    assert [(c["leg"], c["status"]) for c in view[:3]] == [
-        ("mission", "off"),
-        ("retake-1", "off"),
-        ("retake-1", "ok"),
-    ], view
-    assert all(c["status"] == "extra" for c in view[3:])
-    # the early triggers were judged on the heading (still turning), not the position
-    assert all(c["position_error_m"] <= 1.0 and c["gimbal_error_deg"] > 2.0 for c in view[:2])
-    # the good ones came after the executor had moved on to the return, as two photos of one
-    # resume within 0.1 s of vehicle time
     moved_on = next(
         t for t, kind, text in tl.events if "continuing the mission to its return" in text
     )
-    late = view[2:]
-    assert len(late) == 2 and all(c["t_ns"] > moved_on for c in late)
+    early = [c for c in view if c["t_ns"] < moved_on]
+    late = [c for c in view if c["t_ns"] > moved_on]
+    # off on the mission, off on the retake (twice where PX4 double-triggers, 1 item in 345),
+    # both judged on the heading (still turning), not the position
+    assert [c["leg"] for c in early][:2] == ["mission", "retake-1"], early
+    assert all(c["status"] == "off" for c in early), early
+    assert all(c["position_error_m"] <= 1.0 and c["gimbal_error_deg"] > 2.0 for c in early)
+    # then, after the executor had moved on to the return, two good photos of one resume
+    # within 0.1 s of vehicle time: the first credited, the second an extra
+    assert len(late) >= 2 and all(c["leg"] == "retake-1" for c in late), late
+    assert [c["status"] for c in late] == ["ok"] + ["extra"] * (len(late) - 1), late
     assert abs(late[1]["time_boot_ms"] - late[0]["time_boot_ms"]) <= 100
     assert any(text.startswith("view 101: good photo during") for _, _, text in tl.events)
     # the vehicle's own record: its two last photos of the view were aimed right

@@ -6,8 +6,11 @@ radius (param2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD, then the heading, then the
 (``mission_block.cpp``, ``MissionBlock::is_mission_item_reached_or_completed``; the recorded
 flight's ``navigator_mission_item`` and ``vehicle_attitude``: after a long turn the photo fires
 as the heading comes within 12 deg). The heading of a param4 yaw is checked only while
-MIS_YAW_TMT is off (<= 0): it must come within MIS_YAW_ERR once (then it stays accepted, even
-as the turn overshoots). With MIS_YAW_TMT > 0 PX4 "ignores not forced headings": the yaw is
+MIS_YAW_TMT is off (<= 0): it must be within MIS_YAW_ERR when the hold is over. (PX4 latches
+the heading once accepted; its navigator checks it a cycle after an item starts, when a fast
+turn has left the band again, so it waits for the swing back: the recording's photos are at
+most 14 deg off with MIS_YAW_ERR 12, where a latch at this vehicle's step gave 29 deg.) With
+MIS_YAW_TMT > 0 PX4 "ignores not forced headings": the yaw is
 accepted at once, and only a forced heading (the one PX4 adds itself when it resumes a
 mission, below) is waited for, the mission failing after MIS_YAW_TMT. The DO items after it
 then run at once and MISSION_ITEM_REACHED reports the last of them; MISSION_CURRENT jumps to
@@ -98,7 +101,6 @@ class MissionRunner:
     _item_start_enu_m: tuple[float, float, float]
     _mission_takeoff_target: tuple[float, float, float]
     _pending_triggers: list[tuple[float, int | None]]
-    _yaw_accepted: bool
     _forced_yaw_deg: float | None
     _inactivation_seq: int | None
     _align_heading_seq: int | None
@@ -198,7 +200,6 @@ class MissionRunner:
     def _begin_item(self, seq: int) -> None:
         self.current_seq = seq
         self._item_reached_t = None
-        self._yaw_accepted = False
         self._forced_yaw_deg = None
         self._item_started_t = self.t_s
         self._item_start_enu_m = self.body.est_pos_enu_m
@@ -254,9 +255,7 @@ class MissionRunner:
         # heading comes within 12 deg, still turning: the recording's photos up to 14 deg off.
         if self._item_reached_t is None and self._position_reached(it, target):
             self._item_reached_t = self.t_s
-        if self._item_reached_t is not None and not self._yaw_accepted:
-            self._yaw_accepted = self._yaw_reached(yaw, forced)
-        if self._item_reached_t is not None and self._yaw_accepted:
+        if self._item_reached_t is not None and self._yaw_reached(yaw, forced):
             wait = it.param1 if it.command in (16, 19, 93) and math.isfinite(it.param1) else 0.0
             if it.command == 17:
                 wait = math.inf
@@ -356,7 +355,6 @@ class MissionRunner:
                 math.degrees(math.atan2(there[0] - here[0], there[1] - here[1])) % 360.0
             )
         self._item_reached_t = None
-        self._yaw_accepted = False
 
     def _position_reached(self, it: StoredItem, target: tuple[float, float, float]) -> bool:
         if it.command == 93:

@@ -92,7 +92,6 @@ class Navigator(MissionRunner):
         self._took_off = False
         self._landed_t: float | None = None
         self._pending_triggers: list[tuple[float, int | None]] = []
-        self._yaw_accepted = False
         self._forced_yaw_deg: float | None = None
         self._inactivation_seq: int | None = None
         self._align_heading_seq: int | None = None
