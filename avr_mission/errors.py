@@ -1,11 +1,32 @@
 """One exception root; each subclass says what was wrong, where, and what to do.
 
 The CLI turns any :class:`AvrMissionError` into a one-line message on stderr and exit code 2.
+
+Every error survives pickling, whatever its ``__init__`` takes, so that it crosses a process
+boundary (a tile planned in a worker process or on a Dask worker) as itself: the root's
+``__reduce__`` rebuilds it from its class, ``args`` and instance attributes without calling
+``__init__`` again.
 """
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _rebuild(cls: type[AvrMissionError], args: tuple[Any, ...], state: dict[str, Any]) -> Any:
+    """The unpickled error: ``cls`` with ``args`` and ``state``, its ``__init__`` not called
+    (a subclass's ``__init__`` may take other arguments than its message)."""
+    exc = cls.__new__(cls, *args)
+    exc.args = args
+    exc.__dict__.update(state)
+    return exc
 
 
 class AvrMissionError(Exception):
     """Root of every error caused by user input or by the environment (not by a bug)."""
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_rebuild, (type(self), self.args, dict(self.__dict__)))
 
 
 class MeshError(AvrMissionError):
@@ -18,6 +39,22 @@ class ConfigError(AvrMissionError):
 
 class PlanError(AvrMissionError):
     """The planner cannot produce a plan (nothing to cover, budget too small, ...)."""
+
+
+class TileError(PlanError):
+    """One tile of a tiled plan failed; the message names the tile and says why in one line.
+
+    ``tile`` is the tile's folder name (``tiles/NNN``), ``cause`` the failed tile's error
+    class name."""
+
+    def __init__(self, tile: str, cause: BaseException) -> None:
+        self.tile = tile
+        """The failed tile's name (its folder under OUT/tiles/)."""
+        self.cause = type(cause).__name__
+        """The class name of the tile's own error."""
+        first = str(cause).strip().splitlines()[0] if str(cause).strip() else self.cause
+        done = "" if "nothing was written" in first else "; nothing was written"
+        super().__init__(f"tile {tile}: {first}{done}")
 
 
 class MissionValidationError(AvrMissionError):

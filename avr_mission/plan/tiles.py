@@ -39,7 +39,7 @@ import trimesh
 
 from avr_mission import __version__
 from avr_mission.config import Config, config_from_dict, config_to_dict
-from avr_mission.errors import ConfigError, PlanError
+from avr_mission.errors import AvrMissionError, ConfigError, PlanError, TileError
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import Origin
@@ -386,7 +386,11 @@ def _has_core_faces(part: trimesh.Trimesh, core: tuple[float, float, float, floa
 
 def _plan_task(task: tuple[str, bool]) -> tuple[str, dict[str, Any]]:
     folder, plot = task
-    return Path(folder).name, plan_tile(folder, plot)
+    name = Path(folder).name
+    try:
+        return name, plan_tile(folder, plot)
+    except AvrMissionError as exc:  # bad input: name the tile, one line
+        raise TileError(name, exc) from exc
 
 
 def _run_tasks(
@@ -399,7 +403,7 @@ def _run_tasks(
     report = progress or (lambda text, done, n: None)
     if total == 1:
         report(f"tile {folders[0].name}", 0, total)
-        return [plan_tile(folders[0], plot)]
+        return [_plan_task((str(folders[0]), plot))[1]]
     ctx = multiprocessing.get_context("spawn")
     results: dict[str, dict[str, Any]] = {}
     # a fresh process per tile, even one at a time: a process that planned a tile keeps
