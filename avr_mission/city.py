@@ -141,3 +141,36 @@ def _roofed_box(xa: float, xb: float, ya: float, yb: float, h: float) -> trimesh
     )
     keep = np.asarray(box.face_normals)[:, 2] > -0.5
     return trimesh.Trimesh(box.vertices, box.faces[keep], process=False)
+
+
+def roofed_site(
+    size_m: tuple[float, float],
+    roof_box_m: tuple[float, float, float, float],
+    height_m: float = 9.0,
+    cell_m: float = 5.0,
+) -> trimesh.Trimesh:
+    """Open ground of ``size_m`` (east, north) metres centred on the origin with one flat-roofed
+    building over ``roof_box_m`` (x0, y0, x1, y1, metres, snapped outwards to whole cells):
+    a tile whose core lies under that roof has no ground to take off from.
+
+    The ground under the building is left out, as in :func:`city`."""
+    sx, sy = (float(v) for v in size_m)
+    if not (cell_m > 0 and height_m > 0 and min(sx, sy) >= cell_m):
+        raise SceneError(f"roofed_site: size {size_m}, cell_m {cell_m}, height_m {height_m}")
+    nx, ny = math.ceil(sx / cell_m), math.ceil(sy / cell_m)
+    x0, y0 = -0.5 * nx * cell_m, -0.5 * ny * cell_m
+    i0 = max(math.floor((roof_box_m[0] - x0) / cell_m), 0)
+    i1 = min(math.ceil((roof_box_m[2] - x0) / cell_m), nx)
+    j0 = max(math.floor((roof_box_m[1] - y0) / cell_m), 0)
+    j1 = min(math.ceil((roof_box_m[3] - y0) / cell_m), ny)
+    if i1 <= i0 or j1 <= j0:
+        raise SceneError(f"roofed_site: roof box {roof_box_m} lies outside the site")
+    occupied = np.zeros((nx, ny), dtype=bool)
+    occupied[i0:i1, j0:j1] = True
+    xa, xb = x0 + i0 * cell_m, x0 + i1 * cell_m
+    ya, yb = y0 + j0 * cell_m, y0 + j1 * cell_m
+    out = trimesh.util.concatenate(
+        [_ground(occupied, cell_m, x0, y0), _roofed_box(xa, xb, ya, yb, height_m)]
+    )
+    assert isinstance(out, trimesh.Trimesh)
+    return out

@@ -176,7 +176,24 @@ class TilesConfig:
     """Take-off for each tile's missions: a clear spot in each tile ("per-tile", found on
     the proxy's ground), or site.home_enu_m for every tile ("site")."""
     jobs: int = 1
-    """Tiles planned at once in parallel processes (fewer when memory does not allow)."""
+    """Tiles planned at once: worker processes of the embedded Dask cluster (fewer when
+    memory does not allow). Unused with ``cluster.scheduler``."""
+    max_transit_share: float = 0.25
+    """A tile with no clear take-off spot in its core flies from a neighbour's spot (or the
+    site home) only if the way there and back, 2 x the distance to the core's farthest corner
+    at planning.cruise_speed_m_s, takes at most this share of a flight's usable time
+    (mission.flight_time_budget_s less the battery reserve)."""
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Where a tiled plan's tiles are planned: an embedded Dask cluster or a running one."""
+
+    scheduler: str = ""
+    """Address of a running Dask scheduler ("tcp://HOST:PORT", plan --scheduler); empty: an
+    embedded local cluster of tiles.jobs worker processes."""
+    connect_timeout_s: float = 30.0
+    """How long to wait for the scheduler (and for a first worker) before giving up, s."""
 
 
 @dataclass(frozen=True)
@@ -214,6 +231,7 @@ class Config:
     planning: PlanningConfig = field(default_factory=PlanningConfig)
     mesh: MeshConfig = field(default_factory=MeshConfig)
     tiles: TilesConfig = field(default_factory=TilesConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
     gimbal: GimbalConfig = field(default_factory=GimbalConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -378,6 +396,16 @@ def validate(cfg: Config) -> Config:
         )
     if cfg.tiles.jobs < 1:
         raise ConfigError(f"{src}: tiles.jobs = {cfg.tiles.jobs}: must be >= 1")
+    if not 0.0 < cfg.tiles.max_transit_share < 1.0:
+        raise ConfigError(
+            f"{src}: tiles.max_transit_share = {cfg.tiles.max_transit_share}: must be in (0, 1)"
+        )
+    sched = cfg.cluster.scheduler
+    if sched and not sched.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        raise ConfigError(
+            f"{src}: cluster.scheduler = {sched!r}: give a Dask address such as tcp://HOST:8786"
+        )
+    _positive(cfg.cluster.connect_timeout_s, f"{src}: cluster.connect_timeout_s")
     if not -90.0 <= site.origin_latitude_deg <= 90.0:
         raise ConfigError(f"{src}: site.origin_latitude_deg must be in [-90, 90]")
     if not -180.0 <= site.origin_longitude_deg <= 180.0:

@@ -103,13 +103,13 @@ cfg = load_config(sys.argv[2])
 proxy, info = memory.load_proxy(sys.argv[1], cfg)
 cut_need = tiles.cut_need_bytes(proxy, cfg, float(sys.argv[4]))
 tl, parts, overlap = tiles.cut_site(proxy, cfg, float(sys.argv[4]))
-order = sorted(range(len(parts)), key=lambda k: -parts[k][3].peak_bytes)
+order = sorted(range(len(parts)), key=lambda k: -parts[k].estimate.peak_bytes)
 pick = [parts[k] for k in order[: int(sys.argv[5])]]
-folders = tiles.write_tasks(pick, Path(sys.argv[3]), memory.memory_limit_bytes(cfg), False)
+folders = tiles.write_tasks(pick, Path(sys.argv[3]), memory.memory_limit_bytes(cfg))
 print(json.dumps({
     "faces_in": len(proxy.faces), "tiles": len(tl), "tiles_with_surface": len(parts),
-    "estimates_gib": {f.name: p[3].peak_gib for f, p in zip(folders, pick)},
-    "max_estimate_gib": max(p[3].peak_gib for p in parts),
+    "estimates_gib": {f.name: p.estimate.peak_gib for f, p in zip(folders, pick)},
+    "max_estimate_gib": max(p.estimate.peak_gib for p in parts),
     "cut_peak_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
     "cut_estimate_gib": cut_need / memory.GIB,
 }))

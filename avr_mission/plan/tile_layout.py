@@ -140,9 +140,11 @@ def find_home(
 ) -> tuple[float, float, float]:
     """A clear take-off spot on the ground of the tile's core, nearest its centre.
 
-    Candidates on a grid over the core are dropped onto the proxy from above; those that land
-    on the lowest ground (within 1 m of the 5th percentile of landing heights, so not on a
-    roof) are tried nearest-first with the planner's own take-off column check.
+    Candidates on a grid over the proxy (the tile's proxy reaches past its core, into its
+    neighbours' streets) are dropped onto it from above; the ground is the 5th percentile of
+    all landing heights, so a core that is all roofs has no candidate. Those in the core that
+    land within 1 m of the ground are tried nearest-first with the planner's own take-off
+    column check. Raises :class:`PlanError` when none is clear.
     """
     from avr_mission.plan.pipeline import check_takeoff_column, safety_limits
     from avr_mission.raycast import SceneIndex
@@ -150,18 +152,20 @@ def find_home(
     index = SceneIndex(proxy)
     x0, y0, x1, y1 = core
     step = max(cfg.planning.clearance_m, min(x1 - x0, y1 - y0) / 24.0)
-    gx, gy = np.meshgrid(np.arange(x0 + step / 2, x1, step), np.arange(y0 + step / 2, y1, step))
+    (bx0, by0, _), (bx1, by1, _) = index.bounds_m
+    gx, gy = np.meshgrid(np.arange(bx0 + step / 2, bx1, step), np.arange(by0 + step / 2, by1, step))
     xy = np.column_stack([gx.ravel(), gy.ravel()])
     top = float(index.bounds_m[1, 2]) + 10.0
     face, dist = index.first_hit(
         np.column_stack([xy, np.full(len(xy), top)]), np.tile([0.0, 0.0, -1.0], (len(xy), 1))
     )
     hit = face >= 0
-    if not hit.any():
-        raise PlanError(f"tile core {core}: no ground under the tile to take off from")
+    in_core = (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
+    if not (hit & in_core).any():
+        raise PlanError(f"tile core {_round(core)}: no ground under the tile to take off from")
     z = top - dist
     ground = float(np.percentile(z[hit], 5))
-    ok = hit & (z <= ground + 1.0)
+    ok = hit & in_core & (z <= ground + 1.0)
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     order = np.flatnonzero(ok)[np.argsort(np.linalg.norm(xy[ok] - centre, axis=1))]
     for k in order[:200]:
@@ -178,10 +182,105 @@ def find_home(
         clear = index.distance_to_surface(air[None, :])[0] >= 1.5 * limits.clearance_m
         if clear:
             return _t3(home)
-    raise PlanError(
-        f"tile core {tuple(round(v) for v in core)}: no clear take-off spot on the ground; "
-        'use tiles.home = "site" or a larger tile (--tile-m)'
+    raise PlanError(f"tile core {_round(core)}: no clear take-off spot on the ground")
+
+
+@dataclass(frozen=True)
+class Takeoff:
+    """Where one tile's missions take off, decided when the site is cut."""
+
+    spot_enu_m: tuple[float, float, float]
+    """The take-off spot (home of the tile's missions), ENU metres."""
+    source: str
+    """"own" (a clear spot in the tile's core), "neighbour" (the nearest clear spot of a
+    neighbouring tile) or "site" (site.home_enu_m)."""
+    from_tile: int | None
+    """The tile whose core holds the spot; None for the site home."""
+    transit_s: float
+    """2 x the distance from the spot to the core's farthest corner at the cruise speed, s."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "spot_enu_m": list(self.spot_enu_m),
+            "source": self.source,
+            "from_tile": self.from_tile,
+            "transit_s": round(self.transit_s, 1),
+        }
+
+
+def transit_s(
+    core: tuple[float, float, float, float], spot: tuple[float, ...], cfg: Config
+) -> float:
+    """The way from ``spot`` to the core's farthest corner and back at the cruise speed, s."""
+    corners = np.array(
+        [[core[0], core[1]], [core[2], core[1]], [core[0], core[3]], [core[2], core[3]]]
     )
+    far = float(np.linalg.norm(corners - np.asarray(spot[:2]), axis=1).max())
+    return 2.0 * far / cfg.planning.cruise_speed_m_s
+
+
+def assign_takeoffs(
+    tiles: list[Tile], own_spots: dict[int, tuple[float, float, float] | None], cfg: Config
+) -> dict[int, Takeoff]:
+    """Every tile's take-off, before any tile is planned.
+
+    With tiles.home = "site", the site home for all. Else a tile's own clear spot
+    (``own_spots``, None where its core has none); failing that the nearest (to the core's
+    centre) own spot of the 8 neighbouring tiles whose :func:`transit_s` fits
+    tiles.max_transit_share of a flight's usable time; failing that the site home if it fits;
+    else :class:`PlanError` at once, naming the tile and the distances."""
+    site = _t3(cfg.site.home_enu_m)
+    usable = cfg.mission.flight_time_budget_s * (1.0 - cfg.mission.battery_reserve_fraction)
+    allowed = cfg.tiles.max_transit_share * usable
+    by_ij = {t.ij: t for t in tiles}
+    out: dict[int, Takeoff] = {}
+    for t in tiles:
+        if t.id not in own_spots:
+            continue
+        if cfg.tiles.home == "site":
+            out[t.id] = Takeoff(site, "site", None, transit_s(t.core, site, cfg))
+            continue
+        spot = own_spots[t.id]
+        if spot is not None:
+            out[t.id] = Takeoff(spot, "own", t.id, transit_s(t.core, spot, cfg))
+            continue
+        centre = np.array([(t.core[0] + t.core[2]) / 2, (t.core[1] + t.core[3]) / 2])
+        options: list[tuple[float, Takeoff]] = []
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                n = by_ij.get((t.ij[0] + di, t.ij[1] + dj))
+                nspot = own_spots.get(n.id) if n is not None and n.id != t.id else None
+                if n is not None and nspot is not None:
+                    dist = float(np.linalg.norm(np.asarray(nspot[:2]) - centre))
+                    options.append(
+                        (dist, Takeoff(nspot, "neighbour", n.id, transit_s(t.core, nspot, cfg)))
+                    )
+        options.sort(key=lambda o: o[0])
+        fit = [o for o in options if o[1].transit_s <= allowed]
+        if fit:
+            out[t.id] = fit[0][1]
+            continue
+        home = Takeoff(site, "site", None, transit_s(t.core, site, cfg))
+        if home.transit_s <= allowed:
+            out[t.id] = home
+            continue
+        near = (
+            f"the nearest neighbour's spot needs {options[0][1].transit_s:.0f} s"
+            if options
+            else "no neighbour has one"
+        )
+        raise PlanError(
+            f"tile {t.name} core {_round(t.core)}: no clear take-off spot on the ground, {near} "
+            f"and the site home {home.transit_s:.0f} s there and back, above "
+            f"{allowed:.0f} s (tiles.max_transit_share {cfg.tiles.max_transit_share} of the "
+            f"usable flight time); set site.home_enu_m nearer, raise mission.flight_time_budget_s "
+            "or use a larger tile (--tile-m)"
+        )
+    return out
+
+
+def _round(box: tuple[float, ...]) -> tuple[int, ...]:
+    return tuple(round(v) for v in box)
 
 
 def _t3(v: Any) -> tuple[float, float, float]:

@@ -44,7 +44,16 @@ from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import Origin
 from avr_mission.plan import memory
-from avr_mission.plan.tile_layout import Tile, clip_mesh, find_home, grow, layout, tile_config
+from avr_mission.plan.tile_layout import (
+    Takeoff,
+    Tile,
+    assign_takeoffs,
+    clip_mesh,
+    find_home,
+    grow,
+    layout,
+    tile_config,
+)
 
 __all__ = [
     "Tile",
@@ -103,10 +112,6 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
     core = tuple(task["core_enu_m"])
     t0 = time.perf_counter()
     memory.reset_peak_rss()  # run in the site's process (a single tile): measure this tile's peak
-    if task["home"] == "per-tile":
-        proxy = trimesh.load(str(folder / "proxy.ply"), process=False)
-        home = find_home(proxy, cfg, core)  # type: ignore[arg-type]
-        cfg = dataclasses.replace(cfg, site=dataclasses.replace(cfg.site, home_enu_m=home))
     result = plan_to_dir(folder / "proxy.ply", cfg, folder, plot=plot)
     index, fq = result.index, result.face_quality
     c = index.face_centers
@@ -136,6 +141,7 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
         "coverage": {k: rep[k] for k in SHARE_KEYS},
         "views": len(result.plan.views),
         "home_enu_m": list(cfg.site.home_enu_m),
+        "takeoff": task["takeoff"],
         "missions": missions,
         "flight_time_s": _flight_times(folder, missions),
         "faces": len(index.face_areas),
@@ -162,6 +168,19 @@ class TiledResult:
     files: list[Path]
 
 
+@dataclass
+class TilePart:
+    """One tile with surface in its core, as the cut leaves it for planning."""
+
+    tile: Tile
+    proxy: trimesh.Trimesh
+    """The site proxy clipped to the tile's fence + clearance (and the way to its take-off)."""
+    config: Config
+    """The tile's config (its geofence, its home = the take-off spot)."""
+    estimate: memory.MemoryEstimate
+    takeoff: Takeoff
+
+
 def cut_site(
     proxy: trimesh.Trimesh,
     cfg: Config,
@@ -169,9 +188,14 @@ def cut_site(
     limit_bytes: float | None = None,
     name: str = "the proxy",
     reserved_bytes: float = 0.0,
-) -> tuple[list[Tile], list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]], float]:
+) -> tuple[list[Tile], list[TilePart], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
-    (clipped to its fence + clearance), its config and its memory estimate; and the overlap.
+    (clipped to its fence + clearance), its take-off, its config and its memory estimate;
+    and the overlap.
+
+    Take-offs are decided here, before any tile is planned (:func:`assign_takeoffs`): a
+    tile's own clear ground spot, else a neighbour's within the flight-time budget, else the
+    site home; a tile none of them serves raises :class:`PlanError` at once.
 
     With ``limit_bytes``, raise :class:`memory.PlanMemoryError` before cutting when the cut
     itself would not fit (:func:`cut_need_bytes`), and at the first tile estimated above what
@@ -187,14 +211,34 @@ def cut_site(
                 "mesh or cut it into parts and plan each"
             )
     edge = cfg.planning.remesh_edge_m or d / 4.0
-    site_home = cfg.tiles.home == "site"
-    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
+    clipped: dict[int, trimesh.Trimesh] = {}
     for tile in tiles:
-        tcfg = tile_config(cfg, tile, None)
-        box = _clip_box(tile, cfg)
-        if site_home:  # the tile's proxy and fence must hold the way from home
-            hx, hy = cfg.site.home_enu_m[0], cfg.site.home_enu_m[1]
+        part = clip_mesh(proxy, _clip_box(tile, cfg))
+        if part is None or not _has_core_faces(part, tile.core):
+            log.info("tile %s holds no surface; skipped", tile.name)
+            continue
+        est = memory.estimate_plan(part, tile_config(cfg, tile, None), edge)
+        if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
+        clipped[tile.id] = part
+    by_id = {t.id: t for t in tiles}
+    spots: dict[int, tuple[float, float, float] | None] = {}
+    for tid, part in clipped.items():
+        spots[tid] = None
+        if cfg.tiles.home != "site":
+            try:
+                spots[tid] = find_home(part, tile_config(cfg, by_id[tid], None), by_id[tid].core)
+            except PlanError as exc:
+                log.info("tile %s: %s; it takes off elsewhere", by_id[tid].name, exc)
+    takeoffs = assign_takeoffs(tiles, spots, cfg)
+    parts: list[TilePart] = []
+    for tid, part in clipped.items():
+        tile, takeoff = by_id[tid], takeoffs[tid]
+        tcfg = tile_config(cfg, tile, takeoff.spot_enu_m)
+        if takeoff.source != "own":  # the tile's proxy and fence must hold the way from home
+            hx, hy = takeoff.spot_enu_m[0], takeoff.spot_enu_m[1]
             m = 2.0 * cfg.planning.clearance_m + d
+            box = _clip_box(tile, cfg)
             box = (
                 min(box[0], hx - m),
                 min(box[1], hy - m),
@@ -202,15 +246,12 @@ def cut_site(
                 max(box[3], hy + m),
             )
             fence = (box[0] + 1.0, box[1] + 1.0, box[2] - 1.0, box[3] - 1.0)
-            tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), None)
-        part = clip_mesh(proxy, box)
-        if part is None or not _has_core_faces(part, tile.core):
-            log.info("tile %s holds no surface; skipped", tile.name)
-            continue
+            tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), takeoff.spot_enu_m)
+            part = clip_mesh(proxy, box) or part
         est = memory.estimate_plan(part, tcfg, edge)
         if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
             _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
-        parts.append((tile, part, tcfg, est))
+        parts.append(TilePart(tile, part, tcfg, est, takeoff))
     return tiles, parts, overlap
 
 
@@ -260,10 +301,9 @@ def plan_tiled_to_dir(
     tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path), holder)
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
-    site_home = cfg.tiles.home == "site"
-    worst = max(parts, key=lambda x: x[3].peak_bytes)
+    worst = max(parts, key=lambda x: x.estimate.peak_bytes)
     want = jobs or cfg.tiles.jobs
-    fit = max(1, int(tiles_limit // worst[3].peak_bytes))
+    fit = max(1, int(tiles_limit // worst.estimate.peak_bytes))
     n_jobs = max(1, min(want, fit, len(parts)))
     if n_jobs < want:
         log.warning(
@@ -271,14 +311,14 @@ def plan_tiled_to_dir(
             "left of the %.1f GiB limit by the site's %.1f GiB",
             n_jobs,
             want,
-            worst[3].peak_gib,
+            worst.estimate.peak_gib,
             tiles_limit / memory.GIB,
             limit / memory.GIB,
             holder / memory.GIB,
         )
     out = Path(out_dir)
     with StagedDir(out, stale=MISSION_FILE) as stage:
-        folders = write_tasks(parts, stage.path, tiles_limit / n_jobs, site_home)
+        folders = write_tasks(parts, stage.path, tiles_limit / n_jobs)
         del parts
         cut_peak = memory.peak_rss_bytes()
         summaries = _run_tasks(folders, n_jobs, plot, progress)
@@ -346,15 +386,11 @@ def _memory_report(
     }
 
 
-def write_tasks(
-    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]],
-    root: Path,
-    limit_per_tile_bytes: float,
-    site_home: bool,
-) -> list[Path]:
+def write_tasks(parts: list[TilePart], root: Path, limit_per_tile_bytes: float) -> list[Path]:
     """Write each tile's task folder ``root/tiles/NNN/`` (task.json + proxy.ply)."""
     folders = []
-    for tile, part, tcfg, _ in parts:
+    for p in parts:
+        tile, part, tcfg = p.tile, p.proxy, p.config
         folder = root / "tiles" / tile.name
         folder.mkdir(parents=True)
         part.export(folder / "proxy.ply")
@@ -365,7 +401,7 @@ def write_tasks(
             "format": "avr-mission-tile-task",
             "id": tile.id,
             "core_enu_m": list(tile.core),
-            "home": "site" if site_home else "per-tile",
+            "takeoff": p.takeoff.to_json(),
             "config": config_to_dict(dataclasses.replace(tcfg, planning=limited)),
             "inputs": ["proxy.ply", "task.json"],
             "outputs": ["plan.json", "tile.json", "quality.ply", "mission*.plan"],
@@ -484,8 +520,26 @@ def _manifest(
         "views": int(sum(s["views"] for s in summaries)),
         "coverage": coverage,
         "tiles": rows,
+        "takeoff_spots": _takeoff_spots(summaries),
         "flights": flights,
     }
+
+
+def _takeoff_spots(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The site's take-off spots and the tiles that fly from each (tiles share a spot when
+    a core has no clear ground of its own, or with tiles.home = "site")."""
+    spots: dict[tuple[float, ...], dict[str, Any]] = {}
+    for s in summaries:
+        t = s["takeoff"]
+        key = tuple(round(float(v), 3) for v in t["spot_enu_m"])
+        row = spots.setdefault(
+            key,
+            {"spot_enu_m": t["spot_enu_m"], "found_in": t["from_tile"], "tiles": []},
+        )
+        if t["source"] == "site":
+            row["found_in"] = "site"
+        row["tiles"].append(s["id"])
+    return [{**row, "shared": len(row["tiles"]) > 1} for row in spots.values()]
 
 
 def _t3(v: Any) -> tuple[float, float, float]:
