@@ -106,6 +106,14 @@ def plan(
     jobs: Annotated[
         int | None, typer.Option("--jobs", "-j", help="Tiles planned in parallel (tiles.jobs).")
     ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="Plan the tiles on the running Dask cluster at this address "
+            "(tcp://HOST:8786; cluster.scheduler); default: an embedded local cluster.",
+        ),
+    ] = None,
     method: Annotated[
         str,
         typer.Option(
@@ -129,6 +137,7 @@ def plan(
     from avr_mission.plan import tiles
     from avr_mission.plan.methods import METHODS, target_from_plan
     from avr_mission.plan.summary import print_summary
+    from avr_mission.plan.tile_site import print_tiled_summary
 
     if method not in METHODS:
         raise ConfigError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
@@ -141,6 +150,8 @@ def plan(
         cfg = cfgmod.replace(cfg, "mesh", scale=scale)
     if jobs is not None:
         cfg = cfgmod.replace(cfg, "tiles", jobs=jobs)
+    if scheduler is not None:
+        cfg = cfgmod.replace(cfg, "cluster", scheduler=scheduler)
     changes: dict[str, object] = {}
     if distance_m is not None:
         changes["distance_m"] = distance_m
@@ -160,7 +171,7 @@ def plan(
         target_views=target,
     )
     if isinstance(result, tiles.TiledResult):
-        tiles.print_tiled_summary(result, console)
+        print_tiled_summary(result, console)
     else:
         print_summary(result, console)
 

@@ -57,6 +57,11 @@ class TileError(PlanError):
         super().__init__(f"tile {tile}: {first}{done}")
 
 
+class ClusterError(AvrMissionError):
+    """The Dask cluster that plans the tiles cannot be reached, has no worker, or lost a tile
+    to dying workers."""
+
+
 class MissionValidationError(AvrMissionError):
     """A mission failed a safety or format check; the message names the waypoint and rule."""
 

@@ -14,19 +14,30 @@ tile of that city through the CLI (``--tile-m 500``), as case "city" does.
     .venv/bin/python tools/bench_tiles.py --case city --jobs 2
     .venv/bin/python tools/bench_tiles.py --case 5km --plan-tiles 3
     .venv/bin/python tools/bench_tiles.py --case 5km-all --jobs 2
+
+Case "dask" plans the 800 m city on the embedded Dask cluster and, with ``--base DIR`` (a
+checkout of the commit before Dask, 1d0e9d0, whose tiles ran in a multiprocessing pool), with
+that code too, in alternation, and prints the table of both; then the model of the 5 km city
+on 1, 4, 16 and 64 workers from the measured per-tile costs (see :func:`model_5km`).
+
+    git archive 1d0e9d0 | tar -x -C /tmp/base
+    .venv/bin/python tools/bench_tiles.py --case dask --base /tmp/base --jobs 2
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
-import resource
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -41,10 +52,6 @@ flight_time_budget_s = 1500.0
 """
 
 
-def _child_peak_gib() -> float:
-    return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
-
-
 def bench_city(
     tmp: Path,
     d: float,
@@ -54,20 +61,25 @@ def bench_city(
     size_m: tuple[float, float] = (800.0, 700.0),
     seed: int = 11,
     cell_m: float = 5.0,
-) -> dict[str, object]:
+    code: Path = ROOT,
+) -> dict[str, Any]:
     """Plan a synthetic city (default the 800 m x 700 m one) in tiles through the CLI, in a
-    child process."""
+    child process running the source tree ``code``."""
     from avr_mission.city import city
 
     mesh_path = tmp / f"city_{size_m[0]:.0f}x{size_m[1]:.0f}.ply"
-    city(size_m, seed=seed, cell_m=cell_m).export(mesh_path)
+    if not mesh_path.exists():
+        city(size_m, seed=seed, cell_m=cell_m).export(mesh_path)
     cfg = tmp / "city.toml"
     cfg.write_text(CONFIG.format(d=d, budget=budget))
     out = tmp / "city_plan"
+    if out.exists():
+        shutil.rmtree(out)
     cmd = [sys.executable, "-m", "avr_mission.cli", "plan", str(mesh_path), "-c", str(cfg)]
     cmd += ["--out", str(out), "--tile-m", str(tile_m), "--jobs", str(jobs), "--no-plot"]
+    env = dict(os.environ, PYTHONPATH=str(code))
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, cwd=ROOT)
+    subprocess.run(cmd, check=True, cwd=code, env=env, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     site = json.loads((out / "plan.json").read_text())
     hectares = site["area_m2"] / 1e4
@@ -85,12 +97,19 @@ def bench_city(
         "open_seen": site["coverage"]["share_open_seen"],
         "reconstructable": site["coverage"]["share_reconstructable"],
         "wall_s": wall,
-        "peak_gib": _child_peak_gib(),
+        # the largest process of this run, as its plan.json measured it (ru_maxrss of the
+        # children would keep the largest of every run this benchmark made)
+        "peak_gib": max(site["memory"]["tile_peak_max_gib"], site["memory"]["site_peak_gib"]),
         "estimate_gib": max(t["memory_estimate_gib"] for t in site["tiles"]),
         "memory": site["memory"],
         "tile_memory": [
             (t["memory_estimate_gib"], t["memory_peak_gib"], t["faces"]) for t in site["tiles"]
         ],
+        "tile_s": [float(t["time_s"]) for t in site["tiles"]],
+        "timings_s": site["timings_s"],
+        "faces_in": int(site["mesh"].get("faces", 0) or 0),
+        "tile_m": site["tile_m"],
+        "overlap_m": site["overlap_m"],
     }
 
 
@@ -183,9 +202,72 @@ def bench_5km(tmp: Path, d: float, budget: int, tile_m: float, plan_tiles: int) 
     return rows
 
 
+def bench_engines(
+    tmp: Path, d: float, budget: int, tile_m: float, jobs: int, base: Path | None, repeat: int
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The 800 m city on the embedded Dask cluster (this tree) and, with ``base``, on the
+    multiprocessing pool of that tree, alternating; rows for the table and the last Dask run."""
+    rows: list[dict[str, Any]] = []
+    last: dict[str, Any] = {}
+    for k in range(repeat):
+        for engine, code in (("pool (1d0e9d0)", base), ("Dask LocalCluster", ROOT)):
+            if code is None:
+                continue
+            r = bench_city(tmp, d, budget, tile_m, jobs, code=code)
+            rows.append({"engine": engine, "run": k + 1, "load": os.getloadavg()[0], **r})
+            if code == ROOT:
+                last = r
+    return rows, last
+
+
+def model_5km(run: dict[str, Any], workers: tuple[int, ...] = (1, 4, 16, 64)) -> list[str]:
+    """Time and memory of planning the 5 km x 5 km city (the same generator and settings as
+    the 800 m one, so the same per-tile costs) on W one-thread workers, on paper.
+
+    Model: N tiles of tile_m; the client loads and cuts the site serially (the measured cut
+    time per tile of the 800 m run, times N: it decides each tile's take-off there); the
+    workers then plan N tiles of the measured mean time t, the longest t_max, so the tile
+    phase takes max(N t / W, t_max) (greedy list scheduling is within t_max of it). Faces scale
+    with the area (a uniform city). Memory: the client holds the site (its estimate) and, at
+    the cut, every clipped tile; each worker holds one tile (the largest estimate)."""
+    from avr_mission.config import config_from_dict
+    from avr_mission.plan import memory
+
+    side = 5000.0
+    n_side = math.ceil(side / run["tile_m"])
+    n = n_side**2
+    faces = run["faces_in"] * (side * side) / (800.0 * 700.0)
+    grown = run["tile_m"] + 2 * (run["overlap_m"] + 2 * run["d_m"])
+    share = (grown / run["tile_m"]) ** 2
+    cut_per_tile = run["timings_s"]["load_and_cut"] / run["tiles"]
+    t_mean = statistics.fmean(run["tile_s"])
+    t_max = max(run["tile_s"])
+    est_tile = max(e for e, _, _ in run["tile_memory"])
+    _ = config_from_dict({})
+    client_gib = memory.site_holder_bytes(int(faces)) / memory.GIB
+    cut_gib = memory.cut_bytes(int(faces), share) / memory.GIB
+    lines = [
+        f"5 km x 5 km city, model: {n} tiles of {run['tile_m']:.0f} m, ~{faces / 1e6:.1f} M "
+        f"input faces; per tile (measured, 800 m city): cut {cut_per_tile:.1f} s in the client, "
+        f"plan mean {t_mean:.0f} s, max {t_max:.0f} s, memory estimate {est_tile:.2f} GiB",
+        f"{'workers':>8} {'cut s':>8} {'tiles s':>9} {'total h':>8} {'per worker GiB':>15} "
+        f"{'cluster GiB':>12} {'client GiB (cut peak)':>22}",
+    ]
+    cut_s = cut_per_tile * n
+    for w in workers:
+        tiles_s = max(n * t_mean / w, t_max)
+        lines.append(
+            f"{w:>8} {cut_s:>8.0f} {tiles_s:>9.0f} {(cut_s + tiles_s) / 3600:>8.2f} "
+            f"{est_tile:>15.2f} {w * est_tile:>12.1f} {client_gib:>10.2f} ({cut_gib:.2f})"
+        )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--case", choices=["city", "5km", "5km-all", "all"], default="all")
+    ap.add_argument("--case", choices=["city", "5km", "5km-all", "dask", "all"], default="all")
+    ap.add_argument("--base", type=Path, help="source tree of the pool's commit (case dask)")
+    ap.add_argument("--repeat", type=int, default=1, help="alternations (case dask)")
     ap.add_argument("--distance", type=float, default=30.0, help="d in metres")
     ap.add_argument("--budget", type=int, default=600, help="views per tile")
     ap.add_argument("--tile-m", type=float, default=270.0)
@@ -225,6 +307,25 @@ def main() -> None:
                 f"tile peak / estimate: min {ratios[0]:.2f}, median "
                 f"{ratios[len(ratios) // 2]:.2f}, max {ratios[-1]:.2f}"
             )
+        if args.case == "dask":
+            rows, last = bench_engines(
+                tmp, args.distance, args.budget, args.tile_m, args.jobs, args.base, args.repeat
+            )
+            print(f"{'engine':<20} {'run':>3} {'tiles':>5} {'jobs':>4} {'wall s':>7} "
+                  f"{'peak GiB':>8} {'views':>6} {'seen %':>6} {'load':>5}")  # fmt: skip
+            for r in rows:
+                print(
+                    f"{r['engine']:<20} {r['run']:>3} {r['tiles']:>5} {r['jobs']:>4} "
+                    f"{r['wall_s']:>7.0f} {r['peak_gib']:>8.2f} {r['views']:>6} "
+                    f"{100 * r['seen']:>6.1f} {r['load']:>5.1f}"
+                )
+            pool = [r["wall_s"] for r in rows if r["engine"].startswith("pool")]
+            dask = [r["wall_s"] for r in rows if r["engine"].startswith("Dask")]
+            if pool and dask:
+                ratio = statistics.median(dask) / statistics.median(pool)
+                print(f"Dask / pool wall time (medians): {ratio:.2f}")
+            for line in model_5km(last):
+                print(line)
         if args.case in ("5km", "all"):
             print(f"{'5 km x 5 km city':<80} {'estimate GiB':>12} {'peak GiB':>9} {'wall s':>7}")
             for r in bench_5km(tmp, args.distance, args.budget, 500.0, args.plan_tiles):

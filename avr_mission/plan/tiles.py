@@ -15,19 +15,23 @@ Each tile is one task with file inputs and outputs, ``OUT/tiles/NN/``: ``task.js
 tile's config, core, boxes) and ``proxy.ply`` in, the ordinary ``plan`` outputs (plan.json,
 mission files, quality.ply, plan.png) and ``tile.json`` (its core coverage) out;
 :func:`plan_tile` runs one task from its folder, so any engine that can run a function over
-folders can run them. Here a ``multiprocessing`` pool runs ``tiles.jobs`` at a
-time. ``OUT/plan.json`` (format ``avr-mission-tiled-plan``) lists the tiles, the flights in
-battery-swap order and the site coverage. Everything is staged: an interrupted run leaves
+folders can run them. Here Dask distributed runs them (:mod:`avr_mission.plan.tile_cluster`):
+an embedded local cluster of ``tiles.jobs`` worker processes, or a running cluster
+(``cluster.scheduler``); a task carries its folder's inputs and returns its outputs as bytes.
+``OUT/plan.json`` (format ``avr-mission-tiled-plan``, :mod:`avr_mission.plan.tile_site`)
+lists the tiles, their take-off spots, the flights in battery-swap order and the site
+coverage. Everything is staged: an interrupted run leaves
 nothing in OUT.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import math
-import multiprocessing
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,13 +41,11 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from avr_mission import __version__
 from avr_mission.config import Config, config_from_dict, config_to_dict
 from avr_mission.errors import AvrMissionError, ConfigError, PlanError, TileError
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.geo import Origin
-from avr_mission.plan import memory
+from avr_mission.plan import memory, tile_site
 from avr_mission.plan.tile_layout import (
     Takeoff,
     Tile,
@@ -54,8 +56,10 @@ from avr_mission.plan.tile_layout import (
     layout,
     tile_config,
 )
+from avr_mission.plan.tile_site import SHARE_KEYS, TILED_FORMAT, print_tiled_summary
 
 __all__ = [
+    "TILED_FORMAT",
     "Tile",
     "TiledResult",
     "clip_mesh",
@@ -65,24 +69,15 @@ __all__ = [
     "plan_site",
     "plan_tile",
     "plan_tiled_to_dir",
+    "print_tiled_summary",
     "tile_config",
     "write_tasks",
 ]
 
 log = logging.getLogger(__name__)
 
-TILED_FORMAT = "avr-mission-tiled-plan"
-TILED_VERSION = 1
 DEFAULT_AUTO_TILE_M = 250.0
 """Tile side when a site is tiled because of its size and no tile size is given."""
-SHARE_KEYS = (
-    "share_seen",
-    "share_kappa_ge_t",
-    "share_reconstructable",
-    "share_q_ge_qstar",
-    "share_open",
-    "share_open_seen",
-)
 
 
 def tile_size_m(cfg: Config, footprint_m: float, tile_m: float | None) -> float | None:
@@ -188,6 +183,7 @@ def cut_site(
     limit_bytes: float | None = None,
     name: str = "the proxy",
     reserved_bytes: float = 0.0,
+    check_tiles: bool = True,
 ) -> tuple[list[Tile], list[TilePart], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
     (clipped to its fence + clearance), its take-off, its config and its memory estimate;
@@ -199,8 +195,10 @@ def cut_site(
 
     With ``limit_bytes``, raise :class:`memory.PlanMemoryError` before cutting when the cut
     itself would not fit (:func:`cut_need_bytes`), and at the first tile estimated above what
-    ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest."""
+    ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest
+    (unless ``check_tiles`` is False: the tiles are planned on other machines)."""
     tiles, overlap, d = _site_layout(proxy, cfg, tile_m)
+    tile_limit = limit_bytes if check_tiles else None
     if limit_bytes is not None:
         need = _cut_need(proxy, tiles, cfg)
         if need > limit_bytes:
@@ -218,8 +216,8 @@ def cut_site(
             log.info("tile %s holds no surface; skipped", tile.name)
             continue
         est = memory.estimate_plan(part, tile_config(cfg, tile, None), edge)
-        if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
-            _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
+        if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
         clipped[tile.id] = part
     by_id = {t.id: t for t in tiles}
     spots: dict[int, tuple[float, float, float] | None] = {}
@@ -249,8 +247,8 @@ def cut_site(
             tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), takeoff.spot_enu_m)
             part = clip_mesh(proxy, box) or part
         est = memory.estimate_plan(part, tcfg, edge)
-        if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
-            _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
+        if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
         parts.append(TilePart(tile, part, tcfg, est, takeoff))
     return tiles, parts, overlap
 
@@ -283,29 +281,39 @@ def plan_tiled_to_dir(
     plot: bool = True,
     loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    notify: Callable[[str], None] | None = None,
 ) -> TiledResult:
     """Plan the site of ``mesh_path`` in tiles of ``tile_m`` metres into ``out_dir``.
 
-    ``progress(text, done, total)`` is called as tiles start and finish. Raises
+    The tiles are Dask tasks (:mod:`tile_cluster`): on an embedded cluster of ``jobs`` (else
+    tiles.jobs) worker processes, or on the running cluster at cluster.scheduler. A site of
+    one tile is planned in this process. ``progress(text, done, total)`` is called as tiles
+    finish, ``notify(line)`` once with the cluster and its dashboard. Raises
     :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
-    limit (with a smaller tile size to use).
+    limit (with a smaller tile size to use), or no worker's memory holds the largest tile.
     """
+    from avr_mission.plan import tile_cluster
 
     t0 = time.perf_counter()
+    report = progress or (lambda text, done, n: None)
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     limit = memory.memory_limit_bytes(cfg)
-    n_in = len(proxy.faces)
-    # this process keeps the site while the tiles run: they share what it leaves of the limit
-    holder = memory.site_holder_bytes(n_in)
+    external = bool(cfg.cluster.scheduler)
+    # this process keeps the site while the tiles run: on this machine, they share what it
+    # leaves of the limit; on a running cluster each worker's MEMORY bounds them
+    holder = memory.site_holder_bytes(len(proxy.faces))
     tiles_limit = max(limit - holder, 0.0)
-    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path), holder)
+    tiles, parts, overlap = cut_site(
+        proxy, cfg, tile_m, limit, str(mesh_path), holder, check_tiles=not external
+    )
     if not parts:
         raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
+    cut_s = time.perf_counter() - t0
     worst = max(parts, key=lambda x: x.estimate.peak_bytes)
     want = jobs or cfg.tiles.jobs
     fit = max(1, int(tiles_limit // worst.estimate.peak_bytes))
     n_jobs = max(1, min(want, fit, len(parts)))
-    if n_jobs < want:
+    if n_jobs < want and not external:
         log.warning(
             "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
             "left of the %.1f GiB limit by the site's %.1f GiB",
@@ -316,18 +324,69 @@ def plan_tiled_to_dir(
             limit / memory.GIB,
             holder / memory.GIB,
         )
+    need = {p.tile.name: p.estimate.peak_bytes for p in parts}
     out = Path(out_dir)
-    with StagedDir(out, stale=MISSION_FILE) as stage:
-        folders = write_tasks(parts, stage.path, tiles_limit / n_jobs)
+    cluster: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
+    with contextlib.ExitStack() as stack:
+        client = None
+        per_tile = tiles_limit / n_jobs
+        if len(parts) > 1 or external:
+            client = stack.enter_context(tile_cluster.client_for(cfg, n_jobs, per_tile))
+            if external:
+                held = tile_cluster.worker_memory(client)
+                per_tile = _check_workers(held, worst, str(mesh_path), tile_m)
+                n_jobs = sum(threads for _, threads in held.values())
+            cluster |= {"workers": n_jobs, "dashboard": tile_cluster.dashboard(client)}
+            if notify is not None:
+                notify(
+                    f"Dask cluster {cluster['scheduler']}: {n_jobs} worker thread"
+                    f"{'s' if n_jobs > 1 else ''}, dashboard {cluster['dashboard']}"
+                )
+        stage = stack.enter_context(StagedDir(out, stale=MISSION_FILE))
+        folders = write_tasks(parts, stage.path, per_tile)
         del parts
         cut_peak = memory.peak_rss_bytes()
-        summaries = _run_tasks(folders, n_jobs, plot, progress)
-        manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
-        manifest["memory"] = _memory_report(summaries, limit, holder, cut_peak, n_jobs)
-        manifest["timings_s"] = {"total": round(time.perf_counter() - t0, 2)}
+        report(f"{n_jobs} tile{'s' if n_jobs > 1 else ''} at a time", 0, len(folders))
+        t_tiles = time.perf_counter()
+        if client is None:
+            _plan_task((str(folders[0]), plot))
+            hosts = {folders[0].name: {"host": socket.gethostname()}}
+        else:
+            hosts = tile_cluster.run_tiles(client, folders, need, plot, report)
+        summaries = [
+            json.loads((f / "tile.json").read_text(encoding="utf-8")) | hosts[f.name]
+            for f in folders
+        ]
+        manifest = tile_site.manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
+        manifest["cluster"] = cluster
+        manifest["memory"] = tile_site.memory_report(summaries, limit, holder, cut_peak, n_jobs)
+        manifest["timings_s"] = {
+            "load_and_cut": round(cut_s, 2),
+            "tiles": round(time.perf_counter() - t_tiles, 2),
+            "total": round(time.perf_counter() - t0, 2),
+        }
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def _check_workers(
+    held: dict[str, tuple[float, int]], worst: TilePart, name: str, tile_m: float
+) -> float:
+    """The most MEMORY one worker holds; :class:`memory.PlanMemoryError` when none holds
+    the largest tile, before anything starts."""
+    addr, (most, _) = max(held.items(), key=lambda kv: kv[1][0])
+    if worst.estimate.peak_bytes > most:
+        smaller = memory.suggest_tile_m(worst.estimate, tile_m, most)
+        raise memory.PlanMemoryError(
+            f"{name}: tile {worst.tile.name} of {tile_m:,.0f} m needs "
+            f"{worst.estimate.describe()}, but the largest of the cluster's {len(held)} "
+            f"workers ({addr}) holds {most / memory.GIB:.2f} GiB (its MEMORY resource); start "
+            "workers with more (dask worker ... --resources "
+            f"MEMORY={worst.estimate.peak_bytes:.3g})"
+            f" or use smaller tiles (plan --tile-m {min(smaller, 0.7 * tile_m):,.0f})"
+        )
+    return most
 
 
 def _site_layout(
@@ -361,29 +420,6 @@ def cut_need_bytes(proxy: trimesh.Trimesh, cfg: Config, tile_m: float) -> float:
     """The estimated peak of cutting ``proxy`` into tiles of ``tile_m`` (the site and every
     tile's clipped proxy held together), which :func:`cut_site` refuses above the limit."""
     return _cut_need(proxy, _site_layout(proxy, cfg, tile_m)[0], cfg)
-
-
-def _memory_report(
-    summaries: list[dict[str, Any]], limit: float, holder: float, cut_peak: float, jobs: int
-) -> dict[str, Any]:
-    """Estimates against measured peaks: this process (``holder``: its estimate, the site
-    held; ``cut_peak``: measured after the cut) and the tiles'."""
-    gib = memory.GIB
-    est = max(float(s["memory_estimate_gib"] or 0.0) for s in summaries)
-    peak = max(float(s.get("memory_peak_gib") or 0.0) for s in summaries)
-    return {
-        "limit_gib": round(limit / gib, 3),
-        "site_estimate_gib": round(holder / gib, 3),
-        "site_peak_gib": round(cut_peak / gib, 3),
-        "tile_estimate_max_gib": round(est, 3),
-        "tile_peak_max_gib": round(peak, 3),
-        "tiles_over_estimate": sum(
-            1
-            for s in summaries
-            if (s.get("memory_peak_gib") or 0.0) > (s["memory_estimate_gib"] or 0.0)
-        ),
-        "machine_estimate_gib": round(holder / gib + jobs * est, 3),
-    }
 
 
 def write_tasks(parts: list[TilePart], root: Path, limit_per_tile_bytes: float) -> list[Path]:
@@ -427,119 +463,6 @@ def _plan_task(task: tuple[str, bool]) -> tuple[str, dict[str, Any]]:
         return name, plan_tile(folder, plot)
     except AvrMissionError as exc:  # bad input: name the tile, one line
         raise TileError(name, exc) from exc
-
-
-def _run_tasks(
-    folders: list[Path],
-    jobs: int,
-    plot: bool,
-    progress: Callable[[str, int, int], None] | None,
-) -> list[dict[str, Any]]:
-    total = len(folders)
-    report = progress or (lambda text, done, n: None)
-    if total == 1:
-        report(f"tile {folders[0].name}", 0, total)
-        return [_plan_task((str(folders[0]), plot))[1]]
-    ctx = multiprocessing.get_context("spawn")
-    results: dict[str, dict[str, Any]] = {}
-    # a fresh process per tile, even one at a time: a process that planned a tile keeps
-    # some of its heap, and the next tile's peak would start from there, above its estimate.
-    # Leaving the block (done, a failed tile, Ctrl-C) terminates the tiles still running.
-    with ctx.Pool(processes=jobs, maxtasksperchild=1) as pool:
-        report(f"{jobs} tile{'s' if jobs > 1 else ''} at a time", 0, total)
-        tasks = [(str(f), plot) for f in folders]
-        for name, summary in pool.imap_unordered(_plan_task, tasks):
-            results[name] = summary
-            report(f"tile {name} done", len(results), total)
-    return [results[f.name] for f in folders]
-
-
-def _manifest(
-    tiles: list[Tile],
-    summaries: list[dict[str, Any]],
-    cfg: Config,
-    info: dict[str, Any],
-    tile_m: float,
-    overlap: float,
-    jobs: int,
-) -> dict[str, Any]:
-    by_id = {t.id: t for t in tiles}
-    rows: list[dict[str, Any]] = []
-    flights: list[dict[str, Any]] = []
-    for s in summaries:
-        t = by_id[s["id"]]
-        rows.append(
-            {
-                "id": t.id,
-                "ij": list(t.ij),
-                "folder": f"tiles/{t.name}",
-                "plan": f"tiles/{t.name}/plan.json",
-                "core_enu_m": list(t.core),
-                "planned_enu_m": list(t.planned),
-                "fence_enu_m": list(t.fence),
-                **{k: s[k] for k in s if k not in {"id"}},
-            }
-        )
-        for name, secs in zip(s["missions"], s["flight_time_s"], strict=True):
-            flights.append(
-                {
-                    "order": len(flights) + 1,
-                    "tile": t.id,
-                    "mission": f"tiles/{t.name}/{name}",
-                    "home_enu_m": s["home_enu_m"],
-                    "estimated_flight_time_s": secs,
-                }
-            )
-    area = np.array([s["core_area_m2"] for s in summaries])
-    total = float(area.sum())
-    coverage = {
-        k: float(sum(s["coverage"][k] * a for s, a in zip(summaries, area, strict=True)) / total)
-        if total > 0
-        else 0.0
-        for k in SHARE_KEYS
-    }
-    # share_open_seen is a share of the open area, not of all the area
-    open_area = np.array(
-        [s["coverage"]["share_open"] * a for s, a in zip(summaries, area, strict=True)]
-    )
-    if open_area.sum() > 0:
-        seen = [s["coverage"]["share_open_seen"] for s in summaries]
-        coverage["share_open_seen"] = float(np.dot(seen, open_area) / open_area.sum())
-    return {
-        "format": TILED_FORMAT,
-        "version": TILED_VERSION,
-        "software": f"avr-mission {__version__}",
-        "tile_m": tile_m,
-        "overlap_m": overlap,
-        "home": cfg.tiles.home,
-        "jobs": jobs,
-        "origin": Origin.from_site(cfg.site).to_json(),
-        "mesh": info,
-        "params": config_to_dict(cfg),
-        "area_m2": total,
-        "views": int(sum(s["views"] for s in summaries)),
-        "coverage": coverage,
-        "tiles": rows,
-        "takeoff_spots": _takeoff_spots(summaries),
-        "flights": flights,
-    }
-
-
-def _takeoff_spots(summaries: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The site's take-off spots and the tiles that fly from each (tiles share a spot when
-    a core has no clear ground of its own, or with tiles.home = "site")."""
-    spots: dict[tuple[float, ...], dict[str, Any]] = {}
-    for s in summaries:
-        t = s["takeoff"]
-        key = tuple(round(float(v), 3) for v in t["spot_enu_m"])
-        row = spots.setdefault(
-            key,
-            {"spot_enu_m": t["spot_enu_m"], "found_in": t["from_tile"], "tiles": []},
-        )
-        if t["source"] == "site":
-            row["found_in"] = "site"
-        row["tiles"].append(s["id"])
-    return [{**row, "shared": len(row["tiles"]) > 1} for row in spots.values()]
 
 
 def _t3(v: Any) -> tuple[float, float, float]:
@@ -600,51 +523,17 @@ def plan_site(
         def report(text: str, done: int, total: int) -> None:
             bar.update(task, description=text, completed=done, total=total)
 
+        def notify(line: str) -> None:
+            if console is not None:
+                bar.console.print(line, highlight=False)
+
         return plan_tiled_to_dir(
-            mesh_path, cfg, out_dir, size, plot=plot, loaded=loaded, progress=report
+            mesh_path,
+            cfg,
+            out_dir,
+            size,
+            plot=plot,
+            loaded=loaded,
+            progress=report,
+            notify=notify,
         )
-
-
-def print_tiled_summary(result: TiledResult, console: Any) -> None:
-    """The table a user sees after a tiled ``avr-mission plan``: per tile and the site."""
-    from rich.table import Table
-
-    m = result.manifest
-    t = Table(
-        title=f"avr-mission plan: {len(m['tiles'])} tiles of {m['tile_m']:,.0f} m "
-        f"(overlap {m['overlap_m']:.1f} m, homes {m['home']}, {m['jobs']} at a time)",
-        title_justify="left",
-    )
-    for col in ("tile", "core E, N (m)", "views", "flights", "seen %", "recon %", "open seen %"):
-        t.add_column(col, overflow="fold")
-    t.add_column("s", justify="right")
-    for row in m["tiles"]:
-        c, cov = row["core_enu_m"], row["coverage"]
-        t.add_row(
-            row["folder"].removeprefix("tiles/"),
-            f"{c[0]:,.0f}..{c[2]:,.0f}, {c[1]:,.0f}..{c[3]:,.0f}",
-            str(row["views"]),
-            str(len(row["missions"])),
-            f"{100 * cov['share_seen']:.1f}",
-            f"{100 * cov['share_reconstructable']:.1f}",
-            f"{100 * cov['share_open_seen']:.1f}",
-            f"{row['time_s']:.0f}",
-        )
-    cov = m["coverage"]
-    t.add_row(
-        "site",
-        f"{m['area_m2']:,.0f} m²",
-        str(m["views"]),
-        str(len(m["flights"])),
-        f"{100 * cov['share_seen']:.1f}",
-        f"{100 * cov['share_reconstructable']:.1f}",
-        f"{100 * cov['share_open_seen']:.1f}",
-        f"{m['timings_s']['total']:.0f}",
-        style="bold",
-    )
-    console.print(t)
-    minutes = sum(f["estimated_flight_time_s"] for f in m["flights"]) / 60.0
-    console.print(
-        f"{len(m['flights'])} flights in battery-swap order (plan.json 'flights'), about "
-        f"{minutes:.0f} min in the air; files in {result.out}"
-    )
