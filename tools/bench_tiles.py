@@ -230,7 +230,6 @@ def model_5km(run: dict[str, Any], workers: tuple[int, ...] = (1, 4, 16, 64)) ->
     phase takes max(N t / W, t_max) (greedy list scheduling is within t_max of it). Faces scale
     with the area (a uniform city). Memory: the client holds the site (its estimate) and, at
     the cut, every clipped tile; each worker holds one tile (the largest estimate)."""
-    from avr_mission.config import config_from_dict
     from avr_mission.plan import memory
 
     side = 5000.0
@@ -243,7 +242,6 @@ def model_5km(run: dict[str, Any], workers: tuple[int, ...] = (1, 4, 16, 64)) ->
     t_mean = statistics.fmean(run["tile_s"])
     t_max = max(run["tile_s"])
     est_tile = max(e for e, _, _ in run["tile_memory"])
-    _ = config_from_dict({})
     client_gib = memory.site_holder_bytes(int(faces)) / memory.GIB
     cut_gib = memory.cut_bytes(int(faces), share) / memory.GIB
     lines = [

@@ -148,6 +148,42 @@ def dashboard(client: Any) -> str:
     return str(client.dashboard_link) if "dashboard" in services else "no dashboard"
 
 
+def _spot(ply: bytes, config: dict[str, Any], tile: Any) -> tuple[float, float, float] | None:
+    """The Dask task of one tile's own take-off spot, from its clipped proxy's bytes."""
+    import io
+
+    import trimesh
+
+    from avr_mission.config import config_from_dict
+    from avr_mission.plan.tiles import own_spot
+
+    part = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
+    if not isinstance(part, trimesh.Trimesh):
+        raise TypeError(f"tile {tile.name}: its clipped proxy did not load as one mesh")
+    return own_spot(part, config_from_dict(config, source=f"tile {tile.name}"), tile)
+
+
+def find_spots(
+    client: Any, items: list[tuple[Any, Any, Config]]
+) -> dict[int, tuple[float, float, float] | None]:
+    """:func:`tiles.find_spots_here` on the cluster's workers, all tiles at once."""
+    from avr_mission.config import config_to_dict
+
+    futures = [
+        client.submit(
+            _spot,
+            part.export(file_type="ply"),
+            config_to_dict(tcfg),
+            tile,
+            key=f"avr-spot-{tile.name}-{uuid.uuid4().hex[:8]}",
+            pure=False,
+        )
+        for tile, part, tcfg in items
+    ]
+    spots = client.gather(futures)
+    return {tile.id: spot for (tile, _, _), spot in zip(items, spots, strict=True)}
+
+
 def run_tiles(
     client: Any,
     folders: list[Path],

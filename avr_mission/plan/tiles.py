@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
+import io
 import json
 import logging
 import math
@@ -176,6 +178,32 @@ class TilePart:
     takeoff: Takeoff
 
 
+SpotFinder = Callable[
+    [list[tuple[Tile, trimesh.Trimesh, Config]]], dict[int, tuple[float, float, float] | None]
+]
+"""(tile, clipped proxy, tile config) for each tile -> its own clear spot, None where none."""
+
+
+def find_spots_here(
+    items: list[tuple[Tile, trimesh.Trimesh, Config]],
+) -> dict[int, tuple[float, float, float] | None]:
+    """Each tile's own clear take-off spot (:func:`find_home`), None where its core has none;
+    one after the other in this process."""
+    out: dict[int, tuple[float, float, float] | None] = {}
+    for tile, part, tcfg in items:
+        out[tile.id] = own_spot(part, tcfg, tile)
+    return out
+
+
+def own_spot(part: trimesh.Trimesh, tcfg: Config, tile: Tile) -> tuple[float, float, float] | None:
+    """:func:`find_home` on the tile's clipped proxy, None (logged) where its core has none."""
+    try:
+        return find_home(part, tcfg, tile.core)
+    except PlanError as exc:
+        log.info("tile %s: %s; it takes off elsewhere", tile.name, exc)
+        return None
+
+
 def cut_site(
     proxy: trimesh.Trimesh,
     cfg: Config,
@@ -184,6 +212,7 @@ def cut_site(
     name: str = "the proxy",
     reserved_bytes: float = 0.0,
     check_tiles: bool = True,
+    find_spots: SpotFinder | None = None,
 ) -> tuple[list[Tile], list[TilePart], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
     (clipped to its fence + clearance), its take-off, its config and its memory estimate;
@@ -196,7 +225,9 @@ def cut_site(
     With ``limit_bytes``, raise :class:`memory.PlanMemoryError` before cutting when the cut
     itself would not fit (:func:`cut_need_bytes`), and at the first tile estimated above what
     ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest
-    (unless ``check_tiles`` is False: the tiles are planned on other machines)."""
+    (unless ``check_tiles`` is False: the tiles are planned on other machines).
+    ``find_spots`` finds the tiles' own take-off spots (default :func:`find_spots_here`, in
+    this process; :func:`tile_cluster.find_spots` on a cluster)."""
     tiles, overlap, d = _site_layout(proxy, cfg, tile_m)
     tile_limit = limit_bytes if check_tiles else None
     if limit_bytes is not None:
@@ -215,19 +246,16 @@ def cut_site(
         if part is None or not _has_core_faces(part, tile.core):
             log.info("tile %s holds no surface; skipped", tile.name)
             continue
+        part = _as_written(part)
         est = memory.estimate_plan(part, tile_config(cfg, tile, None), edge)
         if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
             _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
         clipped[tile.id] = part
     by_id = {t.id: t for t in tiles}
-    spots: dict[int, tuple[float, float, float] | None] = {}
-    for tid, part in clipped.items():
-        spots[tid] = None
-        if cfg.tiles.home != "site":
-            try:
-                spots[tid] = find_home(part, tile_config(cfg, by_id[tid], None), by_id[tid].core)
-            except PlanError as exc:
-                log.info("tile %s: %s; it takes off elsewhere", by_id[tid].name, exc)
+    spots: dict[int, tuple[float, float, float] | None] = dict.fromkeys(clipped)
+    if cfg.tiles.home != "site" and clipped:
+        items = [(by_id[k], part, tile_config(cfg, by_id[k], None)) for k, part in clipped.items()]
+        spots = (find_spots or find_spots_here)(items)
     takeoffs = assign_takeoffs(tiles, spots, cfg)
     parts: list[TilePart] = []
     for tid, part in clipped.items():
@@ -245,12 +273,26 @@ def cut_site(
             )
             fence = (box[0] + 1.0, box[1] + 1.0, box[2] - 1.0, box[3] - 1.0)
             tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), takeoff.spot_enu_m)
-            part = clip_mesh(proxy, box) or part
+            grown = clip_mesh(proxy, box)
+            part = part if grown is None else _as_written(grown)
         est = memory.estimate_plan(part, tcfg, edge)
         if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
             _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
         parts.append(TilePart(tile, part, tcfg, est, takeoff))
     return tiles, parts, overlap
+
+
+def _as_written(part: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``part`` as its task's proxy.ply holds it (PLY keeps float32 vertices), so that what is
+    decided at the cut (take-off spots) is decided on the mesh the tile is planned on, here or
+    on any worker."""
+    data = part.export(file_type="ply")
+    if not isinstance(data, bytes):
+        raise TypeError("a clipped tile proxy did not export as PLY bytes")
+    back = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
+    if not isinstance(back, trimesh.Trimesh):
+        raise TypeError("a clipped tile proxy did not read back as one mesh")
+    return back
 
 
 def _refuse_tile(
@@ -303,35 +345,35 @@ def plan_tiled_to_dir(
     # leaves of the limit; on a running cluster each worker's MEMORY bounds them
     holder = memory.site_holder_bytes(len(proxy.faces))
     tiles_limit = max(limit - holder, 0.0)
-    tiles, parts, overlap = cut_site(
-        proxy, cfg, tile_m, limit, str(mesh_path), holder, check_tiles=not external
-    )
-    if not parts:
-        raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
-    cut_s = time.perf_counter() - t0
-    worst = max(parts, key=lambda x: x.estimate.peak_bytes)
-    want = jobs or cfg.tiles.jobs
-    fit = max(1, int(tiles_limit // worst.estimate.peak_bytes))
-    n_jobs = max(1, min(want, fit, len(parts)))
-    if n_jobs < want and not external:
-        log.warning(
-            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
-            "left of the %.1f GiB limit by the site's %.1f GiB",
-            n_jobs,
-            want,
-            worst.estimate.peak_gib,
-            tiles_limit / memory.GIB,
-            limit / memory.GIB,
-            holder / memory.GIB,
-        )
-    need = {p.tile.name: p.estimate.peak_bytes for p in parts}
     out = Path(out_dir)
     cluster: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
     with contextlib.ExitStack() as stack:
         client = None
+        finder: SpotFinder = find_spots_here
+        if external:  # a running cluster also finds the tiles' own take-off spots
+            client = stack.enter_context(tile_cluster.client_for(cfg, 0, 0.0))
+            finder = functools.partial(tile_cluster.find_spots, client)
+        spots_s = [0.0]
+
+        def timed(items: list[tuple[Tile, trimesh.Trimesh, Config]]) -> Any:
+            t = time.perf_counter()
+            found = finder(items)
+            spots_s[0] += time.perf_counter() - t
+            return found
+
+        tiles, parts, overlap = cut_site(
+            proxy, cfg, tile_m, limit, str(mesh_path), holder, not external, timed
+        )
+        if not parts:
+            raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
+        cut_s = time.perf_counter() - t0
+        worst = max(parts, key=lambda x: x.estimate.peak_bytes)
+        n_jobs = _jobs(jobs or cfg.tiles.jobs, tiles_limit, worst, len(parts), external)
+        need = {p.tile.name: p.estimate.peak_bytes for p in parts}
         per_tile = tiles_limit / n_jobs
         if len(parts) > 1 or external:
-            client = stack.enter_context(tile_cluster.client_for(cfg, n_jobs, per_tile))
+            if client is None:
+                client = stack.enter_context(tile_cluster.client_for(cfg, n_jobs, per_tile))
             if external:
                 held = tile_cluster.worker_memory(client)
                 per_tile = _check_workers(held, worst, str(mesh_path), tile_m)
@@ -362,12 +404,30 @@ def plan_tiled_to_dir(
         manifest["memory"] = tile_site.memory_report(summaries, limit, holder, cut_peak, n_jobs)
         manifest["timings_s"] = {
             "load_and_cut": round(cut_s, 2),
+            "takeoff_spots": round(spots_s[0], 2),
             "tiles": round(time.perf_counter() - t_tiles, 2),
             "total": round(time.perf_counter() - t0, 2),
         }
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def _jobs(want: int, tiles_limit: float, worst: TilePart, n_tiles: int, external: bool) -> int:
+    """Tiles planned at once on the embedded cluster: ``want``, fewer when the limit left by
+    the site does not hold that many of the largest tile."""
+    fit = max(1, int(tiles_limit // worst.estimate.peak_bytes))
+    n_jobs = max(1, min(want, fit, n_tiles))
+    if n_jobs < want and not external:
+        log.warning(
+            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
+            "left of the limit by the site",
+            n_jobs,
+            want,
+            worst.estimate.peak_gib,
+            tiles_limit / memory.GIB,
+        )
+    return n_jobs
 
 
 def _check_workers(
