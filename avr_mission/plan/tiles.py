@@ -15,19 +15,25 @@ Each tile is one task with file inputs and outputs, ``OUT/tiles/NN/``: ``task.js
 tile's config, core, boxes) and ``proxy.ply`` in, the ordinary ``plan`` outputs (plan.json,
 mission files, quality.ply, plan.png) and ``tile.json`` (its core coverage) out;
 :func:`plan_tile` runs one task from its folder, so any engine that can run a function over
-folders can run them. Here a ``multiprocessing`` pool runs ``tiles.jobs`` at a
-time. ``OUT/plan.json`` (format ``avr-mission-tiled-plan``) lists the tiles, the flights in
-battery-swap order and the site coverage. Everything is staged: an interrupted run leaves
+folders can run them. Here Dask distributed runs them (:mod:`avr_mission.plan.tile_cluster`):
+an embedded local cluster of ``tiles.jobs`` worker processes, or a running cluster
+(``cluster.scheduler``); a task carries its folder's inputs and returns its outputs as bytes.
+``OUT/plan.json`` (format ``avr-mission-tiled-plan``, :mod:`avr_mission.plan.tile_site`)
+lists the tiles, their take-off spots, the flights in battery-swap order and the site
+coverage. Everything is staged: an interrupted run leaves
 nothing in OUT.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
+import io
 import json
 import logging
 import math
-import multiprocessing
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,16 +43,25 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from avr_mission import __version__
 from avr_mission.config import Config, config_from_dict, config_to_dict
-from avr_mission.errors import ConfigError, PlanError
+from avr_mission.errors import AvrMissionError, ConfigError, PlanError, TileError
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.geo import Origin
-from avr_mission.plan import memory
-from avr_mission.plan.tile_layout import Tile, clip_mesh, find_home, grow, layout, tile_config
+from avr_mission.plan import memory, tile_site
+from avr_mission.plan.tile_layout import (
+    Takeoff,
+    Tile,
+    assign_takeoffs,
+    clip_mesh,
+    find_home,
+    grow,
+    layout,
+    tile_config,
+)
+from avr_mission.plan.tile_site import SHARE_KEYS, TILED_FORMAT, print_tiled_summary
 
 __all__ = [
+    "TILED_FORMAT",
     "Tile",
     "TiledResult",
     "clip_mesh",
@@ -56,24 +71,15 @@ __all__ = [
     "plan_site",
     "plan_tile",
     "plan_tiled_to_dir",
+    "print_tiled_summary",
     "tile_config",
     "write_tasks",
 ]
 
 log = logging.getLogger(__name__)
 
-TILED_FORMAT = "avr-mission-tiled-plan"
-TILED_VERSION = 1
 DEFAULT_AUTO_TILE_M = 250.0
 """Tile side when a site is tiled because of its size and no tile size is given."""
-SHARE_KEYS = (
-    "share_seen",
-    "share_kappa_ge_t",
-    "share_reconstructable",
-    "share_q_ge_qstar",
-    "share_open",
-    "share_open_seen",
-)
 
 
 def tile_size_m(cfg: Config, footprint_m: float, tile_m: float | None) -> float | None:
@@ -103,10 +109,6 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
     core = tuple(task["core_enu_m"])
     t0 = time.perf_counter()
     memory.reset_peak_rss()  # run in the site's process (a single tile): measure this tile's peak
-    if task["home"] == "per-tile":
-        proxy = trimesh.load(str(folder / "proxy.ply"), process=False)
-        home = find_home(proxy, cfg, core)  # type: ignore[arg-type]
-        cfg = dataclasses.replace(cfg, site=dataclasses.replace(cfg.site, home_enu_m=home))
     result = plan_to_dir(folder / "proxy.ply", cfg, folder, plot=plot)
     index, fq = result.index, result.face_quality
     c = index.face_centers
@@ -136,6 +138,7 @@ def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
         "coverage": {k: rep[k] for k in SHARE_KEYS},
         "views": len(result.plan.views),
         "home_enu_m": list(cfg.site.home_enu_m),
+        "takeoff": task["takeoff"],
         "missions": missions,
         "flight_time_s": _flight_times(folder, missions),
         "faces": len(index.face_areas),
@@ -162,6 +165,45 @@ class TiledResult:
     files: list[Path]
 
 
+@dataclass
+class TilePart:
+    """One tile with surface in its core, as the cut leaves it for planning."""
+
+    tile: Tile
+    proxy: trimesh.Trimesh
+    """The site proxy clipped to the tile's fence + clearance (and the way to its take-off)."""
+    config: Config
+    """The tile's config (its geofence, its home = the take-off spot)."""
+    estimate: memory.MemoryEstimate
+    takeoff: Takeoff
+
+
+SpotFinder = Callable[
+    [list[tuple[Tile, trimesh.Trimesh, Config]]], dict[int, tuple[float, float, float] | None]
+]
+"""(tile, clipped proxy, tile config) for each tile -> its own clear spot, None where none."""
+
+
+def find_spots_here(
+    items: list[tuple[Tile, trimesh.Trimesh, Config]],
+) -> dict[int, tuple[float, float, float] | None]:
+    """Each tile's own clear take-off spot (:func:`find_home`), None where its core has none;
+    one after the other in this process."""
+    out: dict[int, tuple[float, float, float] | None] = {}
+    for tile, part, tcfg in items:
+        out[tile.id] = own_spot(part, tcfg, tile)
+    return out
+
+
+def own_spot(part: trimesh.Trimesh, tcfg: Config, tile: Tile) -> tuple[float, float, float] | None:
+    """:func:`find_home` on the tile's clipped proxy, None (logged) where its core has none."""
+    try:
+        return find_home(part, tcfg, tile.core)
+    except PlanError as exc:
+        log.info("tile %s: %s; it takes off elsewhere", tile.name, exc)
+        return None
+
+
 def cut_site(
     proxy: trimesh.Trimesh,
     cfg: Config,
@@ -169,14 +211,25 @@ def cut_site(
     limit_bytes: float | None = None,
     name: str = "the proxy",
     reserved_bytes: float = 0.0,
-) -> tuple[list[Tile], list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]], float]:
+    check_tiles: bool = True,
+    find_spots: SpotFinder | None = None,
+) -> tuple[list[Tile], list[TilePart], float]:
     """The tiles over ``proxy``, and for each tile holding surface in its core: its proxy
-    (clipped to its fence + clearance), its config and its memory estimate; and the overlap.
+    (clipped to its fence + clearance), its take-off, its config and its memory estimate;
+    and the overlap.
+
+    Take-offs are decided here, before any tile is planned (:func:`assign_takeoffs`): a
+    tile's own clear ground spot, else a neighbour's within the flight-time budget, else the
+    site home; a tile none of them serves raises :class:`PlanError` at once.
 
     With ``limit_bytes``, raise :class:`memory.PlanMemoryError` before cutting when the cut
     itself would not fit (:func:`cut_need_bytes`), and at the first tile estimated above what
-    ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest."""
+    ``reserved_bytes`` (the process that holds the site) leaves of it, before cutting the rest
+    (unless ``check_tiles`` is False: the tiles are planned on other machines).
+    ``find_spots`` finds the tiles' own take-off spots (default :func:`find_spots_here`, in
+    this process; :func:`tile_cluster.find_spots` on a cluster)."""
     tiles, overlap, d = _site_layout(proxy, cfg, tile_m)
+    tile_limit = limit_bytes if check_tiles else None
     if limit_bytes is not None:
         need = _cut_need(proxy, tiles, cfg)
         if need > limit_bytes:
@@ -187,14 +240,31 @@ def cut_site(
                 "mesh or cut it into parts and plan each"
             )
     edge = cfg.planning.remesh_edge_m or d / 4.0
-    site_home = cfg.tiles.home == "site"
-    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]] = []
+    clipped: dict[int, trimesh.Trimesh] = {}
     for tile in tiles:
-        tcfg = tile_config(cfg, tile, None)
-        box = _clip_box(tile, cfg)
-        if site_home:  # the tile's proxy and fence must hold the way from home
-            hx, hy = cfg.site.home_enu_m[0], cfg.site.home_enu_m[1]
+        part = clip_mesh(proxy, _clip_box(tile, cfg))
+        if part is None or not _has_core_faces(part, tile.core):
+            log.info("tile %s holds no surface; skipped", tile.name)
+            continue
+        part = _as_written(part)
+        est = memory.estimate_plan(part, tile_config(cfg, tile, None), edge)
+        if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
+        clipped[tile.id] = part
+    by_id = {t.id: t for t in tiles}
+    spots: dict[int, tuple[float, float, float] | None] = dict.fromkeys(clipped)
+    if cfg.tiles.home != "site" and clipped:
+        items = [(by_id[k], part, tile_config(cfg, by_id[k], None)) for k, part in clipped.items()]
+        spots = (find_spots or find_spots_here)(items)
+    takeoffs = assign_takeoffs(tiles, spots, cfg)
+    parts: list[TilePart] = []
+    for tid, part in clipped.items():
+        tile, takeoff = by_id[tid], takeoffs[tid]
+        tcfg = tile_config(cfg, tile, takeoff.spot_enu_m)
+        if takeoff.source != "own":  # the tile's proxy and fence must hold the way from home
+            hx, hy = takeoff.spot_enu_m[0], takeoff.spot_enu_m[1]
             m = 2.0 * cfg.planning.clearance_m + d
+            box = _clip_box(tile, cfg)
             box = (
                 min(box[0], hx - m),
                 min(box[1], hy - m),
@@ -202,16 +272,27 @@ def cut_site(
                 max(box[3], hy + m),
             )
             fence = (box[0] + 1.0, box[1] + 1.0, box[2] - 1.0, box[3] - 1.0)
-            tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), None)
-        part = clip_mesh(proxy, box)
-        if part is None or not _has_core_faces(part, tile.core):
-            log.info("tile %s holds no surface; skipped", tile.name)
-            continue
+            tcfg = tile_config(cfg, dataclasses.replace(tile, fence=fence), takeoff.spot_enu_m)
+            grown = clip_mesh(proxy, box)
+            part = part if grown is None else _as_written(grown)
         est = memory.estimate_plan(part, tcfg, edge)
-        if limit_bytes is not None and est.peak_bytes > limit_bytes - reserved_bytes:
-            _refuse_tile(name, tile, tile_m, est, limit_bytes, reserved_bytes)
-        parts.append((tile, part, tcfg, est))
+        if tile_limit is not None and est.peak_bytes > tile_limit - reserved_bytes:
+            _refuse_tile(name, tile, tile_m, est, tile_limit, reserved_bytes)
+        parts.append(TilePart(tile, part, tcfg, est, takeoff))
     return tiles, parts, overlap
+
+
+def _as_written(part: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``part`` as its task's proxy.ply holds it (PLY keeps float32 vertices), so that what is
+    decided at the cut (take-off spots) is decided on the mesh the tile is planned on, here or
+    on any worker."""
+    data = part.export(file_type="ply")
+    if not isinstance(data, bytes):
+        raise TypeError("a clipped tile proxy did not export as PLY bytes")
+    back = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
+    if not isinstance(back, trimesh.Trimesh):
+        raise TypeError("a clipped tile proxy did not read back as one mesh")
+    return back
 
 
 def _refuse_tile(
@@ -242,52 +323,130 @@ def plan_tiled_to_dir(
     plot: bool = True,
     loaded: tuple[trimesh.Trimesh, dict[str, Any]] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    notify: Callable[[str], None] | None = None,
 ) -> TiledResult:
     """Plan the site of ``mesh_path`` in tiles of ``tile_m`` metres into ``out_dir``.
 
-    ``progress(text, done, total)`` is called as tiles start and finish. Raises
+    The tiles are Dask tasks (:mod:`tile_cluster`): on an embedded cluster of ``jobs`` (else
+    tiles.jobs) worker processes, or on the running cluster at cluster.scheduler. A site of
+    one tile is planned in this process. ``progress(text, done, total)`` is called as tiles
+    finish, ``notify(line)`` once with the cluster and its dashboard. Raises
     :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
-    limit (with a smaller tile size to use).
+    limit (with a smaller tile size to use), or no worker's memory holds the largest tile.
     """
+    from avr_mission.plan import tile_cluster
 
     t0 = time.perf_counter()
+    report = progress or (lambda text, done, n: None)
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
     limit = memory.memory_limit_bytes(cfg)
-    n_in = len(proxy.faces)
-    # this process keeps the site while the tiles run: they share what it leaves of the limit
-    holder = memory.site_holder_bytes(n_in)
+    external = bool(cfg.cluster.scheduler)
+    # this process keeps the site while the tiles run: on this machine, they share what it
+    # leaves of the limit; on a running cluster each worker's MEMORY bounds them
+    holder = memory.site_holder_bytes(len(proxy.faces))
     tiles_limit = max(limit - holder, 0.0)
-    tiles, parts, overlap = cut_site(proxy, cfg, tile_m, limit, str(mesh_path), holder)
-    if not parts:
-        raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
-    site_home = cfg.tiles.home == "site"
-    worst = max(parts, key=lambda x: x[3].peak_bytes)
-    want = jobs or cfg.tiles.jobs
-    fit = max(1, int(tiles_limit // worst[3].peak_bytes))
-    n_jobs = max(1, min(want, fit, len(parts)))
-    if n_jobs < want:
-        log.warning(
-            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
-            "left of the %.1f GiB limit by the site's %.1f GiB",
-            n_jobs,
-            want,
-            worst[3].peak_gib,
-            tiles_limit / memory.GIB,
-            limit / memory.GIB,
-            holder / memory.GIB,
-        )
     out = Path(out_dir)
-    with StagedDir(out, stale=MISSION_FILE) as stage:
-        folders = write_tasks(parts, stage.path, tiles_limit / n_jobs, site_home)
+    cluster: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
+    with contextlib.ExitStack() as stack:
+        client = None
+        finder: SpotFinder = find_spots_here
+        if external:  # a running cluster also finds the tiles' own take-off spots
+            client = stack.enter_context(tile_cluster.client_for(cfg, 0, 0.0))
+            finder = functools.partial(tile_cluster.find_spots, client)
+        spots_s = [0.0]
+
+        def timed(items: list[tuple[Tile, trimesh.Trimesh, Config]]) -> Any:
+            t = time.perf_counter()
+            found = finder(items)
+            spots_s[0] += time.perf_counter() - t
+            return found
+
+        tiles, parts, overlap = cut_site(
+            proxy, cfg, tile_m, limit, str(mesh_path), holder, not external, timed
+        )
+        if not parts:
+            raise PlanError(f"{mesh_path}: no tile holds any surface of the proxy")
+        cut_s = time.perf_counter() - t0
+        worst = max(parts, key=lambda x: x.estimate.peak_bytes)
+        n_jobs = _jobs(jobs or cfg.tiles.jobs, tiles_limit, worst, len(parts), external)
+        need = {p.tile.name: p.estimate.peak_bytes for p in parts}
+        per_tile = tiles_limit / n_jobs
+        if len(parts) > 1 or external:
+            if client is None:
+                client = stack.enter_context(tile_cluster.client_for(cfg, n_jobs, per_tile))
+            if external:
+                held = tile_cluster.worker_memory(client)
+                per_tile = _check_workers(held, worst, str(mesh_path), tile_m)
+                n_jobs = sum(threads for _, threads in held.values())
+            cluster |= {"workers": n_jobs, "dashboard": tile_cluster.dashboard(client)}
+            if notify is not None:
+                notify(
+                    f"Dask cluster {cluster['scheduler']}: {n_jobs} worker thread"
+                    f"{'s' if n_jobs > 1 else ''}, dashboard {cluster['dashboard']}"
+                )
+        stage = stack.enter_context(StagedDir(out, stale=MISSION_FILE))
+        folders = write_tasks(parts, stage.path, per_tile)
         del parts
         cut_peak = memory.peak_rss_bytes()
-        summaries = _run_tasks(folders, n_jobs, plot, progress)
-        manifest = _manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
-        manifest["memory"] = _memory_report(summaries, limit, holder, cut_peak, n_jobs)
-        manifest["timings_s"] = {"total": round(time.perf_counter() - t0, 2)}
+        report(f"{n_jobs} tile{'s' if n_jobs > 1 else ''} at a time", 0, len(folders))
+        t_tiles = time.perf_counter()
+        if client is None:
+            _plan_task((str(folders[0]), plot))
+            hosts = {folders[0].name: {"host": socket.gethostname()}}
+        else:
+            hosts = tile_cluster.run_tiles(client, folders, need, plot, report)
+        summaries = [
+            json.loads((f / "tile.json").read_text(encoding="utf-8")) | hosts[f.name]
+            for f in folders
+        ]
+        manifest = tile_site.manifest(tiles, summaries, cfg, info, tile_m, overlap, n_jobs)
+        manifest["cluster"] = cluster
+        manifest["memory"] = tile_site.memory_report(summaries, limit, holder, cut_peak, n_jobs)
+        manifest["timings_s"] = {
+            "load_and_cut": round(cut_s, 2),
+            "takeoff_spots": round(spots_s[0], 2),
+            "tiles": round(time.perf_counter() - t_tiles, 2),
+            "total": round(time.perf_counter() - t0, 2),
+        }
         atomic_write_text(stage.path / "plan.json", json.dumps(manifest, indent=1) + "\n")
         names = sorted(x.name for x in stage.path.iterdir())
     return TiledResult(manifest=manifest, out=out, files=[out / n for n in names])
+
+
+def _jobs(want: int, tiles_limit: float, worst: TilePart, n_tiles: int, external: bool) -> int:
+    """Tiles planned at once on the embedded cluster: ``want``, fewer when the limit left by
+    the site does not hold that many of the largest tile."""
+    fit = max(1, int(tiles_limit // worst.estimate.peak_bytes))
+    n_jobs = max(1, min(want, fit, n_tiles))
+    if n_jobs < want and not external:
+        log.warning(
+            "planning %d tiles at a time, not %d: each may take %.1f GiB of the %.1f GiB "
+            "left of the limit by the site",
+            n_jobs,
+            want,
+            worst.estimate.peak_gib,
+            tiles_limit / memory.GIB,
+        )
+    return n_jobs
+
+
+def _check_workers(
+    held: dict[str, tuple[float, int]], worst: TilePart, name: str, tile_m: float
+) -> float:
+    """The most MEMORY one worker holds; :class:`memory.PlanMemoryError` when none holds
+    the largest tile, before anything starts."""
+    addr, (most, _) = max(held.items(), key=lambda kv: kv[1][0])
+    if worst.estimate.peak_bytes > most:
+        smaller = memory.suggest_tile_m(worst.estimate, tile_m, most)
+        raise memory.PlanMemoryError(
+            f"{name}: tile {worst.tile.name} of {tile_m:,.0f} m needs "
+            f"{worst.estimate.describe()}, but the largest of the cluster's {len(held)} "
+            f"workers ({addr}) holds {most / memory.GIB:.2f} GiB (its MEMORY resource); start "
+            "workers with more (dask worker ... --resources "
+            f"MEMORY={worst.estimate.peak_bytes:.3g})"
+            f" or use smaller tiles (plan --tile-m {min(smaller, 0.7 * tile_m):,.0f})"
+        )
+    return most
 
 
 def _site_layout(
@@ -323,38 +482,11 @@ def cut_need_bytes(proxy: trimesh.Trimesh, cfg: Config, tile_m: float) -> float:
     return _cut_need(proxy, _site_layout(proxy, cfg, tile_m)[0], cfg)
 
 
-def _memory_report(
-    summaries: list[dict[str, Any]], limit: float, holder: float, cut_peak: float, jobs: int
-) -> dict[str, Any]:
-    """Estimates against measured peaks: this process (``holder``: its estimate, the site
-    held; ``cut_peak``: measured after the cut) and the tiles'."""
-    gib = memory.GIB
-    est = max(float(s["memory_estimate_gib"] or 0.0) for s in summaries)
-    peak = max(float(s.get("memory_peak_gib") or 0.0) for s in summaries)
-    return {
-        "limit_gib": round(limit / gib, 3),
-        "site_estimate_gib": round(holder / gib, 3),
-        "site_peak_gib": round(cut_peak / gib, 3),
-        "tile_estimate_max_gib": round(est, 3),
-        "tile_peak_max_gib": round(peak, 3),
-        "tiles_over_estimate": sum(
-            1
-            for s in summaries
-            if (s.get("memory_peak_gib") or 0.0) > (s["memory_estimate_gib"] or 0.0)
-        ),
-        "machine_estimate_gib": round(holder / gib + jobs * est, 3),
-    }
-
-
-def write_tasks(
-    parts: list[tuple[Tile, trimesh.Trimesh, Config, memory.MemoryEstimate]],
-    root: Path,
-    limit_per_tile_bytes: float,
-    site_home: bool,
-) -> list[Path]:
+def write_tasks(parts: list[TilePart], root: Path, limit_per_tile_bytes: float) -> list[Path]:
     """Write each tile's task folder ``root/tiles/NNN/`` (task.json + proxy.ply)."""
     folders = []
-    for tile, part, tcfg, _ in parts:
+    for p in parts:
+        tile, part, tcfg = p.tile, p.proxy, p.config
         folder = root / "tiles" / tile.name
         folder.mkdir(parents=True)
         part.export(folder / "proxy.ply")
@@ -365,7 +497,7 @@ def write_tasks(
             "format": "avr-mission-tile-task",
             "id": tile.id,
             "core_enu_m": list(tile.core),
-            "home": "site" if site_home else "per-tile",
+            "takeoff": p.takeoff.to_json(),
             "config": config_to_dict(dataclasses.replace(tcfg, planning=limited)),
             "inputs": ["proxy.ply", "task.json"],
             "outputs": ["plan.json", "tile.json", "quality.ply", "mission*.plan"],
@@ -386,102 +518,11 @@ def _has_core_faces(part: trimesh.Trimesh, core: tuple[float, float, float, floa
 
 def _plan_task(task: tuple[str, bool]) -> tuple[str, dict[str, Any]]:
     folder, plot = task
-    return Path(folder).name, plan_tile(folder, plot)
-
-
-def _run_tasks(
-    folders: list[Path],
-    jobs: int,
-    plot: bool,
-    progress: Callable[[str, int, int], None] | None,
-) -> list[dict[str, Any]]:
-    total = len(folders)
-    report = progress or (lambda text, done, n: None)
-    if total == 1:
-        report(f"tile {folders[0].name}", 0, total)
-        return [plan_tile(folders[0], plot)]
-    ctx = multiprocessing.get_context("spawn")
-    results: dict[str, dict[str, Any]] = {}
-    # a fresh process per tile, even one at a time: a process that planned a tile keeps
-    # some of its heap, and the next tile's peak would start from there, above its estimate.
-    # Leaving the block (done, a failed tile, Ctrl-C) terminates the tiles still running.
-    with ctx.Pool(processes=jobs, maxtasksperchild=1) as pool:
-        report(f"{jobs} tile{'s' if jobs > 1 else ''} at a time", 0, total)
-        tasks = [(str(f), plot) for f in folders]
-        for name, summary in pool.imap_unordered(_plan_task, tasks):
-            results[name] = summary
-            report(f"tile {name} done", len(results), total)
-    return [results[f.name] for f in folders]
-
-
-def _manifest(
-    tiles: list[Tile],
-    summaries: list[dict[str, Any]],
-    cfg: Config,
-    info: dict[str, Any],
-    tile_m: float,
-    overlap: float,
-    jobs: int,
-) -> dict[str, Any]:
-    by_id = {t.id: t for t in tiles}
-    rows: list[dict[str, Any]] = []
-    flights: list[dict[str, Any]] = []
-    for s in summaries:
-        t = by_id[s["id"]]
-        rows.append(
-            {
-                "id": t.id,
-                "ij": list(t.ij),
-                "folder": f"tiles/{t.name}",
-                "plan": f"tiles/{t.name}/plan.json",
-                "core_enu_m": list(t.core),
-                "planned_enu_m": list(t.planned),
-                "fence_enu_m": list(t.fence),
-                **{k: s[k] for k in s if k not in {"id"}},
-            }
-        )
-        for name, secs in zip(s["missions"], s["flight_time_s"], strict=True):
-            flights.append(
-                {
-                    "order": len(flights) + 1,
-                    "tile": t.id,
-                    "mission": f"tiles/{t.name}/{name}",
-                    "home_enu_m": s["home_enu_m"],
-                    "estimated_flight_time_s": secs,
-                }
-            )
-    area = np.array([s["core_area_m2"] for s in summaries])
-    total = float(area.sum())
-    coverage = {
-        k: float(sum(s["coverage"][k] * a for s, a in zip(summaries, area, strict=True)) / total)
-        if total > 0
-        else 0.0
-        for k in SHARE_KEYS
-    }
-    # share_open_seen is a share of the open area, not of all the area
-    open_area = np.array(
-        [s["coverage"]["share_open"] * a for s, a in zip(summaries, area, strict=True)]
-    )
-    if open_area.sum() > 0:
-        seen = [s["coverage"]["share_open_seen"] for s in summaries]
-        coverage["share_open_seen"] = float(np.dot(seen, open_area) / open_area.sum())
-    return {
-        "format": TILED_FORMAT,
-        "version": TILED_VERSION,
-        "software": f"avr-mission {__version__}",
-        "tile_m": tile_m,
-        "overlap_m": overlap,
-        "home": cfg.tiles.home,
-        "jobs": jobs,
-        "origin": Origin.from_site(cfg.site).to_json(),
-        "mesh": info,
-        "params": config_to_dict(cfg),
-        "area_m2": total,
-        "views": int(sum(s["views"] for s in summaries)),
-        "coverage": coverage,
-        "tiles": rows,
-        "flights": flights,
-    }
+    name = Path(folder).name
+    try:
+        return name, plan_tile(folder, plot)
+    except AvrMissionError as exc:  # bad input: name the tile, one line
+        raise TileError(name, exc) from exc
 
 
 def _t3(v: Any) -> tuple[float, float, float]:
@@ -542,51 +583,17 @@ def plan_site(
         def report(text: str, done: int, total: int) -> None:
             bar.update(task, description=text, completed=done, total=total)
 
+        def notify(line: str) -> None:
+            if console is not None:
+                bar.console.print(line, highlight=False)
+
         return plan_tiled_to_dir(
-            mesh_path, cfg, out_dir, size, plot=plot, loaded=loaded, progress=report
+            mesh_path,
+            cfg,
+            out_dir,
+            size,
+            plot=plot,
+            loaded=loaded,
+            progress=report,
+            notify=notify,
         )
-
-
-def print_tiled_summary(result: TiledResult, console: Any) -> None:
-    """The table a user sees after a tiled ``avr-mission plan``: per tile and the site."""
-    from rich.table import Table
-
-    m = result.manifest
-    t = Table(
-        title=f"avr-mission plan: {len(m['tiles'])} tiles of {m['tile_m']:,.0f} m "
-        f"(overlap {m['overlap_m']:.1f} m, homes {m['home']}, {m['jobs']} at a time)",
-        title_justify="left",
-    )
-    for col in ("tile", "core E, N (m)", "views", "flights", "seen %", "recon %", "open seen %"):
-        t.add_column(col, overflow="fold")
-    t.add_column("s", justify="right")
-    for row in m["tiles"]:
-        c, cov = row["core_enu_m"], row["coverage"]
-        t.add_row(
-            row["folder"].removeprefix("tiles/"),
-            f"{c[0]:,.0f}..{c[2]:,.0f}, {c[1]:,.0f}..{c[3]:,.0f}",
-            str(row["views"]),
-            str(len(row["missions"])),
-            f"{100 * cov['share_seen']:.1f}",
-            f"{100 * cov['share_reconstructable']:.1f}",
-            f"{100 * cov['share_open_seen']:.1f}",
-            f"{row['time_s']:.0f}",
-        )
-    cov = m["coverage"]
-    t.add_row(
-        "site",
-        f"{m['area_m2']:,.0f} m²",
-        str(m["views"]),
-        str(len(m["flights"])),
-        f"{100 * cov['share_seen']:.1f}",
-        f"{100 * cov['share_reconstructable']:.1f}",
-        f"{100 * cov['share_open_seen']:.1f}",
-        f"{m['timings_s']['total']:.0f}",
-        style="bold",
-    )
-    console.print(t)
-    minutes = sum(f["estimated_flight_time_s"] for f in m["flights"]) / 60.0
-    console.print(
-        f"{len(m['flights'])} flights in battery-swap order (plan.json 'flights'), about "
-        f"{minutes:.0f} min in the air; files in {result.out}"
-    )
