@@ -82,6 +82,45 @@ class ReconConfig:
     support), so parts of the site not reconstructed yet stay in the loop; 0 carries none."""
     normal_neighbors: int = 12
     """Points used to fit each point's normal (PCA over its nearest neighbours)."""
+    dense: bool = True
+    """Dense model after the sparse one (``reconstruct --sparse`` turns it off): depth maps by
+    semi-global matching on the CPU (PatchMatch stereo with a CUDA build of pycolmap), fused
+    into ``dense/points.ply`` and meshed into ``dense/mesh.ply``."""
+    dense_max_image_size_px: int = 800
+    """Depth maps are computed at this size (longest side, pixels); larger photos are
+    downscaled for stereo matching (fusion takes the colours from the full photos)."""
+    dense_partners: int = 3
+    """Partner photos per photo for stereo (each pair is rectified and matched), 1-6."""
+    dense_min_shared_points: int = 20
+    """A partner must share at least this many sparse points with the photo."""
+    dense_baseline_ratio: tuple[float, float] = (0.04, 0.8)
+    """A partner's baseline over the photo's median sparse depth must lie in this range: a
+    shorter one measures depth poorly, a longer one sees the surface too differently."""
+    dense_max_view_angle_deg: float = 45.0
+    """A partner's optical axis must lie within this angle (degrees) of the photo's."""
+    dense_max_disparities: int = 256
+    """Most disparities SGBM searches per pair (a multiple of 16); a pair whose sparse depth
+    range needs more is searched over the central part of that range."""
+    sgbm_block_size_px: int = 5
+    """SGBM matching block size (odd, pixels)."""
+    sgbm_uniqueness_pct: int = 10
+    """SGBM uniqueness margin (percent): the best cost must beat the second best by this."""
+    dense_max_depth_error: float = 0.01
+    """Geometric consistency: a depth agrees with another photo's depth map when they differ
+    by less than this share of the depth (relative, 0.01 = 1 %)."""
+    dense_max_reproj_px: float = 1.0
+    """Geometric consistency: the other photo's depth, projected back, must land within this
+    distance (pixels, at the depth maps' size) of the pixel it came from."""
+    dense_min_agreeing_views: int = 1
+    """A depth is kept only where at least this many other photos' depth maps agree with it."""
+    fusion_min_pixels: int = 3
+    """Fusion: a fused point needs at least this many consistent depth pixels (all photos)."""
+    fusion_max_normal_error_deg: float = 30.0
+    """Fusion: most angle (degrees) between the normals of pixels fused into one point."""
+    mesh_poisson_depth: int = 10
+    """``dense/mesh.ply``: screened Poisson octree depth over the fused points."""
+    mesh_trim: float = 7.0
+    """``dense/mesh.ply``: Poisson density trim; higher removes more thinly supported surface."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +136,9 @@ class EvaluateConfig:
     (metres), as the paper does."""
     seed: int = 0
     """Seed of the surface sampling."""
+    dense_taus_m: tuple[float, ...] = (0.05, 0.1, 0.2)
+    """Thresholds (metres) at which the dense model's accuracy, completeness and F-score are
+    reported, beside ``tau_m``'s sparse figures."""
     crop_margin_m: float = 0.0
     """Points outside the true mesh's bounding box grown by tau plus this (metres) are left
     out of accuracy and precision, as benchmarks crop to the site (the ground or backdrop

@@ -50,10 +50,19 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Option("--config", "-c", help="Mission config TOML (its recon table)."),
         ] = None,
-        dense: Annotated[
+        sparse: Annotated[
             bool,
             typer.Option(
-                "--dense", help="Dense MVS (patch_match_stereo); needs a CUDA build of pycolmap."
+                "--sparse",
+                help="Stop at the sparse model (no depth maps, fusion or dense mesh).",
+            ),
+        ] = False,
+        resume: Annotated[
+            bool,
+            typer.Option(
+                "--resume",
+                help="OUT holds this reconstruction already (e.g. an interrupted dense step): "
+                "reuse its sparse model and finished depth maps.",
             ),
         ] = False,
         mesh: Annotated[
@@ -70,7 +79,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined); write the COLMAP model, points.ply, proxy.ply and report.json."""  # noqa: E501
+        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json."""  # noqa: E501
         from avr_mission import config as cfgmod
         from avr_mission.errors import ConfigError
         from avr_mission.recon.reconstruct import reconstruct as run
@@ -83,10 +92,11 @@ def register(app: typer.Typer) -> None:
             out,
             cfg,
             from_recon=from_recon,
-            dense=dense,
+            dense=False if sparse else None,
             mesh_kind=mesh,
             progress=True,
             area=area,
+            resume=resume,
         )
         r = result.report
         table = Table(title=f"reconstruction: {out}")
@@ -104,6 +114,19 @@ def register(app: typer.Typer) -> None:
             ("camera centres vs logged, RMS m", _fmt(r["align_rms_m"], ".3f")),
             ("proxy", r["proxy"]),
         ]
+        d = r.get("dense")
+        if d:
+            rows += [
+                ("dense method", d["method"]),
+                (
+                    "depth maps / photos",
+                    f"{d['depth_maps']} / {d['images']} ({d['images_without_partner']} without "
+                    f"a partner, {d['depth_maps_reused']} reused)",
+                ),
+                ("depth map size px", "x".join(str(v) for v in d["depth_map_size_px"])),
+                ("dense points", str(d["points"])),
+                ("dense mesh faces", str(d["mesh_faces"])),
+            ]
         rows += [(f"time {k} s", f"{v:.1f}") for k, v in r["times_s"].items()]
         for row in rows:
             table.add_row(*row)
@@ -112,7 +135,7 @@ def register(app: typer.Typer) -> None:
         for warning in r.get("warnings", []):
             console.print(f"[bold yellow]warning[/]: {warning}")
         if r["model"] == "sparse":
-            why = result.dense_skipped or "run with --dense on a CUDA build for a dense model"
+            why = result.dense_skipped or "--sparse was given (or recon.dense is false)"
             console.print(f"[bold yellow]the model is SPARSE[/] (SfM points only): {why}")
 
     @app.command()

@@ -2,10 +2,11 @@
 
 read visits -> database (copied from ``--from RECON`` when given) -> extract the new photos ->
 spatial matching of the new pairs -> mapping, each model's Sim3 to ENU, joined -> sparse/0 and
-points.ply -> (dense MVS where CUDA is present) -> proxy.ply -> report.json.
-
-Everything is written under a hidden stage folder and moved into ``RECON`` at the end, so a
-failure leaves no half-written reconstruction; the visits and ``--from`` are only read.
+points.ply -> proxy.ply -> report.json, all written under a hidden stage folder and moved into
+``RECON`` together, so a failure leaves no half-written sparse model; then (unless
+``--sparse``) the dense model into ``RECON/dense`` (:mod:`avr_mission.recon.dense`: depth maps,
+fusion, mesh), its finished depth maps kept when interrupted (``--resume`` goes on from them),
+and report.json rewritten with it. The visits and ``--from`` are only read.
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ import numpy as np
 import pycolmap
 import trimesh
 
-from avr_mission.config import Config
+from avr_mission.config import Config, ReconConfig
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.recon import REPORT_FORMAT, sfm
+from avr_mission.recon import dense as dense_step
 from avr_mission.recon.points import points_of, write_points_ply
 from avr_mission.recon.proxy import (
     build_proxy,
@@ -41,7 +43,7 @@ from avr_mission.recon.visits import Visit, read_visits
 
 log = logging.getLogger(__name__)
 
-STEPS = ("extract", "match", "map", "align", "dense", "mesh")
+STEPS = ("extract", "match", "map", "align", "mesh", "dense")
 
 
 @dataclass
@@ -51,7 +53,7 @@ class ReconResult:
     out: Path
     report: dict[str, Any]
     dense_skipped: str | None = None
-    """Why ``--dense`` was not run (no CUDA build of pycolmap), None when it ran or was off."""
+    """Why there is no dense model though one was asked for; None when it was made or off."""
     files: list[Path] = field(default_factory=list)
 
 
@@ -137,11 +139,12 @@ def reconstruct(
     out: Path,
     cfg: Config,
     from_recon: Path | None = None,
-    dense: bool = False,
+    dense: bool | None = None,
     mesh_kind: str | None = None,
     progress: bool = False,
     on_step: Callable[[str], None] | None = None,
     area: Path | None = None,
+    resume: bool = False,
 ) -> ReconResult:
     """Reconstruct one or more visits into ``out`` (``docs/CONTRACTS.md`` section 2).
 
@@ -154,8 +157,12 @@ def reconstruct(
         An earlier reconstruction whose database (features, matches) is reused: only new
         photos are extracted and only new pairs matched.
     dense
-        Run dense MVS (``patch_match_stereo``) when pycolmap is a CUDA build; otherwise the
-        model stays sparse and the result says so.
+        Make the dense model (:mod:`avr_mission.recon.dense`: depth maps by SGBM on the CPU,
+        PatchMatch with a CUDA build of pycolmap; fusion; mesh); None takes ``cfg.recon.dense``.
+    resume
+        ``out`` holds this reconstruction already (an interrupted or earlier run of the same
+        visits): its sparse model and finished depth maps are reused and only the rest of the
+        dense step runs.
     mesh_kind
         "heightfield" or "poisson"; None takes ``cfg.recon.mesh`` ("auto": heightfield for one
         visit, poisson for several).
@@ -169,7 +176,12 @@ def reconstruct(
         Bad visits, a bad ``--from``, or a reconstruction that registers too few photos.
     """
     rc = cfg.recon
+    dense = rc.dense if dense is None else dense
+    if dense:
+        dense_step.check_config(rc)
     visits = read_visits([Path(v) for v in visit_dirs])
+    if resume:
+        return _resume(visits, Path(out), cfg, dense, progress)
     photos = [p for v in visits for p in v.photos]
     earlier_db = _earlier_database(Path(from_recon), visits, out) if from_recon else None
     area_en = None
@@ -208,17 +220,6 @@ def reconstruct(
             rec.write(sparse)
             points = points_of(rec)
             write_points_ply(points, stage.path / "points.ply")
-            dense_skipped, dense_file = None, None
-            with steps.step("dense"):
-                if dense and pycolmap.has_cuda:
-                    dense_file = _dense(stage.path, sparse, image_root, rc.num_threads)
-                elif dense:
-                    dense_skipped = (
-                        "pycolmap here is a CPU build (pycolmap.has_cuda is False): dense MVS "
-                        "(patch_match_stereo) needs CUDA (pip install pycolmap-cuda12); the "
-                        "model is SPARSE"
-                    )
-                    log.warning(dense_skipped)
             with steps.step("mesh"):
                 proxy = build_proxy(points, kind, rc)
                 carried = 0
@@ -243,30 +244,91 @@ def reconstruct(
                         )
                 evidence = face_evidence(proxy, points, rc.support_radius_m)
                 write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
-            report = _report(
-                visits, rec, points, model, steps.times_s, extracted, pairs, kind, dense_file
-            )
+            report = _report(visits, rec, points, model, steps.times_s, extracted, pairs, kind)
             report["proxy_faces"] = len(proxy.faces)
             report["proxy_faces_carried"] = carried
             report["proxy_area"] = str(Path(area).resolve()) if area is not None else None
             report["proxy_faces_outside_area"] = outside
-            if dense_skipped:
-                report["dense_skipped"] = dense_skipped
+            if dense:
+                report["dense_state"] = (
+                    "running: an interrupted dense step is finished by "
+                    "`reconstruct ... --out THIS --resume`"
+                )
             atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
+        # the new sparse model is in place: an earlier run's dense maps belong to another one
+        if (Path(out) / dense_step.DENSE_DIR).exists():
+            shutil.rmtree(Path(out) / dense_step.DENSE_DIR)
+        files = [out / n for n in SPARSE_FILES]
+        result = ReconResult(out=out, report=report, files=files)
+        if dense:
+            with steps.step("dense"):
+                _dense(result, Path(out) / "sparse" / "0", visits, rc)
         ok = True
     finally:
         steps.close(ok)
-    files = [out / n for n in ("database.db", "sparse/0", "points.ply", "proxy.ply", "report.json")]
-    return ReconResult(out=out, report=report, dense_skipped=dense_skipped, files=files)
+    return result
 
 
-def _dense(stage: Path, sparse: Path, image_root: Path, num_threads: int) -> str:
-    """Undistort, patch-match stereo (CUDA) and fuse into ``dense/fused.ply``."""
-    ws = stage / "dense"
-    pycolmap.undistort_images(ws, sparse, image_root, num_threads=num_threads)
-    pycolmap.patch_match_stereo(ws)
-    pycolmap.stereo_fusion(ws / "fused.ply", ws, output_type="PLY")
-    return "dense/fused.ply"
+SPARSE_FILES = ("database.db", "sparse/0", "points.ply", "proxy.ply", "report.json")
+
+
+def _dense(result: ReconResult, sparse: Path, visits: list[Visit], rc: ReconConfig) -> None:
+    """The dense step over the committed sparse model of ``result.out``; the report is
+    rewritten with its figures (or why there is no dense model)."""
+    out = result.out
+    report = result.report
+    with tempfile.TemporaryDirectory(prefix="avr-dense-") as tmp:
+        image_root = sfm.link_image_root(visits, Path(tmp) / "images")
+        dense = dense_step.densify(out, sparse, image_root, rc)
+    report.pop("dense_state", None)
+    report["dense"] = dense.to_json()
+    for k, v in dense.times_s.items():
+        report["times_s"][f"dense_{k}"] = round(v, 3)
+    if dense.depth_maps == 0 or dense.points == 0:
+        why = (
+            f"none of the {dense.images} registered photos had a stereo partner that gave a "
+            "consistent depth map (recon.dense_baseline_ratio, dense_max_view_angle_deg, "
+            "dense_min_shared_points); the model is SPARSE"
+            if dense.depth_maps == 0
+            else "stereo fusion kept no point of the depth maps; the model is SPARSE"
+        )
+        report["dense_skipped"] = why
+        result.dense_skipped = why
+        log.warning(why)
+    else:
+        report["model"] = "dense"
+        report["dense_points"] = dense_step.POINTS
+        report["dense_mesh"] = dense_step.MESH
+        result.files += [out / dense_step.POINTS, out / dense_step.MESH]
+    atomic_write_text(out / "report.json", json.dumps(report, indent=1) + "\n")
+
+
+def _resume(
+    visits: list[Visit], out: Path, cfg: Config, dense: bool, progress: bool
+) -> ReconResult:
+    """``reconstruct --resume``: the dense step over ``out``'s sparse model of these visits."""
+    report = read_report(out)
+    given = [str(v.folder.resolve()) for v in visits]
+    if report.get("visits") != given:
+        raise ReconstructionError(
+            f"{out / 'report.json'}: reconstructs {report.get('visits')}, not the visits given; "
+            "--resume finishes a reconstruction of the same visits (drop --resume to start anew)"
+        )
+    sparse = out / "sparse" / "0"
+    if not (sparse / "images.bin").is_file():
+        raise ReconstructionError(f"{sparse}: no sparse model to resume from; drop --resume")
+    result = ReconResult(out=out, report=report, files=[out / n for n in SPARSE_FILES])
+    if not dense:
+        return result
+    steps = _Steps(progress)
+    ok = False
+    try:
+        with steps.step("dense"):
+            _dense(result, sparse, visits, cfg.recon)
+        ok = True
+    finally:
+        steps.close(ok)
+    return result
 
 
 def _report(
@@ -278,7 +340,6 @@ def _report(
     extracted: int,
     pairs: int,
     kind: str,
-    dense_file: str | None,
 ) -> dict[str, Any]:
     images = []
     for v in visits:
@@ -300,7 +361,7 @@ def _report(
     n_reg = sum(e["registered"] for e in images)
     return {
         "format": REPORT_FORMAT,
-        "model": "dense" if dense_file else "sparse",
+        "model": "sparse",
         "origin": visits[0].manifest["origin"],
         "camera": visits[0].camera.to_json(),
         "visits": [str(v.folder.resolve()) for v in visits],
@@ -317,7 +378,7 @@ def _report(
         "models": [part.to_json() for part in model.parts],
         "warnings": list(model.warnings),
         "proxy": kind,
-        "dense_points": dense_file,
+        "dense_points": None,
         "times_s": {k: round(float(v), 3) for k, v in times_s.items()},
         "images": images,
     }

@@ -1,0 +1,366 @@
+"""Depth maps on the CPU: partner photos, rectification, semi-global matching, consistency.
+
+For every registered photo of the undistorted model (PINHOLE cameras, poses in ENU metres):
+
+1. :func:`choose_partners` — up to ``recon.dense_partners`` photos that share sparse points
+   with it, at a baseline-to-depth ratio in ``recon.dense_baseline_ratio`` and an optical axis
+   within ``recon.dense_max_view_angle_deg``; most shared points first.
+2. :func:`pair_depth` — both photos rectified by one common rotation whose x axis is the
+   baseline (so a mostly vertical baseline, where ``cv2.stereoRectify`` gives vertical stereo,
+   is horizontal stereo here: the images are turned by the homographies, by 90 deg where the
+   baseline runs along the image's y axis), OpenCV's SGBM over the disparity range of the
+   photo's sparse depths (f B / Z), with its left-right check (``disp12MaxDiff``) and speckle
+   filter; the disparities back to depth along each pixel's ray of the photo.
+3. The depths of the partners are joined per pixel (median) into the photo's *photometric*
+   map; :func:`consistent_depth` then keeps a depth only where at least
+   ``recon.dense_min_agreeing_views`` other photos' maps agree with it (depth within
+   ``dense_max_depth_error``, reprojection back within ``dense_max_reproj_px``): the
+   *geometric* map, with normals from its gradients (:func:`depth_normals`).
+
+Maps are written in COLMAP's dense workspace format (:func:`write_colmap_array`), so that
+``pycolmap.stereo_fusion`` fuses them as it fuses PatchMatch's.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+from numpy.typing import NDArray
+
+from avr_mission.config import ReconConfig
+from avr_mission.fileio import atomic_write_bytes
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Depth = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class View:
+    """One registered photo at the depth maps' size."""
+
+    image_id: int
+    name: str
+    K: FloatArray
+    """(3, 3) intrinsics at the depth maps' size."""
+    R: FloatArray
+    """(3, 3) rotation world -> camera."""
+    t: FloatArray
+    """(3,) translation world -> camera, metres."""
+    size_px: tuple[int, int]
+    """(width, height) of the depth map."""
+    scale: float
+    """Depth-map size over the photo's size."""
+
+    @property
+    def centre(self) -> FloatArray:
+        return -self.R.T @ self.t
+
+
+def views_of(rec: pycolmap.Reconstruction, max_size_px: int) -> dict[int, View]:
+    """Every registered image of ``rec`` as a :class:`View`, downscaled to ``max_size_px``."""
+    views = {}
+    for image_id, img in rec.images.items():
+        if not img.has_pose:
+            continue
+        cam = rec.camera(img.camera_id)
+        scale = min(1.0, max_size_px / max(cam.width, cam.height))
+        w, h = round(cam.width * scale), round(cam.height * scale)
+        K = cam.calibration_matrix().copy()
+        K[0, :] *= w / cam.width
+        K[1, :] *= h / cam.height
+        P = img.cam_from_world().matrix()
+        views[image_id] = View(image_id, img.name, K, P[:, :3], P[:, 3], (w, h), scale)
+    return views
+
+
+def sparse_points_seen(rec: pycolmap.Reconstruction) -> dict[int, FloatArray]:
+    """(n, 3) world points each registered image observes, by image id."""
+    seen: dict[int, list[int]] = {i: [] for i, img in rec.images.items() if img.has_pose}
+    for pid, p in rec.points3D.items():
+        for e in p.track.elements:
+            if e.image_id in seen:
+                seen[e.image_id].append(pid)
+    return {
+        i: np.array([rec.points3D[p].xyz for p in ids]).reshape(-1, 3) for i, ids in seen.items()
+    }
+
+
+def choose_partners(
+    rec: pycolmap.Reconstruction, views: dict[int, View], cfg: ReconConfig
+) -> dict[int, list[int]]:
+    """Partner image ids of every view (possibly none), best first."""
+    shared: dict[tuple[int, int], int] = {}
+    for p in rec.points3D.values():
+        ids = sorted({e.image_id for e in p.track.elements if e.image_id in views})
+        for a in range(len(ids)):
+            for b in range(a + 1, len(ids)):
+                key = (ids[a], ids[b])
+                shared[key] = shared.get(key, 0) + 1
+    seen = sparse_points_seen(rec)
+    lo, hi = cfg.dense_baseline_ratio
+    cos_max = np.cos(np.radians(cfg.dense_max_view_angle_deg))
+    partners: dict[int, list[int]] = {}
+    for i, v in views.items():
+        pts = seen.get(i, np.zeros((0, 3)))
+        depth = (pts @ v.R.T + v.t)[:, 2] if len(pts) else np.zeros(0)
+        depth = depth[depth > 0]
+        ranked: list[tuple[int, int]] = []
+        if len(depth):
+            z_m = float(np.median(depth))
+            for j, u in views.items():
+                n = shared.get((min(i, j), max(i, j)), 0)
+                if j == i or n < cfg.dense_min_shared_points:
+                    continue
+                base = u.centre - v.centre
+                ratio = float(np.linalg.norm(base)) / z_m
+                if not lo <= ratio <= hi or float(v.R[2] @ u.R[2]) < cos_max:
+                    continue
+                # a baseline along the optical axis gives no parallax at the image centre
+                if abs(float(v.R[2] @ base)) > 0.7 * float(np.linalg.norm(base)):
+                    continue
+                ranked.append((n, j))
+        ranked.sort(reverse=True)
+        partners[i] = [j for _, j in ranked[: cfg.dense_partners]]
+    return partners
+
+
+@dataclass(frozen=True)
+class Rectified:
+    """A pair in the common rectified frame: both cameras ``R_rect`` (world -> rect), the same
+    intrinsics ``K_rect``, the partner ``baseline_m`` along +x."""
+
+    R_rect: FloatArray
+    K_rect: FloatArray
+    size_px: tuple[int, int]
+    H_ref: FloatArray
+    """(3, 3) homography: photo pixel -> rectified pixel."""
+    H_src: FloatArray
+    baseline_m: float
+
+
+def rectify(ref: View, src: View, max_grow: float = 1.6) -> Rectified | None:
+    """The pair's rectification (Fusiello's: x along the baseline, z near the photo's axis);
+    None when the rectified photo would grow past ``max_grow`` times its size."""
+    b = src.centre - ref.centre
+    base = float(np.linalg.norm(b))
+    x = b / base
+    y = np.cross(ref.R[2], x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    R_rect = np.stack([x, y, z])
+    f = float(ref.K[0, 0])
+    w, h = ref.size_px
+    M = R_rect @ ref.R.T @ np.linalg.inv(ref.K)
+    corners = np.array([[0, 0, 1], [w, 0, 1], [0, h, 1], [w, h, 1]], dtype=np.float64).T
+    c = M @ corners
+    if np.any(c[2] <= 0):
+        return None
+    uv = f * c[:2] / c[2]
+    lo, hi = uv.min(axis=1), uv.max(axis=1)
+    size = (int(np.ceil(hi[0] - lo[0])), int(np.ceil(hi[1] - lo[1])))
+    if size[0] * size[1] > max_grow * w * h:
+        return None
+    K_rect = np.array([[f, 0.0, -lo[0]], [0.0, f, -lo[1]], [0.0, 0.0, 1.0]])
+    H_ref = K_rect @ M
+    H_src = K_rect @ R_rect @ src.R.T @ np.linalg.inv(src.K)
+    return Rectified(R_rect, K_rect, size, H_ref, H_src, base)
+
+
+def disparity_range(
+    rect: Rectified, ref: View, points: FloatArray, max_disparities: int
+) -> tuple[int, int] | None:
+    """(minDisparity, numDisparities) covering f B / Z of the photo's sparse points (5 % and
+    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16; None without points."""
+    if len(points) == 0:
+        return None
+    z = ((points - ref.centre) @ rect.R_rect.T)[:, 2]
+    z = z[z > 0]
+    if len(z) == 0:
+        return None
+    fb = rect.K_rect[0, 0] * rect.baseline_m
+    d_lo = fb / np.percentile(z, 95) * 0.75
+    d_hi = fb / np.percentile(z, 5) * 1.25
+    num = int(np.ceil((d_hi - d_lo) / 16.0)) * 16
+    lo = int(np.floor(d_lo))
+    if num > max_disparities:
+        lo = max(0, int((d_lo + d_hi) / 2) - max_disparities // 2)
+        num = max_disparities
+    return lo, max(16, num)
+
+
+def pair_depth(
+    ref: View,
+    src: View,
+    ref_gray: NDArray[np.uint8],
+    src_gray: NDArray[np.uint8],
+    points: FloatArray,
+    cfg: ReconConfig,
+) -> Depth | None:
+    """(h, w) float32 depth of ``ref`` from the pair with ``src`` (0 where none); None when
+    the pair cannot be rectified or has no disparity range."""
+    rect = rectify(ref, src)
+    if rect is None:
+        return None
+    rng = disparity_range(rect, ref, points, cfg.dense_max_disparities)
+    if rng is None:
+        return None
+    lo, num = rng
+    size = rect.size_px
+    left = cv2.warpPerspective(ref_gray, rect.H_ref, size, flags=cv2.INTER_LINEAR)
+    right = cv2.warpPerspective(src_gray, rect.H_src, size, flags=cv2.INTER_LINEAR)
+    inside = cv2.warpPerspective(
+        np.full(ref_gray.shape, 255, np.uint8), rect.H_ref, size, flags=cv2.INTER_NEAREST
+    )
+    bs = cfg.sgbm_block_size_px
+    sgbm = cv2.StereoSGBM_create(  # type: ignore[attr-defined]
+        minDisparity=lo,
+        numDisparities=num,
+        blockSize=bs,
+        P1=8 * bs * bs,
+        P2=32 * bs * bs,
+        disp12MaxDiff=1,
+        uniquenessRatio=cfg.sgbm_uniqueness_pct,
+        speckleWindowSize=100,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
+    disp = sgbm.compute(left, right).astype(np.float32) / 16.0
+    disp[(disp < lo) | (inside == 0)] = 0.0
+    disp[disp <= 0] = 0.0
+    # every pixel of the photo: where it lands in the rectified photo, and its ray's z there
+    w, h = ref.size_px
+    rays = _rays(ref)
+    q = rect.H_ref @ ref.K @ rays
+    map_x = (q[0] / q[2]).reshape(h, w).astype(np.float32)
+    map_y = (q[1] / q[2]).reshape(h, w).astype(np.float32)
+    d = cv2.remap(disp, map_x, map_y, cv2.INTER_NEAREST, borderValue=0.0)
+    ray_z = (rect.R_rect @ ref.R.T @ rays)[2].reshape(h, w)
+    depth = np.zeros((h, w), np.float32)
+    ok = d > 0
+    depth[ok] = (rect.K_rect[0, 0] * rect.baseline_m / d[ok] / ray_z[ok]).astype(np.float32)
+    return depth
+
+
+def join_partners(depths: list[Depth]) -> Depth:
+    """Per-pixel median of the partners' depths (0 = none) into one photometric map."""
+    stack = np.stack(depths).astype(np.float32)
+    has = stack > 0
+    stack[~has] = np.nan
+    joined = np.zeros(stack.shape[1:], np.float32)
+    any_ = has.any(axis=0)
+    joined[any_] = np.nanmedian(stack[:, any_], axis=0)
+    return joined
+
+
+def _rays(view: View) -> FloatArray:
+    """(3, h * w) rays K^-1 [u v 1] of every pixel, row by row, at integer pixel coordinates
+    as COLMAP's fusion reads its depth maps (``inv_P * (col d, row d, d, 1)``)."""
+    w, h = view.size_px
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    return np.linalg.inv(view.K) @ np.stack([u.ravel(), v.ravel(), np.ones(w * h)])
+
+
+def consistent_depth(
+    ref: View, depth: Depth, others: list[tuple[View, Depth]], cfg: ReconConfig
+) -> tuple[Depth, NDArray[np.int16]]:
+    """The photometric ``depth`` of ``ref`` kept where at least
+    ``cfg.dense_min_agreeing_views`` of the ``others``' photometric maps agree; (geometric
+    depth, (h, w) count of agreeing views)."""
+    w, h = ref.size_px
+    z = depth.ravel().astype(np.float64)
+    has = z > 0
+    rays = _rays(ref)[:, has]
+    world = ref.R.T @ (rays * z[has] - ref.t[:, None])
+    agree = np.zeros(int(has.sum()), np.int16)
+    for other, od in others:
+        cam = other.R @ world + other.t[:, None]
+        zc = cam[2]
+        front = zc > 1e-6
+        uv = other.K @ cam
+        with np.errstate(all="ignore"):
+            col = np.nan_to_num(np.round(uv[0] / uv[2]), nan=-1, posinf=-1, neginf=-1)
+            row = np.nan_to_num(np.round(uv[1] / uv[2]), nan=-1, posinf=-1, neginf=-1)
+        col, row = col.astype(np.int64), row.astype(np.int64)
+        ow, oh = other.size_px
+        ok = front & (col >= 0) & (col < ow) & (row >= 0) & (row < oh)
+        idx = np.flatnonzero(ok)
+        z_o = od[row[idx], col[idx]].astype(np.float64)
+        good = z_o > 0
+        idx, z_o = idx[good], z_o[good]
+        rel = np.abs(z_o - zc[idx]) / zc[idx]
+        close = rel <= cfg.dense_max_depth_error
+        idx, z_o = idx[close], z_o[close]
+        # the other's point back into ref: it must land near the pixel it came from
+        o_rays = np.linalg.inv(other.K) @ np.stack([col[idx], row[idx], np.ones(len(idx))])
+        back = ref.K @ (ref.R @ (other.R.T @ (o_rays * z_o - other.t[:, None])) + ref.t[:, None])
+        mine = ref.K @ rays[:, idx]
+        with np.errstate(all="ignore"):
+            err = np.hypot(back[0] / back[2] - mine[0], back[1] / back[2] - mine[1])
+        agree[idx[err <= cfg.dense_max_reproj_px]] += 1
+    out = np.zeros(w * h, np.float32)
+    count = np.zeros(w * h, np.int16)
+    count[has] = agree
+    keep = has.copy()
+    keep[has] = agree >= cfg.dense_min_agreeing_views
+    out[keep] = z[keep]
+    return out.reshape(h, w), count.reshape(h, w)
+
+
+def depth_normals(view: View, depth: Depth) -> NDArray[np.float32]:
+    """(h, w, 3) unit normals in the camera frame from the depth map's gradients (central
+    differences over 2 pixels), facing the camera; the reversed ray where a neighbour has no
+    depth."""
+    w, h = view.size_px
+    rays = _rays(view).T.reshape(h, w, 3)
+    pts = rays * depth[:, :, None]
+    nrm = -rays / np.linalg.norm(rays, axis=2, keepdims=True)
+    dx = np.zeros_like(pts)
+    dy = np.zeros_like(pts)
+    dx[:, 2:-2] = pts[:, 4:] - pts[:, :-4]
+    dy[2:-2, :] = pts[4:, :] - pts[:-4, :]
+    valid = depth > 0
+    both = np.zeros_like(valid)
+    both[2:-2, 2:-2] = (
+        valid[2:-2, 4:] & valid[2:-2, :-4] & valid[4:, 2:-2] & valid[:-4, 2:-2] & valid[2:-2, 2:-2]
+    )
+    n = np.cross(dx, dy)
+    length = np.linalg.norm(n, axis=2)
+    both &= length > 0
+    n[both] /= length[both][:, None]
+    flip = np.einsum("hwi,hwi->hw", n, pts) > 0
+    n[flip] *= -1.0
+    nrm[both] = n[both]
+    nrm[~valid] = 0.0
+    return nrm.astype(np.float32)
+
+
+def write_colmap_array(path: Path, array: NDArray[np.float32]) -> Path:
+    """COLMAP's dense map file (``mvs::Mat::Write``): ``width&height&channels&`` then the
+    float32 values, channel by channel, each row-major; written atomically."""
+    a = np.asarray(array, np.float32)
+    if a.ndim == 2:
+        a = a[:, :, None]
+    h, w, c = a.shape
+    head = f"{w}&{h}&{c}&".encode("ascii")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_bytes(path, head + np.ascontiguousarray(a.transpose(2, 0, 1)).tobytes())
+
+
+def read_colmap_array(path: Path) -> NDArray[np.float32]:
+    """A map :func:`write_colmap_array` (or COLMAP) wrote: (h, w) or (h, w, c) float32."""
+    raw = Path(path).read_bytes()
+    fields, pos = [], 0
+    for _ in range(3):
+        end = raw.index(b"&", pos)
+        fields.append(int(raw[pos:end]))
+        pos = end + 1
+    w, h, c = fields
+    a = np.frombuffer(raw, dtype=np.float32, offset=pos, count=w * h * c).reshape(c, h, w)
+    return a[0].copy() if c == 1 else a.transpose(1, 2, 0).copy()
