@@ -121,6 +121,9 @@ class ReconConfig:
     """``dense/mesh.ply``: screened Poisson octree depth over the fused points."""
     mesh_trim: float = 7.0
     """``dense/mesh.ply``: Poisson density trim; higher removes more thinly supported surface."""
+    proxy_max_faces: int = 60_000
+    """``proxy.ply`` from the dense mesh: simplified (quadric decimation) to at most this many
+    faces, which the planner remeshes and ray casts."""
 
 
 @dataclass(frozen=True)

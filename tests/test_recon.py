@@ -79,6 +79,7 @@ def _config() -> Config:
                 "spatial_neighbors": 10,
                 "poisson_depth": 8,
                 "sift_first_octave": -1,
+                "dense": False,  # the sparse model's figures; tests/test_dense.py: the dense
             },
             "evaluate": {"surface_samples": 50_000},
         },

@@ -1,12 +1,16 @@
-"""Benchmark ``reconstruct`` on 150 rendered photos of 1024x768 (target <= 5 minutes, 2 cores).
+"""Benchmark ``reconstruct`` on 150 rendered photos of 1024x768: sparse + dense (target
+<= 5 minutes and <= 4 GiB peak memory on 2 cores), and GLOMAP beside the incremental mapper.
 
 The photos are a nadir survey of the bundled village scene at 25 m (a 15 x 10 grid, 80 %
 front / 70 % side overlap), rendered from a flight log written in code (the executor's
 capture messages, as ``tests/test_render_log.py`` writes them) by ``render``. Then the
-reconstruction runs with the default ``[recon]`` settings (2 threads) and the table gives
-the time per step, photos registered, points, and the accuracy against the true mesh.
+reconstruction runs with the default ``[recon]`` settings (2 threads; dense on, depth maps at
+``recon.dense_max_image_size_px``) and the table gives the time per step, photos registered,
+points, peak memory, and the accuracy and completeness against the true mesh (sparse and
+dense). Last, ``pycolmap.global_mapping`` (GLOMAP) maps the same database again, timed, with
+the photos it registers, beside the incremental mapper's ``map`` step.
 
-    .venv/bin/python tools/bench_recon.py [--photos 150] [--keep DIR]
+    .venv/bin/python tools/bench_recon.py [--photos 150] [--keep DIR] [--sparse] [--no-glomap]
 
 The photos are rendered once into ``--keep`` (reused when it already holds them).
 """
@@ -15,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -46,10 +52,38 @@ def _views(n: int) -> list:
     return views
 
 
+def _glomap(recon: Path, visit: Path, threads: int, report: dict) -> list[tuple[str, str]]:
+    """GLOMAP on a copy of the reconstruction's database: time and photos registered."""
+    import pycolmap
+
+    from avr_mission.recon.sfm import link_image_root, quiet_glog
+    from avr_mission.recon.visits import read_visits
+
+    with tempfile.TemporaryDirectory(prefix="bench-glomap-") as tmp:
+        db = Path(tmp) / "database.db"
+        shutil.copyfile(recon / "database.db", db)
+        images = link_image_root(read_visits([visit]), Path(tmp) / "images")
+        options = pycolmap.GlobalPipelineOptions(num_threads=threads, random_seed=0)
+        quiet_glog()
+        t0 = time.perf_counter()
+        models = pycolmap.global_mapping(db, images, Path(tmp) / "out", options=options)
+        t = time.perf_counter() - t0
+    registered = max((rec.num_reg_images() for rec in models.values()), default=0)
+    return [
+        (
+            "incremental mapper: map s / registered",
+            f"{report['times_s']['map']:.1f} / {report['images_registered']}",
+        ),
+        ("GLOMAP global_mapping: s / registered (largest model)", f"{t:.1f} / {registered}"),
+    ]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=int, default=150)
     ap.add_argument("--keep", type=Path, default=None, help="folder for the rendered visit")
+    ap.add_argument("--sparse", action="store_true", help="no dense step")
+    ap.add_argument("--no-glomap", action="store_true", help="skip the GLOMAP measurement")
     args = ap.parse_args()
     cfg = config_from_dict(
         {
@@ -66,11 +100,38 @@ def main() -> None:
         render_visit(log, SCENE, visit, cfg, progress=True)
     t_render = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = reconstruct([visit], work / "recon", cfg, progress=True)
+    result = reconstruct([visit], work / "recon", cfg, dense=not args.sparse, progress=True)
     t_recon = time.perf_counter() - t0
+    peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
     m = evaluate(result.out, SCENE, work / "eval", cfg, plot=False)
     r = result.report
     load = os.getloadavg()
+    dense_rows = []
+    if "dense" in m:
+        d, rd = m["dense"], r["dense"]
+        dense_rows = [
+            ("dense depth maps / size px", f"{rd['depth_maps']} / {rd['depth_map_size_px']}"),
+            ("dense points / mesh faces", f"{rd['points']} / {rd['mesh_faces']}"),
+            (
+                "dense accuracy median / p90 mm",
+                f"{d['accuracy_mm']['median']:.1f} / {d['accuracy_mm']['p90']:.1f}",
+            ),
+            *[
+                (
+                    f"dense completeness at {t['tau_m'] * 1000:.0f} mm",
+                    f"{t['completeness'] * 100:.1f} %",
+                )
+                for t in d["at_tau"]
+            ],
+            ("dense pixel completeness", f"{d['pixel_completeness'] * 100:.1f} %"),
+            (
+                "dense depth error mean / std mm",
+                f"{d['depth_error_mm']['mean']:.1f} / {d['depth_error_mm']['std']:.1f}",
+            ),
+        ]
+    glomap_rows = []
+    if not args.no_glomap:
+        glomap_rows = _glomap(result.out, visit, cfg.recon.num_threads, r)
     rows = [
         ("photos", f"{r['images_total']} x 1024x768"),
         ("registered", f"{r['images_registered']}"),
@@ -82,7 +143,11 @@ def main() -> None:
             "accuracy median / p90 mm",
             f"{m['accuracy_mm']['median']:.1f} / {m['accuracy_mm']['p90']:.1f}",
         ),
+        ("sparse completeness at 50 mm", f"{m['completeness'] * 100:.1f} %"),
         ("camera centres vs logged RMS m", f"{r['align_rms_m']:.3f}"),
+        ("peak memory GiB (target <= 4)", f"{peak_gib:.2f}"),
+        *dense_rows,
+        *glomap_rows,
     ]
     width = max(len(a) for a, _ in rows)
     print(f"bench_recon on {hardware()}")

@@ -187,9 +187,39 @@ def register(app: typer.Typer) -> None:
             ("pixel completeness", _pct(m["pixel_completeness"])),
         ):
             table.add_row(*row)
+        d = m.get("dense")
+        if d:
+            table.add_section()
+            dacc, ddep = d["accuracy_mm"], d["depth_error_mm"]
+            table.add_row("DENSE points", str(d["points"]))
+            table.add_row(
+                "dense accuracy mean / median / p90 mm",
+                " / ".join(_fmt(dacc[k], ".1f") for k in ("mean", "median", "p90")),
+            )
+            for t in d["at_tau"]:
+                table.add_row(
+                    f"dense at {t['tau_m'] * 1000:.0f} mm: precision / completeness / F",
+                    " / ".join(_pct(t[k]) for k in ("precision", "completeness", "f_score")),
+                )
+            table.add_row(
+                "dense depth error mean / std mm",
+                f"{_fmt(ddep['mean'], '.1f')} / {_fmt(ddep['std'], '.1f')}",
+            )
+            table.add_row("dense pixel completeness", _pct(d["pixel_completeness"]))
+            regions = d["regions"]
+            for name in ("roof", "wall", "under_overhang", "ground", "underside"):
+                r = regions[name]
+                if not r["area_share"]:
+                    continue
+                table.add_row(
+                    f"missing at {regions['tau_m'] * 1000:.0f} mm: {name} "
+                    f"({r['area_share'] * 100:.0f} % of the area)",
+                    f"{_pct(r['missing'])} (unseen {_pct(r['missing_not_seen'])}, seen once "
+                    f"{_pct(r['missing_seen_once'])}, no match "
+                    f"{_pct(r['missing_seen_twice_no_dense_match'])})",
+                )
         table.caption = f"files in {out}: metrics.json" + (
             "" if no_plot else ", accuracy.png, completeness.png, depth_error.png"
         )
         console.print(table)
-        if m["model"] == "sparse":
-            console.print(f"[bold yellow]{m['note']}[/]")
+        console.print(f"[bold yellow]{m['note']}[/]")

@@ -115,6 +115,8 @@ def check_config(rc: ReconConfig, src: str = "recon") -> None:
         raise ConfigError(f"{src}.dense_min_agreeing_views must be >= 0, fusion_min_pixels >= 1")
     if not 5 <= rc.mesh_poisson_depth <= 14:
         raise ConfigError(f"{src}.mesh_poisson_depth must be 5..14")
+    if rc.proxy_max_faces < 100:
+        raise ConfigError(f"{src}.proxy_max_faces must be >= 100")
 
 
 def workspace(out: Path, sparse: Path, image_root: Path, rc: ReconConfig) -> Path:
@@ -194,40 +196,48 @@ def cpu_depth_maps(
             image(j)
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # one SGBM per thread, as many as recon.num_threads
-    try:
-        with ThreadPoolExecutor(max_workers=rc.num_threads) as pool:
-            for i, depth, reused in pool.map(one, todo):
-                done += 1
-                if depth is not None:
-                    photometric[i] = depth
-                    result.reused += int(reused)
-                else:
-                    result.without_depth.append(views[i].name)
-                if on_photo is not None:
-                    on_photo(done, len(todo))
-    finally:
-        cv2.setNumThreads(threads)
-    result.times_s["stereo"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     neighbours = {i: set(p) for i, p in partners.items()}
     for i, p in partners.items():
         for j in p:
             neighbours[j].add(i)
-    for i, depth in photometric.items():
+
+    def geometric(i: int) -> bool:
         depth_file = map_path(ws, "depth", views[i].name)
         normal_file = map_path(ws, "normal", views[i].name)
         if depth_file.is_file() and normal_file.is_file():
-            result.depth_maps += 1
-            continue
+            return True
         others = [(views[j], photometric[j]) for j in sorted(neighbours[i]) if j in photometric]
-        geo, _ = dm.consistent_depth(views[i], depth, others, rc)
+        geo, _ = dm.consistent_depth(views[i], photometric[i], others, rc)
         if not (geo > 0).any():
-            result.without_depth.append(views[i].name)
-            continue
+            return False
         dm.write_colmap_array(normal_file, dm.depth_normals(views[i], geo))
         dm.write_colmap_array(depth_file, geo)  # last: its presence marks the photo done
-        result.depth_maps += 1
-    result.times_s["consistency"] = time.perf_counter() - t0
+        return True
+
+    pool = ThreadPoolExecutor(max_workers=rc.num_threads)
+    try:
+        for i, depth, reused in pool.map(one, todo):
+            done += 1
+            if depth is not None:
+                photometric[i] = depth
+                result.reused += int(reused)
+            else:
+                result.without_depth.append(views[i].name)
+            if on_photo is not None:
+                on_photo(done, len(todo))
+        result.times_s["stereo"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        have = sorted(photometric)
+        for i, ok in zip(have, pool.map(geometric, have), strict=True):
+            if ok:
+                result.depth_maps += 1
+            else:
+                result.without_depth.append(views[i].name)
+        result.times_s["consistency"] = time.perf_counter() - t0
+    finally:
+        # Ctrl-C: the maps being computed are finished and written, the queued ones dropped
+        pool.shutdown(wait=True, cancel_futures=True)
+        cv2.setNumThreads(threads)
     result.without_depth.sort()
     return result
 

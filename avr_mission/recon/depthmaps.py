@@ -145,9 +145,10 @@ class Rectified:
     baseline_m: float
 
 
-def rectify(ref: View, src: View, max_grow: float = 1.6) -> Rectified | None:
+def rectify(ref: View, src: View, max_grow: float = 2.5) -> Rectified | None:
     """The pair's rectification (Fusiello's: x along the baseline, z near the photo's axis);
-    None when the rectified photo would grow past ``max_grow`` times its size."""
+    None when the rectified photo would grow past ``max_grow`` times its area (a baseline
+    along the photo's diagonal turns it by 45 deg: 2.04 times the area of a 4:3 photo)."""
     b = src.centre - ref.centre
     base = float(np.linalg.norm(b))
     x = b / base

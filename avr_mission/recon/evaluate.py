@@ -15,6 +15,11 @@ Figures (``metrics.json``, ``docs/CONTRACTS.md`` section 4):
   mean, std, median, p90. **Pixel completeness**: share of the ground-truth pixels of all photos
   taken that got a reconstructed depth. For a sparse model both are sparse by nature, and
   ``metrics.json`` says ``"model": "sparse"``.
+
+These top-level figures are always the SfM points'. For a dense model ``metrics.json`` adds a
+``dense`` object beside them (:mod:`avr_mission.recon.evaldense`): the same figures of
+``dense/points.ply`` at every ``evaluate.dense_taus_m``, the depth error and pixel
+completeness of the depth maps, and the share missing per region of the truth and why.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ from avr_mission.config import Config
 from avr_mission.errors import ReconstructionError, VisitError
 from avr_mission.fileio import StagedDir, atomic_write_text, read_json
 from avr_mission.raycast import SceneIndex
+from avr_mission.recon import dense as dense_step
+from avr_mission.recon.evaldense import dense_metrics
 from avr_mission.recon.points import read_points_ply
 from avr_mission.recon.reconstruct import read_report
 
@@ -153,7 +160,7 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
     recon = Path(recon)
     report = read_report(recon)
     true_mesh = meshmod.load_mesh(truth)
-    points_path = recon / (report.get("dense_points") or "points.ply")
+    points_path = recon / "points.ply"
     if not points_path.is_file():
         raise ReconstructionError(f"{points_path}: missing; run `avr-mission reconstruct` again")
     pts = read_points_ply(points_path)
@@ -182,6 +189,7 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
     gap_m, _ = cKDTree(pts).query(samples, workers=-1)
     covered = gap_m <= ev.tau_m
     seen = observed_faces(photos, len(true_mesh.faces))[sample_face]
+    sample_face = np.asarray(sample_face, dtype=np.int64)
     precision = float(np.mean(dist_m <= ev.tau_m))
     completeness = float(np.mean(covered))
     completeness_seen = float(np.mean(covered[seen])) if seen.any() else None
@@ -221,6 +229,20 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
         metrics["note"] = (
             "sparse model: depth error and pixel completeness come from the SfM points each "
             "photo observes, not from dense depth maps"
+        )
+    else:
+        dense_file = recon / dense_step.POINTS
+        if not dense_file.is_file():
+            raise ReconstructionError(
+                f"{dense_file}: missing though report.json says the model is dense; run "
+                "`avr-mission reconstruct ... --resume` on it again"
+            )
+        metrics["note"] = (
+            "the top-level figures are the sparse model's (SfM points, points.ply); the "
+            "dense model's (dense/points.ply and its depth maps) are under `dense`"
+        )
+        metrics["dense"], _ = dense_metrics(
+            recon, report, true_mesh, index, samples, sample_face, seen, photos, ev
         )
     with StagedDir(out) as stage:
         atomic_write_text(stage.path / "metrics.json", json.dumps(metrics, indent=1) + "\n")

@@ -239,17 +239,65 @@ def face_evidence(mesh: trimesh.Trimesh, points: Points, radius_m: float) -> dic
     }
 
 
+DENSE_PROPS = ("dense_views_mean", "dense_point_density_per_m2")
+"""The per-face properties a proxy from the dense mesh adds: the mean number of photos whose
+depth maps agreed on the fused points supporting the face (views that saw it and a depth that
+agreed), and the fused points per m^2 (also in ``point_density_per_m2``); 0 where none."""
+
+
+def dense_surface(mesh_path: Path, max_faces: int) -> trimesh.Trimesh:
+    """The dense mesh, simplified (quadric decimation, fast-simplification through trimesh)
+    to at most ``max_faces`` faces: the proxy the planner remeshes and ray casts."""
+    surface = trimesh.load(str(mesh_path), file_type="ply", process=False)
+    if not isinstance(surface, trimesh.Trimesh) or len(surface.faces) == 0:
+        raise ReconstructionError(f"{mesh_path}: no surface to make a proxy of")
+    surface = trimesh.Trimesh(surface.vertices, surface.faces, process=False)
+    if len(surface.faces) > max_faces:
+        surface = surface.simplify_quadric_decimation(face_count=max_faces)
+    surface.remove_unreferenced_vertices()
+    return surface
+
+
+def dense_evidence(
+    mesh: trimesh.Trimesh,
+    sparse: Points,
+    dense_xyz_enu_m: FloatArray,
+    dense_views: NDArray[np.int64],
+    radius_m: float,
+) -> dict[str, FloatArray]:
+    """:data:`EVIDENCE_PROPS` and :data:`DENSE_PROPS` of a proxy from the dense mesh: the
+    density and the views (as track length) of the fused points, the triangulation angle
+    and reprojection error of the SfM points (fusion has neither)."""
+    ev = face_evidence(mesh, sparse, radius_m)
+    n = len(dense_xyz_enu_m)
+    fused = Points(
+        xyz_enu_m=dense_xyz_enu_m,
+        rgb=np.zeros((n, 3), np.uint8),
+        track_length=dense_views,
+        reproj_error_px=np.zeros(n),
+        tri_angle_deg=np.zeros(n),
+        view_dir=np.zeros((n, 3)),
+    )
+    dense = face_evidence(mesh, fused, radius_m)
+    ev["point_density_per_m2"] = dense["point_density_per_m2"]
+    ev["track_length_mean"] = dense["track_length_mean"]
+    ev["dense_views_mean"] = dense["track_length_mean"]
+    ev["dense_point_density_per_m2"] = dense["point_density_per_m2"]
+    return ev
+
+
 def write_proxy_ply(mesh: trimesh.Trimesh, evidence: dict[str, FloatArray], path: Path) -> Path:
     """``proxy.ply``: binary PLY, vertex x y z (double, ENU m), face vertex_indices and the
-    :data:`EVIDENCE_PROPS` (float)."""
+    :data:`EVIDENCE_PROPS` (float), and the :data:`DENSE_PROPS` where ``evidence`` has them."""
+    props = [*EVIDENCE_PROPS, *(k for k in DENSE_PROPS if k in evidence)]
     v = np.empty(len(mesh.vertices), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
     v["x"], v["y"], v["z"] = np.asarray(mesh.vertices).T
     f = np.empty(
         len(mesh.faces),
-        dtype=[("vertex_indices", "i4", (3,))] + [(k, "f4") for k in EVIDENCE_PROPS],
+        dtype=[("vertex_indices", "i4", (3,))] + [(k, "f4") for k in props],
     )
     f["vertex_indices"] = mesh.faces
-    for k in EVIDENCE_PROPS:
+    for k in props:
         f[k] = evidence[k]
     ply = PlyData(
         [PlyElement.describe(v, "vertex"), PlyElement.describe(f, "face")],

@@ -31,10 +31,12 @@ from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.recon import REPORT_FORMAT, sfm
 from avr_mission.recon import dense as dense_step
-from avr_mission.recon.points import points_of, write_points_ply
+from avr_mission.recon.points import Points, points_of, read_points_ply, write_points_ply
 from avr_mission.recon.proxy import (
     build_proxy,
     crop_to_area,
+    dense_evidence,
+    dense_surface,
     face_evidence,
     with_earlier_faces,
     write_proxy_ply,
@@ -180,16 +182,17 @@ def reconstruct(
     if dense:
         dense_step.check_config(rc)
     visits = read_visits([Path(v) for v in visit_dirs])
-    if resume:
-        return _resume(visits, Path(out), cfg, dense, progress)
     photos = [p for v in visits for p in v.photos]
-    earlier_db = _earlier_database(Path(from_recon), visits, out) if from_recon else None
     area_en = None
     if area is not None:  # read before the long steps: a bad file fails at once
         from avr_mission.geo import LocalFrame, Origin
         from avr_mission.plan.survey import read_area_en
 
         area_en = read_area_en(area, LocalFrame(Origin.from_json(visits[0].manifest["origin"])))
+    if resume:
+        site = _Site(from_recon, area, area_en, 0)
+        return _resume(visits, Path(out), cfg, dense, progress, site)
+    earlier_db = _earlier_database(Path(from_recon), visits, out) if from_recon else None
     kind = mesh_kind or rc.mesh
     if kind == "auto":
         kind = "heightfield" if len(visits) == 1 else "poisson"
@@ -220,28 +223,9 @@ def reconstruct(
             rec.write(sparse)
             points = points_of(rec)
             write_points_ply(points, stage.path / "points.ply")
+            site = _Site(from_recon, area, area_en, rec.num_reg_images())
             with steps.step("mesh"):
-                proxy = build_proxy(points, kind, rc)
-                carried = 0
-                if from_recon is not None and (Path(from_recon) / "proxy.ply").is_file():
-                    earlier = trimesh.load_mesh(
-                        str(Path(from_recon) / "proxy.ply"), file_type="ply", process=False
-                    )
-                    proxy, carried = with_earlier_faces(proxy, earlier, rc.carry_distance_m)
-                outside = 0
-                if area_en is not None:
-                    (x0, y0), (x1, y1) = proxy.bounds[0, :2], proxy.bounds[1, :2]
-                    proxy, outside = crop_to_area(proxy, area_en)
-                    if len(proxy.faces) == 0:
-                        (a0, b0), (a1, b1) = area_en.min(axis=0), area_en.max(axis=0)
-                        raise ReconstructionError(
-                            f"{area}: no face of the {kind} proxy (east {x0:.0f}..{x1:.0f}, "
-                            f"north {y0:.0f}..{y1:.0f} m) lies over this area (east "
-                            f"{a0:.0f}..{a1:.0f}, north {b0:.0f}..{b1:.0f} m); is it the site's "
-                            "polygon (WGS84 longitude, latitude)? If it is, the model is not "
-                            f"aligned to the site ({rec.num_reg_images()} photos registered): "
-                            "fly with more overlap"
-                        )
+                proxy, carried, outside = site.fit(build_proxy(points, kind, rc), kind, rc)
                 evidence = face_evidence(proxy, points, rc.support_radius_m)
                 write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
             report = _report(visits, rec, points, model, steps.times_s, extracted, pairs, kind)
@@ -262,7 +246,7 @@ def reconstruct(
         result = ReconResult(out=out, report=report, files=files)
         if dense:
             with steps.step("dense"):
-                _dense(result, Path(out) / "sparse" / "0", visits, rc)
+                _dense(result, Path(out) / "sparse" / "0", visits, rc, site, points)
         ok = True
     finally:
         steps.close(ok)
@@ -272,9 +256,55 @@ def reconstruct(
 SPARSE_FILES = ("database.db", "sparse/0", "points.ply", "proxy.ply", "report.json")
 
 
-def _dense(result: ReconResult, sparse: Path, visits: list[Visit], rc: ReconConfig) -> None:
-    """The dense step over the committed sparse model of ``result.out``; the report is
-    rewritten with its figures (or why there is no dense model)."""
+@dataclass
+class _Site:
+    """What the proxy is fitted to: the earlier proxy (``--from``) and the site's area."""
+
+    from_recon: Path | None
+    area: Path | None
+    area_en: Any
+    registered: int
+
+    def fit(
+        self, proxy: trimesh.Trimesh, kind: str, rc: ReconConfig
+    ) -> tuple[trimesh.Trimesh, int, int]:
+        """``proxy`` with the earlier proxy's faces it lacks, cropped to the area; (proxy,
+        faces carried, faces dropped outside the area)."""
+        carried = 0
+        if self.from_recon is not None and (Path(self.from_recon) / "proxy.ply").is_file():
+            earlier = trimesh.load_mesh(
+                str(Path(self.from_recon) / "proxy.ply"), file_type="ply", process=False
+            )
+            proxy, carried = with_earlier_faces(proxy, earlier, rc.carry_distance_m)
+        outside = 0
+        if self.area_en is not None:
+            area_en = self.area_en
+            (x0, y0), (x1, y1) = proxy.bounds[0, :2], proxy.bounds[1, :2]
+            proxy, outside = crop_to_area(proxy, area_en)
+            if len(proxy.faces) == 0:
+                (a0, b0), (a1, b1) = area_en.min(axis=0), area_en.max(axis=0)
+                raise ReconstructionError(
+                    f"{self.area}: no face of the {kind} proxy (east {x0:.0f}..{x1:.0f}, "
+                    f"north {y0:.0f}..{y1:.0f} m) lies over this area (east "
+                    f"{a0:.0f}..{a1:.0f}, north {b0:.0f}..{b1:.0f} m); is it the site's "
+                    "polygon (WGS84 longitude, latitude)? If it is, the model is not "
+                    f"aligned to the site ({self.registered} photos registered): "
+                    "fly with more overlap"
+                )
+        return proxy, carried, outside
+
+
+def _dense(
+    result: ReconResult,
+    sparse: Path,
+    visits: list[Visit],
+    rc: ReconConfig,
+    site: _Site,
+    points: Points,
+) -> None:
+    """The dense step over the committed sparse model of ``result.out``, then ``proxy.ply``
+    from the dense mesh; the report is rewritten with its figures (or why there is no dense
+    model)."""
     out = result.out
     report = result.report
     with tempfile.TemporaryDirectory(prefix="avr-dense-") as tmp:
@@ -292,21 +322,43 @@ def _dense(result: ReconResult, sparse: Path, visits: list[Visit], rc: ReconConf
             if dense.depth_maps == 0
             else "stereo fusion kept no point of the depth maps; the model is SPARSE"
         )
-        report["dense_skipped"] = why
+        report.update(model="sparse", dense_points=None, dense_mesh=None, dense_skipped=why)
         result.dense_skipped = why
         log.warning(why)
     else:
-        report["model"] = "dense"
-        report["dense_points"] = dense_step.POINTS
-        report["dense_mesh"] = dense_step.MESH
+        report.pop("dense_skipped", None)
+        t0 = time.perf_counter()
+        surface = dense_surface(out / dense_step.MESH, rc.proxy_max_faces)
+        proxy, carried, outside = site.fit(surface, "dense-mesh", rc)
+        fused = read_points_ply(out / dense_step.POINTS)
+        views = dense_step.read_visibility(out / dense_step.DENSE_DIR / "points.ply.vis")
+        evidence = dense_evidence(proxy, points, fused, views, rc.support_radius_m)
+        write_proxy_ply(proxy, evidence, out / "proxy.ply")
+        report["times_s"]["dense_proxy"] = round(time.perf_counter() - t0, 3)
+        report.update(
+            model="dense",
+            dense_points=dense_step.POINTS,
+            dense_mesh=dense_step.MESH,
+            proxy="dense-mesh",
+            proxy_faces=len(proxy.faces),
+            proxy_faces_carried=carried,
+            proxy_faces_outside_area=outside,
+        )
         result.files += [out / dense_step.POINTS, out / dense_step.MESH]
     atomic_write_text(out / "report.json", json.dumps(report, indent=1) + "\n")
 
 
 def _resume(
-    visits: list[Visit], out: Path, cfg: Config, dense: bool, progress: bool
+    visits: list[Visit],
+    out: Path,
+    cfg: Config,
+    dense: bool,
+    progress: bool,
+    site: _Site,
 ) -> ReconResult:
-    """``reconstruct --resume``: the dense step over ``out``'s sparse model of these visits."""
+    """``reconstruct --resume``: the dense step over ``out``'s sparse model of these visits
+    (its ``--from`` and ``--area``, given again, fit the dense proxy as they fitted the
+    sparse one)."""
     report = read_report(out)
     given = [str(v.folder.resolve()) for v in visits]
     if report.get("visits") != given:
@@ -324,7 +376,9 @@ def _resume(
     ok = False
     try:
         with steps.step("dense"):
-            _dense(result, sparse, visits, cfg.recon)
+            rec = pycolmap.Reconstruction(sparse)
+            site.registered = rec.num_reg_images()
+            _dense(result, sparse, visits, cfg.recon, site, points_of(rec))
         ok = True
     finally:
         steps.close(ok)
