@@ -129,6 +129,7 @@ def workspace(out: Path, sparse: Path, image_root: Path, rc: ReconConfig) -> Pat
     try:
         quiet_glog()
         pycolmap.undistort_images(tmp, sparse, image_root, num_threads=rc.num_threads)
+        _centre_pixels(tmp / "sparse", rc.dense_max_image_size_px)
         for sub in ("depth_maps", "normal_maps"):
             (tmp / "stereo" / sub).mkdir(parents=True, exist_ok=True)
         if ws.exists():
@@ -137,6 +138,24 @@ def workspace(out: Path, sparse: Path, image_root: Path, rc: ReconConfig) -> Pat
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return ws
+
+
+def _centre_pixels(model: Path, max_size_px: int) -> None:
+    """Shift the workspace cameras' principal points so that COLMAP's depth-map convention
+    (the ray of pixel (col, row) is K' (col, row, 1), K' scaled to the map's size) meets the
+    photos' (pixel centres at col + 0.5, row + 0.5): cx -= 0.5 / sx, cy -= 0.5 / sy, with
+    (sx, sy) the map's size over the photo's. Unshifted, every depth map is off by half a pixel
+    (at 12 m with f = 177 px, 3.4 cm across the view)."""
+    rec = pycolmap.Reconstruction(model)
+    for cam in rec.cameras.values():
+        if cam.model != pycolmap.CameraModelId.PINHOLE:
+            raise ReconstructionError(f"{model}: undistorted camera {cam.model} is not PINHOLE")
+        scale = min(1.0, max_size_px / max(cam.width, cam.height))
+        sx = round(cam.width * scale) / cam.width
+        sy = round(cam.height * scale) / cam.height
+        fx, fy, cx, cy = cam.params
+        cam.params = [fx, fy, cx - 0.5 / sx, cy - 0.5 / sy]
+    rec.write(model)
 
 
 def map_path(ws: Path, kind: str, name: str, which: str = "geometric") -> Path:

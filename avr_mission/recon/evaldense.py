@@ -132,10 +132,11 @@ def depth_map_samples(
             continue
         depth = read_colmap_array(path)
         h, w = depth.shape
-        # the truth at the depth map's pixels: pixel (c, r) of the map is (c, r) / scale
+        # the truth at the depth map's pixels: the centre of map pixel c is photo pixel
+        # coordinate (c + 0.5) W / w (the workspace's cameras are shifted to that convention)
         H, W = gt_full.shape
-        rows = np.minimum((np.arange(h) * H / h).astype(np.int64), H - 1)
-        cols = np.minimum((np.arange(w) * W / w).astype(np.int64), W - 1)
+        rows = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
+        cols = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
         gt = gt_full[np.ix_(rows, cols)]
         valid = np.isfinite(gt) & (gt < max_depth_m)
         # pixel counts at the photo's size: each map pixel stands for (H / h) x (W / w)
