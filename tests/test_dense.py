@@ -49,8 +49,10 @@ def _config(**recon: object) -> Config:
                 "spatial_neighbors": 10,
                 "poisson_depth": 8,
                 "sift_first_octave": -1,
-                "dense_max_image_size_px": 320,
-                "mesh_poisson_depth": 8,
+                # the photos' own size: at 12 m a pixel is 3.4 cm, at half size 6.8 cm, too
+                # coarse a point spacing for completeness at 5 cm
+                "dense_max_image_size_px": 640,
+                "mesh_poisson_depth": 9,
                 "proxy_max_faces": 5000,
                 **recon,
             },
@@ -247,13 +249,21 @@ def test_ctrl_c_in_the_dense_step_leaves_the_sparse_model_and_resume_finishes(
         "-m",
         "avr_mission.cli",
         "reconstruct",
-        *map(str, dense.visits),
+        str(dense.visits[0]),  # the survey alone: its 15 photos map in a minute
         "--out",
         str(out),
         "-c",
         str(cfg_file),
     ]
-    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # SIGINT as a terminal's Ctrl-C sends it; a shell's background job (CI) inherits it
+    # ignored, and Python then raises no KeyboardInterrupt: give the child the default back
+    proc = subprocess.Popen(
+        args,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     maps = out / "dense" / "stereo" / "depth_maps"
     deadline = time.monotonic() + 600
     while not list(maps.rglob("*.photometric.bin")) and proc.poll() is None:
