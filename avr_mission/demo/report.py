@@ -7,6 +7,8 @@
   point lies within tau after each visit.
 - ``flights.png``: the three flown tracks and their photos over the true model.
 - ``photos.png``: sample photos of every visit.
+- ``meshes.png``: each visit's dense mesh coloured by its error against the truth
+  (:mod:`avr_mission.demo.dense`, with the report's dense tables).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from avr_mission.config import Config
+from avr_mission.demo.dense import dense_section, plot_meshes
 from avr_mission.fileio import atomic_write_text
 
 if TYPE_CHECKING:
@@ -47,6 +50,9 @@ def write_report(run: DemoRun, cfg: Config, truth: Path) -> Path:
         plot_flights(run, true_mesh, out / "flights.png"),
         plot_photos(run, out / "photos.png"),
     ]
+    recons = [(f"visit {v['visit']}", Path(v["recon"])) for v in run.visits]
+    if any((r / "dense" / "mesh.ply").is_file() for _, r in recons):
+        plots.append(plot_meshes(recons, true_mesh, cfg.camera, out / "meshes.png"))
     text = report_markdown(run, cfg, [p.name for p in plots])
     return atomic_write_text(out / "report.md", text)
 
@@ -101,9 +107,14 @@ def report_markdown(run: DemoRun, cfg: Config, plots: list[str]) -> str:
     lines += [
         "",
         f"Completeness {'rises with every visit' if rising else 'does NOT rise with every visit'}"
-        f": {' -> '.join(_pct(c) for c in comp)}. The model is "
-        f"{run.visits[-1]['metrics']['model'].upper()} (SfM points; dense MVS needs CUDA).",
+        f": {' -> '.join(_pct(c) for c in comp)}. These are the SfM points' figures; "
+        + (
+            "the dense model's are below."
+            if run.visits[-1]["metrics"].get("dense")
+            else "the model is SPARSE (`reconstruct --sparse` or `recon.dense = false`)."
+        ),
         "",
+        *dense_section(run.visits),
     ]
     if run.verdicts:
         last = run.verdicts[-1]
