@@ -75,7 +75,7 @@ def test_the_mesh_picture_is_coloured_by_the_distance_to_the_truth(tmp_path: Pat
     exact = truth.subdivide()
     assert np.abs(vertex_error_mm(exact, index)).max() < 1e-3
     lifted = exact.copy()
-    lifted.vertices = lifted.vertices + [0.0, 0.0, 0.5]  # 500 mm above the ground and roof
+    lifted.vertices = lifted.vertices + np.array([0.0, 0.0, 0.5])  # 500 mm above ground, roof
     err = vertex_error_mm(lifted, index)
     assert np.median(err) > 200.0
 
