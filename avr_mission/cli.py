@@ -68,11 +68,16 @@ def _root(
     level = logging.DEBUG if debug else logging.INFO if verbose else logging.WARNING
     from rich.logging import RichHandler
 
+    from avr_mission.logs import SayOnce
+
+    handler = RichHandler(console=err_console, show_path=debug)
+    handler.addFilter(SayOnce())  # a worker process loading the same file warns again
+
     logging.basicConfig(
         level=level,
         format="%(message)s",
         datefmt="[%X]",
-        handlers=[RichHandler(console=err_console, show_path=debug)],
+        handlers=[handler],
     )
 
 
@@ -123,7 +128,7 @@ def plan(
         typer.Option("--match", help="Take the target photo count from this plan.json."),
     ] = None,
 ) -> None:
-    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml); large sites in tiles (tiles/NN/)."""  # noqa: E501
+    """Plan views and a safe tour on a proxy mesh; write plan.json, quality.ply, plan.png and the mission files (.plan, .waypoints, .kml, .kmz); large sites in tiles (tiles/NN/)."""  # noqa: E501
     from avr_mission import config as cfgmod
     from avr_mission.errors import ConfigError
     from avr_mission.plan import tiles
