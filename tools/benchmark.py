@@ -250,6 +250,24 @@ LOOP_COLUMNS: list[tuple[str, str, str]] = [
     ("pixel_completeness_pct", "pixel completeness %", "max"),
     ("model", "model", ""),
 ]
+DENSE_COLUMNS: list[tuple[str, str, str]] = [
+    ("dense_completeness_50_pct", "dense completeness at 50 mm %", "max"),
+    ("dense_completeness_200_pct", "dense completeness at 200 mm %", "max"),
+    ("dense_accuracy_median_mm", "dense accuracy median mm", "min"),
+    ("dense_depth_error_mean_mm", "dense depth error mean mm", "min"),
+    ("dense_depth_error_std_mm", "dense depth error std mm", "min"),
+    ("dense_pixel_completeness_pct", "dense pixel completeness %", "max"),
+]
+"""The dense model's columns (``evaluate``'s ``dense`` object), where a row has them."""
+PAPER_TABLE = {
+    "zigzag": (211.5, 203.4, 14.5),
+    "uniform-grid": (189.3, 143.5, 19.3),
+    "gvs": (143.9, 120.3, 18.4),
+    VISIT2_ROW: (114.3, 105.7, 29.5),
+    VISIT3_ROW: (104.9, 103.2, 29.8),
+}
+"""Peng & Isler's Table I: depth error mean and std (mm) and completeness (%, pixels with a
+dense depth against the truth's) per method, at equal photo count."""
 
 
 def loop_metrics(
@@ -364,9 +382,63 @@ def _loop_values(
         "depth_error_mean_mm": m["depth_error_mm"]["mean"],
         "pixel_completeness_pct": pct(m.get("pixel_completeness")),
         "model": m.get("model"),
+        **_dense_values(m.get("dense")),
         "_recon": str(out / "recon"),
         "_visits": [str(v) for v in all_visits],
     }
+
+
+def _dense_values(d: dict[str, Any] | None) -> dict[str, Any]:
+    """The dense columns of a row from ``metrics.json``'s ``dense`` object (none if absent)."""
+    if not d:
+        return {}
+    at = {round(1000 * t["tau_m"]): t for t in d["at_tau"]}
+
+    def pct(x: Any) -> float | None:
+        return None if x is None else 100.0 * float(x)
+
+    return {
+        "dense_completeness_50_pct": pct(at[50]["completeness"]) if 50 in at else None,
+        "dense_completeness_200_pct": pct(at[200]["completeness"]) if 200 in at else None,
+        "dense_accuracy_median_mm": d["accuracy_mm"]["median"],
+        "dense_depth_error_mean_mm": d["depth_error_mm"]["mean"],
+        "dense_depth_error_std_mm": d["depth_error_mm"]["std"],
+        "dense_pixel_completeness_pct": pct(d.get("pixel_completeness")),
+    }
+
+
+def paper_table(res: dict[str, Any]) -> list[str]:
+    """One scene's rows laid out as Peng & Isler's Table I (the dense model's depth error and
+    pixel completeness at equal photo count), with each row's ratio to the zig-zag's and the
+    paper's own ratios beside; no lines where no row is dense."""
+    rows = [r for r in res["rows"] if r.get("ok") and r.get("dense_depth_error_mean_mm")]
+    if not rows:
+        return []
+    zig = next((r for r in rows if r["method"] == "zigzag"), None)
+    p_mean, _, p_comp = PAPER_TABLE["zigzag"]
+
+    def ratio(a: Any, b: Any) -> str:
+        return "-" if a is None or not b else f"{a / b:.2f}"
+
+    lines = [
+        "| method | depth error avg mm | depth error std mm | completeness % | error / "
+        "zig-zag's | completeness / zig-zag's | paper: error / zig-zag's | paper: "
+        "completeness / zig-zag's |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        mean, std = r["dense_depth_error_mean_mm"], r["dense_depth_error_std_mm"]
+        comp = r.get("dense_pixel_completeness_pct")
+        paper = PAPER_TABLE.get(r["method"])
+        name = "avr (ours)" if r["method"] == "avr" else r["method"]
+        lines.append(
+            f"| {name} | {mean:.1f} | {std:.1f} | {_fmt('x', comp)} | "
+            f"{ratio(mean, zig and zig['dense_depth_error_mean_mm'])} | "
+            f"{ratio(comp, zig and zig.get('dense_pixel_completeness_pct'))} | "
+            f"{ratio(paper[0], p_mean) if paper else '-'} | "
+            f"{ratio(paper[2], p_comp) if paper else '-'} |"
+        )
+    return lines
 
 
 def flown_minutes(visits: list[Path]) -> float | None:
@@ -654,6 +726,8 @@ def scene_table(res: dict[str, Any]) -> list[str]:
     cols = list(COLUMNS)
     if res.get("loop"):
         cols += LOOP_COLUMNS
+    if any(r.get("dense_depth_error_mean_mm") is not None for r in rows):
+        cols += DENSE_COLUMNS
     best: dict[str, float] = {}
     for key, _, how in cols:
         vals = [
@@ -695,7 +769,14 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if any(s.get("loop") for s in results):
+    if any(r.get("dense_depth_error_mean_mm") for s in results for r in s["rows"]):
+        keys = [
+            ("dense_completeness_50_pct", "dense completeness at 50 mm %"),
+            ("dense_depth_error_mean_mm", "dense depth error mean mm"),
+            ("dense_pixel_completeness_pct", "dense pixel completeness %"),
+            ("completeness_pct", "sparse completeness at tau %"),
+        ]
+    elif any(s.get("loop") for s in results):
         keys = [
             ("accuracy_median_mm", "accuracy median mm"),
             ("depth_error_mean_mm", "depth error mean mm"),
@@ -841,6 +922,15 @@ def write_doc(
                   f"`{shown}`, home ({home}) m ENU, target {res['target_views']} photos. "
                   f"{made}", ""]  # fmt: skip
         lines += [*scene_table(res), ""]
+        paper = paper_table(res)
+        if paper:
+            lines += [
+                f"{res['scene']} as the paper's Table I (dense depth error against the rendered "
+                "truth depth; completeness: the share of true pixels with a dense depth):",
+                "",
+                *paper,
+                "",
+            ]
     if results:
         lines += [f"![metrics per method per scene]({plot_path.name})", ""]
     lines += ["## Tour", "", "| scene | views | l_f / LB | bound | ours m | paper (MST doubling) m "
