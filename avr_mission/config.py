@@ -24,6 +24,7 @@ from avr_mission.config_flight import (
     SurveyConfig,
 )
 from avr_mission.config_loop import EvaluateConfig, NextVisitConfig, ReconConfig, RenderConfig
+from avr_mission.config_matching import MatchingConfig, check_matching
 from avr_mission.errors import ConfigError
 
 SQRT2_MINUS_1_HALF = (math.sqrt(2.0) - 1.0) / 2.0
@@ -224,6 +225,7 @@ class Config:
     recon: ReconConfig = field(default_factory=ReconConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -450,6 +452,7 @@ def validate(cfg: Config) -> Config:
     if cfg.evaluate.surface_samples < 1000:
         raise ConfigError(f"{src}: evaluate.surface_samples must be >= 1000")
     _check_render(cfg.render, src)
+    check_matching(cfg.matching, src)
     return cfg
 
 

@@ -29,7 +29,7 @@ from avr_mission import config as cfgmod
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import ConfigError, PlanError
 from avr_mission.model import Plan, Rectangle, TourReport, View, Waypoint
-from avr_mission.plan import repair, routing, safety, tour
+from avr_mission.plan import repair, routing, safety, tour, viewgraph
 from avr_mission.plan.pipeline import (
     PlanResult,
     Site,
@@ -217,6 +217,8 @@ def finish_plan(
         waypoints = routing.route_tour(site.index, stops, site.limits)
     by_id = {v.id: v for v in views}
     photo_order = [w.view_id for w in waypoints if w.view_id is not None]
+    with timer.stage("view graph"):
+        qreport["view_graph"] = viewgraph.plan_report(site.index, views, cfg, photo_order)
     qreport["flown_path_length_m"] = tour.path_length(
         np.array([w.position_enu_m for w in waypoints])
     )

@@ -27,7 +27,19 @@ from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir
 from avr_mission.geo import LocalFrame, Origin, geofence_enu
 from avr_mission.model import Plan, Rectangle, TourReport, View, Waypoint
-from avr_mission.plan import avr, budget, grid, memory, reach, repair, routing, safety, tour
+from avr_mission.plan import (
+    avr,
+    bridges,
+    budget,
+    grid,
+    memory,
+    reach,
+    repair,
+    routing,
+    safety,
+    tour,
+    viewgraph,
+)
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
@@ -278,7 +290,19 @@ def plan_views(
         if new_views:
             views, rects = views + new_views, rects + search.rects
             fq, qreport = evaluate_quality(index, views, cfg)
+    bridge_report: dict[str, Any] = {}
+    if cfg.matching.bridge:
+        with timer.stage("bridges"):
+            views, rects, bridge_report = bridges.apply_bridges(
+                index, views, rects, dropped, cfg, limits, pl.view_budget
+            )
+            views = [fit_gimbal(v, cfg) for v in views]
+            if bridge_report["bridges"]:
+                fq, qreport = evaluate_quality(index, views, cfg)
     order, report, waypoints = tour_and_route(index, views, rects, cfg, limits, timer)
+    with timer.stage("view graph"):
+        qreport["view_graph"] = viewgraph.plan_report(index, views, cfg, order)
+        qreport["bridges"] = bridge_report
     by_id = {v.id: v for v in views}
     flown = tour.path_length(np.array([w.position_enu_m for w in waypoints]))
     qreport["flown_path_length_m"] = flown

@@ -1,0 +1,73 @@
+"""The ``[matching]`` table: when two photos register, the planner's view graph.
+
+The limits are measured, not guessed: ``tools/match_limits.py`` renders pairs of views of the
+bundled gas station (640 x 480, hfov 84 deg, d = 10 m, 12 anchor points on walls and roofs,
+258 pairs), extracts SIFT, matches and verifies each pair with pycolmap as ``reconstruct`` does,
+and keeps the last step at which 3 in 4 pairs still have 30 verified inliers (COLMAP's mapper
+needs ``min_num_matches`` = 15; 30 is a margin of 2). Its table, 2026-12-22, on 2 cores:
+angle 30 deg: 10 / 12 pairs, 40 deg: 10 / 12, 50 deg: 7 / 12; distance ratio 2: 11 / 12,
+2.5: 7 / 12; co-observed share (of one photo's pixels that the other sees) 0.55: 9 / 11,
+0.49: 7 / 11 (the whole table is in ``docs/matching.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from avr_mission.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """``[matching]``: the view graph (which photos SIFT can match) and its rule."""
+
+    max_angle_deg: float = 40.0
+    """Two photos link only where the rays from them to the surface they share meet at no more
+    than this angle, degrees (measured: 3 in 4 pairs keep 30 inliers up to 40 deg)."""
+    max_distance_ratio: float = 2.0
+    """... and where the farther photo is no more than this many times as far from it
+    (measured: 11 in 12 pairs at 2, 7 in 12 at 2.5)."""
+    min_shared_share: float = 0.55
+    """... and where, of what one of the two photos images, at least this share is seen by the
+    other (solid-angle weighted; measured: 9 in 11 pairs at 0.55, 7 in 11 at 0.49)."""
+    min_links: int = 2
+    """k: every photo should link to at least this many others (a weakly linked photo has
+    fewer, and is the first to fail to register)."""
+    range_factor: float = 2.5
+    """The view graph sees the surface up to this many times d from each planned photo (the
+    quality model's band d +- eps_d is narrower: matching uses whatever is in the photo)."""
+    sample_faces: int = 20_000
+    """At most this many faces (every n-th, in order) make the view graph: bounds its time on a
+    large proxy; the shares are of their area."""
+    pairing_neighbors: int = 0
+    """Photos are tried against only their this many nearest photos by position, as
+    ``recon.spatial_neighbors`` makes ``reconstruct`` do; 0 = take ``recon.spatial_neighbors``."""
+    bridge: bool = True
+    """Where the rule fails, add bridging views (displacing the least useful views, so the
+    budget B holds)."""
+    max_bridges: int = 40
+    """At most this many bridging views per plan."""
+
+
+def check_matching(mc: MatchingConfig, src: str) -> None:
+    """Raise :class:`ConfigError` for an impossible ``[matching]`` value."""
+
+    def bad(key: str, why: str) -> ConfigError:
+        return ConfigError(f"{src}: matching.{key} = {getattr(mc, key)!r}: {why}")
+
+    if not 0.0 < mc.max_angle_deg < 180.0:
+        raise bad("max_angle_deg", "give an angle in (0, 180) degrees")
+    if mc.max_distance_ratio < 1.0:
+        raise bad("max_distance_ratio", "give a ratio >= 1")
+    if not 0.0 <= mc.min_shared_share <= 1.0:
+        raise bad("min_shared_share", "give a share in [0, 1]")
+    if mc.min_links < 1:
+        raise bad("min_links", "give at least 1")
+    if mc.range_factor < 1.0:
+        raise bad("range_factor", "give a factor >= 1 (of planning.distance_m)")
+    if mc.sample_faces < 100:
+        raise bad("sample_faces", "give at least 100 faces")
+    if mc.pairing_neighbors < 0:
+        raise bad("pairing_neighbors", "give 0 (recon.spatial_neighbors) or more")
+    if mc.max_bridges < 0:
+        raise bad("max_bridges", "give 0 or more")

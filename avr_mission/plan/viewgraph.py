@@ -1,0 +1,402 @@
+"""The view graph: which photos SIFT can match with which, so which register into one model.
+
+The quality model (kappa, Theta, Q) is about triangulation geometry; it does not say whether
+two photos share enough image content, at a similar enough viewpoint, for SIFT to match them.
+Two photos are *linked* here when
+
+- the surface both see (line of sight and frustum, as :func:`quality.visibility` decides it,
+  out to ``matching.range_factor`` x d) is at least ``matching.min_shared_share`` of the surface
+  the one that sees less sees;
+- the rays from them to that shared surface (at its area-weighted centre) meet at no more than
+  ``matching.max_angle_deg`` and their lengths differ by no more than
+  ``matching.max_distance_ratio``;
+- ``reconstruct`` tries the pair at all: one is among the other's ``recon.spatial_neighbors``
+  nearest photos by position (spatial pairing).
+
+The limits are measured on rendered photos with pycolmap (``tools/match_limits.py``,
+:mod:`avr_mission.config_matching`). The rule: every photo has at least ``matching.min_links``
+(k) links and the whole plan is one connected component (with the photos already taken, on a
+next visit). The predicted registration share is the share of the planned photos in the
+component that holds the most photos already taken (else the largest component).
+
+All shared areas come from three sparse products of the visibility matrix (V^T diag(a) V and
+its area-weighted centroids), so there is no loop over faces x pairs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from avr_mission import quality
+from avr_mission.config import CameraConfig, Config
+from avr_mission.config_matching import MatchingConfig
+from avr_mission.errors import AvrMissionError
+from avr_mission.raycast import SceneIndex
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass
+class ViewGraph:
+    """The photos and their links. Nodes ``[0, n_planned)`` are the planned views (in the order
+    given), the rest the photos already taken (fixed: never moved, never dropped)."""
+
+    positions: FloatArray
+    """(n, 3) float, ENU metres."""
+    n_planned: int
+    links: sp.csr_matrix
+    """(n, n) bool, symmetric, no diagonal."""
+    labels: IntArray
+    """(n,) int, connected component of each node."""
+    seen_sr: FloatArray
+    """(n,) float, solid angle of (sampled) surface each photo sees, sr."""
+    min_links: int
+    limits: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def degree(self) -> IntArray:
+        """(n,) int, links of each node."""
+        return np.asarray(self.links.sum(axis=1)).ravel().astype(np.int64)
+
+    def main_component(self) -> int:
+        """The label of the component the reconstruction registers: the one with the most
+        photos already taken, else the one with the most planned photos."""
+        n = len(self.labels)
+        if n == 0:
+            return -1
+        if n > self.n_planned:
+            counts = np.bincount(self.labels[self.n_planned :], minlength=self.labels.max() + 1)
+            if counts.max() > 0:
+                return int(np.argmax(counts))
+        return int(np.argmax(np.bincount(self.labels[: self.n_planned])))
+
+    def report(
+        self, ids: list[int] | None = None, order: list[int] | None = None
+    ) -> dict[str, Any]:
+        """The predicted view-graph figures of plan.json's ``quality.view_graph``.
+
+        ``ids``: the planned views' ids (node order); ``order``: the photo order of the tour
+        (view ids), for the share of consecutive photos linked.
+        """
+        n = self.n_planned
+        ids = list(range(n)) if ids is None else list(ids)
+        deg = self.degree[:n]
+        main = self.main_component()
+        planned_labels = self.labels[:n]
+        sizes = np.bincount(planned_labels) if n else np.zeros(0, np.int64)
+        sizes = np.sort(sizes[sizes > 0])[::-1]
+        in_main = planned_labels == main
+        weak = np.flatnonzero(deg < self.min_links)
+        out: dict[str, Any] = {
+            "views": int(n),
+            "earlier_photos": int(len(self.labels) - n),
+            "links": int(self.links.nnz // 2),
+            "links_per_view_median": float(np.median(deg)) if n else 0.0,
+            "components": len(sizes),
+            "component_sizes": [int(s) for s in sizes[:12]],
+            "isolated_views": int((deg == 0).sum()),
+            "weak_views": len(weak),
+            "weak_view_ids": [int(ids[i]) for i in weak],
+            "outside_main_view_ids": [int(ids[i]) for i in np.flatnonzero(~in_main)],
+            "predicted_registered": int(in_main.sum()),
+            "predicted_registered_share": float(in_main.mean()) if n else 0.0,
+            "min_links": int(self.min_links),
+            "limits": dict(self.limits),
+        }
+        if self.n_planned < len(self.labels):
+            out["linked_to_earlier"] = int(
+                (np.asarray(self.links[:n, n:].sum(axis=1)).ravel() > 0).sum()
+            )
+        if order is not None and len(order) > 1:
+            at = {v: i for i, v in enumerate(ids)}
+            a = np.array([at[v] for v in order[:-1]])
+            b = np.array([at[v] for v in order[1:]])
+            out["consecutive_linked_share"] = float(np.asarray(self.links[a, b]).ravel().mean())
+        return out
+
+
+def sample_faces(index: SceneIndex, mc: MatchingConfig) -> IntArray:
+    """Every n-th face, so that at most ``matching.sample_faces`` make the view graph."""
+    n = len(index.face_centers)
+    step = max(1, math.ceil(n / mc.sample_faces))
+    return np.arange(0, n, step, dtype=np.int64)
+
+
+def seen_matrix(
+    index: SceneIndex,
+    positions: ArrayLike,
+    looks: ArrayLike,
+    camera: CameraConfig,
+    range_m: float,
+    faces: IntArray,
+) -> sp.csr_matrix:
+    """(k, m) bool: which sampled faces each photo sees out to ``range_m`` (line of sight,
+    frustum, facing; no distance band)."""
+    half = 0.5 * range_m
+    return quality.visibility(index, positions, looks, camera, half, half, faces=faces)
+
+
+def pair_limits(cfg: Config) -> dict[str, float]:
+    """The limits a link must keep, as recorded in plan.json."""
+    mc = cfg.matching
+    return {
+        "max_angle_deg": mc.max_angle_deg,
+        "max_distance_ratio": mc.max_distance_ratio,
+        "min_shared_share": mc.min_shared_share,
+        "pairing_neighbors": float(pairing_neighbors(cfg)),
+    }
+
+
+def pairing_neighbors(cfg: Config) -> int:
+    """How many nearest photos ``reconstruct`` tries each photo against."""
+    return cfg.matching.pairing_neighbors or cfg.recon.spatial_neighbors
+
+
+def image_weights(
+    vis: sp.csr_matrix,
+    areas: FloatArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    positions: FloatArray,
+) -> sp.csc_matrix:
+    """(k, n) float: the solid angle (sr) each seen face takes in each photo,
+    a cos(angle to its normal) / distance^2: the share of a photo's image a face fills."""
+    coo = vis.tocoo()
+    ray = centers[coo.row] - positions[coo.col]
+    dist2 = np.maximum(np.einsum("ij,ij->i", ray, ray), 1e-9)
+    cos = np.abs(np.einsum("ij,ij->i", ray, normals[coo.row])) / np.sqrt(dist2)
+    w = areas[coo.row] * cos / dist2
+    return sp.csc_matrix((w, (coo.row, coo.col)), shape=vis.shape)
+
+
+def links_of(
+    vis: sp.csr_matrix,
+    areas: FloatArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    positions: FloatArray,
+    cfg: Config,
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """The links between the photos whose visibility is ``vis`` (k faces x n photos).
+
+    The shared share of a pair is the larger of the two shares "of what photo A images, the
+    part photo B sees too" (each weighted by A's solid angle, so a close-up inside a far photo
+    shares all of itself), as ``tools/match_limits.py`` measures it on rendered photos.
+
+    Returns
+    -------
+    links : (n, n) bool CSR, symmetric, no diagonal
+    seen_sr : (n,) float, solid angle of surface each photo sees, sr
+    """
+    mc = cfg.matching
+    n = vis.shape[1]
+    v = sp.csc_matrix(vis, dtype=np.float64)
+    w = image_weights(vis, areas, centers, normals, positions)
+    seen = np.asarray(w.sum(axis=0)).ravel()
+    of_a = (w.T @ v).tocsr()  # [a, b]: what of a's image b sees
+    both = (v.T @ (sp.diags(areas) @ v)).tocoo()  # shared area, for the shared centroid
+    keep = both.row < both.col
+    r, c, area = both.row[keep], both.col[keep], both.data[keep]
+    share = np.maximum(
+        np.asarray(of_a[r, c]).ravel() / np.maximum(seen[r], 1e-12),
+        np.asarray(of_a[c, r]).ravel() / np.maximum(seen[c], 1e-12),
+    )
+    ok = share >= mc.min_shared_share
+    r, c, area = r[ok], c[ok], area[ok]
+    if len(r):
+        cen = np.zeros((len(r), 3))
+        for axis in range(3):
+            m = (v.T @ (sp.diags(areas * centers[:, axis]) @ v)).tocsr()
+            cen[:, axis] = np.asarray(m[r, c]).ravel() / area
+        a, b = cen - positions[r], cen - positions[c]
+        la, lb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(la * lb, 1e-12)
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        ratio = np.maximum(la, lb) / np.maximum(np.minimum(la, lb), 1e-9)
+        ok = (angle <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio)
+        k = pairing_neighbors(cfg)
+        if k and n > k + 1:
+            _, nn = cKDTree(positions).query(positions, k=k + 1)
+            near = sp.csr_matrix(
+                (np.ones(n * (k + 1), dtype=bool), (np.repeat(np.arange(n), k + 1), nn.ravel())),
+                shape=(n, n),
+            )
+            near = near + near.T
+            ok &= np.asarray(near[r, c]).ravel() > 0
+        r, c = r[ok], c[ok]
+    links = sp.csr_matrix(
+        (np.ones(2 * len(r), dtype=bool), (np.concatenate([r, c]), np.concatenate([c, r]))),
+        shape=(n, n),
+    )
+    return links, seen
+
+
+def build(
+    index: SceneIndex,
+    positions: ArrayLike,
+    looks: ArrayLike,
+    cfg: Config,
+    earlier_positions: ArrayLike | None = None,
+    earlier_looks: ArrayLike | None = None,
+    faces: IntArray | None = None,
+) -> ViewGraph:
+    """The view graph of planned photos (and the photos already taken, when given).
+
+    Parameters
+    ----------
+    positions, looks
+        (m, 3) float, the planned views, ENU metres and unit optical axes.
+    earlier_positions, earlier_looks
+        (e, 3) float, photos already taken (their poses from the reconstruction or the visit's
+        photos.json); they see out to ``matching.range_factor`` times the farthest distance
+        along their axes to the proxy when that is farther than the planned photos' range.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    look = np.asarray(looks, dtype=np.float64).reshape(-1, 3)
+    faces = sample_faces(index, cfg.matching) if faces is None else faces
+    d = cfg.planning.resolved_distance_m(cfg.camera)
+    range_m = cfg.matching.range_factor * d
+    vis = seen_matrix(index, pos, look, cfg.camera, range_m, faces)
+    all_pos = pos
+    if earlier_positions is not None and len(np.asarray(earlier_positions)):
+        epos = np.asarray(earlier_positions, dtype=np.float64).reshape(-1, 3)
+        elook = np.asarray(earlier_looks, dtype=np.float64).reshape(-1, 3)
+        face, dist = index.first_hit(epos, elook)
+        dist = np.where((face >= 0) & np.isfinite(dist), dist, 0.0)
+        far = max(range_m, cfg.matching.range_factor * float(dist.max()))
+        evis = seen_matrix(index, epos, elook, cfg.camera, far, faces)
+        vis = sp.hstack([vis, evis]).tocsr()
+        all_pos = np.vstack([pos, epos])
+    areas = index.face_areas[faces]
+    centers, normals = index.face_centers[faces], index.face_normals[faces]
+    links, seen = links_of(vis, areas, centers, normals, all_pos, cfg)
+    _, labels = connected_components(links, directed=False)
+    return ViewGraph(
+        positions=all_pos,
+        n_planned=len(pos),
+        links=links,
+        labels=labels.astype(np.int64),
+        seen_sr=seen,
+        min_links=cfg.matching.min_links,
+        limits=pair_limits(cfg),
+    )
+
+
+def build_for_views(
+    index: SceneIndex,
+    views: list[Any],
+    cfg: Config,
+    earlier: tuple[FloatArray, FloatArray] | None = None,
+) -> ViewGraph:
+    """:func:`build` for :class:`avr_mission.model.View` objects (``earlier``: positions and
+    looks of the photos already taken)."""
+    pos = np.array([v.position_enu_m for v in views], dtype=np.float64).reshape(-1, 3)
+    look = np.array([v.look_enu for v in views], dtype=np.float64).reshape(-1, 3)
+    e_pos, e_look = earlier if earlier is not None else (None, None)
+    return build(index, pos, look, cfg, e_pos, e_look)
+
+
+# ------------------------------------------------------------------ predicted against actual
+
+
+class MatchReportError(AvrMissionError):
+    """A plan and a reconstruction cannot be compared (missing or malformed files)."""
+
+
+def compare_with_reconstruction(plan_json: str | Path, report_json: str | Path) -> dict[str, Any]:
+    """A plan's predicted view graph against what a reconstruction of its photos registered.
+
+    Reads ``plan.json`` (``quality.view_graph``, written by ``plan``) and the reconstruction's
+    ``report.json`` with the ``photos.json`` of each of its visits (to map photos to planned
+    view ids). Returns the predicted and the actual registered share, the models the mapper
+    made, and which predicted weak or outside views registered or failed:
+    ``{"predicted_registered_share", "actual_registered_share", "models", "models_kept",
+    "weak_failed", "weak_registered", "outside_registered", "outside_failed",
+    "failed_not_predicted"}`` (the id lists are planned view ids; shares of the plan's photos
+    that were taken).
+    """
+    try:
+        plan = json.loads(Path(plan_json).read_text(encoding="utf-8"))
+        report = json.loads(Path(report_json).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise MatchReportError(f"cannot read {exc}; give a plan.json and a report.json") from None
+    graph = plan.get("quality", {}).get("view_graph")
+    if not isinstance(graph, dict):
+        raise MatchReportError(
+            f"{plan_json}: no quality.view_graph; plan it again with this version"
+        )
+    planned = {int(v["id"]) for v in plan.get("views", [])}
+    registered: dict[int, bool] = {}
+    for vi, visit in enumerate(report.get("visits", [])):
+        photos_path = _visit_dir(Path(visit), Path(report_json).parent) / "photos.json"
+        try:
+            photos = json.loads(photos_path.read_text(encoding="utf-8"))["photos"]
+        except (OSError, json.JSONDecodeError, KeyError):
+            continue
+        by_name = {p["name"]: p.get("view_id") for p in photos}
+        for img in report.get("images", []):
+            if int(img.get("visit", -1)) != vi:
+                continue
+            vid = by_name.get(str(img["name"]).split("/", 1)[-1])
+            if vid is not None and int(vid) in planned:
+                registered[int(vid)] = registered.get(int(vid), False) or bool(img["registered"])
+    if not registered:
+        raise MatchReportError(
+            f"{report_json}: none of its photos is a view of {plan_json}; compare a plan with "
+            "the reconstruction of its own flight"
+        )
+    weak = set(graph.get("weak_view_ids", [])) & set(registered)
+    outside = set(graph.get("outside_main_view_ids", [])) & set(registered)
+    failed = {v for v, ok in registered.items() if not ok}
+    models = report.get("models", [])
+    return {
+        "views_taken": len(registered),
+        "predicted_registered_share": float(graph.get("predicted_registered_share", 0.0)),
+        "predicted_components": int(graph.get("components", 0)),
+        "actual_registered_share": 1.0 - len(failed) / len(registered),
+        "models": len(models),
+        "models_kept": sum(1 for m in models if m.get("kept")),
+        "weak_failed": sorted(weak & failed),
+        "weak_registered": sorted(weak - failed),
+        "outside_failed": sorted(outside & failed),
+        "outside_registered": sorted(outside - failed),
+        "failed_not_predicted": sorted(failed - weak - outside),
+    }
+
+
+def _visit_dir(visit: Path, recon: Path) -> Path:
+    if visit.is_absolute() or visit.exists():
+        return visit
+    for base in (recon, recon.parent):
+        if (base / visit).exists():
+            return base / visit
+    return visit
+
+
+def plan_report(
+    index: SceneIndex,
+    views: list[Any],
+    cfg: Config,
+    order: list[int] | None = None,
+    earlier: tuple[FloatArray, FloatArray] | None = None,
+) -> dict[str, Any]:
+    """plan.json's ``quality.view_graph`` for a plan's views (photo order ``order``, view
+    ids): components, weakly linked views, predicted registration share."""
+    if not views:
+        return {"views": 0, "components": 0, "predicted_registered_share": 0.0}
+    graph = build_for_views(index, views, cfg, earlier)
+    return graph.report([v.id for v in views], order)
