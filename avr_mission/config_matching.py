@@ -7,7 +7,10 @@ and keeps the last step at which 3 in 4 pairs still have 30 verified inliers (CO
 needs ``min_num_matches`` = 15; 30 is a margin of 2). Its table, 2026-12-22, on 2 cores:
 angle 30 deg: 10 / 12 pairs, 40 deg: 10 / 12, 50 deg: 7 / 12; distance ratio 2: 11 / 12,
 2.5: 7 / 12; co-observed share (of one photo's pixels that the other sees) 0.55: 9 / 11,
-0.49: 7 / 11 (the whole table is in ``docs/matching.md``).
+0.49: 7 / 11. Then ``tools/match_limits.py --plan-run`` checks the limits against the 1,041
+pairs ``reconstruct`` tried among the photos of the village plan (missions/demo.toml, B = 150,
+rendered at the planned poses, 800 x 600): which registered a two-view geometry (15 inliers)
+against the view graph's measures. Both tables are in ``docs/matching.md``.
 """
 
 from __future__ import annotations
@@ -21,15 +24,20 @@ from avr_mission.errors import ConfigError
 class MatchingConfig:
     """``[matching]``: the view graph (which photos SIFT can match) and its rule."""
 
-    max_angle_deg: float = 40.0
-    """Two photos link only where the rays from them to the surface they share meet at no more
-    than this angle, degrees (measured: 3 in 4 pairs keep 30 inliers up to 40 deg)."""
+    max_angle_deg: float = 30.0
+    """Two photos link only where the surface they share is tilted differently in the two
+    images by no more than this, degrees (its mean normal in the two camera frames; gas-station
+    pairs: 3 in 4 keep 30 inliers up to 40 deg; the village plan's pairs: 0.78 of those at
+    10-20 deg register a two-view geometry, 0.53 at 20-30, 0.20 at 30-45)."""
     max_distance_ratio: float = 2.0
-    """... and where the farther photo is no more than this many times as far from it
-    (measured: 11 in 12 pairs at 2, 7 in 12 at 2.5)."""
-    min_shared_share: float = 0.55
+    """... and where the farther photo is no more than this many times as far from it (depth
+    along the optical axis; gas station: 11 in 12 pairs at 2, 7 in 12 at 2.5; village plan:
+    0.45 at 1.5-2, none of 4 at 2-3)."""
+    min_shared_share: float = 0.05
     """... and where, of what one of the two photos images, at least this share is seen by the
-    other (solid-angle weighted; measured: 9 in 11 pairs at 0.55, 7 in 11 at 0.49)."""
+    other (solid-angle weighted). The village plan's pairs within the angle and ratio limits:
+    0.11 register below 0.02, 0.91 at 0.02-0.05, 0.89 at 0.05-0.1 (the gas-station sideways pairs,
+    walls against sky, needed 0.55 for 3 in 4 at 30 inliers: a bound, not the limit)."""
     min_links: int = 2
     """k: every photo should link to at least this many others (a weakly linked photo has
     fewer, and is the first to fail to register)."""

@@ -48,8 +48,15 @@ def _fields(msg: object) -> dict[str, object]:
     return d
 
 
-def write_log(path: Path, views: list = VIEWS, captures: bool = True, raw: bool = True) -> Path:
-    """A flight log with what the executor logs for each photo of ``views``.
+def write_log(
+    path: Path,
+    views: list = VIEWS,
+    captures: bool = True,
+    raw: bool = True,
+    view_ids: list[int] | None = None,
+) -> Path:
+    """A flight log with what the executor logs for each photo of ``views`` (planned view ids
+    ``view_ids``, default 100, 101, ...).
 
     ``raw=False``: no ``/camera/image_captured`` (a PX4 SITL without camera component, or a
     log from before that channel), only the executor's matched captures.
@@ -79,7 +86,7 @@ def write_log(path: Path, views: list = VIEWS, captures: bool = True, raw: bool 
                     "image_index": i,
                     "component_id": 1,
                     "time_boot_ms": pose.time_boot_ms,
-                    "view_id": 100 + i,
+                    "view_id": 100 + i if view_ids is None else view_ids[i],
                     "latitude_deg": ap.lat / 1e7,
                     "longitude_deg": ap.lon / 1e7,
                     "alt_amsl_m": ap.alt / 1000,

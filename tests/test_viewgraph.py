@@ -65,7 +65,7 @@ def test_neighbours_link_and_the_measured_limits_cut_links(wall: SceneIndex) -> 
     near = [_facing_wall(0.0, vid=0), _facing_wall(1.5, vid=1)]
     g = _graph(wall, near, cfg)
     assert g.links[0, 1] and g.links[1, 0] and g.degree.tolist() == [1, 1]
-    # the same wall point from 60 degrees apart: past max_angle_deg = 40
+    # the same wall point from 60 degrees apart: past max_angle_deg = 30
     turned = [_facing_wall(0.0, vid=0), _facing_wall(0.0, turn_deg=60.0, vid=1)]
     assert not _graph(wall, turned, cfg).links[0, 1]
     # ... and from 25 degrees apart it links
@@ -73,8 +73,8 @@ def test_neighbours_link_and_the_measured_limits_cut_links(wall: SceneIndex) -> 
     # three times as far: past max_distance_ratio = 2; 1.5 times links
     assert not _graph(wall, [near[0], _facing_wall(0.0, dist=13.0, vid=1)], cfg).links[0, 1]
     assert _graph(wall, [near[0], _facing_wall(0.0, dist=8.0, vid=1)], cfg).links[0, 1]
-    # shifted sideways by most of the footprint: too little shared
-    assert not _graph(wall, [near[0], _facing_wall(9.0, vid=1)], cfg).links[0, 1]
+    # shifted sideways past the footprint (10.8 m wide at 6 m): nothing shared
+    assert not _graph(wall, [near[0], _facing_wall(14.0, vid=1)], cfg).links[0, 1]
 
 
 def test_pairing_neighbours_bound_the_links(wall: SceneIndex) -> None:

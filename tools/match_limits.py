@@ -24,6 +24,8 @@ measures (:mod:`avr_mission.plan.viewgraph`). A limit is the last step at which 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
 import math
 import sys
@@ -274,6 +276,124 @@ def table(
     return lines, limits
 
 
+def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matching: Any) -> Any:
+    """The pairs ``reconstruct`` tried among a plan's photos (spatial pairing, as its config
+    set it) with the view graph's measures (shared share, tilt, depth ratio) and the verified
+    inliers pycolmap stored (0: none): an (n, 6) array ``i, j, inliers, share, tilt, ratio``.
+
+    The plan's own config is used but for ``matching`` (the limits being judged). Photos are
+    matched to planned views by position (within 1 m of the prior position), so a
+    flown visit works as well as photos rendered at the planned poses.
+    """
+    import pycolmap
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    from avr_mission.config import config_from_dict
+    from avr_mission.model import Plan
+    from avr_mission.plan import memory, viewgraph
+    from avr_mission.plan.pipeline import prepare_site
+
+    plan = Plan.read(plan_json)
+    params = {k: v for k, v in plan.params.items() if k not in ("resolved", "clusters_used")}
+    params["matching"] = dataclasses.asdict(matching)
+    cfg = config_from_dict(params, source=str(plan_json))
+    proxy, _ = memory.load_proxy(mesh, cfg)
+    index = prepare_site(proxy, cfg).index
+    pos = np.array([v.position_enu_m for v in plan.views])
+    look = np.array([v.look_enu for v in plan.views])
+    photos = json.loads((visit / "photos.json").read_text())["photos"]
+    prior = np.array([p["prior_position_enu_m"] for p in photos])
+    dist, near = cKDTree(pos).query(prior)
+    of_name = {p["name"]: int(k) for p, k, dd in zip(photos, near, dist, strict=True) if dd < 1.0}
+    db = pycolmap.Database.open(recon / "database.db")
+    try:
+        node = {
+            img.image_id: of_name[img.name.split("/", 1)[-1]]
+            for img in db.read_all_images()
+            if img.name.split("/", 1)[-1] in of_name
+        }
+        pair_ids, counts = db.read_two_view_geometry_num_inliers()
+    finally:
+        db.close()
+    inliers: dict[tuple[int, int], int] = {}
+    for pid, c in zip(pair_ids, counts, strict=True):
+        i1, i2 = pycolmap.pair_id_to_image_pair(pid)
+        if i1 in node and i2 in node:
+            a, b = sorted((node[i1], node[i2]))
+            inliers[(a, b)] = int(c)
+    k = cfg.recon.spatial_neighbors
+    taken = sorted(set(node.values()))
+    _, nn = cKDTree(pos[taken]).query(pos[taken], k=min(k + 1, len(taken)))
+    tried = {tuple(sorted((taken[i], taken[int(j)]))) for i in range(len(taken)) for j in nn[i, 1:]}
+    pairs = np.array(sorted(tried | set(inliers)), dtype=np.int64)
+    faces = viewgraph.sample_faces(index, cfg.matching)
+    d = cfg.planning.resolved_distance_m(cfg.camera)
+    vis = viewgraph.seen_matrix(index, pos, look, cfg.camera, cfg.matching.range_factor * d, faces)
+    areas, centers = index.face_areas[faces], index.face_centers[faces]
+    normals = index.face_normals[faces]
+    w = viewgraph.image_weights(vis, areas, centers, normals, pos)
+    v = sp.csc_matrix(vis, dtype=np.float64)
+    seen = np.asarray(w.sum(axis=0)).ravel()
+    of_a = (w.T @ v).tocsr()
+    shared = (v.T @ (sp.diags(areas) @ v)).tocsr()
+    r, c = pairs[:, 0], pairs[:, 1]
+    share = np.maximum(
+        np.asarray(of_a[r, c]).ravel() / np.maximum(seen[r], 1e-12),
+        np.asarray(of_a[c, r]).ravel() / np.maximum(seen[c], 1e-12),
+    )
+    area = np.asarray(shared[r, c]).ravel()
+    tilt, ratio = np.full(len(r), 180.0), np.full(len(r), 99.0)
+    has = area > 0
+    tilt[has], ratio[has] = viewgraph.pair_geometry(
+        v, areas, centers, normals, pos, look, r[has], c[has], area[has]
+    )
+    y = np.array([inliers.get((int(a), int(b)), 0) for a, b in pairs])
+    return np.column_stack([r, c, y, share, tilt, ratio]), cfg
+
+
+def plan_run_table(rows: Any, cfg: Any, need: int = 15) -> list[str]:
+    """Markdown: the share of tried pairs with ``need`` inliers by each measure, the other two
+    within the config's limits."""
+    mc = cfg.matching
+    _, _, y, share, tilt, ratio = rows.T
+    ok = y >= need
+    lines = [f"{len(rows)} pairs tried, {int(ok.sum())} with >= {need} verified inliers.", ""]
+    for name, x, bins, other in (
+        (
+            "co-observed share",
+            share,
+            (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 1.01),
+            (tilt <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio),
+        ),
+        (
+            "tilt deg",
+            tilt,
+            (0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 181.0),
+            (share >= mc.min_shared_share) & (ratio <= mc.max_distance_ratio),
+        ),
+        (
+            "depth ratio",
+            ratio,
+            (1.0, 1.25, 1.5, 2.0, 3.0, 100.0),
+            (share >= mc.min_shared_share) & (tilt <= mc.max_angle_deg),
+        ),
+    ):
+        lines += [f"| {name} | pairs | registered a two-view geometry |", "|---|---:|---:|"]
+        for lo, hi in itertools.pairwise(bins):
+            m = other & (x >= lo) & (x < hi)
+            frac = f"{ok[m].mean():.2f}" if m.any() else "-"
+            lines.append(f"| {lo:g} - {hi:g} | {int(m.sum())} | {frac} |")
+        lines.append("")
+    link = (share >= mc.min_shared_share) & (tilt <= mc.max_angle_deg)
+    link &= ratio <= mc.max_distance_ratio
+    lines.append(
+        f"Predicted links: {int(link.sum())}, of which {ok[link].mean():.2f} registered; "
+        f"predicted not linked: {int((~link).sum())}, of which {ok[~link].mean():.2f} did."
+    )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     from avr_mission.config import load_config, replace
     from avr_mission.render.camera import Intrinsics
@@ -284,6 +404,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", default=str(ROOT / "missions/scenes/gas_station/scene.json"))
     ap.add_argument("--config", default=str(ROOT / "missions/demo.toml"))
     ap.add_argument("--out", required=True, help="folder for the photos, database and results")
+    ap.add_argument(
+        "--plan-run",
+        nargs=4,
+        metavar=("PLAN_JSON", "VISIT", "RECON", "MESH"),
+        help="instead: tabulate the pairs reconstruct tried among a plan's photos",
+    )
     ap.add_argument("--anchors", type=int, default=8, help="anchor points on the model")
     ap.add_argument("--width-px", type=int, default=640)
     ap.add_argument("--height-px", type=int, default=480)
@@ -291,6 +417,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--share-ok", type=float, default=0.75, help="share of pairs >= need")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.plan_run:
+        matching = load_config(args.config).matching
+        rows, run_cfg = plan_run_pairs(*(Path(x) for x in args.plan_run), matching)
+        text = "\n".join(
+            [f"# View graph against {args.plan_run[2]}", "", *plan_run_table(rows, run_cfg)]
+        )
+        print(text)
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "plan_run.md").write_text(text + "\n")
+        return 0
     cfg = load_config(args.config)
     cfg = replace(cfg, "render", width_px=args.width_px, height_px=args.height_px)
     d = cfg.planning.resolved_distance_m(cfg.camera)

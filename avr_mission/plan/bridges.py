@@ -418,6 +418,7 @@ def apply_bridges(
             "id": v.id,
             "position_enu_m": list(v.position_enu_m),
             "reason": f"view budget B = {budget}: displaced by a bridging view (view graph)",
+            "look_enu": list(v.look_enu),
         }
         for v in res.displaced
     ]

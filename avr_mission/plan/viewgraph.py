@@ -4,20 +4,20 @@ The quality model (kappa, Theta, Q) is about triangulation geometry; it does not
 two photos share enough image content, at a similar enough viewpoint, for SIFT to match them.
 Two photos are *linked* here when
 
-- the surface both see (line of sight and frustum, as :func:`quality.visibility` decides it,
-  out to ``matching.range_factor`` x d) is at least ``matching.min_shared_share`` of the surface
-  the one that sees less sees;
-- the rays from them to that shared surface (at its area-weighted centre) meet at no more than
-  ``matching.max_angle_deg`` and their lengths differ by no more than
-  ``matching.max_distance_ratio``;
+- of what one of them images (faces weighted by the solid angle they fill; line of sight and
+  frustum as :func:`quality.visibility` decides them, out to ``matching.range_factor`` x d),
+  the other sees at least ``matching.min_shared_share``;
+- the shared surface tilts between the two images by no more than ``matching.max_angle_deg``
+  (its mean normal in the two camera frames: two nadir photos of flat ground differ by a shift
+  only) and its depths differ by no more than ``matching.max_distance_ratio``;
 - ``reconstruct`` tries the pair at all: one is among the other's ``recon.spatial_neighbors``
   nearest photos by position (spatial pairing).
 
 The limits are measured on rendered photos with pycolmap (``tools/match_limits.py``,
-:mod:`avr_mission.config_matching`). The rule: every photo has at least ``matching.min_links``
-(k) links and the whole plan is one connected component (with the photos already taken, on a
-next visit). The predicted registration share is the share of the planned photos in the
-component that holds the most photos already taken (else the largest component).
+:mod:`avr_mission.config_matching`, ``docs/matching.md``). The rule: every photo has at least
+``matching.min_links`` (k) links and the whole plan is one connected component (with the
+photos already taken, on a next visit). The predicted registration share is the share of the
+planned photos in the component that holds the most photos already taken (else the largest).
 
 All shared areas come from three sparse products of the visibility matrix (V^T diag(a) V and
 its area-weighted centroids), so there is no loop over faces x pairs.
@@ -183,12 +183,59 @@ def image_weights(
     return sp.csc_matrix((w, (coo.row, coo.col)), shape=vis.shape)
 
 
+def pair_geometry(
+    v: sp.csc_matrix,
+    areas: FloatArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    positions: FloatArray,
+    looks: FloatArray,
+    r: IntArray,
+    c: IntArray,
+    shared_m2: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Viewpoint change of the photo pairs (r, c) on the surface they share, as SIFT sees it.
+
+    angle: between the shared surface's mean normal expressed in the two camera frames (the
+    change of the surface's tilt in the image; two nadir photos of flat ground differ by a
+    shift only, whatever their baseline); ratio: of the two depths (along each optical axis)
+    of the shared surface's area-weighted centre, the change of image scale. (p,) float each,
+    degrees and >= 1.
+    """
+    cen = np.zeros((len(r), 3))
+    nrm = np.zeros((len(r), 3))
+    for axis in range(3):
+        m = (v.T @ (sp.diags(areas * centers[:, axis]) @ v)).tocsr()
+        cen[:, axis] = np.asarray(m[r, c]).ravel() / shared_m2
+        m = (v.T @ (sp.diags(areas * normals[:, axis]) @ v)).tocsr()
+        nrm[:, axis] = np.asarray(m[r, c]).ravel()
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    look, right, up = quality.camera_axes(looks)
+
+    def in_camera(i: IntArray) -> FloatArray:
+        return np.column_stack(
+            [
+                np.einsum("ij,ij->i", nrm, right[i]),
+                np.einsum("ij,ij->i", nrm, up[i]),
+                np.einsum("ij,ij->i", nrm, look[i]),
+            ]
+        )
+
+    cos = np.einsum("ij,ij->i", in_camera(r), in_camera(c))
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    za = np.einsum("ij,ij->i", cen - positions[r], look[r])
+    zb = np.einsum("ij,ij->i", cen - positions[c], look[c])
+    za, zb = np.maximum(za, 1e-3), np.maximum(zb, 1e-3)
+    return angle, np.maximum(za, zb) / np.minimum(za, zb)
+
+
 def links_of(
     vis: sp.csr_matrix,
     areas: FloatArray,
     centers: FloatArray,
     normals: FloatArray,
     positions: FloatArray,
+    looks: FloatArray,
     cfg: Config,
 ) -> tuple[sp.csr_matrix, FloatArray]:
     """The links between the photos whose visibility is ``vis`` (k faces x n photos).
@@ -218,15 +265,7 @@ def links_of(
     ok = share >= mc.min_shared_share
     r, c, area = r[ok], c[ok], area[ok]
     if len(r):
-        cen = np.zeros((len(r), 3))
-        for axis in range(3):
-            m = (v.T @ (sp.diags(areas * centers[:, axis]) @ v)).tocsr()
-            cen[:, axis] = np.asarray(m[r, c]).ravel() / area
-        a, b = cen - positions[r], cen - positions[c]
-        la, lb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
-        cos = np.einsum("ij,ij->i", a, b) / np.maximum(la * lb, 1e-12)
-        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        ratio = np.maximum(la, lb) / np.maximum(np.minimum(la, lb), 1e-9)
+        angle, ratio = pair_geometry(v, areas, centers, normals, positions, looks, r, c, area)
         ok = (angle <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio)
         k = pairing_neighbors(cfg)
         if k and n > k + 1:
@@ -271,7 +310,7 @@ def build(
     d = cfg.planning.resolved_distance_m(cfg.camera)
     range_m = cfg.matching.range_factor * d
     vis = seen_matrix(index, pos, look, cfg.camera, range_m, faces)
-    all_pos = pos
+    all_pos, all_look = pos, look
     if earlier_positions is not None and len(np.asarray(earlier_positions)):
         epos = np.asarray(earlier_positions, dtype=np.float64).reshape(-1, 3)
         elook = np.asarray(earlier_looks, dtype=np.float64).reshape(-1, 3)
@@ -280,10 +319,10 @@ def build(
         far = max(range_m, cfg.matching.range_factor * float(dist.max()))
         evis = seen_matrix(index, epos, elook, cfg.camera, far, faces)
         vis = sp.hstack([vis, evis]).tocsr()
-        all_pos = np.vstack([pos, epos])
+        all_pos, all_look = np.vstack([pos, epos]), np.vstack([look, elook])
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
-    links, seen = links_of(vis, areas, centers, normals, all_pos, cfg)
+    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg)
     _, labels = connected_components(links, directed=False)
     return ViewGraph(
         positions=all_pos,
