@@ -30,7 +30,7 @@ from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan, Rectangle, View, jsonable
 from avr_mission.nextvisit import regions as regmod
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
-from avr_mission.plan import repair, tour
+from avr_mission.plan import bridges, repair, tour, viewgraph
 from avr_mission.plan.pipeline import (
     PlanResult,
     StageTimer,
@@ -165,9 +165,18 @@ def next_visit(
     )
     new_views: list[View] = []
     rects: list[Rectangle] = []
+    bridge_report: dict[str, Any] = {}
+    earlier = (taken.positions_enu_m[taken.registered], taken.looks_enu[taken.registered])
     if status == "planned":
         with timer.stage("repair"):
             new_views, rects = _new_views(index, taken, fq_taken, why, planned, open_mask, cfg)
+        if new_views and cfg.matching.bridge:
+            with timer.stage("bridges"):
+                budget = cfg.next.view_budget or cfg.planning.view_budget
+                new_views, rects, bridge_report = bridges.apply_bridges(
+                    index, new_views, rects, [], cfg, limits, budget, earlier
+                )
+                new_views = [fit_gimbal(v, cfg) for v in new_views]
         if not new_views:
             status = "nothing reachable"
             reason = (
@@ -205,6 +214,13 @@ def next_visit(
                 cfg,
                 timer,
             )
+            plan = result.plan_result.plan
+            with timer.stage("view graph"):
+                order = [v.id for v in plan.views]
+                plan.quality["view_graph"] = viewgraph.plan_report(
+                    index, plan.views, cfg, order, earlier
+                )
+                plan.quality["bridges"] = bridge_report
             write_plan_files(result.plan_result, cfg, stage.path, timer, plot=plot)
         result.timings_s = timer.stages
         _write_verdict(result, rec.folder, stage.path)

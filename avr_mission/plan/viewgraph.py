@@ -284,6 +284,32 @@ def links_of(
     return links, seen
 
 
+def seen_by_range(
+    index: SceneIndex, positions: FloatArray, looks: FloatArray, cfg: Config, faces: IntArray
+) -> sp.csr_matrix:
+    """(k, n) bool: :func:`seen_matrix` with each photo's own range: ``range_factor`` x d for
+    the photos near d from the surface, ``range_factor`` x the farthest axis distance for the
+    others (two visibility calls at most)."""
+    d = cfg.planning.resolved_distance_m(cfg.camera)
+    factor = cfg.matching.range_factor
+    face, dist = index.first_hit(positions, looks)
+    dist = np.where((face >= 0) & np.isfinite(dist), dist, 0.0)
+    far = dist > 1.25 * d
+    out = sp.lil_matrix((len(faces), len(positions)), dtype=bool).tocsc()
+    cols: list[sp.csc_matrix] = []
+    order: list[IntArray] = []
+    for group, rng in ((~far, factor * d), (far, factor * float(dist.max(initial=d)))):
+        idx = np.flatnonzero(group)
+        if len(idx):
+            cols.append(seen_matrix(index, positions[idx], looks[idx], cfg.camera, rng, faces))
+            order.append(idx)
+    if not cols:
+        return out.tocsr()
+    stacked = sp.hstack(cols).tocsc()
+    perm = np.argsort(np.concatenate(order))
+    return stacked[:, perm].tocsr()
+
+
 def build(
     index: SceneIndex,
     positions: ArrayLike,
@@ -301,25 +327,20 @@ def build(
         (m, 3) float, the planned views, ENU metres and unit optical axes.
     earlier_positions, earlier_looks
         (e, 3) float, photos already taken (their poses from the reconstruction or the visit's
-        photos.json); they see out to ``matching.range_factor`` times the farthest distance
-        along their axes to the proxy when that is farther than the planned photos' range.
+        photos.json).
+
+    Each photo sees out to ``matching.range_factor`` times d, or times its own distance to the
+    surface along its axis where that is farther (a survey photo, an intermediate bridge).
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     look = np.asarray(looks, dtype=np.float64).reshape(-1, 3)
     faces = sample_faces(index, cfg.matching) if faces is None else faces
-    d = cfg.planning.resolved_distance_m(cfg.camera)
-    range_m = cfg.matching.range_factor * d
-    vis = seen_matrix(index, pos, look, cfg.camera, range_m, faces)
     all_pos, all_look = pos, look
     if earlier_positions is not None and len(np.asarray(earlier_positions)):
         epos = np.asarray(earlier_positions, dtype=np.float64).reshape(-1, 3)
         elook = np.asarray(earlier_looks, dtype=np.float64).reshape(-1, 3)
-        face, dist = index.first_hit(epos, elook)
-        dist = np.where((face >= 0) & np.isfinite(dist), dist, 0.0)
-        far = max(range_m, cfg.matching.range_factor * float(dist.max()))
-        evis = seen_matrix(index, epos, elook, cfg.camera, far, faces)
-        vis = sp.hstack([vis, evis]).tocsr()
         all_pos, all_look = np.vstack([pos, epos]), np.vstack([look, elook])
+    vis = seen_by_range(index, all_pos, all_look, cfg, faces)
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
     links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg)
