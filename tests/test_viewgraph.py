@@ -185,3 +185,29 @@ def test_prediction_is_compared_with_a_reconstruction_report(tmp_path: Path) -> 
     with pytest.raises(viewgraph.MatchReportError, match=r"quality\.view_graph"):
         (tmp_path / "old.json").write_text(json.dumps({"views": [], "quality": {}}))
         viewgraph.compare_with_reconstruction(tmp_path / "old.json", tmp_path / "report.json")
+
+
+def test_every_method_reports_its_view_graph_and_the_summary_shows_it() -> None:
+    """plan.json's quality.view_graph for ours and a baseline, and the summary's line."""
+    from rich.console import Console
+
+    from avr_mission.plan import methods, summary
+
+    ground = trimesh.creation.box(extents=(30.0, 30.0, 0.2))
+    ground.apply_translation((0.0, 0.0, -0.1))
+    house = trimesh.creation.box(extents=(6.0, 6.0, 4.0))
+    house.apply_translation((0.0, 0.0, 2.0))
+    site = trimesh.util.concatenate([ground, house])
+    cfg = replace(_cfg(), "planning", view_budget=24, max_altitude_m=30.0)
+    cfg = replace(replace(cfg, "site", home_enu_m=(-12.0, -12.0, 0.0)), "survey", altitude_m=15.0)
+    for method in ("avr", "zigzag"):
+        res = methods.plan_method(site, cfg, method, 24)
+        g = res.plan.quality["view_graph"]
+        assert g["views"] == len(res.plan.views)
+        assert sum(g["component_sizes"]) == g["views"] or g["components"] > 12
+        assert g["predicted_registered"] == g["component_sizes"][0]
+        assert 0.0 < g["predicted_registered_share"] <= 1.0
+        console = Console(record=True, width=200)
+        summary.print_summary(res, console)
+        text = console.export_text()
+        assert "view graph" in text and "predicted registration" in text

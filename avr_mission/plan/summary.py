@@ -70,6 +70,8 @@ def print_summary(result: PlanResult, console: Console) -> None:
     )
     for label, text in reach.summary_rows(q):
         t.add_row(label, text)
+    if "view_graph" in q:
+        t.add_row("view graph", view_graph_line(q["view_graph"], q.get("bridges") or {}))
     stages = ", ".join(f"{k} {v:.2f}" for k, v in plan.timings_s.items())
     t.add_row("time (s)", stages)
     missions = mission_summaries(result.files)
@@ -79,6 +81,29 @@ def print_summary(result: PlanResult, console: Console) -> None:
     console.print(t)
     for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
         console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def view_graph_line(graph: dict[str, Any], bridges: dict[str, Any]) -> str:
+    """The predicted view-graph figures (which photos SIFT can match) in one line."""
+    line = (
+        f"{graph.get('components', 0)} component(s) (largest {graph.get('predicted_registered', 0)}"
+        f" of {graph.get('views', 0)}), {graph.get('weak_views', 0)} weakly linked view(s) "
+        f"(< {graph.get('min_links', 2)} links): predicted registration "
+        f"{100 * graph.get('predicted_registered_share', 0.0):.0f} %"
+    )
+    if graph.get("earlier_photos"):
+        line += (
+            f"; with {graph['earlier_photos']} photos taken, "
+            f"{graph.get('linked_to_earlier', 0)} new photo(s) linked to them"
+        )
+    if bridges.get("bridges"):
+        before = bridges.get("before", {})
+        line += (
+            f"; {bridges['bridges']} bridging view(s) ({len(bridges.get('displaced_view_ids', []))}"
+            f" displaced), before them {before.get('components', '?')} component(s), "
+            f"{100 * before.get('predicted_registered_share', 0.0):.0f} %"
+        )
+    return line
 
 
 def method_line(method: dict[str, Any]) -> str:
