@@ -82,17 +82,18 @@ def chain_steps(
     pa: FloatArray, ta: FloatArray, pb: FloatArray, tb: FloatArray, d: float, cfg: Config
 ) -> int:
     """How many bridging views a chain from photo a to photo b needs, so that each step keeps
-    well inside the limits: 0.6 d of shift along the surface, 0.6 of ``max_angle_deg``, and
-    a distance ratio of ``max_distance_ratio ** 0.6``."""
+    well inside the limits: 0.45 d of shift along the surface, 0.45 of ``max_angle_deg``, and
+    a distance ratio of ``max_distance_ratio ** 0.45`` (so each bridge links to the next two:
+    no joint of a single pair)."""
     mc = cfg.matching
     la, lb = float(np.linalg.norm(pa - ta)), float(np.linalg.norm(pb - tb))
     ua, ub = (pa - ta) / max(la, 1e-9), (pb - tb) / max(lb, 1e-9)
     angle = math.degrees(math.acos(float(np.clip(ua @ ub, -1.0, 1.0))))
     scale = abs(math.log(max(la, 1e-3) / max(lb, 1e-3)))
     n = max(
-        float(np.linalg.norm(ta - tb)) / (0.6 * d),
-        angle / (0.6 * mc.max_angle_deg),
-        scale / (0.6 * math.log(mc.max_distance_ratio)) if mc.max_distance_ratio > 1 else 0.0,
+        float(np.linalg.norm(ta - tb)) / (0.45 * d),
+        angle / (0.45 * mc.max_angle_deg),
+        scale / (0.45 * math.log(mc.max_distance_ratio)) if mc.max_distance_ratio > 1 else 0.0,
     )
     return max(1, math.ceil(n) - 1)
 
@@ -172,7 +173,11 @@ def _pick_chains(
 ) -> list[int]:
     """Greedy choice of chains (node indices of ``links`` past the graph's own nodes):
     score = 2 x components the chain joins + weak photos it links, per bridging view; a
-    chain is taken while its score stays positive and the room lasts."""
+    chain is taken while its score stays positive and the room lasts. A connected piece of a
+    chain joins a component only with at least k links into it: the mapper splits models
+    at a joint of one photo pair (measured on the village: bridges joined by single links
+    were predicted as one component of 119 photos, the mapper made models of 67, 29, 14 and
+    10 of them)."""
     n_nodes = len(g.labels)
     parent = list(range(int(g.labels.max()) + 1))
 
@@ -183,16 +188,21 @@ def _pick_chains(
         return x
 
     deg = g.degree.copy()
-    # per chain: the graph's nodes each of its connected pieces touches
+    # per chain and connected piece: the graph's nodes it links to, once per link
     pieces: list[list[IntArray]] = []
     for nodes in chains:
         sub = links[nodes][:, nodes]
         n_comp, lab = connected_components(sub, directed=False)
         touch = []
         for c in range(n_comp):
-            nb = np.unique(links[nodes[lab == c]].indices)
+            nb = links[nodes[lab == c]].indices
             touch.append(nb[nb < n_nodes])
         pieces.append(touch)
+
+    def strong_roots(t: IntArray) -> set[int]:
+        roots, counts = np.unique([root(int(g.labels[x])) for x in t], return_counts=True)
+        return {int(r) for r, n in zip(roots, counts, strict=True) if n >= k}
+
     chosen: list[int] = []
     alive = set(range(len(chains)))
     used = 0
@@ -201,8 +211,8 @@ def _pick_chains(
         for c in alive:
             if used + len(chains[c]) > room:
                 continue
-            joined = sum(max(0, len({root(int(g.labels[x])) for x in t}) - 1) for t in pieces[c])
-            weak = sum(int((deg[t] < k).sum()) for t in pieces[c])
+            joined = sum(max(0, len(strong_roots(t)) - 1) for t in pieces[c] if len(t))
+            weak = sum(int((deg[np.unique(t)] < k).sum()) for t in pieces[c])
             score = (2 * joined + weak) / len(chains[c])
             if score > best_score:
                 best, best_score = c, score
@@ -212,10 +222,12 @@ def _pick_chains(
         chosen.append(best)
         used += len(chains[best])
         for t in pieces[best]:
-            roots = [root(int(g.labels[x])) for x in t]
+            if not len(t):
+                continue
+            roots = sorted(strong_roots(t))
             for r in roots[1:]:
                 parent[root(r)] = root(roots[0])
-            deg[t] += 1
+            deg[np.unique(t)] += 1
     return chosen
 
 
@@ -324,6 +336,13 @@ def bridge_views(
         views = views + new
         added += new
         result.rounds = rnd + 1
+    if added:  # a bridge left without any link joins nothing: drop it
+        pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
+        look = np.array([v.look_enu for v in views], dtype=np.float64)
+        deg = viewgraph.build(index, pos, look, cfg, e_pos, e_look).degree[: len(views)]
+        lone = {v.id for v, n in zip(views, deg, strict=True) if n == 0}
+        added = [v for v in added if v.id not in lone]
+        views = [v for v in views if v.id not in lone or v.id < first_id]
     result.added = added
     over = len(views) - budget
     if over > 0:
