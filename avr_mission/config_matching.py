@@ -44,7 +44,7 @@ class MatchingConfig:
     range_factor: float = 2.5
     """The view graph sees the surface up to this many times d from each planned photo (the
     quality model's band d +- eps_d is narrower: matching uses whatever is in the photo)."""
-    sample_faces: int = 20_000
+    sample_faces: int = 10_000
     """At most this many faces (every n-th, in order) make the view graph: bounds its time on a
     large proxy; the shares are of their area."""
     pairing_neighbors: int = 0

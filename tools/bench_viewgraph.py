@@ -89,6 +89,9 @@ def run_one(name: str, bridge: bool) -> dict[str, Any]:
         "reconstructable": q["share_reconstructable"],
         "total_s": total,
         "graph_s": st.get("bridges", 0.0) + st.get("view graph", 0.0),
+        "slowest": ", ".join(
+            f"{k} {v:.1f}" for k, v in sorted(st.items(), key=lambda x: -x[1])[:4]
+        ),
     }
 
 
@@ -103,10 +106,10 @@ def main() -> None:
     print(f"Hardware: {hardware()}\n")
     head = (
         "| case | faces | bridges | views | components (largest) | weak views | predicted "
-        "registration | done / reachable | reconstructable | plan s | view graph s |"
+        "registration | done / reachable | reconstructable | plan s | view graph s | slowest s |"
     )
     print(head)
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for name in args.cases:
         if not CASES[name][1].exists():
             print(f"| {name} | skipped: {CASES[name][1]} not present |")
@@ -129,7 +132,8 @@ def main() -> None:
                 f"| {name} | {r['faces']:,} | {'on' if bridge else 'off'} ({r['bridges']}) | "
                 f"{r['views']} | {r['components']} ({r['largest']}) | {r['weak']} | "
                 f"{100 * r['predicted']:.1f} % | {100 * r['done_reachable']:.1f} % | "
-                f"{100 * r['reconstructable']:.1f} % | {r['total_s']:.1f} | {r['graph_s']:.2f} |",
+                f"{100 * r['reconstructable']:.1f} % | {r['total_s']:.1f} | {r['graph_s']:.2f} | "
+                f"{r['slowest']} |",
                 flush=True,
             )
 

@@ -43,7 +43,10 @@ IntArray = NDArray[np.int64]
 
 PAIRS_PER_GROUP = 3
 """Nearest photo pairs between a group and the main component that get candidates."""
-MAX_ROUNDS = 6
+MAX_ROUNDS = 4
+MIN_APART_M = 0.25
+"""A candidate bridge this close to a photo or to an earlier candidate is left out (chains
+of neighbouring pairs meet; duplicate stops slow the tour's LKH down by minutes)."""
 
 
 @dataclass
@@ -269,10 +272,11 @@ def bridge_views(
     e_pos, e_look = earlier if earlier is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
     next_id = first_id
     added: list[View] = []
+    cache: dict[tuple[float, ...], sp.csc_matrix] = {}
     for rnd in range(MAX_ROUNDS):
         pos = np.array([v.position_enu_m for v in views], dtype=np.float64).reshape(-1, 3)
         look = np.array([v.look_enu for v in views], dtype=np.float64).reshape(-1, 3)
-        g = viewgraph.build(index, pos, look, cfg, e_pos, e_look)
+        g = viewgraph.build(index, pos, look, cfg, e_pos, e_look, cache=cache)
         rep = g.report()
         if rnd == 0:
             result.before = {
@@ -309,6 +313,7 @@ def bridge_views(
             ]
             chain_of += [c] * n
         chain_by_id = dict(zip([v.id for v in cand], chain_of, strict=True))
+        cand = _apart(cand, all_pos, MIN_APART_M)
         cand, _ = safety.check_views(index, cand, limits)
         result.candidates += len(cand)
         if not cand:
@@ -323,6 +328,7 @@ def bridge_views(
             cfg,
             np.vstack([e_pos, c_pos]) if len(e_pos) else c_pos,
             np.vstack([e_look, c_look]) if len(e_look) else c_look,
+            cache=cache,
         )
         n_nodes = len(g.labels)
         members: dict[int, list[int]] = {}
@@ -339,7 +345,8 @@ def bridge_views(
     if added:  # a bridge left without any link joins nothing: drop it
         pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
         look = np.array([v.look_enu for v in views], dtype=np.float64)
-        deg = viewgraph.build(index, pos, look, cfg, e_pos, e_look).degree[: len(views)]
+        final = viewgraph.build(index, pos, look, cfg, e_pos, e_look, cache=cache)
+        deg = final.degree[: len(views)]
         lone = {v.id for v, n in zip(views, deg, strict=True) if n == 0}
         added = [v for v in added if v.id not in lone]
         views = [v for v in views if v.id not in lone or v.id < first_id]
@@ -347,7 +354,9 @@ def bridge_views(
     over = len(views) - budget
     if over > 0:
         protected = {v.id for v in added} | (keep_ids or set())
-        views, result.displaced = _displace(index, views, cfg, over, protected, e_pos, e_look)
+        views, result.displaced = _displace(
+            index, views, cfg, over, protected, e_pos, e_look, cache
+        )
     result.views = views
     if added:
         log.info(
@@ -359,6 +368,28 @@ def bridge_views(
     return result
 
 
+def _apart(cand: list[View], taken: FloatArray, min_m: float) -> list[View]:
+    """The candidates at least ``min_m`` from every photo and every kept earlier candidate."""
+    from scipy.spatial import cKDTree
+
+    if not cand:
+        return cand
+    pos = np.array([v.position_enu_m for v in cand])
+    near_taken = (
+        cKDTree(taken).query(pos, k=1)[0] < min_m if len(taken) else np.zeros(len(pos), bool)
+    )
+    kept: list[int] = []
+    tree_pts: list[FloatArray] = []
+    for i in range(len(cand)):
+        if near_taken[i]:
+            continue
+        if tree_pts and np.min(np.linalg.norm(np.array(tree_pts) - pos[i], axis=1)) < min_m:
+            continue
+        kept.append(i)
+        tree_pts.append(pos[i])
+    return [cand[i] for i in kept]
+
+
 def _displace(
     index: SceneIndex,
     views: list[View],
@@ -367,13 +398,14 @@ def _displace(
     protected: set[int],
     e_pos: FloatArray,
     e_look: FloatArray,
+    cache: dict[tuple[float, ...], sp.csc_matrix],
 ) -> tuple[list[View], list[View]]:
     """Remove the ``n`` least useful views (:func:`usefulness`), never a protected one, and
     only where each neighbour keeps more than k links and the view is in the main component."""
     k = cfg.matching.min_links
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
     look = np.array([v.look_enu for v in views], dtype=np.float64)
-    g = viewgraph.build(index, pos, look, cfg, e_pos, e_look)
+    g = viewgraph.build(index, pos, look, cfg, e_pos, e_look, cache=cache)
     deg = g.degree.copy()
     main = g.main_component()
     use = usefulness(index, views, cfg)

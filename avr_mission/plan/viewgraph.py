@@ -310,6 +310,28 @@ def seen_by_range(
     return stacked[:, perm].tocsr()
 
 
+def _seen_cached(
+    index: SceneIndex,
+    positions: FloatArray,
+    looks: FloatArray,
+    cfg: Config,
+    faces: IntArray,
+    cache: dict[tuple[float, ...], sp.csc_matrix] | None,
+) -> sp.csr_matrix:
+    """:func:`seen_by_range`, each photo's column looked up in ``cache`` first."""
+    if cache is None:
+        return seen_by_range(index, positions, looks, cfg, faces)
+    keys = [tuple(p) + tuple(q) for p, q in zip(positions.tolist(), looks.tolist(), strict=True)]
+    todo = [i for i, k in enumerate(keys) if k not in cache]
+    if todo:
+        new = seen_by_range(index, positions[todo], looks[todo], cfg, faces).tocsc()
+        for j, i in enumerate(todo):
+            cache[keys[i]] = new[:, j]
+    if not keys:
+        return sp.csr_matrix((len(faces), 0), dtype=bool)
+    return sp.hstack([cache[k] for k in keys]).tocsr()
+
+
 def build(
     index: SceneIndex,
     positions: ArrayLike,
@@ -318,6 +340,7 @@ def build(
     earlier_positions: ArrayLike | None = None,
     earlier_looks: ArrayLike | None = None,
     faces: IntArray | None = None,
+    cache: dict[tuple[float, ...], sp.csc_matrix] | None = None,
 ) -> ViewGraph:
     """The view graph of planned photos (and the photos already taken, when given).
 
@@ -331,6 +354,8 @@ def build(
 
     Each photo sees out to ``matching.range_factor`` times d, or times its own distance to the
     surface along its axis where that is farther (a survey photo, an intermediate bridge).
+    ``cache``: what each photo sees, by pose, kept between calls (the bridging rounds see
+    the same photos again).
     """
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     look = np.asarray(looks, dtype=np.float64).reshape(-1, 3)
@@ -340,7 +365,7 @@ def build(
         epos = np.asarray(earlier_positions, dtype=np.float64).reshape(-1, 3)
         elook = np.asarray(earlier_looks, dtype=np.float64).reshape(-1, 3)
         all_pos, all_look = np.vstack([pos, epos]), np.vstack([look, elook])
-    vis = seen_by_range(index, all_pos, all_look, cfg, faces)
+    vis = _seen_cached(index, all_pos, all_look, cfg, faces, cache)
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
     links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg)
