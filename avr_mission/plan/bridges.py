@@ -314,7 +314,9 @@ def bridge_views(
             chain_of += [c] * n
         chain_by_id = dict(zip([v.id for v in cand], chain_of, strict=True))
         cand = _apart(cand, all_pos, MIN_APART_M)
-        cand, _ = safety.check_views(index, cand, limits)
+        # the cheap rules here; reachability from open air (costly) only for the chosen ones
+        bad = safety.point_violations(index, [v.position_enu_m for v in cand], limits)
+        cand = [v for v, why in zip(cand, bad, strict=True) if not why]
         result.candidates += len(cand)
         if not cand:
             break
@@ -339,6 +341,9 @@ def bridge_views(
         if not chosen:
             break
         new = [cand[int(m) - n_nodes] for c in chosen for m in chains[c]]
+        new, _ = safety.check_views(index, new, limits)
+        if not new:
+            break
         views = views + new
         added += new
         result.rounds = rnd + 1
