@@ -256,12 +256,15 @@ def bridge_views(
     budget: int,
     earlier: tuple[FloatArray, FloatArray] | None = None,
     keep_ids: set[int] | None = None,
+    in_band: bool = False,
 ) -> BridgeResult:
     """Add bridging views until the plan is one component with every photo linked k times,
     or nothing more joins; keep at most ``budget`` views (displacing the least useful).
 
     ``earlier``: positions and looks of the photos already taken (next visits: the plan must
-    join them). ``keep_ids``: views never displaced.
+    join them). ``keep_ids``: views never displaced. ``in_band``: a bridge must see a face
+    from the quality model's band d +- eps_d, as every view of ``plan`` does (``next`` leaves
+    it out: its bridges step down from a survey's height).
     """
     mc = cfg.matching
     k = mc.min_links
@@ -317,6 +320,18 @@ def bridge_views(
         # the cheap rules here; reachability from open air (costly) only for the chosen ones
         bad = safety.point_violations(index, [v.position_enu_m for v in cand], limits)
         cand = [v for v, why in zip(cand, bad, strict=True) if not why]
+        if in_band and cand:  # as every view of ``plan``: it sees a face from d +- eps_d
+            eps = cfg.planning.resolved_tolerance_m(d)
+            sees = quality.visibility(
+                index,
+                [v.position_enu_m for v in cand],
+                [v.look_enu for v in cand],
+                cfg.camera,
+                d,
+                eps,
+            )
+            n_seen = np.asarray(sees.sum(axis=0)).ravel()
+            cand = [v for v, n in zip(cand, n_seen, strict=True) if n > 0]
         result.candidates += len(cand)
         if not cand:
             break
@@ -450,13 +465,14 @@ def apply_bridges(
     limits: safety.SafetyLimits,
     budget: int,
     earlier: tuple[FloatArray, FloatArray] | None = None,
+    in_band: bool = False,
 ) -> tuple[list[View], list[Rectangle], dict[str, Any]]:
     """The plan's bridging step: :func:`bridge_views`, each bridge on a rectangle of its own
     (the tour sweeps it like any other), each displaced view recorded in ``dropped`` (in
     place). Returns the views, the rectangles and plan.json's ``quality.bridges``."""
     used = [v.id for v in views] + [int(x["id"]) for x in dropped]
     first_id = max(used, default=-1) + 1
-    res = bridge_views(index, views, cfg, limits, first_id, budget, earlier)
+    res = bridge_views(index, views, cfg, limits, first_id, budget, earlier, in_band=in_band)
     if not res.added:
         return views, rects, res.report()
     first_rect = max((rc.id for rc in rects), default=-1) + 1

@@ -294,7 +294,7 @@ def plan_views(
     if cfg.matching.bridge:
         with timer.stage("bridges"):
             views, rects, bridge_report = bridges.apply_bridges(
-                index, views, rects, dropped, cfg, limits, pl.view_budget
+                index, views, rects, dropped, cfg, limits, pl.view_budget, in_band=True
             )
             views = [fit_gimbal(v, cfg) for v in views]
             if bridge_report["bridges"]:
