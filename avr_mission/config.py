@@ -25,6 +25,7 @@ from avr_mission.config_flight import (
     SurveyConfig,
 )
 from avr_mission.config_loop import EvaluateConfig, NextVisitConfig, ReconConfig, RenderConfig
+from avr_mission.config_matching import MatchingConfig, check_matching
 from avr_mission.errors import ConfigError
 
 SQRT2_MINUS_1_HALF = (math.sqrt(2.0) - 1.0) / 2.0
@@ -244,6 +245,7 @@ class Config:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     dji: DjiConfig = field(default_factory=DjiConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
     source: str = "<defaults>"
     """Where this config came from (file path), for messages."""
 
@@ -486,6 +488,7 @@ def validate(cfg: Config) -> Config:
         cruise_speed_m_s=pl.cruise_speed_m_s,
         takeoff_altitude_m=mis.takeoff_altitude_m,
     )
+    check_matching(cfg.matching, src)
     return cfg
 
 
