@@ -194,6 +194,31 @@ def test_rectification_makes_every_baseline_horizontal_stereo(baseline: tuple) -
     assert np.all(a[0] - b[0] > 0)  # SGBM's left image is the photo
 
 
+@pytest.mark.parametrize("baseline_m", [1.0, 4.0, 12.0])
+def test_the_disparity_range_fits_the_rectified_photo(baseline_m: float) -> None:
+    """f B / Z past the photo's width (a wide baseline over near surface, small photos: the
+    quick benchmark's 480 px) leaves SGBM no overlap to match; OpenCV then asked for a
+    negative buffer (cv2.error 'Failed to allocate 18446744073708702927 bytes'). The range
+    stays inside the width, or the pair is left out, and SGBM runs on what is left."""
+    ref = _view(np.array([0.0, 0.0, 10.0]), np.array([0.0, 0.0, -1.0]), np.array([0, 1.0, 0]))
+    src = _view(
+        np.array([baseline_m, 0.0, 10.0]), np.array([0.0, 0.0, -1.0]), np.array([0, 1.0, 0])
+    )
+    rect = dm.rectify(ref, src)
+    assert rect is not None
+    points = np.column_stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 8.0, 20)])  # 2-10 m
+    cfg = config_from_dict({}, source="<test>").recon
+    gray = np.random.default_rng(3).integers(0, 255, (480, 640), dtype=np.uint8)
+    rng = dm.disparity_range(rect, ref, points, cfg.dense_max_disparities)
+    depth = dm.pair_depth(ref, src, gray, gray, points, cfg)
+    if rng is None:  # no room for the range in the width: the pair is left out
+        assert depth is None
+        return
+    lo, num = rng
+    assert num % 16 == 0 and num >= 16 and lo + num < rect.size_px[0]
+    assert depth is not None and depth.shape == (480, 640)
+
+
 def test_colmap_arrays_round_trip(tmp_path: Path) -> None:
     a = np.random.default_rng(1).random((7, 5, 3)).astype(np.float32)
     b = np.random.default_rng(2).random((7, 5)).astype(np.float32)

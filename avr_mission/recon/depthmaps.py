@@ -178,7 +178,9 @@ def disparity_range(
     rect: Rectified, ref: View, points: FloatArray, max_disparities: int
 ) -> tuple[int, int] | None:
     """(minDisparity, numDisparities) covering f B / Z of the photo's sparse points (5 % and
-    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16; None without points."""
+    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16, the range inside the
+    rectified photo's width (SGBM matches pixel x against x - d; a range past the width has
+    no overlap to match, and OpenCV's buffers go negative); None without points or room."""
     if len(points) == 0:
         return None
     z = ((points - ref.centre) @ rect.R_rect.T)[:, 2]
@@ -193,7 +195,8 @@ def disparity_range(
     if num > max_disparities:
         lo = max(0, int((d_lo + d_hi) / 2) - max_disparities // 2)
         num = max_disparities
-    return lo, max(16, num)
+    num = min(max(16, num), (rect.size_px[0] - 1 - lo) // 16 * 16)
+    return (lo, num) if num >= 16 else None
 
 
 def pair_depth(
