@@ -29,7 +29,7 @@ from avr_mission.config import EvaluateConfig
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import dense as dense_step
 from avr_mission.recon.depthmaps import read_colmap_array
-from avr_mission.recon.points import read_points_ply
+from avr_mission.recon.points import read_points_ply, stats_mm
 
 FloatArray = NDArray[np.float64]
 
@@ -41,18 +41,6 @@ GROUND_BAND_M = 0.5
 of the up-facing samples' heights) is ground; higher, roof."""
 WALL_MAX_NZ = 0.5
 """Faces whose normal's up component is below this (in size) are walls."""
-
-
-def _stats_mm(d_m: FloatArray) -> dict[str, float | None]:
-    if len(d_m) == 0:
-        return {"mean": None, "median": None, "p90": None, "std": None}
-    mm = d_m * 1000.0
-    return {
-        "mean": float(np.mean(mm)),
-        "median": float(np.median(mm)),
-        "p90": float(np.percentile(mm, 90)),
-        "std": float(np.std(mm)),
-    }
 
 
 def classify_regions(
@@ -148,7 +136,7 @@ def depth_map_samples(
         compared += 1
     err = np.concatenate(errors) if errors else np.zeros(0)
     return {
-        "depth_error_mm": _stats_mm(err),
+        "depth_error_mm": stats_mm(err),
         "depth_pixels_compared": len(err),
         "pixel_completeness": with_depth / valid_total if valid_total else None,
         "depth_photos_compared": compared,
@@ -212,7 +200,7 @@ def dense_metrics(
     metrics = {
         "points": len(pts),
         "points_outside_crop": int((~in_crop).sum()),
-        "accuracy_mm": _stats_mm(dist_m),
+        "accuracy_mm": stats_mm(dist_m),
         "at_tau": at_tau,
         **depth_map_samples(recon, photos, ev.max_depth_m),
         "regions": regions,

@@ -43,7 +43,7 @@ from avr_mission.fileio import StagedDir, atomic_write_text, read_json
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import dense as dense_step
 from avr_mission.recon.evaldense import dense_metrics
-from avr_mission.recon.points import read_points_ply
+from avr_mission.recon.points import read_points_ply, stats_mm
 from avr_mission.recon.reconstruct import read_report
 
 log = logging.getLogger(__name__)
@@ -62,18 +62,6 @@ class DepthSamples:
     pixels_valid: int
     photos_compared: int
     photos_total: int
-
-
-def _stats_mm(d_m: FloatArray) -> dict[str, float | None]:
-    if len(d_m) == 0:
-        return {"mean": None, "median": None, "p90": None, "std": None}
-    mm = d_m * 1000.0
-    return {
-        "mean": float(np.mean(mm)),
-        "median": float(np.median(mm)),
-        "p90": float(np.percentile(mm, 90)),
-        "std": float(np.std(mm)),
-    }
 
 
 def _photos_of(report: dict[str, Any]) -> list[tuple[str, Path, dict[str, Any]]]:
@@ -210,13 +198,13 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
         "images_registered": report.get("images_registered"),
         "images_total": report.get("images_total"),
         "tau_m": ev.tau_m,
-        "accuracy_mm": _stats_mm(dist_m),
+        "accuracy_mm": stats_mm(dist_m),
         "precision": precision,
         "completeness": completeness,
         "completeness_observed": completeness_seen,
         "observed_area_share": float(np.mean(seen)),
         "f_score": f_score,
-        "depth_error_mm": _stats_mm(depth.error_m),
+        "depth_error_mm": stats_mm(depth.error_m),
         "depth_pixels_compared": len(depth.error_m),
         "pixel_completeness": depth.pixels_with_depth / depth.pixels_valid
         if depth.pixels_valid

@@ -113,3 +113,17 @@ def read_points_ply(path: Path) -> FloatArray:
     """(n, 3) float, the ENU positions of a ``points.ply``."""
     v = PlyData.read(str(path))["vertex"]
     return np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+
+
+def stats_mm(d_m: NDArray[np.float64]) -> dict[str, float | None]:
+    """Mean, median, p90 and standard deviation in mm of distances ``d_m`` (metres); None
+    for each where there are none (``evaluate``'s accuracy and depth error)."""
+    if len(d_m) == 0:
+        return {"mean": None, "median": None, "p90": None, "std": None}
+    mm = np.asarray(d_m) * 1000.0
+    return {
+        "mean": float(np.mean(mm)),
+        "median": float(np.median(mm)),
+        "p90": float(np.percentile(mm, 90)),
+        "std": float(np.std(mm)),
+    }
