@@ -103,6 +103,8 @@ COLUMNS: list[tuple[str, str, str]] = [
     ("q_star", "Q >= Q* %", "max"),
     ("reconstructable", "reconstructable %", "max"),
     ("far_t", f">= t views within {FAR_FACTOR:g} d %", "max"),
+    ("components", "view graph components", "min"),
+    ("predicted_registered_pct", "predicted registered %", "max"),
 ]
 
 
@@ -242,6 +244,9 @@ LOOP_COLUMNS: list[tuple[str, str, str]] = [
     ("flown_min", "flight min (flown)", "min"),
     ("photos_taken", "photos taken", ""),
     ("images_registered", "registered", "max"),
+    ("registered_pct", "registered %", "max"),
+    ("models", "models", "min"),
+    ("weak_failed", "predicted weak, failed", ""),
     ("accuracy_mean_mm", "accuracy mean mm", "min"),
     ("accuracy_median_mm", "accuracy median mm", "min"),
     ("completeness_pct", "completeness at tau %", "max"),
@@ -407,6 +412,26 @@ def _dense_values(d: dict[str, Any] | None) -> dict[str, Any]:
     }
 
 
+def view_graph_check(plan_json: Path, report_json: Path) -> dict[str, Any]:
+    """The plan's predicted registration against what its reconstruction registered (the
+    view graph's check, :func:`viewgraph.compare_with_reconstruction`): the share of its
+    photos registered into the mapper's models, and how many views the graph called weak or
+    outside its main component that failed; none where the plan has no view graph."""
+    from avr_mission.plan.viewgraph import compare_with_reconstruction
+
+    if not plan_json.is_file():
+        return {}
+    try:
+        c = compare_with_reconstruction(plan_json, report_json)
+    except AvrMissionError:
+        return {}
+    return {
+        "registered_pct": 100.0 * c["actual_registered_share"],
+        "models": c.get("models"),
+        "weak_failed": len(c.get("weak_failed", [])) + len(c.get("outside_failed", [])),
+    }
+
+
 def paper_table(res: dict[str, Any]) -> list[str]:
     """One scene's rows laid out as Peng & Isler's Table I (the dense model's depth error and
     pixel completeness at equal photo count), with each row's ratio to the zig-zag's and the
@@ -506,6 +531,13 @@ def run_loop(
             row.values.update(loop(missions, work / name / "loop" / row.method))
         except AvrMissionError as exc:
             row.values["loop_error"] = str(exc)
+        if "_recon" in row.values:
+            row.values.update(
+                view_graph_check(
+                    work / name / row.method / "plan.json",
+                    Path(row.values["_recon"]) / "report.json",
+                )
+            )
     extra: list[Row] = []
     zigzag = next((r for r in rows if r.method == "zigzag" and "_recon" in r.values), None)
     if zigzag is not None:
@@ -603,6 +635,10 @@ def plan_one(
         "reconstructable": 100.0 * q["share_reconstructable"],
         "far_t": 100.0 * far_share(result, cfg),
     }
+    graph = q.get("view_graph") or {}
+    if "predicted_registered_share" in graph:
+        values["predicted_registered_pct"] = 100.0 * graph["predicted_registered_share"]
+        values["components"] = graph.get("components")
     return Row(method, values=values), result
 
 
@@ -896,7 +932,11 @@ def write_doc(
             "view it never reached is missing. 'flight min (estimated)' is the mission files' "
             "own estimate (`estimatedFlightTime_s`, what splitting for the battery uses), "
             "'flight min (flown)' the simulated vehicle's take-off to landing, retakes "
-            "included, summed over the row's own flights (for visits 2 and 3, that visit's).",
+            "included, summed over the row's own flights (for visits 2 and 3, that visit's). "
+            "'registered %' is the share of the plan's photos in the mapper's models, to read "
+            "beside the view graph's 'predicted registered %' (docs/matching.md); 'predicted "
+            "weak, failed' counts the views it called weakly linked or outside its main "
+            "component that did not register.",
             "",
             "Every scene is rendered with a ground around it (`scene.json` key `ground`), so "
             "no photo sees the camera sky past the model's edge: the synthetic sites bring "
