@@ -91,6 +91,16 @@ def test_the_mesh_picture_is_coloured_by_the_distance_to_the_truth(tmp_path: Pat
     g, b = good[hit].astype(float), bad[hit].astype(float)
     assert (g[:, 1] > g[:, 0]).mean() > 0.9 and (b[:, 0] > b[:, 1]).mean() > 0.9
 
+    # the backdrop ground past the truth (the world's ground the photos also saw) is grey
+    # and not judged: the figures are those inside the truth's box
+    backdrop = trimesh.creation.box((40.0, 40.0, 0.2))
+    backdrop.apply_translation((60.0, 0.0, -3.0))
+    with_backdrop = trimesh.util.concatenate([exact, backdrop])
+    box = np.asarray(truth.bounds)
+    _, s_box = render_error(with_backdrop, index, pose, intr, box)
+    _, s_all = render_error(with_backdrop, index, pose, intr)
+    assert s_box["median_mm"] < 1.0 and s_all["p90_mm"] > 1000.0
+
     # one panel per visit, a visit without a dense mesh says so
     (tmp_path / "r2" / "dense").mkdir(parents=True)
     exact.export(tmp_path / "r2" / "dense" / "mesh.ply")

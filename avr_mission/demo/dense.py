@@ -25,6 +25,9 @@ from avr_mission.render.scene import SceneAppearance
 
 ERROR_CAP_MM = 200.0
 """Errors at or above this are drawn in the colour map's last colour."""
+BOX_MARGIN_M = 0.2
+"""The truth's box grown by this much (evaluate's largest tau) is what the picture judges;
+the rest of the mesh (the backdrop ground the photos also saw) is grey."""
 MAX_FACES = 200_000
 """A larger dense mesh is decimated to this many faces before it is drawn."""
 VIEW_YAW_DEG = 45.0
@@ -43,10 +46,17 @@ def vertex_error_mm(mesh: trimesh.Trimesh, truth: SceneIndex) -> NDArray[np.floa
     return np.asarray(dist_m, dtype=np.float64) * 1000.0
 
 
-def _coloured(mesh: trimesh.Trimesh, err_mm: NDArray[np.float64]) -> SceneAppearance:
+OUTSIDE_RGB = (0.72, 0.72, 0.72)
+"""Mesh outside the truth's box (the backdrop ground the camera also saw): grey, not judged."""
+
+
+def _coloured(
+    mesh: trimesh.Trimesh, err_mm: NDArray[np.float64], inside: NDArray[np.bool_]
+) -> SceneAppearance:
     from matplotlib import colormaps
 
     rgb = colormaps[CMAP](np.clip(err_mm / ERROR_CAP_MM, 0.0, 1.0))[:, :3]
+    rgb[~inside] = OUTSIDE_RGB
     n = len(mesh.faces)
     return SceneAppearance(
         mesh=mesh,
@@ -93,17 +103,25 @@ def oblique_pose(bounds: NDArray[np.float64], intr: Intrinsics) -> CameraPose:
 
 
 def render_error(
-    mesh: trimesh.Trimesh, truth: SceneIndex, pose: CameraPose, intr: Intrinsics
+    mesh: trimesh.Trimesh,
+    truth: SceneIndex,
+    pose: CameraPose,
+    intr: Intrinsics,
+    box: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.uint8], dict[str, Any]]:
-    """The (h, w, 3) picture of ``mesh`` coloured by its error, and the error's figures."""
+    """The (h, w, 3) picture of ``mesh`` coloured by its error, and the error's figures, both
+    inside ``box`` ((2, 3) ENU m, as ``evaluate`` crops: the truth's box; the rest grey)."""
     if len(mesh.faces) > MAX_FACES:
         mesh = mesh.simplify_quadric_decimation(face_count=MAX_FACES)
+    v = np.asarray(mesh.vertices)
+    inside = np.ones(len(v), bool) if box is None else np.all((v >= box[0]) & (v <= box[1]), axis=1)
     err = vertex_error_mm(mesh, truth)
-    image = Renderer(_coloured(mesh, err), PLAIN).render(pose, intr).rgb
+    image = Renderer(_coloured(mesh, err, inside), PLAIN).render(pose, intr).rgb
+    judged = err[inside]
     stats = {
         "faces": len(mesh.faces),
-        "median_mm": float(np.median(err)),
-        "p90_mm": float(np.percentile(err, 90)),
+        "median_mm": float(np.median(judged)) if len(judged) else None,
+        "p90_mm": float(np.percentile(judged, 90)) if len(judged) else None,
     }
     return image, stats
 
@@ -119,6 +137,7 @@ def plot_meshes(
     intr = Intrinsics.from_fov(camera, WIDTH_PX, HEIGHT_PX)
     pose = oblique_pose(site_bounds(true_mesh), intr)
     truth = SceneIndex(true_mesh)
+    box = np.asarray(true_mesh.bounds) + np.array([[-BOX_MARGIN_M], [BOX_MARGIN_M]])
     fig, axes = plt.subplots(1, len(recons), figsize=(5.2 * len(recons), 4.4), squeeze=False)
     for ax, (title, recon) in zip(axes[0], recons, strict=True):
         ax.set_axis_off()
@@ -127,17 +146,19 @@ def plot_meshes(
             ax.set_title(f"{title}\nno dense mesh (sparse model)")
             continue
         mesh = trimesh.load_mesh(mesh_path, process=False)
-        image, s = render_error(mesh, truth, pose, intr)
+        image, s = render_error(mesh, truth, pose, intr, box)
         ax.imshow(image)
-        ax.set_title(
-            f"{title}\n{s['faces']:,} faces, error median {s['median_mm']:.0f} mm, "
-            f"p90 {s['p90_mm']:.0f} mm"
+        figures = (
+            "nothing inside the truth's box"
+            if s["median_mm"] is None
+            else f"error median {s['median_mm']:.0f} mm, p90 {s['p90_mm']:.0f} mm"
         )
+        ax.set_title(f"{title}: {s['faces']:,} faces\n{figures}", fontsize=10)
     norm = colors.Normalize(0.0, ERROR_CAP_MM)
     fig.colorbar(
         cm.ScalarMappable(norm=norm, cmap=CMAP),
         ax=axes[0].tolist(),
-        label=f"distance to the true surface, mm (>= {ERROR_CAP_MM:.0f} capped)",
+        label="to the true surface, mm (grey: not judged)",
         shrink=0.8,
     )
     fig.savefig(path, dpi=110)
