@@ -308,10 +308,12 @@ def test_a_view_photographed_again_after_the_executor_moved_on_is_credited(
     assert all(c["status"] == "off" for c in early), early
     assert all(c["position_error_m"] <= 1.0 and c["gimbal_error_deg"] > 2.0 for c in early)
     # then, after the executor had moved on to the return, two good photos of one resume
-    # within 0.1 s of vehicle time: the first credited, the second an extra
+    # (PX4: 48 ms apart, one navigator cycle), well inside the 2 s of a further hold: the
+    # first credited, the second an extra. The vehicle time between them is wall-clock
+    # scheduling times the speed factor (20): 240 ms on a loaded CI machine, so 1 s
     assert len(late) >= 2 and all(c["leg"] == "retake-1" for c in late), late
     assert [c["status"] for c in late] == ["ok"] + ["extra"] * (len(late) - 1), late
-    assert abs(late[1]["time_boot_ms"] - late[0]["time_boot_ms"]) <= 100
+    assert abs(late[1]["time_boot_ms"] - late[0]["time_boot_ms"]) <= 1000
     assert any(text.startswith("view 101: good photo during") for _, _, text in tl.events)
     # the vehicle's own record: its two last photos of the view were aimed right
     for c in late:
