@@ -30,9 +30,7 @@ from avr_mission.recon import dense as dense_step
 from avr_mission.recon import depthmaps as dm
 from avr_mission.recon.evaluate import evaluate
 from avr_mission.recon.reconstruct import reconstruct
-from avr_mission.render.visit import render_visit
-from tests.test_recon import SURVEY_LOG, _ring_views, _true_scene
-from tests.test_render_log import write_log
+from tests.test_recon import two_visits
 
 pytestmark = pytest.mark.slow
 
@@ -76,11 +74,7 @@ class Dense:
 def dense(tmp_path_factory: pytest.TempPathFactory) -> Dense:
     root = tmp_path_factory.mktemp("dense")
     cfg = _config()
-    truth = _true_scene(root / "true.ply")
-    render_visit(SURVEY_LOG, truth, root / "visit1", cfg)
-    ring_log = write_log(root / "logs" / "visit2" / "flight.mcap", _ring_views())
-    render_visit(ring_log, truth, root / "visit2", cfg)
-    visits = [root / "visit1", root / "visit2"]
+    truth, visits = two_visits(root, cfg)
     recon = reconstruct(visits, root / "recon", cfg).out
     metrics = evaluate(recon, truth, root / "eval", cfg, plot=False)
     return Dense(root, truth, visits, recon, metrics, cfg)

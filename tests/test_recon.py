@@ -105,15 +105,21 @@ class Runs:
     cfg: Config
 
 
-@pytest.fixture(scope="session")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
-    root = tmp_path_factory.mktemp("recon")
-    cfg = _config()
+def two_visits(root: Path, cfg: Config) -> tuple[Path, list[Path]]:
+    """The true scene and its two visits rendered under ``root``: the survey, then the ring
+    of oblique views; (true mesh, [visit1, visit2])."""
     truth = _true_scene(root / "true.ply")
     render_visit(SURVEY_LOG, truth, root / "visit1", cfg)
     ring_log = write_log(root / "logs" / "visit2" / "flight.mcap", _ring_views())
     render_visit(ring_log, truth, root / "visit2", cfg)
-    visits = [root / "visit1", root / "visit2"]
+    return truth, [root / "visit1", root / "visit2"]
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
+    root = tmp_path_factory.mktemp("recon")
+    cfg = _config()
+    truth, visits = two_visits(root, cfg)
     r1 = reconstruct([visits[0]], root / "recon1", cfg).out
     db1_sha = _sha(r1 / "database.db")
     r2 = reconstruct(visits, root / "recon2", cfg, from_recon=r1).out
