@@ -468,6 +468,10 @@ def validate(cfg: Config) -> Config:
         _positive(getattr(rc, key), f"{src}: recon.{key}")
     _positive(rc.support_radius_m, f"{src}: recon.support_radius_m")
     _positive(rc.carry_distance_m, f"{src}: recon.carry_distance_m", True)
+    _positive(rc.frontier_voxel_m, f"{src}: recon.frontier_voxel_m", True)
+    _positive(rc.frontier_max_gap_m, f"{src}: recon.frontier_max_gap_m")
+    if rc.frontier_min_voxels < 1:
+        raise ConfigError(f"{src}: recon.frontier_min_voxels must be >= 1")
     if not 1.0 < rc.global_ba_growth <= 10.0:
         raise ConfigError(f"{src}: recon.global_ba_growth must be in (1, 10]")
     if rc.sift_first_octave not in (-1, 0, 1):

@@ -124,6 +124,16 @@ class ReconConfig:
     proxy_max_faces: int = 60_000
     """``proxy.ply`` from the dense mesh: simplified (quadric decimation) to at most this many
     faces, which the planner remeshes and ray casts."""
+    frontier_voxel_m: float = 0.5
+    """``dense/frontier.ply``: voxel edge (metres) of the space carving by the depth maps;
+    the faces between seen-free and unknown voxels (where no photo has looked: under a
+    canopy, behind a wall) join ``proxy.ply`` with no support, so ``next`` plans views of
+    them. 0 turns it off."""
+    frontier_max_gap_m: float = 2.0
+    """Only unknown voxels within this distance (metres) of reconstructed points are frontier
+    (a gap in the site, not the sky or the space beyond the photos)."""
+    frontier_min_voxels: int = 8
+    """Unknown pockets of fewer voxels than this are holes of the depth maps, taken as free."""
 
 
 @dataclass(frozen=True)

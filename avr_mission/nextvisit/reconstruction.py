@@ -282,6 +282,8 @@ def read_face_evidence(path: Path) -> tuple[trimesh.Trimesh, dict[str, FloatArra
     props = {
         k: np.asarray(data[k], dtype=np.float64).reshape(len(raw.faces)) for k in EVIDENCE_PROPS
     }
+    if "unobserved" in names:  # the frontier's faces (a dense proxy; see recon.frontier)
+        props["unobserved"] = np.asarray(data["unobserved"], np.float64).reshape(len(raw.faces))
     for k, v in props.items():
         if not np.isfinite(v).all():
             raise NextVisitError(f"{path}: face property {k} has NaN or infinite values")

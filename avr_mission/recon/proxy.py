@@ -159,13 +159,14 @@ def with_earlier_faces(
     mesh: trimesh.Trimesh, earlier: trimesh.Trimesh, distance_m: float
 ) -> tuple[trimesh.Trimesh, int]:
     """``mesh`` plus the faces of ``earlier`` whose centre lies farther than ``distance_m``
-    from it; (the merged surface, the number of faces carried)."""
+    from it; (the merged surface, the number of faces carried). The earlier proxy's frontier
+    (``unobserved`` faces) is not carried: the new reconstruction has its own."""
     if distance_m <= 0 or len(earlier.faces) == 0:
         return mesh, 0
     from avr_mission.raycast import SceneIndex
 
     dist, _ = SceneIndex(mesh).closest_faces(earlier.triangles_center)
-    carry = dist > distance_m
+    carry = (dist > distance_m) & ~unobserved_faces(earlier)
     if not carry.any():
         return mesh, 0
     part = faces_subset(earlier, carry)
@@ -183,14 +184,20 @@ def with_earlier_faces(
     return merged, int(carry.sum())
 
 
+def inside_area(mesh: trimesh.Trimesh, area_en: FloatArray) -> NDArray[np.bool_]:
+    """(F,) bool: the faces of ``mesh`` whose centre lies inside the (east, north) polygon
+    ``area_en``."""
+    import shapely
+
+    c = np.asarray(mesh.triangles_center)
+    return np.asarray(shapely.contains_xy(shapely.Polygon(area_en), c[:, 0], c[:, 1]), bool)
+
+
 def crop_to_area(mesh: trimesh.Trimesh, area_en: FloatArray) -> tuple[trimesh.Trimesh, int]:
     """The faces of ``mesh`` whose centre lies inside the (east, north) polygon ``area_en``
     (the site: the ground and neighbours the photos also saw are not planned for); (the
     cropped surface, the number of faces dropped)."""
-    import shapely
-
-    c = np.asarray(mesh.triangles_center)
-    inside = shapely.contains_xy(shapely.Polygon(area_en), c[:, 0], c[:, 1])
+    inside = inside_area(mesh, area_en)
     return faces_subset(mesh, inside), int((~inside).sum())
 
 
@@ -239,10 +246,42 @@ def face_evidence(mesh: trimesh.Trimesh, points: Points, radius_m: float) -> dic
     }
 
 
-DENSE_PROPS = ("dense_views_mean", "dense_point_density_per_m2")
+DENSE_PROPS = ("dense_views_mean", "dense_point_density_per_m2", "unobserved")
 """The per-face properties a proxy from the dense mesh adds: the mean number of photos whose
 depth maps agreed on the fused points supporting the face (views that saw it and a depth that
-agreed), and the fused points per m^2 (also in ``point_density_per_m2``); 0 where none."""
+agreed), and the fused points per m^2 (also in ``point_density_per_m2``); 0 where none; and
+``unobserved``: 1 on the faces of the frontier (:mod:`avr_mission.recon.frontier`, where no
+photo has looked yet), 0 on the reconstructed surface."""
+
+
+def unobserved_faces(mesh: trimesh.Trimesh) -> NDArray[np.bool_]:
+    """(F,) bool: the faces a proxy read with trimesh marks ``unobserved`` (all False for a
+    proxy without the property)."""
+    data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data", {})
+    names = set(data.dtype.names or ()) if isinstance(data, np.ndarray) else set(data)
+    if "unobserved" not in names:
+        return np.zeros(len(mesh.faces), bool)
+    return np.asarray(data["unobserved"], dtype=np.float64).reshape(len(mesh.faces)) > 0.5
+
+
+def with_frontier(
+    surface: trimesh.Trimesh, frontier: trimesh.Trimesh, max_faces: int
+) -> tuple[trimesh.Trimesh, NDArray[np.bool_]]:
+    """``surface`` and the ``frontier`` faces (simplified to at most ``max_faces``) in one
+    mesh; (mesh, (F,) bool: the frontier's faces)."""
+    if len(frontier.faces) == 0:
+        return surface, np.zeros(len(surface.faces), bool)
+    if len(frontier.faces) > max_faces:
+        frontier = frontier.simplify_quadric_decimation(face_count=max_faces)
+    n_v = len(surface.vertices)
+    merged = trimesh.Trimesh(
+        np.vstack([surface.vertices, frontier.vertices]),
+        np.vstack([surface.faces, np.asarray(frontier.faces) + n_v]),
+        process=False,
+    )
+    flag = np.zeros(len(merged.faces), bool)
+    flag[len(surface.faces) :] = True
+    return merged, flag
 
 
 def dense_surface(mesh_path: Path, max_faces: int) -> trimesh.Trimesh:

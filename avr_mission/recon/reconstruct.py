@@ -25,20 +25,23 @@ from typing import Any
 import numpy as np
 import pycolmap
 import trimesh
+from numpy.typing import NDArray
 
 from avr_mission.config import Config, ReconConfig
 from avr_mission.errors import ReconstructionError
-from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.recon import REPORT_FORMAT, sfm
+from avr_mission.fileio import StagedDir, atomic_write_bytes, atomic_write_text
+from avr_mission.mesh import faces_subset
+from avr_mission.recon import REPORT_FORMAT, frontier, sfm
 from avr_mission.recon import dense as dense_step
 from avr_mission.recon.points import Points, points_of, read_points_ply, write_points_ply
 from avr_mission.recon.proxy import (
     build_proxy,
-    crop_to_area,
     dense_evidence,
     dense_surface,
     face_evidence,
+    inside_area,
     with_earlier_faces,
+    with_frontier,
     write_proxy_ply,
 )
 from avr_mission.recon.visits import Visit, read_visits
@@ -225,7 +228,7 @@ def reconstruct(
             write_points_ply(points, stage.path / "points.ply")
             site = _Site(from_recon, area, area_en, rec.num_reg_images())
             with steps.step("mesh"):
-                proxy, carried, outside = site.fit(build_proxy(points, kind, rc), kind, rc)
+                proxy, carried, outside, _ = site.fit(build_proxy(points, kind, rc), kind, rc)
                 evidence = face_evidence(proxy, points, rc.support_radius_m)
                 write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
             report = _report(visits, rec, points, model, steps.times_s, extracted, pairs, kind)
@@ -266,21 +269,29 @@ class _Site:
     registered: int
 
     def fit(
-        self, proxy: trimesh.Trimesh, kind: str, rc: ReconConfig
-    ) -> tuple[trimesh.Trimesh, int, int]:
+        self,
+        proxy: trimesh.Trimesh,
+        kind: str,
+        rc: ReconConfig,
+        unobserved: NDArray[np.bool_] | None = None,
+    ) -> tuple[trimesh.Trimesh, int, int, NDArray[np.bool_]]:
         """``proxy`` with the earlier proxy's faces it lacks, cropped to the area; (proxy,
-        faces carried, faces dropped outside the area)."""
+        faces carried, faces dropped outside the area, (F,) bool: which faces are the
+        frontier, from ``unobserved`` of the faces given)."""
+        flag = np.zeros(len(proxy.faces), bool) if unobserved is None else unobserved
         carried = 0
         if self.from_recon is not None and (Path(self.from_recon) / "proxy.ply").is_file():
             earlier = trimesh.load_mesh(
                 str(Path(self.from_recon) / "proxy.ply"), file_type="ply", process=False
             )
             proxy, carried = with_earlier_faces(proxy, earlier, rc.carry_distance_m)
+            flag = np.concatenate([flag, np.zeros(carried, bool)])
         outside = 0
         if self.area_en is not None:
             area_en = self.area_en
             (x0, y0), (x1, y1) = proxy.bounds[0, :2], proxy.bounds[1, :2]
-            proxy, outside = crop_to_area(proxy, area_en)
+            inside = inside_area(proxy, area_en)
+            proxy, outside, flag = faces_subset(proxy, inside), int((~inside).sum()), flag[inside]
             if len(proxy.faces) == 0:
                 (a0, b0), (a1, b1) = area_en.min(axis=0), area_en.max(axis=0)
                 raise ReconstructionError(
@@ -291,7 +302,7 @@ class _Site:
                     f"aligned to the site ({self.registered} photos registered): "
                     "fly with more overlap"
                 )
-        return proxy, carried, outside
+        return proxy, carried, outside, flag
 
 
 def _dense(
@@ -328,13 +339,31 @@ def _dense(
     else:
         report.pop("dense_skipped", None)
         t0 = time.perf_counter()
-        surface = dense_surface(out / dense_step.MESH, rc.proxy_max_faces)
-        proxy, carried, outside = site.fit(surface, "dense-mesh", rc)
         fused = read_points_ply(out / dense_step.POINTS)
+        front = frontier.frontier_surface(out / dense_step.DENSE_DIR, fused, rc)
+        report["times_s"]["dense_frontier"] = round(time.perf_counter() - t0, 3)
+        t0 = time.perf_counter()
+        if len(front.faces):
+            data = front.export(file_type="ply", encoding="binary")
+            if not isinstance(data, bytes):
+                raise ReconstructionError(f"{out / frontier.FRONTIER}: trimesh wrote no PLY")
+            atomic_write_bytes(out / frontier.FRONTIER, data)
+            result.files.append(out / frontier.FRONTIER)
+        surface = dense_surface(out / dense_step.MESH, rc.proxy_max_faces)
+        surface, unobserved = with_frontier(surface, front, rc.proxy_max_faces // 4)
+        proxy, carried, outside, unobserved = site.fit(surface, "dense-mesh", rc, unobserved)
         views = dense_step.read_visibility(out / dense_step.DENSE_DIR / "points.ply.vis")
         evidence = dense_evidence(proxy, points, fused, views, rc.support_radius_m)
+        evidence["unobserved"] = unobserved.astype(np.float64)
         write_proxy_ply(proxy, evidence, out / "proxy.ply")
         report["times_s"]["dense_proxy"] = round(time.perf_counter() - t0, 3)
+        report["frontier"] = {
+            "voxel_m": rc.frontier_voxel_m,
+            "faces": len(front.faces),
+            "area_m2": round(float(front.area), 1) if len(front.faces) else 0.0,
+            "proxy_faces_unobserved": int(unobserved.sum()),
+            "proxy_area_unobserved_m2": round(float(proxy.area_faces[unobserved].sum()), 1),
+        }
         report.update(
             model="dense",
             dense_points=dense_step.POINTS,
