@@ -457,6 +457,8 @@ def validate(cfg: Config) -> Config:
         if not 0.0 <= v <= 1.0:
             raise ConfigError(f"{src}: next.{key} = {v}: must be a share in [0, 1]")
     _positive(nx.min_point_density_per_m2, f"{src}: next.min_point_density_per_m2", True)
+    if not 0.0 <= nx.min_dense_density_share < 1.0:
+        raise ConfigError(f"{src}: next.min_dense_density_share must be in [0, 1)")
     _positive(nx.min_region_area_m2, f"{src}: next.min_region_area_m2", True)
     if nx.view_budget < 0:
         raise ConfigError(f"{src}: next.view_budget must be >= 0 (0 = planning.view_budget)")

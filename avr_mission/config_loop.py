@@ -24,6 +24,12 @@ class NextVisitConfig:
     min_point_density_per_m2: float = 5.0
     """Faces of the reconstruction's proxy with fewer reconstructed points per m^2 than this
     have thin support and get new views, however many views saw them."""
+    min_dense_density_share: float = 0.15
+    """With a dense proxy, faces whose fused points per m^2 fall below this share of the
+    median over its reconstructed faces have thin support too (the fused density follows the
+    photos' ground sampling, so a fixed count would not do: the demo's survey proxy has a
+    median of 148 per m^2, and 0.15 of it is 22); 0 keeps ``min_point_density_per_m2``
+    alone."""
     min_region_area_m2: float = 0.5
     """Connected low-quality regions smaller than this (m^2) are left alone (meshing noise)."""
     view_budget: int = 0

@@ -368,3 +368,34 @@ def test_bad_reconstruction_exits_2_and_touches_nothing(
     code, err = run()
     assert code == 2 and "report.json" in err and "reconstruct" in err
     assert _tree_hash(tmp_path) == before and not out.exists()
+
+
+def test_the_frontier_of_the_observed_space_gets_new_views(
+    site: dict[str, object], tmp_path: Path
+) -> None:
+    """Every face photographed and supported, but the north wall is the proxy's frontier
+    (``unobserved``: no photo has seen into the space behind it): next plans views of it,
+    and says why."""
+    mesh = site["mesh"]
+    assert isinstance(mesh, trimesh.Trimesh)
+    recon = _write_recon(
+        tmp_path,
+        mesh,
+        np.full(len(mesh.faces), DENSE),
+        [site["full"]],
+        site["origin"],  # type: ignore[list-item, arg-type]
+    )
+    north = mesh.face_normals[:, 1] > 0.5
+    evidence = _evidence(np.where(north, 0.0, DENSE))
+    evidence["unobserved"] = north.astype(np.float64)
+    write_proxy_ply(mesh, evidence, recon / "proxy.ply")
+    cfg_path = _config(tmp_path, "[next]\ntarget_share = 0.9\n")
+    out = tmp_path / "visit2"
+    assert main(["next", str(recon), "--config", str(cfg_path), "--out", str(out)]) == 0
+    doc = json.loads((out / "next.json").read_text())
+    assert doc["status"] == "planned"
+    wall = float(mesh.area_faces[north].sum())
+    assert doc["quality"]["area_unobserved_m2"] == pytest.approx(wall, rel=0.05)
+    rows = [r for r in doc["regions"] if r["area_unobserved_m2"] > 0]
+    assert sum(r["area_unobserved_m2"] for r in rows) == pytest.approx(wall, rel=0.05)
+    assert sum(r["area_seen_by_new_views_m2"] for r in rows) > 0.8 * wall

@@ -3,8 +3,10 @@
 A visible face is *deficient* when the photos taken so far leave it short of the paper's
 targets (|kappa(f)| < t or Q(f) < Q*) or when the reconstruction says its point support is
 thin (fewer than ``next.min_point_density_per_m2`` points per m^2), however many photos saw
-it. Deficient faces are grouped into regions connected across shared edges; regions smaller
-than ``next.min_region_area_m2`` are left alone.
+it, or when it is the frontier of the observed space (the proxy's ``unobserved`` faces: no
+photo has seen into the space behind them). Deficient faces are grouped into regions
+connected across shared edges; regions smaller than ``next.min_region_area_m2`` are left
+alone.
 """
 
 from __future__ import annotations
@@ -34,10 +36,13 @@ class Deficiency:
     """Q(f) < Q* (with at least t views: fewer views already count as ``few_views``)."""
     thin_support: BoolArray
     """The reconstruction's point density below the threshold."""
+    unobserved: BoolArray
+    """The frontier of the observed space (the proxy's ``unobserved`` faces): no photo has
+    seen into the space behind it yet."""
 
     @property
     def any(self) -> BoolArray:
-        return self.few_views | self.low_quality | self.thin_support
+        return self.few_views | self.low_quality | self.thin_support | self.unobserved
 
 
 def deficiency(
@@ -47,13 +52,31 @@ def deficiency(
     t: int,
     q_star: float,
     min_density_per_m2: float,
+    unobserved: BoolArray | None = None,
 ) -> Deficiency:
-    """Classify every face under the photos taken so far (``fq``) and the evidence."""
+    """Classify every face under the photos taken so far (``fq``) and the evidence
+    (``unobserved``: the proxy's frontier faces, none when None)."""
     kappa = np.asarray(fq.kappa)
     few = open_mask & (kappa < t)
     low = open_mask & ~few & (np.asarray(fq.quality) < q_star)
     thin = open_mask & (np.asarray(density_per_m2) < min_density_per_m2)
-    return Deficiency(few_views=few, low_quality=low, thin_support=thin)
+    front = open_mask & (np.zeros(len(kappa), bool) if unobserved is None else unobserved)
+    return Deficiency(few_views=few, low_quality=low, thin_support=thin, unobserved=front)
+
+
+def density_threshold(
+    evidence: dict[str, FloatArray], min_density_per_m2: float, dense_share: float
+) -> float:
+    """The point density (per m^2) below which a face has thin support: the fixed
+    ``min_density_per_m2``, or with a dense proxy ``dense_share`` of the median fused density
+    over its reconstructed faces when that is higher."""
+    dense = evidence.get("dense_point_density_per_m2")
+    if dense is None or dense_share <= 0:
+        return min_density_per_m2
+    seen = (dense > 0) & (evidence.get("unobserved", np.zeros(len(dense))) < 0.5)
+    if not seen.any():
+        return min_density_per_m2
+    return max(min_density_per_m2, dense_share * float(np.median(dense[seen])))
 
 
 def connected_regions(proxy: trimesh.Trimesh, mask: BoolArray) -> NDArray[np.int64]:
@@ -124,6 +147,7 @@ def region_table(
             "area_few_views_m2": float(w[why.few_views[f]].sum()),
             "area_low_quality_m2": float(w[why.low_quality[f]].sum()),
             "area_thin_support_m2": float(w[why.thin_support[f]].sum()),
+            "area_unobserved_m2": float(w[why.unobserved[f]].sum()),
             "planned": area >= min_area_m2,
             "new_views_seeing": views,
             "area_seen_by_new_views_m2": float(w[seen_by[f] > 0].sum()),

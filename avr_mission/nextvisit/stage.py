@@ -131,13 +131,18 @@ def next_visit(
             index, taken.positions_enu_m, taken.looks_enu, taken.camera, d, eps_d
         )
         fq_taken = _face_quality(vis_taken, index, taken.positions_enu_m, cfg)
+        min_density = regmod.density_threshold(
+            evidence, nx.min_point_density_per_m2, nx.min_dense_density_share
+        )
+        unobserved = evidence["unobserved"] > 0.5 if "unobserved" in evidence else None
         why = regmod.deficiency(
             fq_taken,
             evidence["point_density_per_m2"],
             open_mask,
             t,
             q_star,
-            nx.min_point_density_per_m2,
+            min_density,
+            unobserved,
         )
         labels = regmod.connected_regions(proxy, why.any)
         visits = visits_table(index, vis_taken, taken, open_mask, cfg)
@@ -151,6 +156,8 @@ def next_visit(
         "share_supported": visits[-1]["share_supported"],
         "share_good": share_good,
         "area_visible_m2": open_area,
+        "area_unobserved_m2": float(index.face_areas[why.unobserved].sum()),
+        "min_point_density_per_m2": min_density,
         "photos": len(taken.names),
         "photos_registered": int(taken.registered.sum()),
     }
@@ -314,7 +321,9 @@ def _new_views(
     taken as the existing views. Then, with what is left of the budget, the faces with thin
     point support that the model finds covered: the photos that saw them gave no points, so
     they do not count there; only the new views do (the search counts views itself, so this
-    is a second search with the new views as the existing ones).
+    is a second search with the new views as the existing ones). The frontier's faces
+    (``unobserved``) that the photos taken already face go with them: those photos saw no
+    depth there.
     """
     p = resolved_params(cfg)
     pl = cfg.planning
@@ -325,7 +334,7 @@ def _new_views(
     budget = cfg.next.view_budget or pl.view_budget
     limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
     short = (why.few_views | why.low_quality) & planned
-    thin_only = why.thin_support & planned & ~short
+    thin_only = (why.thin_support | why.unobserved) & planned & ~short
     new_views: list[View] = []
     rects: list[Rectangle] = []
     for base, deficient in ((existing, short), ([], thin_only)):
