@@ -472,8 +472,9 @@ def validate(cfg: Config) -> Config:
     _positive(rc.carry_distance_m, f"{src}: recon.carry_distance_m", True)
     _positive(rc.frontier_voxel_m, f"{src}: recon.frontier_voxel_m", True)
     _positive(rc.frontier_max_gap_m, f"{src}: recon.frontier_max_gap_m")
-    if rc.frontier_min_voxels < 1:
-        raise ConfigError(f"{src}: recon.frontier_min_voxels must be >= 1")
+    for key in ("frontier_min_voxels", "frontier_min_free_views", "frontier_min_points"):
+        if getattr(rc, key) < 1:
+            raise ConfigError(f"{src}: recon.{key} must be >= 1")
     if not 1.0 < rc.global_ba_growth <= 10.0:
         raise ConfigError(f"{src}: recon.global_ba_growth must be in (1, 10]")
     if rc.sift_first_octave not in (-1, 0, 1):

@@ -138,6 +138,12 @@ class ReconConfig:
     frontier_max_gap_m: float = 2.0
     """Only unknown voxels within this distance (metres) of reconstructed points are frontier
     (a gap in the site, not the sky or the space beyond the photos)."""
+    frontier_min_free_views: int = 2
+    """A voxel is seen free when at least this many photos saw past it (a wrong depth of one
+    depth map must not carve the ground away)."""
+    frontier_min_points: int = 3
+    """A voxel is occupied when at least this many fused points lie in it (one stray point is
+    not a surface)."""
     frontier_min_voxels: int = 8
     """Unknown pockets of fewer voxels than this are holes of the depth maps, taken as free."""
 

@@ -69,8 +69,8 @@ def _points(views: list[tuple[dm.View, dm.Depth]]) -> np.ndarray:
 def _nadir(index: SceneIndex) -> list[tuple[dm.View, dm.Depth]]:
     return [
         _photo(index, np.array([x, y, 15.0]), np.array([x, y, 0.0]))
-        for x in (-8.0, 0.0, 8.0)
-        for y in (-8.0, 0.0, 8.0)
+        for x in (-8.0, -4.0, 0.0, 4.0, 8.0)
+        for y in (-8.0, -4.0, 0.0, 4.0, 8.0)
     ]
 
 
@@ -102,7 +102,7 @@ def test_a_nadir_survey_leaves_the_space_under_a_canopy_unknown_and_its_frontier
     states, origin, voxel = carve(views, xyz, RC)
     centre = np.floor((np.array([0.0, 0.0, 2.0]) - origin) / voxel).astype(int)
     assert states[tuple(centre)] == UNKNOWN  # under the canopy: no photo saw it
-    open_air = np.floor((np.array([12.0, 12.0, 2.0]) - origin) / voxel).astype(int)
+    open_air = np.floor((np.array([4.0, 9.0, 2.0]) - origin) / voxel).astype(int)
     assert states[tuple(open_air)] == FREE
     ground = np.floor((np.array([12.0, 12.0, 0.01]) - origin) / voxel).astype(int)
     assert states[tuple(ground)] == OCCUPIED

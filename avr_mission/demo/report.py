@@ -138,6 +138,14 @@ def report_markdown(run: DemoRun, cfg: Config, plots: list[str]) -> str:
         for i, verdict in enumerate(run.verdicts):
             when = "before visit 3" if i == 0 and len(run.verdicts) > 1 else "after the last visit"
             lines.append(f"- `next` {when}: **{verdict['status']}**: {verdict['reason']}")
+            q = verdict.get("quality") or {}
+            if "area_unobserved_m2" in q:
+                lines.append(
+                    f"  The proxy's frontier (no photo has seen into the space behind it): "
+                    f"{q['area_unobserved_m2']:,.0f} m^2 of the {q['area_visible_m2']:,.0f} "
+                    f"m^2 visible; thin support below {q['min_point_density_per_m2']:.0f} "
+                    "points per m^2."
+                )
         lines += [""]
     lines += [
         "## Time per stage",

@@ -31,7 +31,7 @@ from avr_mission.fileio import read_json
 from avr_mission.geo import Origin
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import REPORT_FORMAT
-from avr_mission.recon.proxy import EVIDENCE_PROPS
+from avr_mission.recon.proxy import DENSE_PROPS, EVIDENCE_PROPS
 
 log = logging.getLogger(__name__)
 
@@ -282,8 +282,9 @@ def read_face_evidence(path: Path) -> tuple[trimesh.Trimesh, dict[str, FloatArra
     props = {
         k: np.asarray(data[k], dtype=np.float64).reshape(len(raw.faces)) for k in EVIDENCE_PROPS
     }
-    if "unobserved" in names:  # the frontier's faces (a dense proxy; see recon.frontier)
-        props["unobserved"] = np.asarray(data["unobserved"], np.float64).reshape(len(raw.faces))
+    for k in DENSE_PROPS:  # a dense proxy's (``unobserved``: the frontier, recon.frontier)
+        if k in names:
+            props[k] = np.asarray(data[k], dtype=np.float64).reshape(len(raw.faces))
     for k, v in props.items():
         if not np.isfinite(v).all():
             raise NextVisitError(f"{path}: face property {k} has NaN or infinite values")

@@ -9,9 +9,10 @@ missing). This module gives that unknown space a surface the planner can aim at.
 Space carving by the depth maps, in the site's box of voxels (occupancy mapping's three
 states, as in OctoMap):
 
-- *occupied*: a fused point lies in the voxel;
-- *free*: some photo saw past it (its centre projects into the photo's geometric depth map on
-  a pixel whose depth lies more than a voxel beyond it);
+- *occupied*: at least ``recon.frontier_min_points`` fused points lie in the voxel;
+- *free*: at least ``recon.frontier_min_free_views`` photos saw past it (its centre projects
+  into the photo's geometric depth map on a pixel whose depth lies more than a voxel beyond
+  it); one is not enough: a wrong depth of one map would carve the ground away;
 - *unknown*: neither.
 
 The faces between free and unknown voxels are the frontier (Yamauchi's frontier-based
@@ -91,18 +92,20 @@ def carve(
     """The voxel states around the fused points ``xyz`` ((n, 3) float, ENU metres) seen by
     ``views`` (each photo with its (h, w) depth map, 0 where none): (states (nx, ny, nz)
     uint8 of UNKNOWN / FREE / OCCUPIED, origin (3,) ENU metres, voxel edge metres)."""
+    lo, hi = np.percentile(xyz, [0.1, 99.9], axis=0)  # a stray depth must not size the box
+    xyz = xyz[np.all((xyz >= lo) & (xyz <= hi), axis=1)]
     origin, shape, voxel = _grid(xyz, rc.frontier_voxel_m, rc.frontier_max_gap_m)
     states = np.zeros(shape, np.uint8)
-    ijk = np.floor((xyz - origin) / voxel).astype(np.int64)
     axes = [np.arange(s) for s in shape]
     centres = (origin + (np.stack(np.meshgrid(*axes, indexing="ij"), -1) + 0.5) * voxel).reshape(
         -1, 3
     )
-    free = np.zeros(len(centres), bool)
+    need = rc.frontier_min_free_views
+    seen_past = np.zeros(len(centres), np.uint8)
     for view, depth in views:
         h, w = depth.shape
         P = (view.K @ np.hstack([view.R, view.t[:, None]])).astype(np.float32)
-        todo = np.flatnonzero(~free)
+        todo = np.flatnonzero(seen_past < need)
         for s in range(0, len(todo), 1 << 20):
             idx = todo[s : s + (1 << 20)]
             uvz = centres[idx].astype(np.float32) @ P[:, :3].T + P[:, 3]
@@ -114,9 +117,12 @@ def carve(
             inside = ahead & (col >= 0) & (col < w) & (row >= 0) & (row < h)
             k = np.flatnonzero(inside)
             d = depth[row[k].astype(np.int64), col[k].astype(np.int64)]
-            free[idx[k[(d > 0) & (z[k] < d - voxel)]]] = True
-    states.reshape(-1)[free] = FREE
-    states[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = OCCUPIED
+            seen_past[idx[k[(d > 0) & (z[k] < d - voxel)]]] += 1
+    states.reshape(-1)[seen_past >= need] = FREE
+    ijk = np.floor((xyz - origin) / voxel).astype(np.int64)
+    flat = np.ravel_multi_index(ijk.T, shape)
+    points_in = np.bincount(flat, minlength=states.size)
+    states.reshape(-1)[points_in >= rc.frontier_min_points] = OCCUPIED
     # unknown pockets too small to be a gap of the site: holes of the depth maps
     labels, n = ndimage.label(states == UNKNOWN)
     if n:
@@ -124,6 +130,15 @@ def carve(
         small = sizes < rc.frontier_min_voxels
         small[0] = False
         states[small[labels]] = FREE
+    # free space no photo could have flown in (a pocket below the ground that wrong depths
+    # of a few maps carved) is not where a camera can look from: only the free space open to
+    # the top of the box, where the photos were taken, stays free
+    labels, n = ndimage.label(states == FREE)
+    if n:
+        open_top = np.zeros(n + 1, bool)
+        open_top[np.unique(labels[:, :, -1])] = True
+        open_top[0] = False
+        states[(labels > 0) & ~open_top[labels]] = UNKNOWN
     return states, origin, voxel
 
 
