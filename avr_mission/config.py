@@ -185,6 +185,14 @@ class TilesConfig:
     site home) only if the way there and back, 2 x the distance to the core's farthest corner
     at planning.cruise_speed_m_s, takes at most this share of a flight's usable time
     (mission.flight_time_budget_s less the battery reserve)."""
+    recon_overlap_m: float | None = None
+    """``reconstruct --tiles``: a tile's partition takes the photos whose logged camera (east,
+    north) lies within this many metres of the tile's core, so neighbouring partitions share
+    the photos over their seam; default: the plan's tile overlap (plan.json ``overlap_m``)."""
+    recon_centre_tolerance_m: float = 0.2
+    """``reconstruct --tiles``: two partitions must place the photos they share with camera
+    centres at most this far apart, metres; farther, the run warns and report.json flags the
+    pair (``tiles.pairs``, ``tiles.centres_agree``)."""
 
 
 @dataclass(frozen=True)
@@ -404,6 +412,8 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(
             f"{src}: tiles.max_transit_share = {cfg.tiles.max_transit_share}: must be in (0, 1)"
         )
+    _positive(cfg.tiles.recon_overlap_m, f"{src}: tiles.recon_overlap_m", allow_zero=True)
+    _positive(cfg.tiles.recon_centre_tolerance_m, f"{src}: tiles.recon_centre_tolerance_m")
     sched = cfg.cluster.scheduler
     if sched and not sched.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
         raise ConfigError(

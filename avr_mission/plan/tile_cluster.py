@@ -16,26 +16,22 @@ allowed-failures`` times); a task that fails for bad input stops the run.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
-import pickle
 import socket
-import subprocess
-import sys
 import tempfile
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from avr_mission.cluster import MEMORY, as_finished, client_for, dashboard, killed_worker, run_child
 from avr_mission.config import Config
 from avr_mission.errors import AvrMissionError, ClusterError, TileError
 
+__all__ = ["MEMORY", "client_for", "dashboard", "find_spots", "run_tile", "run_tiles"]
+
 log = logging.getLogger(__name__)
 
-MEMORY = "MEMORY"
-"""The Dask worker resource that holds memory, in bytes."""
 INPUTS = ("task.json", "proxy.ply")
 """A tile task's input files (the folder's contents it carries)."""
 WORKER_SHARE = 0.8
@@ -47,76 +43,20 @@ def run_tile(inputs: dict[str, bytes], plot: bool) -> dict[str, Any]:
 
     Returns ``{"files": {name: bytes}, "host": ...}``. Raises the tile's own
     :class:`AvrMissionError` when its input is bad, RuntimeError when its process crashed."""
-    from avr_mission.plan.tile_task import ERROR_FILE, FAILED, NO_PLOT
+    from avr_mission.plan.tile_task import NO_PLOT
 
-    root = str(Path(__file__).resolve().parents[2])  # the task's process runs this code
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
     with tempfile.TemporaryDirectory(prefix="avr-tile-") as tmp:
         folder = Path(tmp)
         for name, data in inputs.items():
             (folder / name).write_bytes(data)
-        cmd = [sys.executable, "-m", "avr_mission.plan.tile_task", str(folder)]
-        proc = subprocess.run(
-            cmd + ([] if plot else [NO_PLOT]), capture_output=True, text=True, env=env
-        )
-        error = folder / ERROR_FILE
-        if proc.returncode == FAILED and error.exists():
-            raise pickle.loads(error.read_bytes())
-        if proc.returncode != 0:
-            tail = proc.stderr.strip().splitlines()[-20:]
-            raise RuntimeError(f"tile process exited {proc.returncode}:\n" + "\n".join(tail))
+        args = [] if plot else [NO_PLOT]
+        run_child("avr_mission.plan.tile_task", folder, args, "tile")
         files = {
             p.name: p.read_bytes()
             for p in sorted(folder.iterdir())
             if p.is_file() and p.name not in inputs
         }
     return {"files": files, "host": socket.gethostname()}
-
-
-@contextlib.contextmanager
-def client_for(cfg: Config, jobs: int, worker_bytes: float) -> Iterator[Any]:
-    """A Dask client: to ``cluster.scheduler`` when set, else to an embedded LocalCluster of
-    ``jobs`` worker processes (one thread each) holding ``worker_bytes`` of MEMORY each.
-    Leaving the block closes the client and an embedded cluster (its workers end)."""
-    from distributed import Client, LocalCluster
-
-    addr, wait_s = cfg.cluster.scheduler, cfg.cluster.connect_timeout_s
-    # distributed logs its life at INFO on its own logger; a tile's failure is reported once,
-    # by the plan, not by every component that saw it
-    logging.getLogger("distributed").setLevel(max(logging.WARNING, log.getEffectiveLevel()))
-    if not addr:
-        with (
-            LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                memory_limit=0,  # memory is the MEMORY resource; the tile runs in a child
-                resources={MEMORY: worker_bytes},
-                host="127.0.0.1",
-                dashboard_address=":0",
-                silence_logs=logging.CRITICAL,
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            yield client
-        return
-    try:
-        client = Client(addr, timeout=wait_s)
-    except (OSError, TimeoutError) as exc:
-        raise ClusterError(
-            f"cluster.scheduler {addr}: no Dask scheduler answered within {wait_s:g} s "
-            f"({type(exc).__name__}); start one with `dask scheduler` or drop --scheduler"
-        ) from exc
-    with client:
-        try:
-            client.wait_for_workers(1, timeout=wait_s)
-        except TimeoutError as exc:
-            raise ClusterError(
-                f"cluster.scheduler {addr}: no worker joined within {wait_s:g} s; start "
-                f"workers with `dask worker {addr} --nthreads 1`"
-            ) from exc
-        yield client
 
 
 async def _declare_memory(dask_worker: Any, share: float) -> float:
@@ -140,12 +80,6 @@ def worker_memory(client: Any) -> dict[str, tuple[float, int]]:
         held = declared.get(addr, (w.get("resources") or {}).get(MEMORY, 0.0))
         out[addr] = (float(held), int(w.get("nthreads") or 1))
     return out
-
-
-def dashboard(client: Any) -> str:
-    """The cluster's dashboard address, or a line saying it has none."""
-    services = client.scheduler_info(n_workers=0).get("services") or {}
-    return str(client.dashboard_link) if "dashboard" in services else "no dashboard"
 
 
 def _spot(ply: bytes, config: dict[str, Any], tile: Any) -> tuple[float, float, float] | None:
@@ -196,10 +130,9 @@ def run_tiles(
 
     The first tile that fails for bad input raises :class:`TileError` (naming it) and cancels
     the rest; a tile whose workers kept dying raises :class:`ClusterError`."""
-    from distributed import as_completed
-
     run = uuid.uuid4().hex[:8]
-    futures: dict[Any, Path] = {}
+    futures: dict[Any, str] = {}
+    by_name = {f.name: f for f in folders}
     for f in folders:
         inputs = {n: (f / n).read_bytes() for n in INPUTS}
         fut = client.submit(
@@ -210,31 +143,21 @@ def run_tiles(
             resources={MEMORY: need_bytes[f.name]},
             pure=False,
         )
-        futures[fut] = f
-    total, done = len(folders), 0
+        futures[fut] = f.name
     out: dict[str, dict[str, Any]] = {}
-    try:
-        for fut in as_completed(list(futures)):
-            folder = futures[fut]
-            if fut.status != "finished":
-                raise _failure(folder.name, fut.exception())
-            result = fut.result()
-            for name, data in result["files"].items():
-                (folder / name).write_bytes(data)  # inside OUT's staged folder
-            out[folder.name] = {"host": result["host"]}
-            done += 1
-            report(f"tile {folder.name} done", done, total)
-    finally:
-        client.cancel(list(futures), force=True)
+    for done, (name, result) in enumerate(as_finished(client, futures, _failure), start=1):
+        folder = by_name[name]
+        for fname, data in result["files"].items():
+            (folder / fname).write_bytes(data)  # inside OUT's staged folder
+        out[name] = {"host": result["host"]}
+        report(f"tile {name} done", done, len(folders))
     return out
 
 
 def _failure(name: str, exc: BaseException | None) -> BaseException:
-    from distributed.scheduler import KilledWorker
-
     if isinstance(exc, AvrMissionError):
         return TileError(name, exc)
-    if isinstance(exc, KilledWorker):
+    if killed_worker(exc):
         return ClusterError(
             f"tile {name}: every worker that took it died ({exc}); look for workers killed "
             "for memory, or raise distributed.scheduler.allowed-failures"

@@ -12,30 +12,14 @@ worker dies (a killed worker must not leave its tile running).
 from __future__ import annotations
 
 import argparse
-import os
-import pickle
 import sys
-import threading
-import time
 from pathlib import Path
 
-FAILED = 3
-"""Exit status of a task that failed for bad input (the error is in ERROR_FILE)."""
-ERROR_FILE = "error.pickle"
-"""The failed task's error, pickled, for its worker to raise again."""
+from avr_mission.cluster import ERROR_FILE, FAILED, child_main
+
+__all__ = ["ERROR_FILE", "FAILED", "NO_PLOT", "main"]
+
 NO_PLOT = "--no-plot"
-
-
-def _die_with(parent_pid: int, period_s: float = 0.5) -> None:
-    """Exit as soon as the process that started this one is gone (then the parent is init)."""
-
-    def watch() -> None:
-        while True:
-            if os.getppid() != parent_pid:
-                os._exit(137)
-            time.sleep(period_s)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,18 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("folder", type=Path)
     ap.add_argument(NO_PLOT, dest="plot", action="store_false")
     args = ap.parse_args(argv)
-    _die_with(os.getppid())
-    from avr_mission.errors import AvrMissionError
-    from avr_mission.fileio import atomic_write_bytes
-    from avr_mission.plan import memory, tiles
 
-    memory.reset_peak_rss()
-    try:
+    def work() -> None:
+        from avr_mission.plan import memory, tiles
+
+        memory.reset_peak_rss()
         tiles.plan_tile(args.folder, plot=args.plot)
-    except AvrMissionError as exc:
-        atomic_write_bytes(args.folder / ERROR_FILE, pickle.dumps(exc))
-        return FAILED
-    return 0
+
+    return child_main(args.folder, work)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,78 @@ def _pct(v: float | None) -> str:
     return "-" if v is None else f"{v * 100:.1f} %"
 
 
+def _tiled(
+    visits: list[Path],
+    out: Path,
+    cfg: Any,
+    plan: Path,
+    mesh: str | None,
+    area: Path | None,
+    from_recon: Path | None,
+    resume: bool,
+    sparse: bool,
+) -> Any:
+    """``reconstruct --tiles``: the partitions on Dask with a bar counting those done."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from avr_mission.errors import ConfigError
+    from avr_mission.recon.tiles import reconstruct_tiled
+
+    if from_recon is not None or resume:
+        raise ConfigError(
+            "--tiles: --from and --resume are for a reconstruction in one piece; "
+            "reconstruct every visit of the tiled site again with --tiles"
+        )
+    err = Console(stderr=True, soft_wrap=True)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
+    with Progress(*columns, TimeElapsedColumn(), console=err, transient=True) as bar:
+        task = bar.add_task("partitions", total=None)
+
+        def report(text: str, done: int, total: int) -> None:
+            bar.update(task, description=text, completed=done, total=total)
+
+        def notify(line: str) -> None:
+            bar.console.print(line, highlight=False)
+
+        result = reconstruct_tiled(
+            visits, out, cfg, plan, mesh_kind=mesh, area=area, progress=report, notify=notify
+        )
+    if not sparse and cfg.recon.dense:
+        result.dense_skipped = (
+            "a tiled reconstruction is sparse (the partitions' dense models are not merged)"
+        )
+    return result
+
+
+def _tiles_table(t: dict[str, Any]) -> Table:
+    """Per partition: photos, registered, models, time; per pair the shared camera centres."""
+    table = Table(
+        title=f"partitions (overlap {t['overlap_m']:g} m, {t['cluster']['scheduler']} cluster)"
+    )
+    for col in ("tile", "photos", "registered", "models", "points", "s", "GiB"):
+        table.add_column(col, justify="right")
+    for p in t["partitions"]:
+        table.add_row(
+            p["tile"],
+            str(p["photos"]),
+            str(p["registered"]),
+            _models(p["models"]),
+            str(p["points"]),
+            _fmt(p["time_s"], ".1f"),
+            _fmt(p["memory_peak_gib"], ".2f"),
+        )
+    gaps = [
+        f"{a}-{b}: {q['registered_in_both']} shared, max {_fmt(q['centre_gap_max_m'], '.3f')} m"
+        for q in t["pairs"]
+        for a, b in [q["tiles"]]
+    ]
+    verdict = "agree" if t["centres_agree"] else "DO NOT agree"
+    table.caption = (
+        f"shared camera centres {verdict} (limit {t['centre_tolerance_m']:g} m): " + "; ".join(gaps)
+    )
+    return table
+
+
 def register(app: typer.Typer) -> None:
     """Add ``reconstruct`` and ``evaluate`` to the CLI."""
 
@@ -78,6 +150,26 @@ def register(app: typer.Typer) -> None:
                 help="The site's polygon (GeoJSON or KML): the proxy keeps only the faces over it.",
             ),
         ] = None,
+        tiles: Annotated[
+            Path | None,
+            typer.Option(
+                "--tiles",
+                help="The site's tiled plan (PLAN_OUT/plan.json): reconstruct the photos per "
+                "tile (core + tiles.recon_overlap_m) on Dask and merge them into one model.",
+            ),
+        ] = None,
+        jobs: Annotated[
+            int | None,
+            typer.Option("--jobs", "-j", help="With --tiles: partitions at once (tiles.jobs)."),
+        ] = None,
+        scheduler: Annotated[
+            str | None,
+            typer.Option(
+                "--scheduler",
+                help="With --tiles: reconstruct on the running Dask cluster at this address "
+                "(tcp://HOST:8786; cluster.scheduler); default: an embedded local cluster.",
+            ),
+        ] = None,
     ) -> None:
         """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json."""  # noqa: E501
         from avr_mission import config as cfgmod
@@ -87,17 +179,27 @@ def register(app: typer.Typer) -> None:
         if mesh not in (None, "heightfield", "poisson", "auto"):
             raise ConfigError(f"--mesh {mesh}: give heightfield, poisson or auto")
         cfg = cfgmod.load_config(config)
-        result = run(
-            visits,
-            out,
-            cfg,
-            from_recon=from_recon,
-            dense=False if sparse else None,
-            mesh_kind=mesh,
-            progress=True,
-            area=area,
-            resume=resume,
-        )
+        if jobs is not None:
+            cfg = cfgmod.replace(cfg, "tiles", jobs=jobs)
+        if scheduler is not None:
+            cfg = cfgmod.replace(cfg, "cluster", scheduler=scheduler)
+        result: Any
+        if tiles is not None:
+            result = _tiled(visits, out, cfg, tiles, mesh, area, from_recon, resume, sparse)
+        else:
+            if jobs is not None or scheduler is not None:
+                raise ConfigError("--jobs and --scheduler reconstruct tiles: give --tiles too")
+            result = run(
+                visits,
+                out,
+                cfg,
+                from_recon=from_recon,
+                dense=False if sparse else None,
+                mesh_kind=mesh,
+                progress=True,
+                area=area,
+                resume=resume,
+            )
         r = result.report
         table = Table(title=f"reconstruction: {out}")
         table.add_column("")
@@ -132,6 +234,8 @@ def register(app: typer.Typer) -> None:
             table.add_row(*row)
         table.caption = "files: " + ", ".join(str(p.relative_to(out)) for p in result.files)
         console.print(table)
+        if "tiles" in r:
+            console.print(_tiles_table(r["tiles"]))
         for warning in r.get("warnings", []):
             console.print(f"[bold yellow]warning[/]: {warning}")
         if r["model"] == "sparse":

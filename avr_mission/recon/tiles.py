@@ -1,0 +1,624 @@
+"""A tiled site's visits reconstructed per tile on Dask, and merged into one site model in ENU.
+
+``avr-mission reconstruct VISIT... --out RECON --tiles PLAN/plan.json``:
+
+1. **Partition.** The tile layout comes from the tiled plan (``OUT/plan.json``, format
+   ``avr-mission-tiled-plan``: each tile's ``core_enu_m``). A photo belongs to every partition
+   whose square, its tile's core grown by ``tiles.recon_overlap_m`` (default the plan's
+   ``overlap_m``), holds its logged camera position (east, north); a photo in no square goes
+   to the partition of the nearest core, so none is lost. Neighbouring partitions share the
+   photos over their seam.
+2. **Reconstruct.** Each partition is one Dask task (:mod:`avr_mission.cluster`: an embedded
+   LocalCluster of ``tiles.jobs`` workers, or the running cluster at ``cluster.scheduler``).
+   The task carries its photos (bytes) and its visits' ``photos.json`` (the partition's
+   entries); on the worker a fresh process (:mod:`avr_mission.recon.partition_task`) runs the
+   ordinary pipeline (:func:`reconstruct.reconstruct`: pycolmap, every model aligned to ENU by
+   its pose priors), sparse; the task returns the output files (no database).
+3. **Merge.** One COLMAP model in ENU, ``sparse/0``: every photo once, its pose from the
+   partition whose core is nearest its camera (of those that registered it), its keypoints
+   from every partition that registered it; each 3D point from the partition whose core is
+   nearest it (so the overlaps are not counted twice), with its track. ``points.ply`` is that
+   model's points, ``proxy.ply`` is meshed again from them (:func:`proxy.build_proxy`), and
+   ``report.json`` is the ordinary report plus ``tiles``: per partition its photos,
+   registered photos and models, and per pair of partitions the distance between the camera
+   centres of the photos they share (max, median), against ``tiles.recon_centre_tolerance_m``.
+   Each partition's own outputs are kept under ``RECON/tiles/NNN/``.
+
+``evaluate`` and ``next`` read the merged folder as any reconstruction (``docs/CONTRACTS.md``
+section 2); it has no ``database.db``, so ``--from`` it is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import re
+import shutil
+import socket
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pycolmap
+
+from avr_mission.config import Config, config_to_dict
+from avr_mission.errors import AvrMissionError, ClusterError, ReconstructionError
+from avr_mission.fileio import StagedDir, atomic_write_text
+from avr_mission.recon import REPORT_FORMAT
+from avr_mission.recon.visits import Photo, Visit, read_visits
+
+log = logging.getLogger(__name__)
+
+TILED_PLAN_FORMAT = "avr-mission-tiled-plan"
+"""The format of a tiled plan's ``OUT/plan.json`` (:data:`plan.tile_site.TILED_FORMAT`)."""
+TASK_FILE = "task.json"
+VISITS_DIR = "visits"
+OUT_DIR = "out"
+PARTITION_FILE = "partition.json"
+"""What the partition's process measured (time, peak memory), beside its outputs."""
+KEPT = ("sparse/0/", "points.ply", "proxy.ply", "report.json", PARTITION_FILE)
+"""The partition outputs a task returns (its database stays on the worker)."""
+Box = tuple[float, float, float, float]
+
+
+class PartitionError(ReconstructionError):
+    """One partition of a tiled reconstruction failed; the message names its tile, one line."""
+
+
+@dataclass(frozen=True)
+class TileBox:
+    """One tile of the plan's layout: its folder name and core (x0, y0, x1, y1), ENU m."""
+
+    name: str
+    core: Box
+    ij: tuple[int, int]
+
+
+@dataclass
+class Partition:
+    """One tile's share of the photos."""
+
+    tile: TileBox
+    square: Box
+    """The core grown by the overlap: the photos whose camera lies in it."""
+    photos: list[Photo] = field(default_factory=list)
+
+
+@dataclass
+class TiledRecon:
+    """What a tiled ``reconstruct`` wrote (as :class:`reconstruct.ReconResult`)."""
+
+    out: Path
+    report: dict[str, Any]
+    dense_skipped: str | None = None
+    files: list[Path] = field(default_factory=list)
+
+
+def read_layout(plan: Path) -> tuple[list[TileBox], float, dict[str, Any]]:
+    """The tiles (name, core), the overlap and the origin of a tiled plan's ``plan.json``.
+
+    Raises :class:`ReconstructionError` naming the file and what to give instead."""
+    plan = Path(plan)
+    try:
+        raw = json.loads(plan.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ReconstructionError(
+            f"{plan}: missing; give --tiles the plan.json of a tiled `avr-mission plan`"
+        ) from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ReconstructionError(f"{plan}: not readable JSON ({exc})") from None
+    if not isinstance(raw, dict) or raw.get("format") != TILED_PLAN_FORMAT:
+        got = raw.get("format") if isinstance(raw, dict) else None
+        raise ReconstructionError(
+            f"{plan}: format {got!r}, not {TILED_PLAN_FORMAT!r}; give --tiles the site's "
+            "plan.json of a tiled plan (plan --tile-m), not a tile's"
+        )
+    tiles: list[TileBox] = []
+    try:
+        for row in raw["tiles"]:
+            core = tuple(float(v) for v in row["core_enu_m"])
+            if len(core) != 4 or not (core[0] < core[2] and core[1] < core[3]):
+                raise ValueError(f"core_enu_m {list(core)}")
+            name = str(row.get("folder", f"tiles/{int(row['id']):03d}")).removeprefix("tiles/")
+            ij = tuple(int(v) for v in row.get("ij", (len(tiles), 0)))
+            tiles.append(TileBox(name, (core[0], core[1], core[2], core[3]), (ij[0], ij[1])))
+        overlap = float(raw["overlap_m"])
+        origin = dict(raw["origin"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ReconstructionError(
+            f"{plan}: 'tiles' rows need core_enu_m [x0, y0, x1, y1], and the plan "
+            f"overlap_m and origin ({type(exc).__name__}: {exc}); plan the site again"
+        ) from None
+    if not tiles:
+        raise ReconstructionError(f"{plan}: lists no tile; plan the site again")
+    return tiles, overlap, origin
+
+
+def _box_distance(xy: np.ndarray, box: Box) -> np.ndarray:
+    """(n,) distance of the (n, 2) points to the rectangle, 0 inside."""
+    dx = np.maximum(np.maximum(box[0] - xy[:, 0], xy[:, 0] - box[2]), 0.0)
+    dy = np.maximum(np.maximum(box[1] - xy[:, 1], xy[:, 1] - box[3]), 0.0)
+    return np.hypot(dx, dy)
+
+
+def nearest_core(xy: np.ndarray, cores: list[Box]) -> np.ndarray:
+    """(n,) index of the core nearest each (n, 2) point (the first of those it lies in)."""
+    if len(xy) == 0:
+        return np.zeros(0, dtype=np.int64)
+    d = np.stack([_box_distance(np.asarray(xy, float), c) for c in cores])
+    return np.asarray(np.argmin(d, axis=0), dtype=np.int64)
+
+
+def partition_photos(
+    photos: list[Photo], tiles: list[TileBox], overlap_m: float
+) -> list[Partition]:
+    """Each tile's photos: those whose logged camera (east, north) lies in its core grown by
+    ``overlap_m``; a photo in none goes to the tile of the nearest core. Tiles with no photo
+    are left out."""
+    from avr_mission.plan.tile_layout import grow
+
+    parts = [Partition(t, grow(t.core, overlap_m)) for t in tiles]
+    xy = np.array([p.prior_position_enu_m[:2] for p in photos], dtype=np.float64).reshape(-1, 2)
+    placed = np.zeros(len(photos), dtype=bool)
+    for part in parts:
+        inside = _box_distance(xy, part.square) == 0.0
+        part.photos = [p for p, k in zip(photos, inside, strict=True) if k]
+        placed |= inside
+    for k in np.flatnonzero(~placed):
+        parts[int(nearest_core(xy[k : k + 1], [t.core for t in tiles])[0])].photos.append(photos[k])
+    order = {p.name: i for i, p in enumerate(photos)}
+    for part in parts:
+        part.photos.sort(key=lambda p: order[p.name])
+    return [p for p in parts if p.photos]
+
+
+def task_inputs(part: Partition, visits: list[Visit], cfg: Config, kind: str) -> dict[str, bytes]:
+    """A partition task's inputs: ``task.json``, and per visit with photos in the partition
+    its ``photos.json`` (the partition's entries only) and those photos' bytes."""
+    files: dict[str, bytes] = {}
+    names: list[str] = []
+    for v in visits:
+        mine = [p for p in part.photos if p.visit == visits.index(v)]
+        if not mine:
+            continue
+        names.append(v.name)
+        manifest = dict(v.manifest)
+        manifest["photos"] = [p.entry for p in mine]
+        files[f"{VISITS_DIR}/{v.name}/photos.json"] = json.dumps(manifest, indent=1).encode()
+        for p in mine:
+            files[f"{VISITS_DIR}/{v.name}/photos/{p.file.name}"] = p.file.read_bytes()
+    task = {
+        "format": "avr-mission partition task",
+        "tile": part.tile.name,
+        "visits": names,
+        "mesh": kind,
+        "config": config_to_dict(cfg),
+    }
+    files[TASK_FILE] = json.dumps(task, indent=1).encode()
+    return files
+
+
+def run_partition(inputs: dict[str, bytes]) -> dict[str, Any]:
+    """The Dask task: one partition from its inputs' bytes to its outputs' bytes
+    (``{"files": {relative path: bytes}, "host": ...}``). Raises the partition's own
+    :class:`AvrMissionError` when its input is bad, RuntimeError when its process crashed."""
+    from avr_mission.cluster import run_child
+
+    with tempfile.TemporaryDirectory(prefix="avr-part-") as tmp:
+        folder = Path(tmp)
+        for rel, data in inputs.items():
+            path = folder / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        run_child("avr_mission.recon.partition_task", folder, [], "partition")
+        out = folder / OUT_DIR
+        files = {
+            p.relative_to(out).as_posix(): p.read_bytes()
+            for p in sorted(out.rglob("*"))
+            if p.is_file() and p.relative_to(out).as_posix().startswith(KEPT)
+        }
+    return {"files": files, "host": socket.gethostname()}
+
+
+def _failure(name: str, exc: BaseException | None) -> BaseException:
+    from avr_mission.cluster import killed_worker
+
+    if isinstance(exc, AvrMissionError):
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return PartitionError(f"tile {name}: {first}; nothing was written")
+    if killed_worker(exc):
+        return ClusterError(
+            f"tile {name}: every worker that took its partition died ({exc}); look for "
+            "workers killed for memory, or raise distributed.scheduler.allowed-failures"
+        )
+    return exc if exc is not None else RuntimeError(f"tile {name}: cancelled")
+
+
+# ------------------------------------------------------------------------------ merging
+
+
+@dataclass
+class PartResult:
+    """One reconstructed partition, as its task returned it."""
+
+    part: Partition
+    rec: pycolmap.Reconstruction
+    report: dict[str, Any]
+    measured: dict[str, Any]
+
+
+def _centres(rec: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
+    return {
+        img.name: np.asarray(img.projection_center(), dtype=np.float64)
+        for img in rec.images.values()
+        if img.has_pose
+    }
+
+
+def merge_models(results: list[PartResult], names: list[str]) -> pycolmap.Reconstruction:
+    """One COLMAP model of the partitions' models (all in ENU).
+
+    Image ids follow ``names`` (the site's photos in flight order). A photo's pose is that of
+    the partition whose core is nearest its camera, of those that registered it; its keypoints
+    are those of every partition that registered it, one after the other, so every partition's
+    tracks keep their observations. A 3D point comes from the partition whose core is nearest
+    it and is kept with its whole track."""
+    cores = [r.part.tile.core for r in results]
+    first = next(iter(results[0].rec.cameras.values()))
+    merged = pycolmap.Reconstruction()
+    camera = pycolmap.Camera(
+        model=first.model, width=first.width, height=first.height, params=first.params
+    )
+    camera.camera_id = 1
+    merged.add_camera(camera)
+    sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=1)
+    rig = pycolmap.Rig(rig_id=1)
+    rig.add_ref_sensor(sensor)
+    merged.add_rig(rig)
+    ids = {n: k + 1 for k, n in enumerate(names)}
+    images = [{img.name: img for img in r.rec.images.values() if img.has_pose} for r in results]
+    offsets: list[dict[str, int]] = [{} for _ in results]
+    for name in names:
+        holders = [k for k, imgs in enumerate(images) if name in imgs]
+        if not holders:
+            continue
+        centre = np.asarray(images[holders[0]][name].projection_center())[None, :2]
+        owner = holders[int(nearest_core(centre, [cores[k] for k in holders])[0])]
+        points2d: list[Any] = []
+        for k in holders:
+            offsets[k][name] = len(points2d)
+            points2d += [pycolmap.Point2D(p.xy) for p in images[k][name].points2D]
+        iid = ids[name]
+        frame = pycolmap.Frame(
+            frame_id=iid, rig_id=1, rig_from_world=images[owner][name].cam_from_world()
+        )
+        frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=iid))
+        merged.add_frame(frame)
+        image = pycolmap.Image(
+            name=name, points2D=pycolmap.Point2DList(points2d), camera_id=1, image_id=iid
+        )
+        image.frame_id = iid
+        merged.add_image(image)
+        merged.register_frame(iid)
+    for k, r in enumerate(results):
+        pts = list(r.rec.points3D.values())
+        if not pts:
+            continue
+        xyz = np.array([p.xyz for p in pts])
+        mine = nearest_core(xyz[:, :2], cores) == k
+        name_of = {iid: img.name for iid, img in r.rec.images.items()}
+        for p, keep in zip(pts, mine, strict=True):
+            if not keep:
+                continue
+            track = [
+                pycolmap.TrackElement(
+                    ids[name_of[e.image_id]], offsets[k][name_of[e.image_id]] + e.point2D_idx
+                )
+                for e in p.track.elements
+                if name_of.get(e.image_id) in offsets[k]
+            ]
+            if len(track) >= 2:
+                merged.add_point3D(p.xyz, pycolmap.Track(track), p.color)
+    merged.update_point_3d_errors()
+    return merged
+
+
+def centre_pairs(results: list[PartResult], tolerance_m: float) -> list[dict[str, Any]]:
+    """Per pair of partitions that share photos: how many, how many both registered, and the
+    distance between the two camera centres of those (max, median, m) against the limit."""
+    centres = [_centres(r.rec) for r in results]
+    out = []
+    for a in range(len(results)):
+        for b in range(a + 1, len(results)):
+            shared = {p.name for p in results[a].part.photos} & {
+                p.name for p in results[b].part.photos
+            }
+            if not shared:
+                continue
+            both = sorted(n for n in shared if n in centres[a] and n in centres[b])
+            gaps = np.array([np.linalg.norm(centres[a][n] - centres[b][n]) for n in both])
+            out.append(
+                {
+                    "tiles": [results[a].part.tile.name, results[b].part.tile.name],
+                    "photos_shared": len(shared),
+                    "registered_in_both": len(both),
+                    "centre_gap_max_m": round(float(gaps.max()), 4) if len(gaps) else None,
+                    "centre_gap_median_m": round(float(np.median(gaps)), 4) if len(gaps) else None,
+                    "agree": bool(gaps.max() <= tolerance_m) if len(gaps) else None,
+                }
+            )
+    return out
+
+
+def _unshared_neighbours(parts: list[Partition]) -> list[tuple[str, str]]:
+    """Neighbouring tiles (sharing a side) whose partitions share no photo."""
+    out = []
+    for i, a in enumerate(parts):
+        for b in parts[i + 1 :]:
+            if abs(a.tile.ij[0] - b.tile.ij[0]) + abs(a.tile.ij[1] - b.tile.ij[1]) != 1:
+                continue
+            if not {p.name for p in a.photos} & {p.name for p in b.photos}:
+                out.append((a.tile.name, b.tile.name))
+    return out
+
+
+# ------------------------------------------------------------------------------ the run
+
+
+def _check_origin(plan: Path, origin: dict[str, Any], visits: list[Visit]) -> None:
+    from avr_mission.geo import LocalFrame, Origin
+    from avr_mission.recon.visits import ORIGIN_TOLERANCE_M
+
+    try:
+        o = Origin.from_json(origin)
+    except (KeyError, TypeError, ValueError):
+        raise ReconstructionError(f"{plan}: 'origin' is not a plan origin; plan again") from None
+    off = LocalFrame(visits[0].origin).latlon_amsl_to_enu(
+        np.array([[o.latitude_deg, o.longitude_deg, o.height_amsl_m]])
+    )
+    dist = float(np.linalg.norm(off))
+    if dist > ORIGIN_TOLERANCE_M:
+        raise ReconstructionError(
+            f"{plan}: its origin is {dist:.2f} m from {visits[0].folder / 'photos.json'}'s; "
+            "the tile layout is in another ENU frame, give the plan these visits were flown from"
+        )
+
+
+def reconstruct_tiled(
+    visit_dirs: list[Path],
+    out: Path,
+    cfg: Config,
+    plan: Path,
+    mesh_kind: str | None = None,
+    area: Path | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    notify: Callable[[str], None] | None = None,
+) -> TiledRecon:
+    """Reconstruct the visits of a tiled site per tile partition on Dask and merge them into
+    ``out`` (the layout of a single reconstruction, plus ``tiles/NNN/``; nothing is written
+    into ``out`` before the merge is done).
+
+    ``progress(text, done, total)`` is called as partitions finish, ``notify(line)`` once with
+    the cluster and its dashboard.
+
+    Raises
+    ------
+    VisitError, ReconstructionError
+        Bad visits or plan (before anything starts), or a merged model too small to mesh.
+    PartitionError
+        A partition failed for bad input (its tile named, one line).
+    ClusterError
+        No scheduler or worker, or a partition whose workers kept dying.
+    """
+    from avr_mission import cluster as dask_cluster
+    from avr_mission.recon.points import points_of, write_points_ply
+    from avr_mission.recon.proxy import build_proxy, face_evidence, write_proxy_ply
+    from avr_mission.recon.reconstruct import _Site
+
+    t0 = time.perf_counter()
+    report_progress = progress or (lambda text, done, total: None)
+    rc, tc = cfg.recon, cfg.tiles
+    visits = read_visits([Path(v) for v in visit_dirs])
+    photos = [p for v in visits for p in v.photos]
+    tiles, plan_overlap, origin = read_layout(plan)
+    _check_origin(Path(plan), origin, visits)
+    overlap = tc.recon_overlap_m if tc.recon_overlap_m is not None else plan_overlap
+    area_en = None
+    if area is not None:
+        from avr_mission.geo import LocalFrame
+        from avr_mission.plan.survey import read_area_en
+
+        area_en = read_area_en(area, LocalFrame(visits[0].origin))
+    kind = mesh_kind or rc.mesh
+    if kind == "auto":
+        kind = "heightfield" if len(visits) == 1 else "poisson"
+    parts = partition_photos(photos, tiles, overlap)
+    warnings: list[str] = []
+    for a, b in _unshared_neighbours(parts):
+        warnings.append(
+            f"partitions {a} and {b} are neighbours but share no photo: their seam is not "
+            f"checked; raise tiles.recon_overlap_m (now {overlap:g} m)"
+        )
+        log.warning(warnings[-1])
+    cluster_info: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
+    jobs = max(1, min(tc.jobs, len(parts)))
+    t_parts = time.perf_counter()
+    results: list[PartResult] = []
+    with contextlib.ExitStack() as stack:
+        client = stack.enter_context(dask_cluster.client_for(cfg, jobs, 0.0))
+        threads = dask_cluster.worker_threads(client)
+        cluster_info |= {"workers": threads, "dashboard": dask_cluster.dashboard(client)}
+        if notify is not None:
+            notify(
+                f"Dask cluster {cluster_info['scheduler']}: {threads} worker thread"
+                f"{'s' if threads != 1 else ''}, dashboard {cluster_info['dashboard']}"
+            )
+        run = uuid.uuid4().hex[:8]
+        by_name = {p.tile.name: p for p in parts}
+        futures = {
+            client.submit(
+                run_partition,
+                task_inputs(p, visits, cfg, kind),
+                key=f"avr-partition-{p.tile.name}-{run}",
+                pure=False,
+            ): p.tile.name
+            for p in parts
+        }
+        report_progress(f"{len(parts)} partitions", 0, len(parts))
+        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="avr-merge-")))
+        done = dask_cluster.as_finished(client, futures, _failure)
+        for k, (name, result) in enumerate(done, start=1):
+            folder = work / name
+            for rel, data in result["files"].items():
+                (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+                (folder / rel).write_bytes(data)
+            measured = json.loads((folder / PARTITION_FILE).read_text(encoding="utf-8"))
+            measured["host"] = result["host"]
+            rep = json.loads((folder / "report.json").read_text(encoding="utf-8"))
+            rec = pycolmap.Reconstruction(folder / "sparse" / "0")
+            results.append(PartResult(by_name[name], rec, rep, measured))
+            report_progress(f"partition {name} done", k, len(parts))
+        parts_s = time.perf_counter() - t_parts
+        results.sort(key=lambda r: [p.tile.name for p in parts].index(r.part.tile.name))
+        t_merge = time.perf_counter()
+        merged = merge_models(results, [p.name for p in photos])
+        pairs = centre_pairs(results, tc.recon_centre_tolerance_m)
+        for pair in pairs:
+            if pair["agree"] is False:
+                warnings.append(
+                    f"partitions {pair['tiles'][0]} and {pair['tiles'][1]} place their "
+                    f"{pair['registered_in_both']} shared photos up to "
+                    f"{pair['centre_gap_max_m']:.2f} m apart (median "
+                    f"{pair['centre_gap_median_m']:.2f} m), above "
+                    f"tiles.recon_centre_tolerance_m = {tc.recon_centre_tolerance_m} m: the "
+                    "seam between them is doubtful; fly the seam again or raise the overlap"
+                )
+                log.warning(warnings[-1])
+        points = points_of(merged)
+        merge_s = time.perf_counter() - t_merge
+        t_mesh = time.perf_counter()
+        site = _Site(None, area, area_en, merged.num_reg_images())
+        proxy, _, outside = site.fit(build_proxy(points, kind, rc), kind, rc)
+        evidence = face_evidence(proxy, points, rc.support_radius_m)
+        mesh_s = time.perf_counter() - t_mesh
+        report = _report(visits, photos, merged, points, results, kind)
+        report["warnings"] = [
+            f"tile {r.part.tile.name}: {w}" for r in results for w in r.report.get("warnings", [])
+        ] + warnings
+        report["proxy_faces"] = len(proxy.faces)
+        report["proxy_faces_carried"] = 0
+        report["proxy_area"] = str(Path(area).resolve()) if area is not None else None
+        report["proxy_faces_outside_area"] = outside
+        steps: dict[str, float] = {}
+        for r in results:
+            for key, v in r.report.get("times_s", {}).items():
+                if key != "mesh":
+                    steps[key] = steps.get(key, 0.0) + float(v)
+        steps |= {"partitions": parts_s, "merge": merge_s, "mesh": mesh_s}
+        steps["total"] = time.perf_counter() - t0
+        report["times_s"] = {k: round(v, 3) for k, v in steps.items()}
+        report["tiles"] = {
+            "plan": str(Path(plan).resolve()),
+            "overlap_m": overlap,
+            "centre_tolerance_m": tc.recon_centre_tolerance_m,
+            "centres_agree": all(p["agree"] is not False for p in pairs),
+            "cluster": cluster_info,
+            "partitions": [_partition_row(r) for r in results],
+            "pairs": pairs,
+        }
+        with StagedDir(out, stale=re.compile(r"database\.db$")) as stage:
+            sparse = stage.path / "sparse" / "0"
+            sparse.mkdir(parents=True)
+            merged.write(sparse)
+            write_points_ply(points, stage.path / "points.ply")
+            write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
+            for r in results:
+                keep = stage.path / "tiles" / r.part.tile.name
+                shutil.copytree(work / r.part.tile.name, keep)
+                rep = dict(r.report, visits=report["visits"])  # its own folder reads as a recon
+                atomic_write_text(keep / "report.json", json.dumps(rep, indent=1) + "\n")
+            atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
+    from avr_mission.recon import dense as dense_step
+
+    if (Path(out) / dense_step.DENSE_DIR).exists():  # an earlier run's, of another model
+        shutil.rmtree(Path(out) / dense_step.DENSE_DIR)
+    files = [Path(out) / n for n in ("sparse/0", "points.ply", "proxy.ply", "report.json", "tiles")]
+    return TiledRecon(out=Path(out), report=report, files=files)
+
+
+def _partition_row(r: PartResult) -> dict[str, Any]:
+    rep = r.report
+    return {
+        "tile": r.part.tile.name,
+        "folder": f"tiles/{r.part.tile.name}",
+        "core_enu_m": list(r.part.tile.core),
+        "square_enu_m": list(r.part.square),
+        "photos": len(r.part.photos),
+        "registered": rep["images_registered"],
+        "points": rep["points"],
+        "models": rep.get("models", []),
+        "align_rms_m": rep.get("align_rms_m"),
+        "time_s": r.measured.get("time_s"),
+        "memory_peak_gib": r.measured.get("memory_peak_gib"),
+        "host": r.measured.get("host"),
+    }
+
+
+def _report(
+    visits: list[Visit],
+    photos: list[Photo],
+    merged: pycolmap.Reconstruction,
+    points: Any,
+    results: list[PartResult],
+    kind: str,
+) -> dict[str, Any]:
+    """The merged report, keyed as a single reconstruction's (``reconstruct._report``)."""
+    images = []
+    gaps = []
+    for p in photos:
+        img = merged.find_image_with_name(p.name)
+        entry: dict[str, Any] = {
+            "name": p.name,
+            "visit": p.visit,
+            "registered": bool(img is not None and img.has_pose),
+            "prior_position_enu_m": list(p.prior_position_enu_m),
+            "position_enu_m": None,
+            "R_enu_from_cam": None,
+        }
+        if entry["registered"]:
+            c = np.asarray(img.projection_center(), dtype=np.float64)
+            entry["position_enu_m"] = [float(v) for v in c]
+            R = img.cam_from_world().rotation.matrix().T
+            entry["R_enu_from_cam"] = np.round(R, 9).tolist()
+            gaps.append(float(np.sum((c - np.asarray(p.prior_position_enu_m)) ** 2)))
+        images.append(entry)
+    models = [{"tile": r.part.tile.name, **m} for r in results for m in r.report.get("models", [])]
+    return {
+        "format": REPORT_FORMAT,
+        "model": "sparse",
+        "origin": visits[0].manifest["origin"],
+        "camera": visits[0].camera.to_json(),
+        "visits": [str(v.folder.resolve()) for v in visits],
+        "images_total": len(images),
+        "images_registered": sum(e["registered"] for e in images),
+        "images_extracted": sum(int(r.report["images_extracted"]) for r in results),
+        "image_pairs_matched": sum(int(r.report["image_pairs_matched"]) for r in results),
+        "points": len(points),
+        "track_length_mean": float(np.mean(points.track_length)) if len(points) else 0.0,
+        "reprojection_error_px_mean": float(np.mean(points.reproj_error_px))
+        if len(points)
+        else 0.0,
+        "align_rms_m": float(np.sqrt(np.mean(gaps))) if gaps else 0.0,
+        "models": models,
+        "warnings": [],
+        "proxy": kind,
+        "dense_points": None,
+        "times_s": {},
+        "images": images,
+    }

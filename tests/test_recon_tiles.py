@@ -1,0 +1,152 @@
+"""``reconstruct --tiles``: a tiled site's photos reconstructed per tile on Dask and merged.
+
+A synthetic site of 2 x 2 tiles (four blocks on textured ground), its nadir photos rendered
+from the true mesh (no flight: the log is written in code, as ``test_recon`` does), small
+(400 x 300 px) so pycolmap is quick. The tile layout is the planner's own
+(:func:`avr_mission.plan.tiles.layout`), written as the site plan.json lists it. The partitions
+are reconstructed on an embedded Dask cluster of 2 workers and merged; the merged model is
+compared with one reconstruction of the same photos.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+import trimesh
+
+from avr_mission.cli import main
+from avr_mission.config import config_from_dict
+from avr_mission.plan.tiles import layout
+from avr_mission.recon.evaluate import evaluate
+from avr_mission.recon.reconstruct import reconstruct
+from avr_mission.render.visit import render_visit
+from tests.test_render_log import HOME, write_log
+
+pytestmark = pytest.mark.slow
+
+HALF_M = 18.0
+"""The photos lie on a grid over [-HALF_M, HALF_M]^2, the tiles' cores cover it."""
+CONFIG = """
+[camera]
+image_width_px = 400
+image_height_px = 300
+hfov_deg = 84.0
+[render]
+width_px = 400
+height_px = 300
+detail_wavelength_m = 0.15
+[recon]
+max_num_features = 1024
+spatial_neighbors = 8
+dense = false
+[tiles]
+jobs = 2
+[evaluate]
+tau_m = 0.5
+surface_samples = 30000
+"""
+
+
+def _scene(path: Path) -> Path:
+    parts = [trimesh.creation.box(extents=(2 * HALF_M + 10, 2 * HALF_M + 10, 0.2))]
+    parts[0].apply_translation((0.0, 0.0, -0.1))
+    rng = np.random.default_rng(1)
+    for cx in (-HALF_M / 2, HALF_M / 2):
+        for cy in (-HALF_M / 2, HALF_M / 2):
+            h, (w, d) = rng.uniform(3, 6), rng.uniform(4, 7, 2)
+            block = trimesh.creation.box(extents=(w, d, h))
+            block.apply_translation((cx, cy, h / 2))
+            parts.append(block)
+    trimesh.util.concatenate(parts).export(path)
+    return path
+
+
+def _plan(path: Path, rows: list[dict], overlap_m: float) -> Path:
+    """The keys of a tiled plan.json that ``reconstruct --tiles`` reads."""
+    lat, lon, amsl = HOME
+    origin = {"latitude_deg": lat, "longitude_deg": lon, "height_m": amsl}
+    plan = {"format": "avr-mission-tiled-plan", "overlap_m": overlap_m, "origin": origin}
+    path.write_text(json.dumps(plan | {"tiles": rows}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("recon_tiles")
+    (root / "c.toml").write_text(CONFIG)
+    cfg = config_from_dict(tomllib.loads(CONFIG), source="<test>")
+    truth = _scene(root / "true.ply")
+    grid = np.arange(-HALF_M, HALF_M + 1e-6, 6.0)
+    views = [
+        ((float(x), float(y), 16.0), 0.0, -90.0)
+        for j, y in enumerate(grid)
+        for x in (grid if j % 2 == 0 else grid[::-1])
+    ]
+    render_visit(write_log(root / "logs" / "v1" / "flight.mcap", views), truth, root / "v1", cfg)
+    tiles = layout(np.array([[-HALF_M, -HALF_M], [HALF_M, HALF_M]]), HALF_M, 6.0, 10.0)
+    rows = [
+        {"id": t.id, "ij": list(t.ij), "folder": f"tiles/{t.name}", "core_enu_m": list(t.core)}
+        for t in tiles
+    ]
+    plan = _plan(root / "plan.json", rows, 6.0)
+    return {"root": root, "truth": truth, "visit": root / "v1", "plan": plan}
+
+
+def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
+    site: dict[str, Path], capfd: pytest.CaptureFixture[str]
+) -> None:
+    root, cfg_path = site["root"], site["root"] / "c.toml"
+    tiled = root / "tiled"
+    args = ["reconstruct", str(site["visit"]), "--out", str(tiled), "-c", str(cfg_path)]
+    assert main([*args, "--tiles", str(site["plan"]), "--jobs", "2"]) == 0
+    err = capfd.readouterr().err
+    assert "Dask cluster embedded: 2 worker threads, dashboard http" in err
+    report = json.loads((tiled / "report.json").read_text())
+    t = report["tiles"]
+    assert report["format"] == "avr-mission recon 1" and len(t["partitions"]) == 4
+    assert t["cluster"]["workers"] == 2
+    for p in t["partitions"]:
+        assert 15 <= p["photos"] <= 30 and p["registered"] >= 0.8 * p["photos"]
+        assert (tiled / p["folder"] / "sparse" / "0" / "images.bin").is_file()
+    # neighbours share the photos over their seam, and place them alike
+    side = [q for q in t["pairs"] if q["photos_shared"] >= 5]
+    assert len(side) >= 4 and t["centres_agree"]
+    for q in t["pairs"]:
+        assert q["registered_in_both"] > 0 and q["centre_gap_max_m"] <= 0.2
+    # one model in ENU, every photo once, as a single reconstruction's folder
+    rec = pycolmap.Reconstruction(tiled / "sparse" / "0")
+    assert rec.num_reg_images() == report["images_registered"] >= 0.9 * report["images_total"]
+    assert rec.num_points3D() == report["points"] > 1000
+    assert not (tiled / "database.db").exists()
+
+    cfg = config_from_dict(tomllib.loads(CONFIG), source=str(cfg_path))
+    single = reconstruct([site["visit"]], root / "single", cfg)
+    m_one = evaluate(single.out, site["truth"], root / "eval_single", cfg, plot=False)
+    m_tiled = evaluate(tiled, site["truth"], root / "eval_tiled", cfg, plot=False)
+    assert m_tiled["completeness"] > 0.2
+    assert abs(m_tiled["completeness"] - m_one["completeness"]) <= 0.05
+    assert m_tiled["precision"] >= m_one["precision"] - 0.05
+
+
+def test_a_bad_partition_stops_the_run_naming_its_tile(
+    site: dict[str, Path], capfd: pytest.CaptureFixture[str]
+) -> None:
+    root = site["root"]
+    # tile 001's square holds one photo: too few to reconstruct
+    rows = [
+        {"id": 0, "ij": [0, 0], "folder": "tiles/000", "core_enu_m": [-18, -18, 12, 18]},
+        {"id": 1, "ij": [1, 0], "folder": "tiles/001", "core_enu_m": [15, -19, 21, -15]},
+    ]
+    plan = _plan(root / "bad_plan.json", rows, 0.0)
+    out = root / "bad"
+    args = ["reconstruct", str(site["visit"]), "--out", str(out), "-c", str(root / "c.toml")]
+    assert main([*args, "--tiles", str(plan)]) == 2
+    lines = [ln for ln in capfd.readouterr().err.splitlines() if "error" in ln]
+    assert len(lines) == 1 and lines[0].startswith("error: tile 001: ")
+    assert "registered" in lines[0] and "nothing was written" in lines[0]
+    assert not out.exists() or not any(p for p in out.iterdir() if not p.name.startswith("."))
