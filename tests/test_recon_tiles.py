@@ -2,7 +2,7 @@
 
 A synthetic site of 2 x 2 tiles (four blocks on textured ground), its nadir photos rendered
 from the true mesh (no flight: the log is written in code, as ``test_recon`` does), small
-(400 x 300 px) so pycolmap is quick. The tile layout is the planner's own
+(320 x 240 px) so pycolmap is quick. The tile layout is the planner's own
 (:func:`avr_mission.plan.tiles.layout`), written as the site plan.json lists it. The partitions
 are reconstructed on an embedded Dask cluster of 2 workers and merged; the merged model is
 compared with one reconstruction of the same photos.
@@ -20,7 +20,8 @@ import pytest
 import trimesh
 
 from avr_mission.cli import main
-from avr_mission.config import config_from_dict
+from avr_mission.config import config_from_dict, replace
+from avr_mission.nextvisit.stage import next_visit
 from avr_mission.plan.tiles import layout
 from avr_mission.recon.evaluate import evaluate
 from avr_mission.recon.reconstruct import reconstruct
@@ -29,16 +30,18 @@ from tests.test_render_log import HOME, write_log
 
 pytestmark = pytest.mark.slow
 
-HALF_M = 18.0
+HALF_M = 17.5
 """The photos lie on a grid over [-HALF_M, HALF_M]^2, the tiles' cores cover it."""
+STEP_M = 7.0
+"""Photo spacing of the grid (at 16 m: 76 % overlap)."""
 CONFIG = """
 [camera]
-image_width_px = 400
-image_height_px = 300
+image_width_px = 320
+image_height_px = 240
 hfov_deg = 84.0
 [render]
-width_px = 400
-height_px = 300
+width_px = 320
+height_px = 240
 detail_wavelength_m = 0.15
 [recon]
 max_num_features = 1024
@@ -81,7 +84,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (root / "c.toml").write_text(CONFIG)
     cfg = config_from_dict(tomllib.loads(CONFIG), source="<test>")
     truth = _scene(root / "true.ply")
-    grid = np.arange(-HALF_M, HALF_M + 1e-6, 6.0)
+    grid = np.arange(-HALF_M, HALF_M + 1e-6, STEP_M)
     views = [
         ((float(x), float(y), 16.0), 0.0, -90.0)
         for j, y in enumerate(grid)
@@ -111,7 +114,7 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     assert report["format"] == "avr-mission recon 1" and len(t["partitions"]) == 4
     assert t["cluster"]["workers"] == 2
     for p in t["partitions"]:
-        assert 15 <= p["photos"] <= 30 and p["registered"] >= 0.8 * p["photos"]
+        assert 15 <= p["photos"] <= 25 and p["registered"] >= 0.8 * p["photos"]
         assert (tiled / p["folder"] / "sparse" / "0" / "images.bin").is_file()
     # neighbours share the photos over their seam, and place them alike
     side = [q for q in t["pairs"] if q["photos_shared"] >= 5]
@@ -131,6 +134,12 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     assert m_tiled["completeness"] > 0.2
     assert abs(m_tiled["completeness"] - m_one["completeness"]) <= 0.05
     assert m_tiled["precision"] >= m_one["precision"] - 0.05
+    # next reads the merged folder as any reconstruction's
+    cfg = replace(cfg, "planning", distance_m=10.0, view_budget=60, clearance_m=1.0)
+    cfg = replace(cfg, "site", home_enu_m=(-21.0, -21.0, 0.0))
+    result = next_visit(tiled, cfg, root / "next", plot=False)
+    assert result.status == "planned", result.reason
+    assert result.visits[0]["photos"] == report["images_total"]
 
 
 def test_a_bad_partition_stops_the_run_naming_its_tile(
