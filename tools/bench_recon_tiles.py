@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -65,7 +64,7 @@ else:
 peak = memory.peak_rss_bytes() / memory.GIB
 print(json.dumps({"wall_s": time.perf_counter() - t0, "peak_gib": peak,
                   "registered": report["images_registered"], "total": report["images_total"],
-                  "points": report["points"]}))
+                  "points": report["points"], "times_s": report["times_s"]}))
 """
 
 
@@ -128,41 +127,51 @@ def tiled_plan(tmp: Path, size: float, tile_m: float, overlap: float) -> Path:
 def model_5km(
     parts: list[dict[str, Any]],
     single: dict[str, Any],
-    merge_s_per_photo: float,
+    tiled: dict[str, Any],
+    merge_s: float,
     workers: tuple[int, ...] = (1, 4, 16, 64),
 ) -> list[str]:
     """Time and memory of reconstructing the 5 km city (the planning model's 361 tiles of
     270 m, 600 views per tile, overlap 30 m) per tile on W one-thread workers, on paper.
 
-    Model: a partition of n photos takes t(n) = a n^k and peaks at m(n) = m0 + b n, both
-    fitted (least squares on logs, resp. linear) to this run's partitions and its single
-    reconstruction; a partition holds 600 x ((270 + 2 x 30) / 270)^2 photos; the partitions
-    run in max(N t / W, t) on W workers; the client then merges (this run's merge + mesh time
-    per photo, times the site's photos)."""
+    Model: a partition of n photos takes t(n) = a n^k, k the exponent fitted (least squares
+    on logs) to this run's partitions and its single reconstruction but at least 1 (the
+    mapper does not get cheaper per photo with more photos), a through the partitions' mean;
+    it peaks at m(n) = m0 + b n (fitted, linear). A partition holds 600 x ((270 + 2 x 30) /
+    270)^2 photos; the partitions run in max(N t / W, t) on W workers; then the client merges
+    and meshes (this run's time per photo, times the site's photos) and holds every partition's
+    model and the merged one (this run's client peak above m0, per photo, times the site's)."""
     n = np.array([p["photos"] for p in parts] + [single["total"]], dtype=float)
     t = np.array([p["time_s"] for p in parts] + [single["wall_s"]], dtype=float)
     m = np.array([p["memory_peak_gib"] for p in parts] + [single["peak_gib"]], dtype=float)
-    k, log_a = np.polyfit(np.log(n), np.log(t), 1)
+    k_fit = float(np.polyfit(np.log(n), np.log(t), 1)[0])
+    k = max(k_fit, 1.0)
+    n_p = np.array([p["photos"] for p in parts], dtype=float)
+    t_p = np.array([p["time_s"] for p in parts], dtype=float)
+    a = float(np.mean(t_p / n_p**k))
     b, m0 = np.polyfit(n, m, 1)
     tiles, per_tile = 361, 600
     n_part = per_tile * ((270.0 + 60.0) / 270.0) ** 2
-    t_part = math.exp(log_a) * n_part**k
+    site_photos = tiles * per_tile
+    t_part = a * n_part**k
     m_part = m0 + b * n_part
-    merge_s = merge_s_per_photo * tiles * per_tile
+    merge_total = merge_s / single["total"] * site_photos
+    client_gib = m0 + max(tiled["peak_gib"] - m0, 0.0) / single["total"] * site_photos
     lines = [
-        f"5 km x 5 km city, model: {tiles} partitions of ~{n_part:.0f} photos; fitted on "
-        f"{len(n)} runs of {n.min():.0f}-{n.max():.0f} photos: t(n) = {math.exp(log_a):.3g} "
-        f"n^{k:.2f} s -> {t_part:.0f} s per partition, m(n) = {m0:.3f} + {b * 1000:.3f}e-3 n GiB "
-        f"-> {m_part:.2f} GiB; merge + mesh {merge_s_per_photo * 1000:.1f} ms per photo in the "
-        f"client -> {merge_s:.0f} s",
+        f"5 km x 5 km city, model: {tiles} partitions of ~{n_part:.0f} photos, "
+        f"{site_photos:,} photos; t(n) = {a:.3g} n^{k:.2f} s (fitted k = {k_fit:.2f} on "
+        f"{len(n)} runs of {n.min():.0f}-{n.max():.0f} photos) -> {t_part:.0f} s per "
+        f"partition; m(n) = {m0:.3f} + {b * 1000:.3f}e-3 n GiB -> {m_part:.2f} GiB; "
+        f"merge + mesh {merge_s / single['total'] * 1000:.1f} ms per photo -> "
+        f"{merge_total:.0f} s; client {client_gib:.1f} GiB",
         f"{'workers':>8} {'partitions s':>13} {'merge s':>8} {'total h':>8} "
-        f"{'per worker GiB':>15} {'cluster GiB':>12}",
+        f"{'per worker GiB':>15} {'cluster GiB':>12} {'client GiB':>11}",
     ]
     for w in workers:
         parts_s = max(tiles * t_part / w, t_part)
         lines.append(
-            f"{w:>8} {parts_s:>13.0f} {merge_s:>8.0f} {(parts_s + merge_s) / 3600:>8.2f} "
-            f"{m_part:>15.2f} {w * m_part:>12.1f}"
+            f"{w:>8} {parts_s:>13.0f} {merge_total:>8.0f} {(parts_s + merge_total) / 3600:>8.2f} "
+            f"{m_part:>15.2f} {w * m_part:>12.1f} {client_gib:>11.1f}"
         )
     return lines
 
@@ -225,9 +234,15 @@ def main() -> None:
             f"{r['wall_s']:.0f} | {r['peak_gib']:.2f} |"
         )
     ts = rep["times_s"]
-    print(f"\ntiled times s: {json.dumps(ts)}")
-    merge_per_photo = (ts["merge"] + ts["mesh"]) / max(1, rep["images_total"])
-    print("\n" + "\n".join(model_5km(t["partitions"], single, merge_per_photo)))
+    print(f"\nsingle times s: {json.dumps(single['times_s'])}")
+    print(f"tiled times s: {json.dumps(ts)}")
+    busy = sum(p["time_s"] for p in t["partitions"])
+    print(
+        f"partitions: {busy:.0f} s in their processes, {ts['partitions']:.0f} s of wall on "
+        f"{args.jobs} workers (cluster start, process start, transfers included)"
+    )
+    merge_s = ts["merge"] + ts["mesh"]
+    print("\n" + "\n".join(model_5km(t["partitions"], single, tiled, merge_s)))
 
 
 if __name__ == "__main__":
