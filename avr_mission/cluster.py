@@ -166,6 +166,42 @@ def as_finished(
         client.cancel(list(futures), force=True)
 
 
+def as_finished_bounded(
+    client: Any,
+    tasks: list[tuple[str, Callable[[], Any]]],
+    in_flight: int,
+    failure: Callable[[str, BaseException | None], BaseException],
+) -> Iterator[tuple[str, Any]]:
+    """As :func:`as_finished`, but each task is submitted (its ``submit()`` called, which
+    returns its future) only while fewer than ``in_flight`` are pending, so the client holds
+    the inputs of at most that many tasks at once (a partition's photos, say)."""
+    from distributed import as_completed
+
+    todo = list(tasks)
+    names: dict[Any, str] = {}
+
+    def submit_next() -> Any:
+        name, submit = todo.pop(0)
+        fut = submit()
+        names[fut] = name
+        return fut
+
+    first = [submit_next() for _ in range(min(max(1, in_flight), len(todo)))]
+    pending = as_completed(first)
+    try:
+        for fut in pending:
+            name = names.pop(fut)
+            if fut.status != "finished":
+                raise failure(name, fut.exception())
+            result = fut.result()  # the client lets go of the future: its result is ours
+            if todo:
+                pending.add(submit_next())
+            yield name, result
+    finally:
+        if names:
+            client.cancel(list(names), force=True)
+
+
 def killed_worker(exc: BaseException | None) -> bool:
     """Whether ``exc`` says every worker that took the task died."""
     from distributed.scheduler import KilledWorker

@@ -65,6 +65,8 @@ PARTITION_FILE = "partition.json"
 KEPT = ("sparse/0/", "points.ply", "proxy.ply", "report.json", PARTITION_FILE)
 """The partition outputs a task returns (its database stays on the worker)."""
 Box = tuple[float, float, float, float]
+IN_FLIGHT = 2
+"""Partitions submitted per worker thread at a time: the client holds only their photos."""
 
 
 class PartitionError(ReconstructionError):
@@ -461,18 +463,23 @@ def reconstruct_tiled(
             )
         run = uuid.uuid4().hex[:8]
         by_name = {p.tile.name: p for p in parts}
-        futures = {
-            client.submit(
-                run_partition,
-                task_inputs(p, visits, cfg, kind),
-                key=f"avr-partition-{p.tile.name}-{run}",
-                pure=False,
-            ): p.tile.name
-            for p in parts
-        }
+
+        def submitter(p: Partition) -> Callable[[], Any]:
+            def submit() -> Any:  # its photos are read (and held) only now
+                return client.submit(
+                    run_partition,
+                    task_inputs(p, visits, cfg, kind),
+                    key=f"avr-partition-{p.tile.name}-{run}",
+                    pure=False,
+                )
+
+            return submit
+
+        tasks = [(p.tile.name, submitter(p)) for p in parts]
         report_progress(f"{len(parts)} partitions", 0, len(parts))
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="avr-merge-")))
-        done = dask_cluster.as_finished(client, futures, _failure)
+        # two per worker thread: each has the next one's photos at hand when it finishes
+        done = dask_cluster.as_finished_bounded(client, tasks, IN_FLIGHT * threads, _failure)
         for k, (name, result) in enumerate(done, start=1):
             folder = work / name
             for rel, data in result["files"].items():
