@@ -171,7 +171,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json."""  # noqa: E501
+        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json. With --tiles, a tiled site per tile on Dask (sparse), merged into one model."""  # noqa: E501
         from avr_mission import config as cfgmod
         from avr_mission.errors import ConfigError
         from avr_mission.recon.reconstruct import reconstruct as run
