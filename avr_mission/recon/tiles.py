@@ -50,7 +50,6 @@ import pycolmap
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import AvrMissionError, ClusterError, ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.recon import REPORT_FORMAT
 from avr_mission.recon.visits import Photo, Visit, read_visits
 
 log = logging.getLogger(__name__)
@@ -585,47 +584,21 @@ def _report(
     results: list[PartResult],
     kind: str,
 ) -> dict[str, Any]:
-    """The merged report, keyed as a single reconstruction's (``reconstruct._report``)."""
-    images = []
-    gaps = []
-    for p in photos:
-        img = merged.find_image_with_name(p.name)
-        entry: dict[str, Any] = {
-            "name": p.name,
-            "visit": p.visit,
-            "registered": bool(img is not None and img.has_pose),
-            "prior_position_enu_m": list(p.prior_position_enu_m),
-            "position_enu_m": None,
-            "R_enu_from_cam": None,
-        }
-        if entry["registered"]:
-            c = np.asarray(img.projection_center(), dtype=np.float64)
-            entry["position_enu_m"] = [float(v) for v in c]
-            R = img.cam_from_world().rotation.matrix().T
-            entry["R_enu_from_cam"] = np.round(R, 9).tolist()
-            gaps.append(float(np.sum((c - np.asarray(p.prior_position_enu_m)) ** 2)))
-        images.append(entry)
-    models = [{"tile": r.part.tile.name, **m} for r in results for m in r.report.get("models", [])]
-    return {
-        "format": REPORT_FORMAT,
-        "model": "sparse",
-        "origin": visits[0].manifest["origin"],
-        "camera": visits[0].camera.to_json(),
-        "visits": [str(v.folder.resolve()) for v in visits],
-        "images_total": len(images),
-        "images_registered": sum(e["registered"] for e in images),
-        "images_extracted": sum(int(r.report["images_extracted"]) for r in results),
-        "image_pairs_matched": sum(int(r.report["image_pairs_matched"]) for r in results),
-        "points": len(points),
-        "track_length_mean": float(np.mean(points.track_length)) if len(points) else 0.0,
-        "reprojection_error_px_mean": float(np.mean(points.reproj_error_px))
-        if len(points)
-        else 0.0,
-        "align_rms_m": float(np.sqrt(np.mean(gaps))) if gaps else 0.0,
-        "models": models,
-        "warnings": [],
-        "proxy": kind,
-        "dense_points": None,
-        "times_s": {},
-        "images": images,
-    }
+    """The merged report, as a single reconstruction's (``reconstruct._report``): its
+    ``models`` every partition's, ``align_rms_m`` the merged model's."""
+    from avr_mission.recon import sfm
+    from avr_mission.recon.reconstruct import _report as single_report
+
+    priors = {p.name: p.prior_position_enu_m for p in photos}
+    names = [img.name for img in merged.images.values() if img.has_pose and img.name in priors]
+    centres = np.array([merged.find_image_with_name(n).projection_center() for n in names])
+    locations = np.array([priors[n] for n in names], dtype=np.float64)
+    rms = float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1)))) if names else 0.0
+    model = sfm.MappedModel(merged, rms, {}, [], [])
+    extracted = sum(int(r.report["images_extracted"]) for r in results)
+    pairs = sum(int(r.report["image_pairs_matched"]) for r in results)
+    report = single_report(visits, merged, points, model, {}, extracted, pairs, kind)
+    report["models"] = [
+        {"tile": r.part.tile.name, **m} for r in results for m in r.report.get("models", [])
+    ]
+    return report
