@@ -21,14 +21,15 @@ import trimesh
 
 from avr_mission.cli import main
 from avr_mission.config import config_from_dict, replace
+from avr_mission.errors import ReconstructionError
 from avr_mission.nextvisit.stage import next_visit
 from avr_mission.plan.tiles import layout
 from avr_mission.recon.evaluate import evaluate
 from avr_mission.recon.reconstruct import reconstruct
+from avr_mission.recon.tiles import partition_photos, read_layout
+from avr_mission.recon.visits import Photo
 from avr_mission.render.visit import render_visit
 from tests.test_render_log import HOME, write_log
-
-pytestmark = pytest.mark.slow
 
 HALF_M = 17.5
 """The photos lie on a grid over [-HALF_M, HALF_M]^2, the tiles' cores cover it."""
@@ -100,6 +101,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"root": root, "truth": truth, "visit": root / "v1", "plan": plan}
 
 
+@pytest.mark.slow
 def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     site: dict[str, Path], capfd: pytest.CaptureFixture[str]
 ) -> None:
@@ -142,6 +144,7 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     assert result.visits[0]["photos"] == report["images_total"]
 
 
+@pytest.mark.slow
 def test_a_bad_partition_stops_the_run_naming_its_tile(
     site: dict[str, Path], capfd: pytest.CaptureFixture[str]
 ) -> None:
@@ -159,3 +162,41 @@ def test_a_bad_partition_stops_the_run_naming_its_tile(
     assert len(lines) == 1 and lines[0].startswith("error: tile 001: ")
     assert "registered" in lines[0] and "nothing was written" in lines[0]
     assert not out.exists() or not any(p for p in out.iterdir() if not p.name.startswith("."))
+
+
+def test_every_photo_is_in_each_partition_whose_square_holds_its_camera(tmp_path: Path) -> None:
+    tiles = layout(np.array([[-20.0, -20.0], [20.0, 20.0]]), 20.0, 5.0, 10.0)
+    rows = [
+        {"id": t.id, "ij": list(t.ij), "folder": f"tiles/{t.name}", "core_enu_m": list(t.core)}
+        for t in tiles
+    ]
+    boxes, overlap, _ = read_layout(_plan(tmp_path / "plan.json", rows, 5.0))
+    assert overlap == 5.0 and [b.core for b in boxes] == [t.core for t in tiles]
+    rng = np.random.default_rng(0)
+    xy = np.vstack([rng.uniform(-22.0, 22.0, (300, 2)), [[60.0, -3.0]]])  # the last far east
+    photos = [
+        Photo(f"v/{k:03d}.jpg", tmp_path / f"{k:03d}.jpg", 0, (x, y, 20.0), {})
+        for k, (x, y) in enumerate(xy)
+    ]
+    parts = partition_photos(photos, boxes, overlap)
+    assert len(parts) == 4
+    for part in parts:
+        x0, y0, x1, y1 = part.square
+        held_xy = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+        inside = {p.name for p, k in zip(photos, held_xy, strict=True) if k}
+        mine = {p.name for p in part.photos}
+        assert inside <= mine and len(mine - inside) <= 1
+    held = [sum(p.name in {q.name for q in part.photos} for part in parts) for p in photos]
+    assert min(held) >= 1  # none is lost
+    assert sum(h >= 2 for h in held) > 50  # the overlaps share photos
+    # the far photo goes to the nearest core: the east tiles' (x >= 0), the one at y = -3
+    far = [part.tile.name for part in parts if photos[-1] in part.photos]
+    assert len(far) == 1 and boxes[[b.name for b in boxes].index(far[0])].core[0] >= 0.0
+    assert boxes[[b.name for b in boxes].index(far[0])].core[1] < -3.0
+
+
+def test_a_tile_plan_is_refused_for_the_site_plan(tmp_path: Path) -> None:
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"format": "avr-mission plan 1", "views": []}))
+    with pytest.raises(ReconstructionError, match="not 'avr-mission-tiled-plan'; give --tiles"):
+        read_layout(plan)

@@ -50,12 +50,35 @@ import pycolmap
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import AvrMissionError, ClusterError, ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
+from avr_mission.recon.merge import PartResult, centre_pairs, merge_models
+from avr_mission.recon.partition import (
+    Partition,
+    TileBox,
+    nearest_core,
+    partition_photos,
+    read_layout,
+    unshared_neighbours,
+)
 from avr_mission.recon.visits import Photo, Visit, read_visits
+
+__all__ = [
+    "PartResult",
+    "Partition",
+    "PartitionError",
+    "TileBox",
+    "TiledRecon",
+    "centre_pairs",
+    "merge_models",
+    "nearest_core",
+    "partition_photos",
+    "read_layout",
+    "reconstruct_tiled",
+    "run_partition",
+    "task_inputs",
+]
 
 log = logging.getLogger(__name__)
 
-TILED_PLAN_FORMAT = "avr-mission-tiled-plan"
-"""The format of a tiled plan's ``OUT/plan.json`` (:data:`plan.tile_site.TILED_FORMAT`)."""
 TASK_FILE = "task.json"
 VISITS_DIR = "visits"
 OUT_DIR = "out"
@@ -63,32 +86,12 @@ PARTITION_FILE = "partition.json"
 """What the partition's process measured (time, peak memory), beside its outputs."""
 KEPT = ("sparse/0/", "points.ply", "proxy.ply", "report.json", PARTITION_FILE)
 """The partition outputs a task returns (its database stays on the worker)."""
-Box = tuple[float, float, float, float]
 IN_FLIGHT = 2
 """Partitions submitted per worker thread at a time: the client holds only their photos."""
 
 
 class PartitionError(ReconstructionError):
     """One partition of a tiled reconstruction failed; the message names its tile, one line."""
-
-
-@dataclass(frozen=True)
-class TileBox:
-    """One tile of the plan's layout: its folder name and core (x0, y0, x1, y1), ENU m."""
-
-    name: str
-    core: Box
-    ij: tuple[int, int]
-
-
-@dataclass
-class Partition:
-    """One tile's share of the photos."""
-
-    tile: TileBox
-    square: Box
-    """The core grown by the overlap: the photos whose camera lies in it."""
-    photos: list[Photo] = field(default_factory=list)
 
 
 @dataclass
@@ -99,84 +102,6 @@ class TiledRecon:
     report: dict[str, Any]
     dense_skipped: str | None = None
     files: list[Path] = field(default_factory=list)
-
-
-def read_layout(plan: Path) -> tuple[list[TileBox], float, dict[str, Any]]:
-    """The tiles (name, core), the overlap and the origin of a tiled plan's ``plan.json``.
-
-    Raises :class:`ReconstructionError` naming the file and what to give instead."""
-    plan = Path(plan)
-    try:
-        raw = json.loads(plan.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ReconstructionError(
-            f"{plan}: missing; give --tiles the plan.json of a tiled `avr-mission plan`"
-        ) from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise ReconstructionError(f"{plan}: not readable JSON ({exc})") from None
-    if not isinstance(raw, dict) or raw.get("format") != TILED_PLAN_FORMAT:
-        got = raw.get("format") if isinstance(raw, dict) else None
-        raise ReconstructionError(
-            f"{plan}: format {got!r}, not {TILED_PLAN_FORMAT!r}; give --tiles the site's "
-            "plan.json of a tiled plan (plan --tile-m), not a tile's"
-        )
-    tiles: list[TileBox] = []
-    try:
-        for row in raw["tiles"]:
-            core = tuple(float(v) for v in row["core_enu_m"])
-            if len(core) != 4 or not (core[0] < core[2] and core[1] < core[3]):
-                raise ValueError(f"core_enu_m {list(core)}")
-            name = str(row.get("folder", f"tiles/{int(row['id']):03d}")).removeprefix("tiles/")
-            ij = tuple(int(v) for v in row.get("ij", (len(tiles), 0)))
-            tiles.append(TileBox(name, (core[0], core[1], core[2], core[3]), (ij[0], ij[1])))
-        overlap = float(raw["overlap_m"])
-        origin = dict(raw["origin"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ReconstructionError(
-            f"{plan}: 'tiles' rows need core_enu_m [x0, y0, x1, y1], and the plan "
-            f"overlap_m and origin ({type(exc).__name__}: {exc}); plan the site again"
-        ) from None
-    if not tiles:
-        raise ReconstructionError(f"{plan}: lists no tile; plan the site again")
-    return tiles, overlap, origin
-
-
-def _box_distance(xy: np.ndarray, box: Box) -> np.ndarray:
-    """(n,) distance of the (n, 2) points to the rectangle, 0 inside."""
-    dx = np.maximum(np.maximum(box[0] - xy[:, 0], xy[:, 0] - box[2]), 0.0)
-    dy = np.maximum(np.maximum(box[1] - xy[:, 1], xy[:, 1] - box[3]), 0.0)
-    return np.hypot(dx, dy)
-
-
-def nearest_core(xy: np.ndarray, cores: list[Box]) -> np.ndarray:
-    """(n,) index of the core nearest each (n, 2) point (the first of those it lies in)."""
-    if len(xy) == 0:
-        return np.zeros(0, dtype=np.int64)
-    d = np.stack([_box_distance(np.asarray(xy, float), c) for c in cores])
-    return np.asarray(np.argmin(d, axis=0), dtype=np.int64)
-
-
-def partition_photos(
-    photos: list[Photo], tiles: list[TileBox], overlap_m: float
-) -> list[Partition]:
-    """Each tile's photos: those whose logged camera (east, north) lies in its core grown by
-    ``overlap_m``; a photo in none goes to the tile of the nearest core. Tiles with no photo
-    are left out."""
-    from avr_mission.plan.tile_layout import grow
-
-    parts = [Partition(t, grow(t.core, overlap_m)) for t in tiles]
-    xy = np.array([p.prior_position_enu_m[:2] for p in photos], dtype=np.float64).reshape(-1, 2)
-    placed = np.zeros(len(photos), dtype=bool)
-    for part in parts:
-        inside = _box_distance(xy, part.square) == 0.0
-        part.photos = [p for p, k in zip(photos, inside, strict=True) if k]
-        placed |= inside
-    for k in np.flatnonzero(~placed):
-        parts[int(nearest_core(xy[k : k + 1], [t.core for t in tiles])[0])].photos.append(photos[k])
-    order = {p.name: i for i, p in enumerate(photos)}
-    for part in parts:
-        part.photos.sort(key=lambda p: order[p.name])
-    return [p for p in parts if p.photos]
 
 
 def task_inputs(part: Partition, visits: list[Visit], cfg: Config, kind: str) -> dict[str, bytes]:
@@ -239,134 +164,6 @@ def _failure(name: str, exc: BaseException | None) -> BaseException:
             "workers killed for memory, or raise distributed.scheduler.allowed-failures"
         )
     return exc if exc is not None else RuntimeError(f"tile {name}: cancelled")
-
-
-# ------------------------------------------------------------------------------ merging
-
-
-@dataclass
-class PartResult:
-    """One reconstructed partition, as its task returned it."""
-
-    part: Partition
-    rec: pycolmap.Reconstruction
-    report: dict[str, Any]
-    measured: dict[str, Any]
-
-
-def _centres(rec: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
-    return {
-        img.name: np.asarray(img.projection_center(), dtype=np.float64)
-        for img in rec.images.values()
-        if img.has_pose
-    }
-
-
-def merge_models(results: list[PartResult], names: list[str]) -> pycolmap.Reconstruction:
-    """One COLMAP model of the partitions' models (all in ENU).
-
-    Image ids follow ``names`` (the site's photos in flight order). A photo's pose is that of
-    the partition whose core is nearest its camera, of those that registered it; its keypoints
-    are those of every partition that registered it, one after the other, so every partition's
-    tracks keep their observations. A 3D point comes from the partition whose core is nearest
-    it and is kept with its whole track."""
-    cores = [r.part.tile.core for r in results]
-    first = next(iter(results[0].rec.cameras.values()))
-    merged = pycolmap.Reconstruction()
-    camera = pycolmap.Camera(
-        model=first.model, width=first.width, height=first.height, params=first.params
-    )
-    camera.camera_id = 1
-    merged.add_camera(camera)
-    sensor = pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=1)
-    rig = pycolmap.Rig(rig_id=1)
-    rig.add_ref_sensor(sensor)
-    merged.add_rig(rig)
-    ids = {n: k + 1 for k, n in enumerate(names)}
-    images = [{img.name: img for img in r.rec.images.values() if img.has_pose} for r in results]
-    offsets: list[dict[str, int]] = [{} for _ in results]
-    for name in names:
-        holders = [k for k, imgs in enumerate(images) if name in imgs]
-        if not holders:
-            continue
-        centre = np.asarray(images[holders[0]][name].projection_center())[None, :2]
-        owner = holders[int(nearest_core(centre, [cores[k] for k in holders])[0])]
-        points2d: list[Any] = []
-        for k in holders:
-            offsets[k][name] = len(points2d)
-            points2d += [pycolmap.Point2D(p.xy) for p in images[k][name].points2D]
-        iid = ids[name]
-        frame = pycolmap.Frame(
-            frame_id=iid, rig_id=1, rig_from_world=images[owner][name].cam_from_world()
-        )
-        frame.add_data_id(pycolmap.data_t(sensor_id=sensor, id=iid))
-        merged.add_frame(frame)
-        image = pycolmap.Image(
-            name=name, points2D=pycolmap.Point2DList(points2d), camera_id=1, image_id=iid
-        )
-        image.frame_id = iid
-        merged.add_image(image)
-        merged.register_frame(iid)
-    for k, r in enumerate(results):
-        pts = list(r.rec.points3D.values())
-        if not pts:
-            continue
-        xyz = np.array([p.xyz for p in pts])
-        mine = nearest_core(xyz[:, :2], cores) == k
-        name_of = {iid: img.name for iid, img in r.rec.images.items()}
-        for p, keep in zip(pts, mine, strict=True):
-            if not keep:
-                continue
-            track = [
-                pycolmap.TrackElement(
-                    ids[name_of[e.image_id]], offsets[k][name_of[e.image_id]] + e.point2D_idx
-                )
-                for e in p.track.elements
-                if name_of.get(e.image_id) in offsets[k]
-            ]
-            if len(track) >= 2:
-                merged.add_point3D(p.xyz, pycolmap.Track(track), p.color)
-    merged.update_point_3d_errors()
-    return merged
-
-
-def centre_pairs(results: list[PartResult], tolerance_m: float) -> list[dict[str, Any]]:
-    """Per pair of partitions that share photos: how many, how many both registered, and the
-    distance between the two camera centres of those (max, median, m) against the limit."""
-    centres = [_centres(r.rec) for r in results]
-    out = []
-    for a in range(len(results)):
-        for b in range(a + 1, len(results)):
-            shared = {p.name for p in results[a].part.photos} & {
-                p.name for p in results[b].part.photos
-            }
-            if not shared:
-                continue
-            both = sorted(n for n in shared if n in centres[a] and n in centres[b])
-            gaps = np.array([np.linalg.norm(centres[a][n] - centres[b][n]) for n in both])
-            out.append(
-                {
-                    "tiles": [results[a].part.tile.name, results[b].part.tile.name],
-                    "photos_shared": len(shared),
-                    "registered_in_both": len(both),
-                    "centre_gap_max_m": round(float(gaps.max()), 4) if len(gaps) else None,
-                    "centre_gap_median_m": round(float(np.median(gaps)), 4) if len(gaps) else None,
-                    "agree": bool(gaps.max() <= tolerance_m) if len(gaps) else None,
-                }
-            )
-    return out
-
-
-def _unshared_neighbours(parts: list[Partition]) -> list[tuple[str, str]]:
-    """Neighbouring tiles (sharing a side) whose partitions share no photo."""
-    out = []
-    for i, a in enumerate(parts):
-        for b in parts[i + 1 :]:
-            if abs(a.tile.ij[0] - b.tile.ij[0]) + abs(a.tile.ij[1] - b.tile.ij[1]) != 1:
-                continue
-            if not {p.name for p in a.photos} & {p.name for p in b.photos}:
-                out.append((a.tile.name, b.tile.name))
-    return out
 
 
 # ------------------------------------------------------------------------------ the run
@@ -441,7 +238,7 @@ def reconstruct_tiled(
         kind = "heightfield" if len(visits) == 1 else "poisson"
     parts = partition_photos(photos, tiles, overlap)
     warnings: list[str] = []
-    for a, b in _unshared_neighbours(parts):
+    for a, b in unshared_neighbours(parts):
         warnings.append(
             f"partitions {a} and {b} are neighbours but share no photo: their seam is not "
             f"checked; raise tiles.recon_overlap_m (now {overlap:g} m)"
