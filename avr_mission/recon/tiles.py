@@ -307,7 +307,7 @@ def reconstruct_tiled(
         merge_s = time.perf_counter() - t_merge
         t_mesh = time.perf_counter()
         site = _Site(None, area, area_en, merged.num_reg_images())
-        proxy, _, outside = site.fit(build_proxy(points, kind, rc), kind, rc)
+        proxy, _, outside, _ = site.fit(build_proxy(points, kind, rc), kind, rc)
         evidence = face_evidence(proxy, points, rc.support_radius_m)
         mesh_s = time.perf_counter() - t_mesh
         report = _report(visits, photos, merged, points, results, kind)
