@@ -140,7 +140,7 @@ def plan(
     from avr_mission import config as cfgmod
     from avr_mission.errors import ConfigError
     from avr_mission.plan import tiles
-    from avr_mission.plan.methods import METHODS, target_from_plan
+    from avr_mission.plan.pipeline import METHODS, target_from_plan
     from avr_mission.plan.summary import print_summary
     from avr_mission.plan.tile_site import print_tiled_summary
 

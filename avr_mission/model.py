@@ -135,7 +135,7 @@ class Plan:
     software: str = ""
     method: dict[str, Any] = field(default_factory=lambda: {"name": "avr"})
     """Which planner made the views ("avr" = adaptive viewing rectangles, or a baseline of
-    :mod:`avr_mission.plan.methods`), its settings, and the equal photo count rule:
+    :mod:`avr_mission.plan.pipeline`), its settings, and the equal photo count rule:
     {"name", "target_views", "views", "count_within_tolerance", "count_note", ...}."""
 
     @property

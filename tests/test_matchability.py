@@ -20,7 +20,7 @@ import trimesh
 from avr_mission.config import Config, config_from_dict
 from avr_mission.model import View
 from avr_mission.plan import viewgraph
-from avr_mission.plan.pipeline import plan_views
+from avr_mission.plan.avr_plan import plan_views
 from avr_mission.recon.reconstruct import reconstruct
 from avr_mission.render.visit import render_visit
 from tests.test_render_log import write_log

@@ -22,8 +22,9 @@ from avr_mission.flight import load_timeline
 from avr_mission.flight.replay import summarize
 from avr_mission.model import Plan
 from avr_mission.plan.baselines import gvs as gvsmod
-from avr_mission.plan.methods import COUNT_TOLERANCE, METHODS, match_overlaps
-from avr_mission.plan.pipeline import plan_to_dir
+from avr_mission.plan.baselines.overlaps import match_overlaps
+from avr_mission.plan.method_base import COUNT_TOLERANCE
+from avr_mission.plan.pipeline import METHODS, plan_to_dir
 from tests.test_loop_end_to_end import CONFIG, _assert_every_photo_taken, _fly, _site
 
 BASELINES = [m for m in METHODS if m != "avr"]

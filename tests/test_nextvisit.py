@@ -22,7 +22,8 @@ from avr_mission.config import CameraConfig, load_config
 from avr_mission.model import Plan, View
 from avr_mission.nextvisit.reconstruction import load_proxy
 from avr_mission.plan import repair
-from avr_mission.plan.pipeline import plan_views, resolved_params
+from avr_mission.plan.avr_plan import plan_views
+from avr_mission.plan.params import resolved_params
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon.proxy import EVIDENCE_PROPS, write_proxy_ply
 

@@ -13,7 +13,8 @@ from avr_mission import scenes
 from avr_mission.cli import main
 from avr_mission.config import load_config
 from avr_mission.model import Plan
-from avr_mission.plan.pipeline import evaluate_quality, safety_limits
+from avr_mission.plan.method_base import evaluate_quality
+from avr_mission.plan.safety import safety_limits
 from avr_mission.raycast import SceneIndex
 from tests.test_mesh import ascii_ply
 

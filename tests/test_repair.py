@@ -17,7 +17,8 @@ from avr_mission.config import config_from_dict
 from avr_mission.export.qgc import read_plan
 from avr_mission.mesh import load_mesh
 from avr_mission.plan import repair, safety
-from avr_mission.plan.pipeline import plan_to_dir, plan_views
+from avr_mission.plan.avr_plan import plan_views
+from avr_mission.plan.pipeline import plan_to_dir
 from avr_mission.raycast import SceneIndex
 
 ROOT = Path(__file__).resolve().parents[1]

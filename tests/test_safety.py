@@ -66,7 +66,7 @@ def test_check_views_drops_each_unsafe_view_with_its_reason(index: SceneIndex) -
             ]
         )
     ]
-    kept, dropped = safety.check_views(index, views, lim)
+    kept, dropped = routing.check_views(index, views, lim)
     assert [v.id for v in kept] == [0, 7]
     reasons = {d["id"]: d["reason"] for d in dropped}
     assert reasons[1].startswith("inside the proxy")
@@ -175,6 +175,6 @@ def test_view_enclosed_by_the_proxy_is_unreachable() -> None:
         View(0, 0, (0.0, 0.0, 8.0), (1.0, 0.0, 0.0)),
         View(1, 0, (0.0, 0.0, 20.0), (0.0, 0.0, -1.0)),
     ]
-    kept, dropped = safety.check_views(index, views, lim)
+    kept, dropped = routing.check_views(index, views, lim)
     assert [v.id for v in kept] == [1]
     assert dropped[0]["reason"].startswith("unreachable: enclosed by the proxy")

@@ -15,7 +15,7 @@ from avr_mission import mesh as meshmod
 from avr_mission.config import config_from_dict, replace
 from avr_mission.errors import ConfigError
 from avr_mission.model import View
-from avr_mission.plan import bridges, safety, viewgraph
+from avr_mission.plan import bridges, routing, safety, viewgraph
 from avr_mission.raycast import SceneIndex
 
 
@@ -115,7 +115,7 @@ def test_bridges_join_the_groups_within_the_budget(wall: SceneIndex) -> None:
     assert res.added and not res.displaced
     assert after["components"] == 1 and after["predicted_registered_share"] == 1.0
     assert all(v.id >= 100 for v in res.added)
-    safe, dropped = safety.check_views(wall, res.added, limits)
+    safe, dropped = routing.check_views(wall, res.added, limits)
     assert len(safe) == len(res.added) and not dropped
     # at a budget of the plan's own count, each bridge displaces a view and B holds
     capped = bridges.bridge_views(wall, views, cfg, limits, first_id=100, budget=len(views))
@@ -191,7 +191,7 @@ def test_every_method_reports_its_view_graph_and_the_summary_shows_it() -> None:
     """plan.json's quality.view_graph for ours and a baseline, and the summary's line."""
     from rich.console import Console
 
-    from avr_mission.plan import methods, summary
+    from avr_mission.plan import pipeline, summary
 
     ground = trimesh.creation.box(extents=(30.0, 30.0, 0.2))
     ground.apply_translation((0.0, 0.0, -0.1))
@@ -201,7 +201,7 @@ def test_every_method_reports_its_view_graph_and_the_summary_shows_it() -> None:
     cfg = replace(_cfg(), "planning", view_budget=24, max_altitude_m=30.0)
     cfg = replace(replace(cfg, "site", home_enu_m=(-12.0, -12.0, 0.0)), "survey", altitude_m=15.0)
     for method in ("avr", "zigzag"):
-        res = methods.plan_method(site, cfg, method, 24)
+        res = pipeline.plan_method(site, cfg, method, 24)
         g = res.plan.quality["view_graph"]
         assert g["views"] == len(res.plan.views)
         assert sum(g["component_sizes"]) == g["views"] or g["components"] > 12

@@ -63,7 +63,7 @@ from avr_mission.errors import AvrMissionError  # noqa: E402
 from avr_mission.fileio import atomic_write_text  # noqa: E402
 from avr_mission.geo import LocalFrame, Origin  # noqa: E402
 from avr_mission.plan import tour  # noqa: E402
-from avr_mission.plan.methods import METHODS  # noqa: E402
+from avr_mission.plan.pipeline import METHODS  # noqa: E402
 
 CONFIG = ROOT / "missions" / "example.toml"
 FAR_FACTOR = 4.0
@@ -595,7 +595,7 @@ def _next_row(
 
 def far_share(result: Any, cfg: cfgmod.Config) -> float:
     """Area share of faces seen by >= t views within FAR_FACTOR d (any distance up to it)."""
-    from avr_mission.plan.pipeline import resolved_params
+    from avr_mission.plan.params import resolved_params
 
     d = resolved_params(cfg)["d_m"]
     half = 0.5 * FAR_FACTOR * d

@@ -292,7 +292,7 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
     from avr_mission.config import config_from_dict
     from avr_mission.model import Plan
     from avr_mission.plan import memory, viewgraph
-    from avr_mission.plan.pipeline import prepare_site
+    from avr_mission.plan.method_base import prepare_site
 
     plan = Plan.read(plan_json)
     params = {k: v for k, v in plan.params.items() if k not in ("resolved", "clusters_used")}

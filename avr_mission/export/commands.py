@@ -50,7 +50,7 @@ def proxy_path_check(mesh_path: Path, cfg: Config) -> PathCheck:
     from avr_mission import mesh
     from avr_mission.model import Waypoint
     from avr_mission.plan import safety
-    from avr_mission.plan.pipeline import safety_limits
+    from avr_mission.plan.safety import safety_limits
     from avr_mission.raycast import SceneIndex
 
     index = SceneIndex(mesh.load_mesh(mesh_path))

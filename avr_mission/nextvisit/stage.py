@@ -31,16 +31,15 @@ from avr_mission.model import Plan, Rectangle, View, jsonable
 from avr_mission.nextvisit import regions as regmod
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
 from avr_mission.plan import bridges, repair, tour, viewgraph
-from avr_mission.plan.pipeline import (
+from avr_mission.plan.method_base import (
     PlanResult,
     StageTimer,
-    check_takeoff_column,
     fit_gimbal,
-    resolved_params,
-    safety_limits,
     tour_and_route,
     write_plan_files,
 )
+from avr_mission.plan.params import resolved_params
+from avr_mission.plan.safety import check_takeoff_column, safety_limits
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)

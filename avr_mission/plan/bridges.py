@@ -31,7 +31,7 @@ from scipy.sparse.csgraph import connected_components
 from avr_mission import quality
 from avr_mission.config import Config
 from avr_mission.model import Rectangle, View
-from avr_mission.plan import safety, viewgraph
+from avr_mission.plan import routing, safety, viewgraph
 from avr_mission.plan.avr import plane_basis
 from avr_mission.plan.candidates import look_at
 from avr_mission.raycast import SceneIndex
@@ -356,7 +356,7 @@ def bridge_views(
         if not chosen:
             break
         new = [cand[int(m) - n_nodes] for c in chosen for m in chains[c]]
-        new, _ = safety.check_views(index, new, limits)
+        new, _ = routing.check_views(index, new, limits)
         if not new:
             break
         views = views + new

@@ -9,7 +9,7 @@ canopies are candidates too). Positions below or above the altitude band, outsid
 geofence, without line of sight to the patch centre or inside the clearance are rejected with
 cheap vectorised tests (their reasons feed the reachability report), and so are positions
 enclosed by the proxy (rays from them hit the surface from behind); along each direction the
-first distance that passes is kept. :func:`avr_mission.plan.safety.check_views`, the one
+first distance that passes is kept. :func:`avr_mission.plan.routing.check_views`, the one
 authority on what is safe, then checks every candidate that the search chooses (the
 reachability from open air, which is costly, only there).
 """

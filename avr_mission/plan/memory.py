@@ -31,6 +31,7 @@ import trimesh
 from avr_mission.config import UNIT_TO_M, Config
 from avr_mission.errors import PlanError
 from avr_mission.plan.avr import MAX_AUTO_CLUSTERS
+from avr_mission.plan.params import resolved_params
 from avr_mission.plan.safety import TOLERANCES as ROUTING
 
 log = logging.getLogger(__name__)
@@ -181,8 +182,6 @@ def estimate_plan(
     mesh: trimesh.Trimesh, cfg: Config, edge_m: float, model: MemoryModel = MODEL
 ) -> MemoryEstimate:
     """Peak memory of planning on ``mesh`` (metres) with ``cfg``, remeshed to ``edge_m``."""
-    from avr_mission.plan.pipeline import resolved_params
-
     p = resolved_params(cfg)
     d, r, spacing = p["d_m"], p["r_m"], p["photo_spacing_m"]
     faces = remeshed_faces(mesh, edge_m, model)

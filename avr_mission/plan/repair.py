@@ -39,7 +39,7 @@ from avr_mission import quality
 from avr_mission.config import CameraConfig
 from avr_mission.model import Rectangle, View
 from avr_mission.plan import candidates as cands
-from avr_mission.plan import safety
+from avr_mission.plan import routing, safety
 from avr_mission.plan.avr import plane_basis
 from avr_mission.raycast import SceneIndex
 
@@ -298,7 +298,7 @@ def _choose_verified(
     verified: BoolArray,
     tries: int,
 ) -> list[int]:
-    """Lazy greedy over ``pool``, every pick then checked by :func:`safety.check_views`.
+    """Lazy greedy over ``pool``, every pick then checked by :func:`routing.check_views`.
 
     When some picks are rejected they are excluded and the choice is made again from the same
     state (at most ``tries`` times; after that the rejected picks are just left out).
@@ -310,7 +310,7 @@ def _choose_verified(
         work = taken.copy()
         picked = _lazy_greedy(cov, vis, pos, limit, min_gain, work)
         new = [j for j in picked if not verified[j]]
-        _, dropped = safety.check_views(index, [pool[j] for j in new], limits)
+        _, dropped = routing.check_views(index, [pool[j] for j in new], limits)
         bad = {int(dv["id"]) for dv in dropped}
         verified[[j for j in new if j not in bad]] = True
         if not bad or attempt == tries - 1:
@@ -361,7 +361,7 @@ def repair_views(
         Views per face and quality threshold Q*.
     limits
         Clearance, altitude band and geofence every new view keeps
-        (:func:`avr_mission.plan.safety.check_views` has the last word).
+        (:func:`avr_mission.plan.routing.check_views` has the last word).
     open_mask
         (F,) bool, the faces that can be seen at all (:func:`open_faces`).
     max_new

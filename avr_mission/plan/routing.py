@@ -1,5 +1,8 @@
 """Re-routing transits that break the safety rules, and reachability of views.
 
+:func:`check_views` keeps the views that break no safety rule and that a safe segment joins
+to open air, and reports the others with their reasons.
+
 A transit that would come too close to the proxy (or leave the altitude band or the geofence)
 is re-routed, first over the obstacles (climb, cross, descend), else through a search over a
 lattice of free-space points (which finds lateral detours and ways out from under overhangs).
@@ -21,7 +24,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from avr_mission.errors import PlanError
-from avr_mission.model import Waypoint
+from avr_mission.model import View, Waypoint
 from avr_mission.plan.safety import (
     TOLERANCES,
     BoolArray,
@@ -39,6 +42,43 @@ log = logging.getLogger(__name__)
 def reachable(index: SceneIndex, points: FloatArray, limits: SafetyLimits) -> BoolArray:
     """(n,) bool: whether a safe straight segment joins each (safe) point to open air."""
     return _Router(index, points, limits, TOLERANCES).reachable(points)
+
+
+def check_views(
+    index: SceneIndex, views: list[View], limits: SafetyLimits
+) -> tuple[list[View], list[dict[str, Any]]]:
+    """Split views into safe ones and dropped ones with the reason.
+
+    Returns
+    -------
+    kept : list[View]
+        Views that keep the clearance, the altitude band and the geofence, and that a safe
+        straight segment joins to open air (not enclosed by the proxy), in input order.
+    dropped : list[dict]
+        {"id", "position_enu_m", "reason"} for every other view; the reason names each rule
+        broken, e.g. "clearance 1.20 m < 2.00 m; above max altitude z 120.0 m (z 131.0 m)".
+    """
+    if not views:
+        return [], []
+    pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
+    reasons = point_violations(index, pos, limits)
+    safe = np.array([not r for r in reasons])
+    if safe.any():
+        reach = reachable(index, pos[safe], limits)
+        for i in np.flatnonzero(safe)[~reach]:
+            reasons[i].append(
+                f"unreachable: enclosed by the proxy, no path to open air keeps "
+                f"{limits.clearance_m:.2f} m clearance"
+            )
+    kept = [v for v, r in zip(views, reasons, strict=True) if not r]
+    dropped = [
+        {"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m], "reason": "; ".join(r)}
+        for v, r in zip(views, reasons, strict=True)
+        if r
+    ]
+    if dropped:
+        log.info("dropped %d of %d views as unsafe", len(dropped), len(views))
+    return kept, dropped
 
 
 def route_tour(

@@ -1,9 +1,11 @@
 """Safety of views and of the flown path: clearance, altitude band, geofence.
 
 Every view and every straight segment between consecutive waypoints must keep
-``clearance_m`` from the proxy, stay inside the altitude band and the geofence. Unsafe views
-are dropped and reported (never silently kept). Re-routing the transits that break these
-rules is :mod:`avr_mission.plan.routing`.
+``clearance_m`` from the proxy, stay inside the altitude band and the geofence
+(:func:`safety_limits` reads them from the config), and the take-off column at home must be
+clear (:func:`check_takeoff_column`). Re-routing the transits that break these rules, and
+dropping the views that break them or that no path reaches
+(:func:`avr_mission.plan.routing.check_views`), is :mod:`avr_mission.plan.routing`.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from avr_mission.errors import ConfigError
-from avr_mission.model import View, Waypoint
+from avr_mission.config import Config
+from avr_mission.errors import ConfigError, PlanError
+from avr_mission.geo import LocalFrame, geofence_enu
+from avr_mission.model import Waypoint
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
@@ -165,43 +169,49 @@ def back_hits(index: SceneIndex, points: FloatArray, n_rays: int = 14) -> NDArra
     return back.reshape(len(points), len(dirs)).sum(axis=1)
 
 
-def check_views(
-    index: SceneIndex, views: list[View], limits: SafetyLimits
-) -> tuple[list[View], list[dict[str, Any]]]:
-    """Split views into safe ones and dropped ones with the reason.
+def safety_limits(cfg: Config, frame: LocalFrame) -> SafetyLimits:
+    """Clearance, altitude band and geofence from the config, in the local frame."""
+    home_z = cfg.site.home_enu_m[2]
+    return SafetyLimits(
+        clearance_m=cfg.planning.clearance_m,
+        min_alt_m=home_z + cfg.planning.min_altitude_m,
+        max_alt_m=home_z + cfg.planning.max_altitude_m,
+        geofence_en=geofence_enu(cfg.site, frame),
+    )
 
-    Returns
-    -------
-    kept : list[View]
-        Views that keep the clearance, the altitude band and the geofence, and that a safe
-        straight segment joins to open air (not enclosed by the proxy), in input order.
-    dropped : list[dict]
-        {"id", "position_enu_m", "reason"} for every other view; the reason names each rule
-        broken, e.g. "clearance 1.20 m < 2.00 m; above max altitude z 120.0 m (z 131.0 m)".
+
+def check_takeoff_column(
+    index: SceneIndex,
+    home: NDArray[np.float64],
+    home_air: NDArray[np.float64],
+    limits: SafetyLimits,
+    cfg: Config,
+) -> None:
+    """Raise :class:`PlanError` when the vertical take-off (and RTL landing) column at home
+    comes closer than the clearance to the proxy: home under a roof, a canopy or a tree.
+
+    The column is checked from a quarter clearance above the height where both the altitude
+    band and the clearance from the ground under home apply (below that the vehicle is still
+    leaving the ground) up to the take-off altitude.
     """
-    if not views:
-        return [], []
-    pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
-    reasons = point_violations(index, pos, limits)
-    safe = np.array([not r for r in reasons])
-    if safe.any():
-        from avr_mission.plan.routing import reachable  # routing builds on this module
-
-        reach = reachable(index, pos[safe], limits)
-        for i in np.flatnonzero(safe)[~reach]:
-            reasons[i].append(
-                f"unreachable: enclosed by the proxy, no path to open air keeps "
-                f"{limits.clearance_m:.2f} m clearance"
-            )
-    kept = [v for v, r in zip(views, reasons, strict=True) if not r]
-    dropped = [
-        {"id": v.id, "position_enu_m": [float(x) for x in v.position_enu_m], "reason": "; ".join(r)}
-        for v, r in zip(views, reasons, strict=True)
-        if r
-    ]
-    if dropped:
-        log.info("dropped %d of %d views as unsafe", len(dropped), len(views))
-    return kept, dropped
+    lo = home.copy()
+    lo[2] = max(limits.min_alt_m, home[2] + limits.clearance_m) + 0.25 * limits.clearance_m
+    if lo[2] >= home_air[2]:
+        return
+    ok = segments_ok(index, lo[None, :], home_air[None, :], limits)
+    if not bool(ok[0]):
+        face, dist = index.first_hit(lo[None, :], np.array([[0.0, 0.0, 1.0]]))
+        over = (
+            f"; the proxy is {lo[2] - home[2] + dist[0]:.1f} m above home"
+            if face[0] >= 0 and lo[2] + dist[0] <= home_air[2] + limits.clearance_m
+            else ""
+        )
+        raise PlanError(
+            f"{cfg.source}: site.home_enu_m = {list(cfg.site.home_enu_m)}: the vertical take-off "
+            f"to mission.takeoff_altitude_m = {cfg.mission.takeoff_altitude_m} m comes closer "
+            f"than planning.clearance_m = {cfg.planning.clearance_m} m to the proxy{over}; move "
+            "home to open ground"
+        )
 
 
 # --------------------------------------------------------------------------- segments

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from avr_mission.plan import reach
-from avr_mission.plan.pipeline import PlanResult
+from avr_mission.plan.method_base import PlanResult
 
 
 def print_summary(result: PlanResult, console: Console) -> None:

@@ -155,7 +155,7 @@ def _spot(ply: bytes, config: dict[str, Any], tile: Any) -> tuple[float, float, 
     import trimesh
 
     from avr_mission.config import config_from_dict
-    from avr_mission.plan.tiles import own_spot
+    from avr_mission.plan.tile_run import own_spot
 
     part = trimesh.load(io.BytesIO(ply), file_type="ply", process=False)
     if not isinstance(part, trimesh.Trimesh):

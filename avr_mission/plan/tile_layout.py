@@ -146,7 +146,7 @@ def find_home(
     land within 1 m of the ground are tried nearest-first with the planner's own take-off
     column check. Raises :class:`PlanError` when none is clear.
     """
-    from avr_mission.plan.pipeline import check_takeoff_column, safety_limits
+    from avr_mission.plan.safety import check_takeoff_column, safety_limits
     from avr_mission.raycast import SceneIndex
 
     index = SceneIndex(proxy)

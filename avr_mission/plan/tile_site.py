@@ -3,7 +3,9 @@ the tiles' summaries, and the table a user sees after it (see :mod:`avr_mission.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -12,9 +14,6 @@ from avr_mission.config import Config, config_to_dict
 from avr_mission.geo import Origin
 from avr_mission.plan import memory
 from avr_mission.plan.tile_layout import Tile
-
-if TYPE_CHECKING:
-    from avr_mission.plan.tiles import TiledResult
 
 TILED_FORMAT = "avr-mission-tiled-plan"
 TILED_VERSION = 1
@@ -26,6 +25,15 @@ SHARE_KEYS = (
     "share_open",
     "share_open_seen",
 )
+
+
+@dataclass
+class TiledResult:
+    """What a tiled plan wrote."""
+
+    manifest: dict[str, Any]
+    out: Path
+    files: list[Path]
 
 
 def manifest(

@@ -3,7 +3,7 @@
 A Dask worker (:mod:`avr_mission.plan.tile_cluster`) runs each tile in a new process, as the
 multiprocessing pool once did with ``maxtasksperchild=1``: a process that planned a tile keeps
 some of its heap, and the next tile's peak would start from there, above its estimate. The
-process plans ``FOLDER`` (task.json + proxy.ply, :func:`tiles.plan_tile`) and exits 0; on an
+process plans ``FOLDER`` (task.json + proxy.ply, :func:`tile_run.plan_tile`) and exits 0; on an
 :class:`AvrMissionError` it leaves the error, pickled, in ``FOLDER/error.pickle`` (a private
 hand-over to its worker, never an output) and exits :data:`FAILED`. It ends itself when its
 worker dies (a killed worker must not leave its tile running).
@@ -46,11 +46,11 @@ def main(argv: list[str] | None = None) -> int:
     _die_with(os.getppid())
     from avr_mission.errors import AvrMissionError
     from avr_mission.fileio import atomic_write_bytes
-    from avr_mission.plan import memory, tiles
+    from avr_mission.plan import memory, tile_run
 
     memory.reset_peak_rss()
     try:
-        tiles.plan_tile(args.folder, plot=args.plot)
+        tile_run.plan_tile(args.folder, plot=args.plot)
     except AvrMissionError as exc:
         atomic_write_bytes(args.folder / ERROR_FILE, pickle.dumps(exc))
         return FAILED

@@ -14,13 +14,13 @@ square tiles. Each tile has
 Each tile is one task with file inputs and outputs, ``OUT/tiles/NN/``: ``task.json`` (the
 tile's config, core, boxes) and ``proxy.ply`` in, the ordinary ``plan`` outputs (plan.json,
 mission files, quality.ply, plan.png) and ``tile.json`` (its core coverage) out;
-:func:`plan_tile` runs one task from its folder, so any engine that can run a function over
-folders can run them. Here Dask distributed runs them (:mod:`avr_mission.plan.tile_cluster`):
-an embedded local cluster of ``tiles.jobs`` worker processes, or a running cluster
-(``cluster.scheduler``); a task carries its folder's inputs and returns its outputs as bytes.
-``OUT/plan.json`` (format ``avr-mission-tiled-plan``, :mod:`avr_mission.plan.tile_site`)
-lists the tiles, their take-off spots, the flights in battery-swap order and the site
-coverage. Everything is staged: an interrupted run leaves
+:func:`plan_tile` (:mod:`avr_mission.plan.tile_run`) runs one task from its folder, so any
+engine that can run a function over folders can run them. Here Dask distributed runs them
+(:mod:`avr_mission.plan.tile_cluster`): an embedded local cluster of ``tiles.jobs`` worker
+processes, or a running cluster (``cluster.scheduler``); a task carries its folder's inputs
+and returns its outputs as bytes. ``OUT/plan.json`` (format ``avr-mission-tiled-plan``,
+:mod:`avr_mission.plan.tile_site`) lists the tiles, their take-off spots, the flights in
+battery-swap order and the site coverage. Everything is staged: an interrupted run leaves
 nothing in OUT.
 """
 
@@ -43,11 +43,13 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from avr_mission.config import Config, config_from_dict, config_to_dict
+from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import AvrMissionError, ConfigError, PlanError, TileError
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.plan import memory, tile_site
+from avr_mission.plan import memory, tile_cluster, tile_site
+from avr_mission.plan.params import resolved_params
+from avr_mission.plan.pipeline import plan_to_dir
 from avr_mission.plan.tile_layout import (
     Takeoff,
     Tile,
@@ -58,7 +60,8 @@ from avr_mission.plan.tile_layout import (
     layout,
     tile_config,
 )
-from avr_mission.plan.tile_site import SHARE_KEYS, TILED_FORMAT, print_tiled_summary
+from avr_mission.plan.tile_run import own_spot, plan_tile
+from avr_mission.plan.tile_site import TILED_FORMAT, TiledResult, print_tiled_summary
 
 __all__ = [
     "TILED_FORMAT",
@@ -96,75 +99,6 @@ def tile_size_m(cfg: Config, footprint_m: float, tile_m: float | None) -> float 
     return None
 
 
-def plan_tile(folder: str | Path, plot: bool = True) -> dict[str, Any]:
-    """Run one tile task: ``folder/task.json`` + ``folder/proxy.ply`` -> the plan outputs and
-    ``folder/tile.json``. Returns what tile.json holds."""
-    from avr_mission import quality
-    from avr_mission.plan import repair
-    from avr_mission.plan.pipeline import plan_to_dir, resolved_params
-
-    folder = Path(folder)
-    task = json.loads((folder / "task.json").read_text(encoding="utf-8"))
-    cfg = config_from_dict(task["config"], source=str(folder / "task.json"))
-    core = tuple(task["core_enu_m"])
-    t0 = time.perf_counter()
-    memory.reset_peak_rss()  # run in the site's process (a single tile): measure this tile's peak
-    result = plan_to_dir(folder / "proxy.ply", cfg, folder, plot=plot)
-    index, fq = result.index, result.face_quality
-    c = index.face_centers
-    in_core = (c[:, 0] >= core[0]) & (c[:, 0] < core[2]) & (c[:, 1] >= core[1])
-    in_core &= c[:, 1] < core[3]
-    area = index.face_areas * in_core
-    p = resolved_params(cfg)
-    rep: dict[str, Any] = dict(
-        quality.quality_report(
-            fq,
-            area,
-            cfg.planning.min_views_per_face,
-            p["q_star"],
-            cfg.planning.triangulation_min_deg,
-            cfg.planning.triangulation_max_deg,
-        )
-    )
-    open_mask = repair.open_faces(index, seed=cfg.planning.seed)
-    open_area = float(area[open_mask].sum())
-    rep["share_open"] = open_area / float(area.sum()) if area.sum() > 0 else 0.0
-    seen_open = float(area[open_mask & (np.asarray(fq.kappa) > 0)].sum())
-    rep["share_open_seen"] = seen_open / open_area if open_area > 0 else 0.0
-    missions = sorted(f.name for f in result.files if f.suffix == ".plan")
-    summary = {
-        "id": task["id"],
-        "core_area_m2": float(area.sum()),
-        "coverage": {k: rep[k] for k in SHARE_KEYS},
-        "views": len(result.plan.views),
-        "home_enu_m": list(cfg.site.home_enu_m),
-        "takeoff": task["takeoff"],
-        "missions": missions,
-        "flight_time_s": _flight_times(folder, missions),
-        "faces": len(index.face_areas),
-        "memory_estimate_gib": result.plan.mesh.get("memory_estimate_gib"),
-        "memory_peak_gib": round(memory.peak_rss_bytes() / memory.GIB, 3),
-        "time_s": round(time.perf_counter() - t0, 2),
-    }
-    atomic_write_text(folder / "tile.json", json.dumps(summary, indent=1) + "\n")
-    return summary
-
-
-def _flight_times(folder: Path, missions: list[str]) -> list[float]:
-    from avr_mission.export.qgc import read_plan
-
-    return [float(read_plan(folder / m).meta.get("estimatedFlightTime_s", 0.0)) for m in missions]
-
-
-@dataclass
-class TiledResult:
-    """What a tiled plan wrote."""
-
-    manifest: dict[str, Any]
-    out: Path
-    files: list[Path]
-
-
 @dataclass
 class TilePart:
     """One tile with surface in its core, as the cut leaves it for planning."""
@@ -193,15 +127,6 @@ def find_spots_here(
     for tile, part, tcfg in items:
         out[tile.id] = own_spot(part, tcfg, tile)
     return out
-
-
-def own_spot(part: trimesh.Trimesh, tcfg: Config, tile: Tile) -> tuple[float, float, float] | None:
-    """:func:`find_home` on the tile's clipped proxy, None (logged) where its core has none."""
-    try:
-        return find_home(part, tcfg, tile.core)
-    except PlanError as exc:
-        log.info("tile %s: %s; it takes off elsewhere", tile.name, exc)
-        return None
 
 
 def cut_site(
@@ -334,8 +259,6 @@ def plan_tiled_to_dir(
     :class:`memory.PlanMemoryError` before any work when one tile would not fit the memory
     limit (with a smaller tile size to use), or no worker's memory holds the largest tile.
     """
-    from avr_mission.plan import tile_cluster
-
     t0 = time.perf_counter()
     report = progress or (lambda text, done, n: None)
     proxy, info = loaded or memory.load_proxy(mesh_path, cfg)
@@ -453,8 +376,6 @@ def _site_layout(
     proxy: trimesh.Trimesh, cfg: Config, tile_m: float
 ) -> tuple[list[Tile], float, float]:
     """The tiles over ``proxy``'s footprint, their overlap and the viewing distance d."""
-    from avr_mission.plan.pipeline import resolved_params
-
     p = resolved_params(cfg)
     d = p["d_m"]
     overlap = max(cfg.tiles.overlap_m or d, d)
@@ -548,8 +469,6 @@ def plan_site(
     (per stage, per tile) on ``console`` when given.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from avr_mission.plan.pipeline import plan_to_dir
 
     loaded = memory.load_proxy(mesh_path, cfg)
     ext = np.asarray(loaded[0].extents)

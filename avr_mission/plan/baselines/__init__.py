@@ -1,6 +1,6 @@
 """The baselines ours is compared with (the paper's "Comparison Methods", plus what operators
 fly today). Each is a function ``(site, cfg, target_views, timer) -> Candidate``: where the
-photos are and in which order; :func:`avr_mission.plan.methods.finish_plan` runs them through
+photos are and in which order; :func:`avr_mission.plan.method_base.finish_plan` runs them through
 the same safety checks, quality model, tour and routing as ours.
 
 - ``zigzag``: nadir lawnmower at a fixed altitude (:mod:`.surveys`);
@@ -17,8 +17,7 @@ from collections.abc import Callable
 
 from avr_mission.config import Config
 from avr_mission.plan.baselines import gvs, structure_scan, surveys, uniform_grid
-from avr_mission.plan.methods import Candidate
-from avr_mission.plan.pipeline import Site, StageTimer
+from avr_mission.plan.method_base import Candidate, Site, StageTimer
 
 Baseline = Callable[[Site, Config, int | None, StageTimer], Candidate]
 

@@ -1,6 +1,6 @@
 """Greedy View Selection (GVS), as the paper defines it ("Comparison Methods").
 
-Candidates are views on our adaptive viewing rectangles (:func:`pipeline.build_rectangles`,
+Candidates are views on our adaptive viewing rectangles (:func:`method_base.build_rectangles`,
 :func:`grid.build_views`) at :data:`CANDIDATE_SPACING_M` along and across each rectangle
 (coarser where the rectangles would give more than :data:`MAX_CANDIDATES`), kept only when
 safe and seeing a face, as ours. From a random candidate (``planning.seed``) the next view is
@@ -30,16 +30,16 @@ from scipy.spatial import cKDTree
 from avr_mission import quality
 from avr_mission.config import Config
 from avr_mission.errors import PlanError
-from avr_mission.plan import grid, safety
-from avr_mission.plan.methods import Candidate
-from avr_mission.plan.pipeline import (
+from avr_mission.plan import grid, routing
+from avr_mission.plan.method_base import (
+    Candidate,
     Site,
     StageTimer,
     build_rectangles,
     drop_blind_views,
     fit_gimbal,
-    resolved_params,
 )
+from avr_mission.plan.params import resolved_params
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ def gvs(site: Site, cfg: Config, target: int | None, timer: StageTimer) -> Candi
             spacing,
             along_m=spacing,
         )
-        cands, _ = safety.check_views(idx, cands, site.limits)
+        cands, _ = routing.check_views(idx, cands, site.limits)
         cands = [fit_gimbal(v, cfg) for v in cands]
         if cands:
             cands, _ = drop_blind_views(idx, cands, cfg)

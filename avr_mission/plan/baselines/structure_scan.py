@@ -30,8 +30,9 @@ import shapely
 from avr_mission.config import Config
 from avr_mission.errors import PlanError
 from avr_mission.model import View, Waypoint
-from avr_mission.plan.methods import Candidate, count_safe, match_overlaps
-from avr_mission.plan.pipeline import Site, StageTimer, resolved_params
+from avr_mission.plan.baselines.overlaps import count_safe, match_overlaps
+from avr_mission.plan.method_base import Candidate, Site, StageTimer
+from avr_mission.plan.params import resolved_params
 
 log = logging.getLogger(__name__)
 

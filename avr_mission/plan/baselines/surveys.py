@@ -9,7 +9,7 @@
 Both fly at the survey altitude of the config (``survey.altitude_m`` or ``survey.gsd_cm``),
 raised to clear the proxy's top by ``planning.clearance_m`` where it is lower ("a
 predetermined height that fully covers the scene"). With a target count the front and side
-overlaps are scaled (:func:`methods.match_overlaps`: both gaps between photos by one factor,
+overlaps are scaled (:func:`overlaps.match_overlaps`: both gaps between photos by one factor,
 so the config's ratio of photo to line spacing stays) until the photo count of the safe views
 is within 5 % of it; without one the config's overlaps are flown.
 """
@@ -27,8 +27,8 @@ from avr_mission.config import Config
 from avr_mission.errors import AvrMissionError
 from avr_mission.model import Plan
 from avr_mission.plan import survey
-from avr_mission.plan.methods import Candidate, count_safe, match_overlaps
-from avr_mission.plan.pipeline import Site, StageTimer
+from avr_mission.plan.baselines.overlaps import count_safe, match_overlaps
+from avr_mission.plan.method_base import Candidate, Site, StageTimer
 
 log = logging.getLogger(__name__)
 

@@ -22,8 +22,8 @@ from avr_mission.config import Config
 from avr_mission.errors import PlanError
 from avr_mission.model import View
 from avr_mission.plan import safety
-from avr_mission.plan.methods import Candidate
-from avr_mission.plan.pipeline import Site, StageTimer, resolved_params
+from avr_mission.plan.method_base import Candidate, Site, StageTimer
+from avr_mission.plan.params import resolved_params
 
 log = logging.getLogger(__name__)
 

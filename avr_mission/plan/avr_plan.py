@@ -1,0 +1,180 @@
+"""Ours: the ``plan`` stage as the paper's pipeline, on a loaded proxy.
+
+Reads as the paper: clusters, adaptive viewing rectangles, viewing grids, safety, budget,
+quality, repair, bridges, tour, re-routing. Each step is a call into its own module; what
+ours shares with the baselines is :mod:`method_base`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import trimesh
+
+from avr_mission.config import Config
+from avr_mission.errors import PlanError
+from avr_mission.plan import bridges, budget, grid, reach, repair, routing, viewgraph
+from avr_mission.plan.method_base import (
+    PlanResult,
+    StageTimer,
+    build_rectangles,
+    drop_blind_views,
+    evaluate_quality,
+    fit_gimbal,
+    path_and_open_report,
+    prepare_site,
+    site_plan,
+    tour_and_route,
+)
+from avr_mission.plan.params import resolved_params
+
+
+def plan_views(
+    proxy: trimesh.Trimesh,
+    cfg: Config,
+    mesh_info: dict[str, Any] | None = None,
+    timer: StageTimer | None = None,
+) -> PlanResult:
+    """Plan views and a safe tour on an already loaded proxy mesh.
+
+    Parameters
+    ----------
+    proxy
+        Proxy mesh in local ENU metres (z up), as returned by :func:`mesh.load_mesh`.
+    cfg
+        The validated mission config.
+    mesh_info
+        Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
+    """
+    timer = timer or StageTimer()
+    mesh_info = dict(mesh_info or {})
+    p = resolved_params(cfg)
+    d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
+    pl = cfg.planning
+    site = prepare_site(proxy, cfg, timer, name=str(mesh_info.get("path", "proxy")))
+    proxy, index, limits = site.proxy, site.index, site.limits
+    home = site.home_enu_m
+    rects, labels, k = build_rectangles(index, cfg, timer)
+    with timer.stage("grids"):
+        views = grid.build_views(
+            rects,
+            labels,
+            index.face_centers,
+            index.face_normals,
+            index.face_areas,
+            cfg.camera,
+            d,
+            eps_d,
+            r,
+            along_m=p["photo_spacing_m"],
+        )
+    n_grid = len(views)
+    with timer.stage("safety"):
+        views, dropped = routing.check_views(index, views, limits)
+    if not views:
+        reasons = sorted({x["reason"].split(" ")[0] for x in dropped})
+        raise PlanError(
+            f"no view can be placed safely ({n_grid} grid views, all dropped: "
+            f"{', '.join(reasons) or 'none generated'}); check planning.clearance_m, "
+            "the altitude limits and the geofence"
+        )
+    with timer.stage("useful"):
+        views = [fit_gimbal(v, cfg) for v in views]
+        views, blind = drop_blind_views(index, views, cfg)
+        dropped += blind
+    if not views:
+        raise PlanError(
+            f"none of the {n_grid} grid views sees a face of the proxy from the "
+            f"distance band d +- eps_d = {d:.2f} +- {eps_d:.2f} m; check "
+            "planning.distance_m against the size of the proxy"
+        )
+    budget_report: dict[str, Any] = {}
+    if len(views) > pl.view_budget:
+        with timer.stage("budget"):
+            kept, budget_report = budget.thin_views(
+                index,
+                views,
+                rects,
+                cfg.camera,
+                d,
+                eps_d,
+                r,
+                pl.min_views_per_face,
+                p["q_star"],
+                pl.triangulation_min_deg,
+                pl.triangulation_max_deg,
+                pl.view_budget,
+            )
+            kept_ids = {v.id for v in kept}
+            dropped += [
+                {
+                    "id": v.id,
+                    "position_enu_m": list(v.position_enu_m),
+                    "reason": f"view budget B = {pl.view_budget}",
+                }
+                for v in views
+                if v.id not in kept_ids
+            ]
+            views = kept
+    with timer.stage("quality"):
+        fq, qreport = evaluate_quality(index, views, cfg)
+    with timer.stage("repair"):
+        open_mask = repair.open_faces(index, seed=pl.seed)
+        search = repair.repair_views(
+            index,
+            views,
+            fq,
+            cfg.camera,
+            d,
+            eps_d,
+            pl.min_views_per_face,
+            p["q_star"],
+            limits,
+            open_mask,
+            max_new=pl.view_budget - len(views),
+            first_id=max(v.id for v in views) + 1 + len(dropped) + n_grid,
+            first_rect_id=max(rc.id for rc in rects) + 1,
+            seed=pl.seed,
+            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
+            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
+        )
+        new_views = [fit_gimbal(v, cfg) for v in search.views]
+        n_repair = len(new_views)
+        if new_views:
+            views, rects = views + new_views, rects + search.rects
+            fq, qreport = evaluate_quality(index, views, cfg)
+    bridge_report: dict[str, Any] = {}
+    if cfg.matching.bridge:
+        with timer.stage("bridges"):
+            views, rects, bridge_report = bridges.apply_bridges(
+                index, views, rects, dropped, cfg, limits, pl.view_budget, in_band=True
+            )
+            views = [fit_gimbal(v, cfg) for v in views]
+            if bridge_report["bridges"]:
+                fq, qreport = evaluate_quality(index, views, cfg)
+    order, report, waypoints = tour_and_route(index, views, rects, cfg, limits, timer)
+    with timer.stage("view graph"):
+        qreport["view_graph"] = viewgraph.plan_report(index, views, cfg, order)
+        qreport["bridges"] = bridge_report
+    by_id = {v.id: v for v in views}
+    qreport |= path_and_open_report(index, fq, waypoints, n_grid, n_repair, open_mask)
+    home3 = (float(home[0]), float(home[1]), float(home[2]))
+    qreport["reach"] = reach.reach_report(
+        index, fq, open_mask, search, views, waypoints, home3, cfg, p["q_star"]
+    )
+    plan = site_plan(
+        site,
+        cfg,
+        rects,
+        [by_id[i] for i in order],
+        waypoints,
+        report,
+        qreport,
+        dropped,
+        mesh_info,
+        timer,
+        clusters_used=k,
+    )
+    return PlanResult(
+        plan=plan, proxy=proxy, index=index, face_quality=fq, budget_report=budget_report
+    )
