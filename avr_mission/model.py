@@ -104,6 +104,15 @@ class TourReport:
     area_bound_m: float
     improved_by: str = ""
     """Which improvement was kept ("", "2-opt", "or-opt", "lkh"), empty if none was shorter."""
+    link_weight_m: float = 0.0
+    """Metres of tour a consecutive pair of photos that the view graph does not link cost in
+    the tour's last search (``matching.tour_link_weight`` x d); 0: the tour is length alone."""
+    shortest_length_m: float = 0.0
+    """With ``link_weight_m``: the shortest tour found before that search, metres."""
+    shortest_linked_share: float = float("nan")
+    """With ``link_weight_m``: the share of consecutive photos linked on that shortest tour."""
+    linked_share: float = float("nan")
+    """With ``link_weight_m``: the share of consecutive photos linked on the kept tour."""
 
     @property
     def ratio(self) -> float:
@@ -197,10 +206,25 @@ class Plan:
                 "mst_weight_m": self.tour.mst_weight_m,
                 "area_bound_m": self.tour.area_bound_m,
                 "improved_by": self.tour.improved_by,
+                **self._tour_links(),
             },
             "quality": self.quality,
             "dropped_views": self.dropped_views,
             "timings_s": self.timings_s,
+        }
+
+    def _tour_links(self) -> dict[str, Any]:
+        """plan.json's ``tour.links`` where the tour kept consecutive photos linked."""
+        t = self.tour
+        if not t.link_weight_m > 0:
+            return {}
+        return {
+            "links": {
+                "weight_m": t.link_weight_m,
+                "shortest_length_m": t.shortest_length_m,
+                "shortest_linked_share": t.shortest_linked_share,
+                "linked_share": t.linked_share,
+            }
         }
 
     def write(self, path: str | Path) -> Path:
@@ -272,6 +296,10 @@ class Plan:
             mst_weight_m=t["mst_weight_m"],
             area_bound_m=t["area_bound_m"],
             improved_by=t.get("improved_by", ""),
+            link_weight_m=t.get("links", {}).get("weight_m", 0.0),
+            shortest_length_m=t.get("links", {}).get("shortest_length_m", 0.0),
+            shortest_linked_share=t.get("links", {}).get("shortest_linked_share", float("nan")),
+            linked_share=t.get("links", {}).get("linked_share", float("nan")),
         )
         return cls(
             rectangles=rects,

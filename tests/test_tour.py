@@ -83,6 +83,43 @@ def test_paper_bound_on_random_scenes(seed, n_objects, d):
     _check(views, rects, home, d, d, order, report)
 
 
+def test_tour_keeps_consecutive_photos_linked():
+    """With the view graph's links, the tour trades length for linked consecutive photos at
+    the given price per pair, never beyond it, and keeps the paper's bound; at price 0 (or
+    without links) it is the shortest tour found, unchanged."""
+    import scipy.sparse as sp
+
+    d = r = 5.0
+    rects, views = _random_rects(3, 12, d, r)
+    home = (0.0, 0.0, 0.0)
+    pos = np.array([v.position_enu_m for v in views])
+    near = np.linalg.norm(pos[:, None] - pos[None], axis=2) <= 2.5 * r
+    i, j = np.nonzero(near & ~np.eye(len(views), dtype=bool))
+    keep = (i + j) % 3 != 0  # links that the shortest tour does not follow by itself
+    links = sp.csr_matrix((np.ones(keep.sum(), bool), (i[keep], j[keep])), shape=near.shape)
+    plain, plain_report = tour.plan_tour(views, rects, home, d, r)
+    same, same_report = tour.plan_tour(views, rects, home, d, r, links=links, link_weight_m=0.0)
+    assert same == plain and same_report.length_m == plain_report.length_m
+    assert same_report.link_weight_m == 0.0
+    weight = 0.25 * d
+    order, report = tour.plan_tour(views, rects, home, d, r, links=links, link_weight_m=weight)
+    _check(views, rects, home, d, r, order, report)
+    at = {v.id: k for k, v in enumerate(views)}
+    idx = np.array([at[v] for v in order])
+
+    def share(ix):
+        return float(np.asarray(links[ix[:-1], ix[1:]]).ravel().mean())
+
+    assert report.link_weight_m == weight
+    assert report.shortest_length_m == pytest.approx(plain_report.length_m)
+    assert report.shortest_linked_share == pytest.approx(share(np.array([at[v] for v in plain])))
+    assert report.linked_share == pytest.approx(share(idx))
+    assert report.linked_share > report.shortest_linked_share
+    pairs = len(order) - 1
+    fixed = (report.linked_share - report.shortest_linked_share) * pairs
+    assert report.length_m - report.shortest_length_m <= weight * fixed + 1e-6
+
+
 def test_sweep_is_back_and_forth():
     rect = Rectangle(
         0, (0.0, 0.0, 5.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (16.0, 12.0)

@@ -152,10 +152,13 @@ def plan_views(
             views = [fit_gimbal(v, cfg) for v in views]
             if bridge_report["bridges"]:
                 fq, qreport = evaluate_quality(index, views, cfg)
-    order, report, waypoints = tour_and_route(index, views, rects, cfg, limits, timer)
     with timer.stage("view graph"):
-        qreport["view_graph"] = viewgraph.plan_report(index, views, cfg, order)
-        qreport["bridges"] = bridge_report
+        graph = viewgraph.build_for_views(index, views, cfg)
+    order, report, waypoints = tour_and_route(
+        index, views, rects, cfg, limits, timer, links=graph.links
+    )
+    qreport["view_graph"] = graph.report([v.id for v in views], order)
+    qreport["bridges"] = bridge_report
     by_id = {v.id: v for v in views}
     qreport |= path_and_open_report(index, fq, waypoints, n_grid, n_repair, open_mask)
     home3 = (float(home[0]), float(home[1]), float(home[2]))

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 import trimesh
 from numpy.typing import NDArray
 
@@ -220,9 +221,14 @@ def tour_and_route(
     cfg: Config,
     limits: safety.SafetyLimits,
     timer: StageTimer | None = None,
+    links: sp.spmatrix | None = None,
 ) -> tuple[list[int], TourReport, list[Waypoint]]:
     """The tour through ``views`` from home (at take-off altitude) back to home, re-routed
     around the proxy where a straight transit is unsafe.
+
+    ``links``: the view graph's links between ``views`` (in their order); the tour then keeps
+    consecutive photos linked at ``matching.tour_link_weight`` x d metres per pair that is not
+    (:func:`tour.plan_tour`).
 
     Returns
     -------
@@ -243,6 +249,8 @@ def tour_and_route(
             p["r_m"],
             improve=pl.improve_tour,
             seed=pl.seed,
+            links=links,
+            link_weight_m=cfg.matching.tour_link_weight * p["d_m"],
         )
     with timer.stage("routing"):
         by_id = {v.id: v for v in views}

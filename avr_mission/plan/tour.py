@@ -22,18 +22,27 @@ only reported when it is strictly shorter than the paper's tour, so the kept tou
 longer. Lengths are straight lines; obstacle-safe routing happens later
 (``routing.route_tour``).
 
+Given the view graph's links (ours, ``matching.tour_link_weight`` > 0), a last 2-opt / Or-opt
+search from the shortest tour prices each consecutive pair of photos that the graph does not
+link at ``link_weight_m`` metres of tour, so sequential matching pairs photos that match; the
+result is kept where it is no longer than the paper's tour (``TourReport.shortest_length_m``,
+``shortest_linked_share`` and ``linked_share`` tell what it cost and gave, docs/matching.md).
+
 The MST uses ``scipy.sparse.csgraph`` (the same tree as networkx's, 20x faster on the dense
 grid-distance graph); the Euler circuit uses networkx.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
+from collections.abc import Callable
 
 import elkai
 import networkx as nx
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
@@ -46,11 +55,15 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+Cost = Callable[[IntArray, IntArray], FloatArray]
+"""Cost of the edges between two arrays of node indices (broadcast), metres."""
 
 LKH_MAX_NODES = 400
 """LKH (elkai) is tried only up to this many nodes (it takes ~0.5 s at 300, ~6 s at 1000)."""
 NEIGHBOURS = 10
 """Candidate neighbours per node for 2-opt and Or-opt."""
+LINK_NEIGHBOURS = 6
+"""Linked views (nearest first) added to a node's candidate neighbours in the link-aware search."""
 _MAX_ROUNDS = 10_000
 _BLOCK = 1024
 
@@ -150,8 +163,11 @@ def _dist(pts: FloatArray, a: IntArray, b: IntArray) -> FloatArray:
     return np.asarray(np.sqrt(np.einsum("...k,...k->...", diff, diff)))
 
 
-def _two_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray, bool]:
+def _two_opt(
+    pts: FloatArray, order: IntArray, nbr: IntArray, cost: Cost | None = None
+) -> tuple[IntArray, bool]:
     """2-opt with neighbour lists, several disjoint improving moves per round; order[0] fixed."""
+    dist = cost or functools.partial(_dist, pts)
     tour = order.copy()
     n = len(tour)
     improved = False
@@ -166,12 +182,7 @@ def _two_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray,
         for step in (1, -1):  # drop the edges after a and c, or the edges before them
             b = tour[(idx + step) % n]
             dd = tour[(j + step) % n]
-            gain = (
-                _dist(pts, a, b)[:, None]
-                + _dist(pts, c, dd)
-                - _dist(pts, a[:, None], c)
-                - _dist(pts, b[:, None], dd)
-            )
+            gain = dist(a, b)[:, None] + dist(c, dd) - dist(a[:, None], c) - dist(b[:, None], dd)
             valid = (c != b[:, None]) & (dd != a[:, None]) & (gain > 1e-9)
             ea = np.broadcast_to(((idx if step == 1 else idx - 1) % n)[:, None], j.shape)
             ec = (j if step == 1 else j - 1) % n  # positions of the dropped edges
@@ -195,12 +206,15 @@ def _two_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray,
     return tour, improved
 
 
-def _or_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray, bool]:
+def _or_opt(
+    pts: FloatArray, order: IntArray, nbr: IntArray, cost: Cost | None = None
+) -> tuple[IntArray, bool]:
     """One round of Or-opt: runs of 1..3 views moved elsewhere (maybe reversed).
 
     Every improving move is scored at once; moves touching disjoint nodes are applied
     together on a successor/predecessor list, best first. Home (order[0]) never moves.
     """
+    dist = cost or functools.partial(_dist, pts)
     tour = order
     n = len(tour)
     pos = np.empty(n, dtype=np.int64)
@@ -212,7 +226,7 @@ def _or_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray, 
         i = np.arange(1, n - seg + 1)  # segment tour[i:i+seg]
         s0, s1 = tour[i], tour[i + seg - 1]
         p, q = tour[i - 1], tour[(i + seg) % n]
-        remove = _dist(pts, p, s0) + _dist(pts, s1, q) - _dist(pts, p, q)
+        remove = dist(p, s0) + dist(s1, q) - dist(p, q)
         for ends in (s0, s1):
             c = nbr[ends]  # (m, K): insert between c and its successor e
             jc = pos[c]
@@ -220,9 +234,7 @@ def _or_opt(pts: FloatArray, order: IntArray, nbr: IntArray) -> tuple[IntArray, 
             inside = (jc >= i[:, None] - 1) & (jc <= i[:, None] + seg - 1)
             for rev in (False, True):
                 first, last = (s1, s0) if rev else (s0, s1)
-                add = (
-                    _dist(pts, c, first[:, None]) + _dist(pts, last[:, None], e) - _dist(pts, c, e)
-                )
+                add = dist(c, first[:, None]) + dist(last[:, None], e) - dist(c, e)
                 gain = np.where(inside, -np.inf, remove[:, None] - add)
                 col = np.argmax(gain, axis=1)
                 g = gain[np.arange(len(i)), col]
@@ -289,6 +301,66 @@ def _lkh(pts: FloatArray) -> IntArray:
     return np.roll(cyc, -start)
 
 
+def _link_cost(pts: FloatArray, links: sp.spmatrix, weight_m: float) -> tuple[Cost, Cost]:
+    """(length + ``weight_m`` per edge between two photos not linked, that indicator alone).
+
+    ``links`` is over the views (node k + 1 is view k); edges to home (node 0) are never
+    counted as unlinked."""
+    n = len(pts)
+    coo = sp.coo_matrix(links)
+    keys = np.unique((coo.row.astype(np.int64) + 1) * n + (coo.col.astype(np.int64) + 1))
+
+    def unlinked(a: IntArray, b: IntArray) -> FloatArray:
+        a, b = np.broadcast_arrays(np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64))
+        k = a * n + b
+        at = np.clip(np.searchsorted(keys, k), 0, max(len(keys) - 1, 0))
+        hit = keys[at] == k if len(keys) else np.zeros(k.shape, dtype=bool)
+        return ((~hit) & (a != 0) & (b != 0)).astype(np.float64)
+
+    def cost(a: IntArray, b: IntArray) -> FloatArray:
+        return _dist(pts, a, b) + weight_m * unlinked(a, b)
+
+    return cost, unlinked
+
+
+def _link_neighbours(pts: FloatArray, links: sp.spmatrix) -> IntArray:
+    """Candidate neighbours: the :data:`NEIGHBOURS` nearest nodes and the
+    :data:`LINK_NEIGHBOURS` nearest linked views (padded with the nearest node)."""
+    k = min(NEIGHBOURS, len(pts) - 1)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)
+    nbr = np.asarray(nbr[:, 1:], dtype=np.int64)
+    extra = np.repeat(nbr[:, :1], LINK_NEIGHBOURS, axis=1)
+    csr = sp.csr_matrix(links)
+    for i in range(csr.shape[0]):
+        js = csr.indices[csr.indptr[i] : csr.indptr[i + 1]].astype(np.int64) + 1
+        if len(js):
+            near = js[np.argsort(np.linalg.norm(pts[js] - pts[i + 1], axis=1), kind="stable")]
+            extra[i + 1, : min(len(near), LINK_NEIGHBOURS)] = near[:LINK_NEIGHBOURS]
+    return np.hstack([nbr, extra])
+
+
+def _keep_linked(
+    pts: FloatArray, order: IntArray, links: sp.spmatrix, weight_m: float
+) -> tuple[IntArray, float, float]:
+    """2-opt and Or-opt from ``order`` on the tour length plus ``weight_m`` per consecutive
+    pair of photos that the view graph does not link (the moves only ever lower that sum).
+
+    Returns the tour and the shares of consecutive photo pairs linked before and after."""
+    cost, unlinked = _link_cost(pts, links, weight_m)
+    nbr = _link_neighbours(pts, links)
+
+    def share(o: IntArray) -> float:
+        return 1.0 - float(unlinked(o[1:-1], o[2:]).mean()) if len(o) > 2 else 1.0
+
+    tour, _ = _two_opt(pts, order, nbr, cost)
+    for _ in range(_MAX_ROUNDS):
+        tour, moved = _or_opt(pts, tour, nbr, cost)
+        if not moved:
+            break
+        tour, _ = _two_opt(pts, tour, nbr, cost)
+    return tour, share(order), share(tour)
+
+
 # --------------------------------------------------------------------------- public
 
 
@@ -300,6 +372,8 @@ def plan_tour(
     r: float,
     improve: bool = True,
     seed: int = 0,
+    links: sp.spmatrix | None = None,
+    link_weight_m: float = 0.0,
 ) -> tuple[list[int], TourReport]:
     """The tour from home through every view and back (see the module docstring).
 
@@ -315,6 +389,12 @@ def plan_tour(
         Try 2-opt / Or-opt / LKH and keep a strictly shorter tour.
     seed : int
         Reserved for randomised improvements; the current ones are deterministic.
+    links : (n, n) sparse bool, optional
+        The view graph's links between the views (in the order of ``views``). With
+        ``link_weight_m`` > 0 the shortest tour found is searched on (2-opt, Or-opt) for one
+        whose consecutive photos are linked: each consecutive pair not linked costs
+        ``link_weight_m`` metres of tour. It is kept when no longer than the paper's tour, so
+        the paper's bound still holds.
 
     Returns
     -------
@@ -362,6 +442,21 @@ def plan_tour(
             length = _cycle_length(pts, order)
             if length < best_len - 1e-9:
                 best, best_len, how = order, length, name
+    shortest_len, share_before, share_after = best_len, math.nan, math.nan
+    if links is not None and link_weight_m > 0 and len(pts) >= 4:
+        linked, share_before, share_after = _keep_linked(pts, best, links, link_weight_m)
+        linked_len = _cycle_length(pts, linked)
+        if linked_len <= paper_len + 1e-9:
+            best, best_len = linked, linked_len
+        else:
+            share_after = share_before
+        log.info(
+            "tour kept linked: %.1f m -> %.1f m, consecutive photos linked %.3f -> %.3f",
+            shortest_len,
+            best_len,
+            share_before,
+            share_after,
+        )
     area_bound = area / (4.0 * d)
     report = TourReport(
         length_m=best_len,
@@ -371,6 +466,10 @@ def plan_tour(
         mst_weight_m=mst_weight,
         area_bound_m=area_bound,
         improved_by=how,
+        link_weight_m=link_weight_m if math.isfinite(share_after) else 0.0,
+        shortest_length_m=shortest_len,
+        shortest_linked_share=share_before,
+        linked_share=share_after,
     )
     log.info(
         "tour over %d views: paper %.1f m (Euler %.1f m: sweeps %.1f + 2 x MST %.1f), "
