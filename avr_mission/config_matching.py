@@ -61,7 +61,8 @@ class MatchingConfig:
     a last 2-opt / Or-opt search; 0 = the shortest tour alone. At 0.25 (example.toml, B = 800,
     2026-12-24): village 0.787 -> 0.899 of consecutive pairs linked for a 2.1 % longer tour,
     plant 0.775 -> 0.876 for 1.8 %, bridge 0.801 -> 0.881 for 1.5 %; at 0.5 about 0.92 for
-    3.7-5.4 %."""
+    3.7-5.4 %. ``reconstruct`` matches spatially, so this is for pipelines that match in
+    flight order and for flights split or cut short (unmeasured, docs/matching.md)."""
 
 
 def check_matching(mc: MatchingConfig, src: str) -> None:
