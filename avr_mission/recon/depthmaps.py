@@ -23,6 +23,7 @@ Maps are written in COLMAP's dense workspace format (:func:`write_colmap_array`)
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -235,40 +236,75 @@ def pair_depth(
         speckleRange=2,
         mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )
-    disp = sgbm.compute(left, right).astype(np.float32) / 16.0
+    disp = sgbm.compute(left, right).astype(np.float32) / np.float32(16.0)
     disp[(disp < lo) | (inside == 0)] = 0.0
     disp[disp <= 0] = 0.0
-    # every pixel of the photo: where it lands in the rectified photo, and its ray's z there
+    # every pixel p of the photo takes the disparity at H_ref p in the rectified photo
     w, h = ref.size_px
-    rays = _rays(ref)
-    q = rect.H_ref @ ref.K @ rays
-    map_x = (q[0] / q[2]).reshape(h, w).astype(np.float32)
-    map_y = (q[1] / q[2]).reshape(h, w).astype(np.float32)
-    d = cv2.remap(disp, map_x, map_y, cv2.INTER_NEAREST, borderValue=0.0)
-    ray_z = (rect.R_rect @ ref.R.T @ rays)[2].reshape(h, w)
+    d = cv2.warpPerspective(
+        disp,
+        rect.H_ref,
+        (w, h),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
+    )
+    # and the z of its ray in the rectified frame: linear in (u, v)
+    m = (rect.R_rect @ ref.R.T @ np.linalg.inv(ref.K))[2]
+    u, v = pixel_grid(w, h)
+    ray_z = float(m[0]) * u + float(m[1]) * v + np.float32(m[2])
     depth = np.zeros((h, w), np.float32)
     ok = d > 0
-    depth[ok] = (rect.K_rect[0, 0] * rect.baseline_m / d[ok] / ray_z[ok]).astype(np.float32)
+    depth[ok] = np.float32(rect.K_rect[0, 0] * rect.baseline_m) / (d[ok] * ray_z[ok])
     return depth
 
 
 def join_partners(depths: list[Depth]) -> Depth:
-    """Per-pixel median of the partners' depths (0 = none) into one photometric map."""
-    stack = np.stack(depths).astype(np.float32)
-    has = stack > 0
-    stack[~has] = np.nan
-    joined = np.zeros(stack.shape[1:], np.float32)
-    any_ = has.any(axis=0)
-    joined[any_] = np.nanmedian(stack[:, any_], axis=0)
-    return joined
+    """Per-pixel median of the partners' depths (0 = none) into one photometric map (the
+    mean of the two middle depths where their number is even, as ``np.nanmedian``)."""
+    layers = [np.where(d > 0, d, np.float32(np.inf)).astype(np.float32) for d in depths]
+    n = np.zeros(layers[0].shape, np.int64)
+    for d in depths:
+        n += d > 0
+    # sorted per pixel by compare-exchange (a few partners: faster than a sort along the stack)
+    for i in range(len(layers)):
+        for j in range(len(layers) - 1 - i):
+            a, b = layers[j], layers[j + 1]
+            layers[j], layers[j + 1] = np.minimum(a, b), np.maximum(a, b)
+    stack = np.stack(layers)
+    lo = np.take_along_axis(stack, np.maximum(n - 1, 0)[None] // 2, axis=0)[0]
+    hi = np.take_along_axis(stack, (n // 2)[None], axis=0)[0]
+    with np.errstate(invalid="ignore"):
+        mid = (lo + hi) / np.float32(2.0)
+    return np.where(n > 0, mid, np.float32(0.0)).astype(np.float32)
 
 
-def _rays(view: View) -> FloatArray:
-    """(3, h * w) rays K^-1 [u v 1] of every pixel, row by row, at integer pixel coordinates
-    as COLMAP's fusion reads its depth maps (``inv_P * (col d, row d, d, 1)``)."""
-    w, h = view.size_px
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    return np.linalg.inv(view.K) @ np.stack([u.ravel(), v.ravel(), np.ones(w * h)])
+@functools.lru_cache(maxsize=8)
+def pixel_grid(w: int, h: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """(1, w) column and (h, 1) row coordinates of a map's pixels (float32, read-only), at
+    integer pixel coordinates as COLMAP's fusion reads its depth maps
+    (``inv_P * (col d, row d, d, 1)``)."""
+    u = np.arange(w, dtype=np.float32)[None, :]
+    v = np.arange(h, dtype=np.float32)[:, None]
+    u.flags.writeable = False
+    v.flags.writeable = False
+    return u, v
+
+
+def _ray_maps(K: FloatArray, size_px: tuple[int, int]) -> list[NDArray[np.float32]]:
+    """The rays K^-1 [u v 1] of every pixel as three (h, w) float32 maps (x, y, z)."""
+    u, v = pixel_grid(*size_px)
+    Ki = np.linalg.inv(K)
+    return [float(r[0]) * u + float(r[1]) * v + np.float32(r[2]) for r in Ki]
+
+
+def _pixel_to_pixel(a: View, b: View) -> NDArray[np.float32]:
+    """(3, 4) matrix taking ``(u z, v z, z)`` of a pixel (u, v) of ``a`` at depth z to
+    ``(u' z', v' z', z')`` in ``b`` (z' its depth there): K_b [R | t] of b from a's camera,
+    after a's K^-1."""
+    R = b.R @ a.R.T
+    t = b.t - R @ a.t
+    return np.hstack([b.K @ R @ np.linalg.inv(a.K), (b.K @ t)[:, None]]).astype(np.float32)
 
 
 def consistent_depth(
@@ -276,73 +312,91 @@ def consistent_depth(
 ) -> tuple[Depth, NDArray[np.int16]]:
     """The photometric ``depth`` of ``ref`` kept where at least
     ``cfg.dense_min_agreeing_views`` of the ``others``' photometric maps agree; (geometric
-    depth, (h, w) count of agreeing views)."""
+    depth, (h, w) count of agreeing views).
+
+    A depth agrees with another photo's map when its point projects in front of that photo,
+    onto a pixel (rounded to the nearest) with a depth that differs from the point's depth
+    there by at most ``dense_max_depth_error`` of it, and that pixel's point projects back
+    within ``dense_max_reproj_px`` of the pixel it came from. float32 throughout, each
+    projection one (3, 4) matrix (``cv2.transform``)."""
     w, h = ref.size_px
-    z = depth.ravel().astype(np.float64)
-    has = z > 0
-    rays = _rays(ref)[:, has]
-    world = ref.R.T @ (rays * z[has] - ref.t[:, None])
-    agree = np.zeros(int(has.sum()), np.int16)
-    for other, od in others:
-        cam = other.R @ world + other.t[:, None]
-        zc = cam[2]
-        front = zc > 1e-6
-        uv = other.K @ cam
-        with np.errstate(all="ignore"):
-            col = np.nan_to_num(np.round(uv[0] / uv[2]), nan=-1, posinf=-1, neginf=-1)
-            row = np.nan_to_num(np.round(uv[1] / uv[2]), nan=-1, posinf=-1, neginf=-1)
-        col, row = col.astype(np.int64), row.astype(np.int64)
-        ow, oh = other.size_px
-        ok = front & (col >= 0) & (col < ow) & (row >= 0) & (row < oh)
-        idx = np.flatnonzero(ok)
-        z_o = od[row[idx], col[idx]].astype(np.float64)
-        good = z_o > 0
-        idx, z_o = idx[good], z_o[good]
-        rel = np.abs(z_o - zc[idx]) / zc[idx]
-        close = rel <= cfg.dense_max_depth_error
-        idx, z_o = idx[close], z_o[close]
-        # the other's point back into ref: it must land near the pixel it came from
-        o_rays = np.linalg.inv(other.K) @ np.stack([col[idx], row[idx], np.ones(len(idx))])
-        back = ref.K @ (ref.R @ (other.R.T @ (o_rays * z_o - other.t[:, None])) + ref.t[:, None])
-        mine = ref.K @ rays[:, idx]
-        with np.errstate(all="ignore"):
-            err = np.hypot(back[0] / back[2] - mine[0], back[1] / back[2] - mine[1])
-        agree[idx[err <= cfg.dense_max_reproj_px]] += 1
-    out = np.zeros(w * h, np.float32)
+    flat = np.ascontiguousarray(depth, dtype=np.float32).ravel()
+    has = np.flatnonzero(flat > 0)
     count = np.zeros(w * h, np.int16)
+    out = np.zeros(w * h, np.float32)
+    if len(has) == 0:
+        return out.reshape(h, w), count.reshape(h, w)
+    z = flat[has]
+    u = (has % w).astype(np.float32)
+    v = (has // w).astype(np.float32)
+    pts = np.empty((len(has), 1, 3), np.float32)
+    pts[:, 0, 0] = u * z
+    pts[:, 0, 1] = v * z
+    pts[:, 0, 2] = z
+    agree = np.zeros(len(has), np.int16)
+    eps = np.float32(cfg.dense_max_depth_error)
+    max_err2 = np.float32(cfg.dense_max_reproj_px) ** 2
+    for other, od in others:
+        ow, oh = other.size_px
+        q = cv2.transform(pts, _pixel_to_pixel(ref, other))[:, 0, :]
+        idx = np.flatnonzero(q[:, 2] > 1e-6)  # in front of the other photo
+        zc = q[idx, 2]
+        col = np.rint(q[idx, 0] / zc)
+        row = np.rint(q[idx, 1] / zc)
+        ok = (col >= 0) & (col < ow) & (row >= 0) & (row < oh)
+        idx, zc, col, row = idx[ok], zc[ok], col[ok], row[ok]
+        z_o = np.asarray(od, np.float32).ravel()[row.astype(np.int64) * ow + col.astype(np.int64)]
+        close = (z_o > 0) & (np.abs(z_o - zc) <= eps * zc)
+        idx, col, row, z_o = idx[close], col[close], row[close], z_o[close]
+        if len(idx) == 0:
+            continue
+        # the other's point back into ref: it must land near the pixel it came from
+        back_pts = np.stack([col * z_o, row * z_o, z_o], axis=1)[:, None, :]
+        back = cv2.transform(back_pts, _pixel_to_pixel(other, ref))[:, 0, :]
+        with np.errstate(all="ignore"):
+            du = back[:, 0] / back[:, 2] - u[idx]
+            dv = back[:, 1] / back[:, 2] - v[idx]
+        agree[idx[du * du + dv * dv <= max_err2]] += 1
     count[has] = agree
-    keep = has.copy()
-    keep[has] = agree >= cfg.dense_min_agreeing_views
-    out[keep] = z[keep]
+    keep = has[agree >= cfg.dense_min_agreeing_views]
+    out[keep] = flat[keep]
     return out.reshape(h, w), count.reshape(h, w)
 
 
 def depth_normals(view: View, depth: Depth) -> NDArray[np.float32]:
     """(h, w, 3) unit normals in the camera frame from the depth map's gradients (central
     differences over 2 pixels), facing the camera; the reversed ray where a neighbour has no
-    depth."""
+    depth, 0 where the pixel has none. float32, per component."""
     w, h = view.size_px
-    rays = _rays(view).T.reshape(h, w, 3)
-    pts = rays * depth[:, :, None]
-    nrm = -rays / np.linalg.norm(rays, axis=2, keepdims=True)
-    dx = np.zeros_like(pts)
-    dy = np.zeros_like(pts)
-    dx[:, 2:-2] = pts[:, 4:] - pts[:, :-4]
-    dy[2:-2, :] = pts[4:, :] - pts[:-4, :]
-    valid = depth > 0
-    both = np.zeros_like(valid)
-    both[2:-2, 2:-2] = (
-        valid[2:-2, 4:] & valid[2:-2, :-4] & valid[4:, 2:-2] & valid[:-4, 2:-2] & valid[2:-2, 2:-2]
+    d = np.asarray(depth, np.float32)
+    rays = _ray_maps(view.K, view.size_px)
+    inv_len = np.float32(1.0) / np.sqrt(rays[0] ** 2 + rays[1] ** 2 + rays[2] ** 2)
+    valid = d > 0
+    out = np.zeros((h, w, 3), np.float32)
+    for k in range(3):
+        out[:, :, k] = np.where(valid, -rays[k] * inv_len, np.float32(0.0))
+    if h < 5 or w < 5:
+        return out
+    pts = [r * d for r in rays]
+    c = (slice(2, -2), slice(2, -2))
+    dx = [p[2:-2, 4:] - p[2:-2, :-4] for p in pts]
+    dy = [p[4:, 2:-2] - p[:-4, 2:-2] for p in pts]
+    n = [
+        dx[1] * dy[2] - dx[2] * dy[1],
+        dx[2] * dy[0] - dx[0] * dy[2],
+        dx[0] * dy[1] - dx[1] * dy[0],
+    ]
+    length = np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+    both = (valid[2:-2, 4:] & valid[2:-2, :-4] & valid[4:, 2:-2] & valid[:-4, 2:-2] & valid[c]) & (
+        length > 0
     )
-    n = np.cross(dx, dy)
-    length = np.linalg.norm(n, axis=2)
-    both &= length > 0
-    n[both] /= length[both][:, None]
-    flip = np.einsum("hwi,hwi->hw", n, pts) > 0
-    n[flip] *= -1.0
-    nrm[both] = n[both]
-    nrm[~valid] = 0.0
-    return nrm.astype(np.float32)
+    facing = n[0] * pts[0][c] + n[1] * pts[1][c] + n[2] * pts[2][c]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(facing > 0, np.float32(-1.0), np.float32(1.0)) / length
+        for k in range(3):
+            inner = out[2:-2, 2:-2, k]
+            inner[both] = (n[k] * scale)[both]
+    return out
 
 
 def write_colmap_array(path: Path, array: NDArray[np.float32]) -> Path:
