@@ -474,6 +474,8 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"{src}: recon.sift_first_octave must be -1, 0 or 1")
     if not 0.0 < rc.min_registered_fraction <= 1.0:
         raise ConfigError(f"{src}: recon.min_registered_fraction must be in (0, 1]")
+    if not 0.0 < rc.global_min_registered_share <= 1.0:
+        raise ConfigError(f"{src}: recon.global_min_registered_share must be in (0, 1]")
     if not 5 <= rc.poisson_depth <= 14 or rc.normal_neighbors < 3:
         raise ConfigError(f"{src}: recon.poisson_depth must be 5..14, normal_neighbors >= 3")
     _positive(cfg.evaluate.tau_m, f"{src}: evaluate.tau_m")

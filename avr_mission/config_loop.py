@@ -124,6 +124,17 @@ class ReconConfig:
     proxy_max_faces: int = 60_000
     """``proxy.ply`` from the dense mesh: simplified (quadric decimation) to at most this many
     faces, which the planner remeshes and ray casts."""
+    mapper: Literal["auto", "incremental", "global"] = "auto"
+    """Structure from motion's mapper: ``incremental`` (COLMAP's, photo by photo; with
+    ``--from`` it starts from the earlier model), ``global`` (GLOMAP, ``pycolmap.global_mapping``:
+    rotation averaging and global positioning of every photo at once, then bundle
+    adjustment; maps every photo each time) or ``auto``: global first, and the incremental
+    mapper instead when the global one registers fewer than ``global_min_registered_share`` of
+    the photos in its largest model or makes more than one model. ``report.json``'s
+    ``mapper`` says which ran, with what each registered."""
+    global_min_registered_share: float = 0.95
+    """``mapper = "auto"``: the global mapper's model is kept when its largest model registers
+    at least this share of the photos (and it makes one model)."""
 
 
 @dataclass(frozen=True)

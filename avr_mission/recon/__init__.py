@@ -9,5 +9,14 @@ the evaluation against the true mesh.
 - :mod:`~avr_mission.recon.evaluate`, :mod:`~avr_mission.recon.evalplot`: ``evaluate``
 """
 
+import os
+
+# pycolmap's OpenMP threads (its screened Poisson, among others) wait for work by spinning
+# unless told otherwise: on a shared or busy machine they burn the cores other threads need.
+# Measured on 2 shared cores (load average 9-13), Poisson depth 10 over 0.6 M points on 2
+# threads: 105.7 s wall and 50.8 s of CPU spinning, 43.7 s and 20.3 s passive. libgomp reads
+# this when pycolmap loads it, so it is set before any recon module imports pycolmap.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 REPORT_FORMAT = "avr-mission recon 1"
 """The ``format`` of ``report.json`` (kept here, where readers of the report need no pycolmap)."""

@@ -209,10 +209,6 @@ def cpu_depth_maps(
         return i, joined, False
 
     t0 = time.perf_counter()
-    for i in todo:  # read every photo once, before the threads share the cache
-        image(i)
-        for j in partners[i]:
-            image(j)
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # one SGBM per thread, as many as recon.num_threads
     neighbours = {i: set(p) for i, p in partners.items()}
@@ -235,6 +231,8 @@ def cpu_depth_maps(
 
     pool = ThreadPoolExecutor(max_workers=rc.num_threads)
     try:
+        # every photo decoded once, on the threads, before they share the cache
+        list(pool.map(image, sorted(set(todo) | {j for i in todo for j in partners[i]})))
         for i, depth, reused in pool.map(one, todo):
             done += 1
             if depth is not None:

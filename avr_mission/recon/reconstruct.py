@@ -429,6 +429,7 @@ def _report(
         if len(points)
         else 0.0,
         "align_rms_m": model.align_residual_m,
+        "mapper": model.mapper,
         "models": [part.to_json() for part in model.parts],
         "warnings": list(model.warnings),
         "proxy": kind,

@@ -9,7 +9,9 @@ The steps, each a function over the COLMAP database (``database.db``):
    its nearest logged neighbours), with COLMAP's watermark check off (it drops true nadir
    pairs). COLMAP skips pairs the database already holds, so a later visit matches only the
    new pairs.
-3. :func:`map_and_align` — incremental mapping; every model COLMAP makes is aligned by a Sim3
+3. :func:`map_and_align` — mapping (``recon.mapper``: GLOMAP's global mapper, COLMAP's
+   incremental one, or ``auto``: global, incremental where global registers too few photos,
+   :func:`run_mapper`); every model the mapper makes is aligned by a Sim3
    of its camera centres to their logged positions (``align_reconstruction_to_locations``,
    RANSAC) into the mission's ENU frame, and the models are joined into one. No bundle
    adjustment follows the Sim3: the mapper's model is adjusted already, and a further one
@@ -30,7 +32,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -239,31 +241,14 @@ class MappedModel:
     """The mapper's models, largest first: the first is the one the others were joined to."""
     warnings: list[str]
     """What the user should know about the model (the largest one far from its positions)."""
+    mapper: dict[str, Any] = field(default_factory=dict)
+    """Which mapper ran and what each one tried registered (:func:`run_mapper`)."""
 
 
-def map_and_align(
-    db_path: Path,
-    image_root: Path,
-    photos: list[Photo],
-    work: Path,
-    cfg: ReconConfig,
-    earlier_model: Path | None = None,
-) -> MappedModel:
-    """Incremental mapping, a Sim3 of each model to the logged positions, and the models
-    joined into one.
-
-    With ``earlier_model`` (the COLMAP model of an earlier reconstruction whose database this
-    one extends) the mapper starts from it and registers only the new photos, instead of
-    mapping every photo again.
-
-    Raises
-    ------
-    ReconstructionError
-        No model, fewer than ``cfg.min_registered_fraction`` of the photos registered, or no
-        alignment of the largest model to the logged positions.
-    """
-    times: dict[str, float] = {}
-    t0 = time.perf_counter()
+def incremental_models(
+    db_path: Path, image_root: Path, work: Path, cfg: ReconConfig, earlier_model: Path | None
+) -> dict[int, pycolmap.Reconstruction]:
+    """COLMAP's incremental mapper over the database (from ``earlier_model`` when given)."""
     options = pycolmap.IncrementalPipelineOptions(
         num_threads=cfg.num_threads,
         ba_refine_focal_length=False,
@@ -282,6 +267,111 @@ def map_and_align(
     models = pycolmap.incremental_mapping(
         db_path, image_root, work, options=options, input_path=start
     )
+    return dict(models)
+
+
+def global_models(
+    db_path: Path, image_root: Path, work: Path, cfg: ReconConfig
+) -> dict[int, pycolmap.Reconstruction]:
+    """GLOMAP (``pycolmap.global_mapping``) over every photo of the database: the camera
+    fixed as the incremental mapper keeps it (no focal length, principal point or extra
+    parameter refined), seeded, models of fewer than 10 photos left out (the incremental
+    mapper's ``min_model_size``)."""
+    options = pycolmap.GlobalPipelineOptions(
+        num_threads=cfg.num_threads, random_seed=0, ignore_watermarks=True, min_model_size=10
+    )
+    m = options.mapper
+    m.num_threads = cfg.num_threads
+    m.random_seed = 0
+    m.rotation_averaging.random_seed = 0
+    m.global_positioning.random_seed = 0
+    m.retriangulation.random_seed = 0
+    m.bundle_adjustment.refine_focal_length = False
+    m.bundle_adjustment.refine_principal_point = False
+    m.bundle_adjustment.refine_extra_params = False
+    work.mkdir(parents=True, exist_ok=True)
+    quiet_glog()
+    return dict(pycolmap.global_mapping(db_path, image_root, work, options=options))
+
+
+def _largest(models: dict[int, pycolmap.Reconstruction]) -> int:
+    return max((int(r.num_reg_images()) for r in models.values()), default=0)
+
+
+def run_mapper(
+    db_path: Path,
+    image_root: Path,
+    n_photos: int,
+    work: Path,
+    cfg: ReconConfig,
+    earlier_model: Path | None = None,
+) -> tuple[dict[int, pycolmap.Reconstruction], dict[str, Any]]:
+    """The models of ``cfg.mapper`` (see :class:`~avr_mission.config.ReconConfig`), and what
+    ran: ``{"mapper": "global" | "incremental", "tried": [...], "global_registered",
+    "global_models", "incremental_registered" (None where that mapper did not run),
+    "why": why ``auto`` fell back (empty when it did not), "times_s"}``."""
+    info: dict[str, Any] = {
+        "setting": cfg.mapper,
+        "mapper": "",
+        "global_registered": None,
+        "global_models": None,
+        "incremental_registered": None,
+        "incremental_models": None,
+        "why": "",
+        "times_s": {},
+    }
+    models: dict[int, pycolmap.Reconstruction] = {}
+    if cfg.mapper in ("auto", "global"):
+        t0 = time.perf_counter()
+        models = global_models(db_path, image_root, work / "global", cfg)
+        info["times_s"]["global"] = round(time.perf_counter() - t0, 3)
+        info.update(mapper="global", global_registered=_largest(models))
+        info["global_models"] = len(models)
+        if cfg.mapper == "auto":
+            need = cfg.global_min_registered_share * n_photos
+            if len(models) > 1:
+                info["why"] = f"the global mapper made {len(models)} models"
+            elif _largest(models) < need:
+                info["why"] = (
+                    f"the global mapper registered {_largest(models)} of {n_photos} photos, "
+                    f"fewer than recon.global_min_registered_share = "
+                    f"{cfg.global_min_registered_share}"
+                )
+    if cfg.mapper == "incremental" or info["why"]:
+        if info["why"]:
+            log.info("%s: the incremental mapper instead", info["why"])
+        t0 = time.perf_counter()
+        models = incremental_models(db_path, image_root, work / "incremental", cfg, earlier_model)
+        info["times_s"]["incremental"] = round(time.perf_counter() - t0, 3)
+        info.update(mapper="incremental", incremental_registered=_largest(models))
+        info["incremental_models"] = len(models)
+    return models, info
+
+
+def map_and_align(
+    db_path: Path,
+    image_root: Path,
+    photos: list[Photo],
+    work: Path,
+    cfg: ReconConfig,
+    earlier_model: Path | None = None,
+) -> MappedModel:
+    """Mapping (``cfg.mapper``: :func:`run_mapper`), a Sim3 of each model to the logged
+    positions, and the models joined into one.
+
+    With ``earlier_model`` (the COLMAP model of an earlier reconstruction whose database this
+    one extends) the incremental mapper starts from it and registers only the new photos,
+    instead of mapping every photo again; the global mapper maps every photo anyway.
+
+    Raises
+    ------
+    ReconstructionError
+        No model, fewer than ``cfg.min_registered_fraction`` of the photos registered, or no
+        alignment of the largest model to the logged positions.
+    """
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    models, mapper = run_mapper(db_path, image_root, len(photos), work, cfg, earlier_model)
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
     where = ", ".join(dict.fromkeys(str(p.file.parent) for p in photos))
@@ -359,7 +449,7 @@ def map_and_align(
         len(kept),
         residual,
     )
-    return MappedModel(joined, residual, times, parts, warnings)
+    return MappedModel(joined, residual, times, parts, warnings, mapper)
 
 
 FIT_SHARE = 0.9
