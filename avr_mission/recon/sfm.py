@@ -270,13 +270,24 @@ def incremental_models(
     return dict(models)
 
 
+GLOBAL_TRACKS_PER_VIEW = 200
+"""The global mapper's positioning uses tracks until every photo has this many (GLOMAP's
+``track_required_tracks_per_view``; all tracks by default); its retriangulation then
+triangulates every match again, so the model keeps all its points. Measured on the village
+bench (2 shared cores, load average 8-10): 150 photos 226.8 s with all tracks, 90.0 s with
+200 per photo (the incremental mapper: 103.6 s), all registered, points 33,630 both times,
+accuracy median / p90 1.7 / 8.6 mm both times; 40 photos 33-57 s -> 16.3 s (global
+positioning took 38.7 of 55 s with all tracks)."""
+
+
 def global_models(
     db_path: Path, image_root: Path, work: Path, cfg: ReconConfig
 ) -> dict[int, pycolmap.Reconstruction]:
     """GLOMAP (``pycolmap.global_mapping``) over every photo of the database: the camera
     fixed as the incremental mapper keeps it (no focal length, principal point or extra
     parameter refined), seeded, models of fewer than 10 photos left out (the incremental
-    mapper's ``min_model_size``)."""
+    mapper's ``min_model_size``), positioning on :data:`GLOBAL_TRACKS_PER_VIEW` tracks per
+    photo."""
     options = pycolmap.GlobalPipelineOptions(
         num_threads=cfg.num_threads, random_seed=0, ignore_watermarks=True, min_model_size=10
     )
@@ -286,6 +297,7 @@ def global_models(
     m.rotation_averaging.random_seed = 0
     m.global_positioning.random_seed = 0
     m.retriangulation.random_seed = 0
+    m.track_required_tracks_per_view = GLOBAL_TRACKS_PER_VIEW
     m.bundle_adjustment.refine_focal_length = False
     m.bundle_adjustment.refine_principal_point = False
     m.bundle_adjustment.refine_extra_params = False
