@@ -146,6 +146,20 @@ class ReconConfig:
     not a surface)."""
     frontier_min_voxels: int = 8
     """Unknown pockets of fewer voxels than this are holes of the depth maps, taken as free."""
+    mapper: Literal["auto", "incremental", "global"] = "incremental"
+    """Structure from motion's mapper: ``incremental`` (COLMAP's, photo by photo; with
+    ``--from`` it starts from the earlier model), ``global`` (GLOMAP, ``pycolmap.global_mapping``:
+    rotation averaging and global positioning of every photo at once, then bundle
+    adjustment; maps every photo each time) or ``auto``: global first, and the incremental
+    mapper instead when the global one registers fewer than ``global_min_registered_share`` of
+    the photos in its largest model or makes more than one model. ``report.json``'s
+    ``mapper`` says which ran, with what each registered. Incremental is the default: on
+    ``tools/bench_recon.py``'s 150 photos both registered 150 with the same accuracy and
+    neither was clearly faster (global 72 s against 54 s in one run, 90 s against 104 s in
+    another, under load), and only the incremental mapper starts from the earlier model."""
+    global_min_registered_share: float = 0.95
+    """``mapper = "auto"``: the global mapper's model is kept when its largest model registers
+    at least this share of the photos (and it makes one model)."""
 
 
 @dataclass(frozen=True)
