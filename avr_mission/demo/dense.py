@@ -189,22 +189,24 @@ def dense_section(visits: list[dict[str, Any]]) -> list[str]:
         "",
         "Depth maps on the CPU (semi-global matching, left-right and multi-view consistency), "
         "fused by COLMAP's stereo fusion and meshed by its Poisson meshing (`reconstruct`; "
-        "`--sparse` turns it off). Completeness is of the whole true site, as above; depth "
-        "error and pixel completeness are the paper's, every photo's fused depth map against "
-        "the rendered true depth.",
+        "`--sparse` turns it off). Completeness is of the whole true site, as above, and of "
+        "the part of it a camera somewhere could see (the ground under a closed building is "
+        "not); depth error and pixel completeness are the paper's, every photo's fused depth "
+        "map against the rendered true depth.",
         "",
-        f"| visit | dense points | completeness at {at} mm | F-score at {at} mm | "
-        "accuracy median / p90 mm | depth error mean / std mm | pixel completeness | "
-        "photos without a depth map |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| visit | dense points | completeness at {at} mm | of the surface a camera can see "
+        f"| F-score at {at} mm | accuracy median / p90 mm | depth error mean / std mm | "
+        "pixel completeness | photos without a depth map |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for k, d in dense:
         comp = " / ".join(_pct(t["completeness"]) for t in d["at_tau"])
+        vis = " / ".join(_pct(t.get("completeness_visible")) for t in d["at_tau"])
         f = " / ".join(_pct(t["f_score"]) for t in d["at_tau"])
         acc, dep = d["accuracy_mm"], d["depth_error_mm"]
         none = d.get("images_without_partner")
         lines.append(
-            f"| {k} | {d['points']:,} | {comp} | {f} | {_mm(acc['median'])} / "
+            f"| {k} | {d['points']:,} | {comp} | {vis} | {f} | {_mm(acc['median'])} / "
             f"{_mm(acc['p90'])} | {_mm(dep['mean'])} / {_mm(dep['std'])} | "
             f"{_pct(d['pixel_completeness'])} | {'-' if none is None else none} |"
         )
@@ -215,15 +217,16 @@ def dense_section(visits: list[dict[str, Any]]) -> list[str]:
         f"What visit {k}'s dense model misses at {1000 * reg['tau_m']:.0f} mm, per region of "
         "the truth, and why (share of the region's area):",
         "",
-        "| region | share of the site | missing | not seen by any photo | seen by one | "
-        "seen by two or more, no dense match |",
-        "|---|---|---|---|---|---|",
+        "| region | share of the site | no camera can see it | missing | not seen by any photo | "
+        "seen by one | seen by two or more, no dense match |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in reg.items():
         if not isinstance(r, dict):
             continue
         lines.append(
-            f"| {name.replace('_', ' ')} | {_pct(r['area_share'])} | {_pct(r['missing'])} | "
+            f"| {name.replace('_', ' ')} | {_pct(r['area_share'])} | "
+            f"{_pct(r.get('enclosed'))} | {_pct(r['missing'])} | "
             f"{_pct(r['missing_not_seen'])} | {_pct(r['missing_seen_once'])} | "
             f"{_pct(r['missing_seen_twice_no_dense_match'])} |"
         )

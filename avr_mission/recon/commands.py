@@ -302,8 +302,10 @@ def register(app: typer.Typer) -> None:
             )
             for t in d["at_tau"]:
                 table.add_row(
-                    f"dense at {t['tau_m'] * 1000:.0f} mm: precision / completeness / F",
-                    " / ".join(_pct(t[k]) for k in ("precision", "completeness", "f_score")),
+                    f"dense at {t['tau_m'] * 1000:.0f} mm: precision / completeness "
+                    "(of what a camera can see) / F",
+                    f"{_pct(t['precision'])} / {_pct(t['completeness'])} "
+                    f"({_pct(t.get('completeness_visible'))}) / {_pct(t['f_score'])}",
                 )
             table.add_row(
                 "dense depth error mean / std mm",

@@ -61,6 +61,33 @@ def classify_regions(
     return region
 
 
+ENCLOSED_DIRS = 64
+"""Directions tried (seeded, in the hemisphere in front of each sample) to tell whether any
+camera could see a true surface sample at all."""
+
+
+def enclosed_samples(
+    index: SceneIndex, samples: FloatArray, normals: FloatArray, seed: int = 0
+) -> NDArray[np.bool_]:
+    """(n,) bool: true surface samples from which no ray in front of the surface leaves the
+    scene (the ground under a closed building, the inside of a closed box): no photo from
+    anywhere can see them, so they say nothing about the flights."""
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(ENCLOSED_DIRS, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    out = np.zeros(len(samples), dtype=bool)  # True: some ray left
+    origins = samples + 1e-3 * normals
+    for direction in dirs:
+        todo = np.flatnonzero((normals @ direction > 0.05) & ~out)
+        if todo.size == 0:
+            continue
+        blocked = index.rays_blocked(
+            origins[todo], np.broadcast_to(direction, (todo.size, 3)), np.inf
+        )
+        out[todo[~blocked]] = True
+    return ~out
+
+
 def views_per_sample(
     samples: FloatArray,
     normals: FloatArray,
@@ -162,6 +189,9 @@ def dense_metrics(
     in_crop = np.all((pts >= lo - grow) & (pts <= hi + grow), axis=1)
     dist_m, _ = index.closest_faces(pts[in_crop]) if in_crop.any() else (np.zeros(0), None)
     gap_m, _ = cKDTree(pts).query(samples, workers=-1)
+    normals = np.asarray(true_mesh.face_normals)[sample_face]
+    enclosed = enclosed_samples(index, samples, normals)
+    visible = ~enclosed
     at_tau = []
     for tau in ev.dense_taus_m:
         precision = float(np.mean(dist_m <= tau)) if len(dist_m) else 0.0
@@ -174,10 +204,10 @@ def dense_metrics(
                 "precision": precision,
                 "completeness": completeness,
                 "completeness_observed": float(np.mean(covered[seen])) if seen.any() else None,
+                "completeness_visible": float(np.mean(covered[visible])) if visible.any() else None,
                 "f_score": f if precision + completeness > 0 else 0.0,
             }
         )
-    normals = np.asarray(true_mesh.face_normals)[sample_face]
     region = classify_regions(index, true_mesh, samples, sample_face)
     views = views_per_sample(samples, normals, photos, report["camera"])
     missing = gap_m > ev.tau_m
@@ -193,12 +223,14 @@ def dense_metrics(
         regions[name] = {
             "area_share": float(n / len(samples)),
             "missing": share(miss),
+            "enclosed": share(here & enclosed),
             "missing_not_seen": share(miss & (views == 0)),
             "missing_seen_once": share(miss & (views == 1)),
             "missing_seen_twice_no_dense_match": share(miss & (views >= 2)),
         }
     metrics = {
         "points": len(pts),
+        "truth_enclosed_share": float(enclosed.mean()),
         "points_outside_crop": int((~in_crop).sum()),
         "accuracy_mm": stats_mm(dist_m),
         "at_tau": at_tau,
