@@ -22,9 +22,11 @@ import trimesh
 from avr_mission.cli import main
 from avr_mission.config import config_from_dict, replace
 from avr_mission.errors import ReconstructionError
+from avr_mission.export.qgc import read_plan
 from avr_mission.nextvisit.stage import next_visit
 from avr_mission.plan.tiles import layout
 from avr_mission.recon.evaluate import evaluate
+from avr_mission.recon.partition import nearest_core
 from avr_mission.recon.reconstruct import reconstruct
 from avr_mission.recon.tiles import partition_photos, read_layout
 from avr_mission.recon.visits import Photo
@@ -79,6 +81,13 @@ def _plan(path: Path, rows: list[dict], overlap_m: float) -> Path:
     return path
 
 
+def _spot(core: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """A tile's take-off spot: on the ground 2.5 m inside its core's outer corner."""
+    x = core[0] + 2.5 if core[0] < 0 else core[2] - 2.5
+    y = core[1] + 2.5 if core[1] < 0 else core[3] - 2.5
+    return (x, y, 0.0)
+
+
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("recon_tiles")
@@ -94,10 +103,19 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     render_visit(write_log(root / "logs" / "v1" / "flight.mcap", views), truth, root / "v1", cfg)
     tiles = layout(np.array([[-HALF_M, -HALF_M], [HALF_M, HALF_M]]), HALF_M, 6.0, 10.0)
     rows = [
-        {"id": t.id, "ij": list(t.ij), "folder": f"tiles/{t.name}", "core_enu_m": list(t.core)}
+        {
+            "id": t.id,
+            "ij": list(t.ij),
+            "folder": f"tiles/{t.name}",
+            "core_enu_m": list(t.core),
+            "home_enu_m": list(_spot(t.core)),
+            "takeoff": {"source": "own", "from_tile": t.id},
+        }
         for t in tiles
     ]
-    plan = _plan(root / "plan.json", rows, 6.0)
+    # a fifth tile far off, where no photo was taken: it needs no new view and gets no mission
+    far = {"id": 4, "ij": [5, 5], "folder": "tiles/004", "core_enu_m": [60.0, 60.0, 95.0, 95.0]}
+    plan = _plan(root / "plan.json", [*rows, far | {"home_enu_m": [62.5, 62.5, 0.0]}], 6.0)
     return {"root": root, "truth": truth, "visit": root / "v1", "plan": plan}
 
 
@@ -142,6 +160,44 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     result = next_visit(tiled, cfg, root / "next", plot=False)
     assert result.status == "planned", result.reason
     assert result.visits[0]["photos"] == report["images_total"]
+    _assert_missions_per_tile(root / "next", result.visits[-1]["photos"], site["plan"])
+
+
+def _assert_missions_per_tile(out: Path, total: int, site_plan: Path) -> None:
+    """next on a tiled reconstruction: one ordinary plan per tile with new views, each view in
+    the tile whose core holds it, taking off from the tiled plan's spot; next.json's tile rows
+    add up to the whole next visit."""
+    doc = json.loads((out / "next.json").read_text())
+    rows, planned = doc["tiles"], [r for r in doc["regions"] if r["planned"]]
+    assert len(rows) == 5 and total > 0 and doc["plan"] == "plan.json"
+    assert rows[4]["views"] == 0 and all(r["views"] for r in rows[:4])
+    assert sum(r["views"] for r in rows) == total
+    assert sum(r["regions"] for r in rows) == len(planned)
+    assert sum(r["area_m2"] for r in rows) == pytest.approx(sum(r["area_m2"] for r in planned))
+    assert not list(out.glob("mission*.plan"))  # the missions are the tiles'
+    spots = {r["folder"]: r["home_enu_m"] for r in json.loads(site_plan.read_text())["tiles"]}
+    cores = [r["core_enu_m"] for r in rows]
+    seen: list[int] = []
+    for row in rows:
+        folder = out / row["folder"]
+        if not row["views"]:
+            assert not folder.exists() and row["missions"] == []
+            continue
+        plan = json.loads((folder / "plan.json").read_text())
+        assert plan["home_enu_m"] == spots[row["folder"]] == row["home_enu_m"]
+        assert row["takeoff"]["source"] == "plan" and len(plan["views"]) == row["views"]
+        for v in plan["views"]:
+            xy = np.array([v["position_enu_m"][:2]])
+            assert nearest_core(xy, cores)[0] == rows.index(row)  # its core, or the nearest
+        seen += [v["id"] for v in plan["views"]]
+        photos = sum(len(read_plan(folder / m).photos) for m in row["missions"])
+        assert row["missions"] and photos == row["views"]
+    assert len(seen) == len(set(seen)) == total  # every new view in exactly one tile's mission
+    site = json.loads((out / "plan.json").read_text())
+    assert site["format"] == "avr-mission-tiled-plan" and site["views"] == total
+    assert len(site["flights"]) == sum(len(r["missions"]) for r in rows)
+    boxes, _, _ = read_layout(out / "plan.json")  # reconstruct --tiles reads it
+    assert len(boxes) == sum(1 for r in rows if r["views"])
 
 
 @pytest.mark.slow

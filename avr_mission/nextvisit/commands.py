@@ -52,13 +52,28 @@ def print_next(result: NextResult, console: Console) -> None:
     if result.converged:
         console.print(f"[bold green]{result.status}[/]: {result.reason}")
     else:
-        plan = result.plan_result.plan if result.plan_result else None
-        n = len(plan.views) if plan else 0
-        console.print(f"[bold]next visit[/]: {n} new views; {result.reason}")
+        console.print(f"[bold]next visit[/]: {result.new_views} new views; {result.reason}")
         from avr_mission.plan.summary import mission_summaries
 
-        for line in mission_summaries(result.files):
-            console.print(f"  {line}")
+        if result.tiles is None:
+            for line in mission_summaries(result.files):
+                console.print(f"  {line}")
+        else:
+            out = result.files[0].parent if result.files else Path(".")
+            for row in result.tiles:
+                if not row["views"]:
+                    continue
+                console.print(
+                    f"  tile {row['tile']}: {row['views']} views for {row['regions']} regions "
+                    f"({row['area_m2']:.1f} m²), take-off {row['takeoff']['source']} "
+                    f"{[round(v, 1) for v in row['home_enu_m']]}"
+                )
+                files = [out / row["folder"] / m for m in row["missions"]]
+                for line in mission_summaries(files):
+                    console.print(f"    {line}")
+            idle = sum(1 for r in result.tiles if not r["views"])
+            if idle:
+                console.print(f"  {idle} tiles need no new view (no mission)")
     console.print("files: " + ", ".join(str(f) for f in result.files))
 
 

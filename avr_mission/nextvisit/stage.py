@@ -23,12 +23,14 @@ import trimesh
 from numpy.typing import NDArray
 
 from avr_mission import __version__, mesh, quality
-from avr_mission.config import Config, config_to_dict
+from avr_mission.config import Config, config_to_dict, replace
+from avr_mission.errors import PlanError
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.model import Plan, Rectangle, View, jsonable
 from avr_mission.nextvisit import regions as regmod
+from avr_mission.nextvisit import tiles as ntiles
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
 from avr_mission.plan import bridges, repair, tour, viewgraph
 from avr_mission.plan.method_base import (
@@ -66,12 +68,23 @@ class NextResult:
     regions: list[dict[str, Any]]
     quality_now: dict[str, Any]
     plan_result: PlanResult | None = None
+    """The plan of the new views (an untiled reconstruction's; None on a tiled one)."""
+    tiles: list[dict[str, Any]] | None = None
+    """On a tiled reconstruction, one row per tile: its views, planned regions and their
+    area, its take-off spot and missions (``OUT/tiles/NNN/``); None on an untiled one."""
     files: list[Path] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def converged(self) -> bool:
         return self.status != "planned"
+
+    @property
+    def new_views(self) -> int:
+        """How many new views the next visit takes (over every tile)."""
+        if self.tiles is not None:
+            return int(sum(r["views"] for r in self.tiles))
+        return len(self.plan_result.plan.views) if self.plan_result is not None else 0
 
 
 def open_shares(
@@ -114,6 +127,7 @@ def next_visit(
     nx = cfg.next
     with timer.stage("load"):
         rec = read_reconstruction(recon_dir, cfg)
+        tiling = ntiles.read_tiling(rec.report, cfg.site.home_enu_m)
         edge = cfg.planning.remesh_edge_m or d / 4.0
         proxy, evidence = load_proxy(rec.proxy_path, edge)
     with timer.stage("index"):
@@ -205,7 +219,24 @@ def next_visit(
     result = NextResult(status, reason, visits, region_rows, quality_now)
     out = Path(out_dir)
     with StagedDir(out, stale=MISSION_FILE) as stage:
-        if new_views:
+        if new_views and tiling is not None:
+            with timer.stage("tiles"):
+                result.tiles = _plan_tiles(
+                    index,
+                    proxy,
+                    rec.proxy_path,
+                    taken,
+                    (vis_taken, vis_new),
+                    (new_views, rects),
+                    open_mask,
+                    result,
+                    cfg,
+                    tiling,
+                    {"earlier": earlier, "bridges": bridge_report},
+                    stage.path,
+                    plot,
+                )
+        elif new_views:
             result.plan_result = _plan(
                 index,
                 proxy,
@@ -233,6 +264,96 @@ def next_visit(
         names = sorted(x.name for x in stage.path.iterdir())
     result.files = [out / n for n in names]
     return result
+
+
+def _plan_tiles(
+    index: SceneIndex,
+    proxy: trimesh.Trimesh,
+    proxy_path: Path,
+    taken: CapturedViews,
+    vis: tuple[sp.csr_matrix, sp.csr_matrix],
+    found: tuple[list[View], list[Rectangle]],
+    open_mask: NDArray[np.bool_],
+    result: NextResult,
+    cfg: Config,
+    tiling: ntiles.Tiling,
+    extra: dict[str, Any],
+    folder: Path,
+    plot: bool,
+) -> list[dict[str, Any]]:
+    """Write the next visit per tile into ``folder``: ``tiles/NNN/`` (an ordinary plan of the
+    tile's new views, toured from the tile's take-off spot) for each tile with new views, and
+    the site ``plan.json`` listing them. Returns one row per tile of the layout."""
+    from avr_mission.export.qgc import read_plan
+
+    new_views, rects = found
+    fq, base = _predict(index, taken, vis[0], vis[1], new_views, open_mask, result, cfg)
+    which = ntiles.tile_of([v.position_enu_m[:2] for v in new_views], tiling)
+    planned = [r for r in result.regions if r["planned"]]
+    region_tile = ntiles.tile_of([r["centroid_enu_m"][:2] for r in planned], tiling)
+    rows: list[dict[str, Any]] = []
+    for k, tile in enumerate(tiling.tiles):
+        mine = [v for v, w in zip(new_views, which, strict=True) if w == k]
+        regs = [r for r, w in zip(planned, region_tile, strict=True) if w == k]
+        row: dict[str, Any] = {
+            "id": tile.id,
+            "tile": tile.name,
+            "ij": list(tile.ij),
+            "folder": f"tiles/{tile.name}",
+            "plan": f"tiles/{tile.name}/plan.json" if mine else None,
+            "core_enu_m": list(tile.core),
+            "views": len(mine),
+            "regions": len(regs),
+            "area_m2": float(sum(r["area_m2"] for r in regs)),
+            "home_enu_m": list(tile.home_enu_m),
+            "takeoff": tile.takeoff,
+            "missions": [],
+            "flight_time_s": [],
+        }
+        rows.append(row)
+        if not mine:
+            continue
+        tcfg = replace(cfg, "site", home_enu_m=tile.home_enu_m)
+        limits = safety_limits(tcfg, LocalFrame(Origin.from_site(tcfg.site)))
+        home = np.asarray(tile.home_enu_m, dtype=np.float64)
+        air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
+        try:
+            check_takeoff_column(index, home, air, limits, tcfg)
+        except PlanError as exc:
+            where = f"its take-off spot in {tiling.plan}" if tiling.plan else "the site home"
+            raise PlanError(f"tile {tile.name} ({where}): {exc}") from None
+        ids = {v.rect_id for v in mine}
+        trects = [r for r in rects if r.id in ids]
+        timer = StageTimer()
+        toured = tour_and_route(index, mine, trects, tcfg, limits, timer)
+        pr = _plan_of(index, proxy, proxy_path, mine, trects, toured, fq, base, tcfg, timer)
+        plan = pr.plan
+        with timer.stage("view graph"):
+            order = [v.id for v in plan.views]
+            plan.quality["view_graph"] = viewgraph.plan_report(
+                index, plan.views, tcfg, order, extra["earlier"]
+            )
+            plan.quality["bridges"] = extra["bridges"]
+            plan.quality["tile"] = {
+                k: row[k] for k in ("id", "tile", "core_enu_m", "home_enu_m", "takeoff")
+            }
+        sub = folder / "tiles" / tile.name
+        sub.mkdir(parents=True)
+        write_plan_files(pr, tcfg, sub, timer, plot=plot)
+        row["missions"] = sorted(f.name for f in sub.iterdir() if f.suffix == ".plan")
+        row["flight_time_s"] = [
+            float(read_plan(sub / m).meta.get("estimatedFlightTime_s", 0.0))
+            for m in row["missions"]
+        ]
+        row["flown_path_length_m"] = plan.quality["flown_path_length_m"]
+        row["timings_s"] = timer.stages
+    written = [r for r in rows if r["views"]]
+    doc = ntiles.site_plan(
+        tiling, written, Origin.from_site(cfg.site).to_json(), config_to_dict(cfg)
+    )
+    text = json.dumps(doc, indent=1, allow_nan=False, default=jsonable)
+    atomic_write_text(folder / "plan.json", text + "\n")
+    return rows
 
 
 def _share(index: SceneIndex, mask: NDArray[np.bool_], open_mask: NDArray[np.bool_]) -> float:
@@ -380,10 +501,28 @@ def _plan(
     timer: StageTimer,
 ) -> PlanResult:
     """The next visit's :class:`Plan`: the new views, their tour and the predicted quality."""
-    p = resolved_params(cfg)
-    pl = cfg.planning
     limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
     order, report, waypoints = tour_and_route(index, new_views, rects, cfg, limits, timer)
+    fq, base = _predict(index, taken, vis_taken, vis_new, new_views, open_mask, result, cfg)
+    return _plan_of(
+        index, proxy, proxy_path, new_views, rects, (order, report, waypoints), fq, base, cfg, timer
+    )
+
+
+def _predict(
+    index: SceneIndex,
+    taken: CapturedViews,
+    vis_taken: sp.csr_matrix,
+    vis_new: sp.csr_matrix,
+    new_views: list[View],
+    open_mask: NDArray[np.bool_],
+    result: NextResult,
+    cfg: Config,
+) -> tuple[quality.FaceQuality, dict[str, Any]]:
+    """The predicted face quality under the photos taken and all the new views, and its
+    report; appends the planned visit's row to ``result.visits``."""
+    p = resolved_params(cfg)
+    pl = cfg.planning
     positions = np.vstack([taken.positions_enu_m, [v.position_enu_m for v in new_views]])
     fq = _face_quality(sp.hstack([vis_taken, vis_new]).tocsr(), index, positions, cfg)
     qreport: dict[str, Any] = dict(
@@ -407,6 +546,33 @@ def _plan(
             **predicted,
         }
     )
+    rest = {
+        "share_open": float(index.face_areas[open_mask].sum() / index.face_areas.sum()),
+        "share_open_seen": predicted["share_seen"],
+        "existing_photos": len(taken.names),
+        "visits": result.visits,
+        "regions": result.regions,
+        "next": {"status": result.status, "reason": result.reason, **result.quality_now},
+    }
+    return fq, {"quality": qreport, "rest": rest}
+
+
+def _plan_of(
+    index: SceneIndex,
+    proxy: trimesh.Trimesh,
+    proxy_path: Path,
+    views: list[View],
+    rects: list[Rectangle],
+    toured: tuple[list[int], Any, list[Any]],
+    fq: quality.FaceQuality,
+    base: dict[str, Any],
+    cfg: Config,
+    timer: StageTimer,
+) -> PlanResult:
+    """The :class:`Plan` of ``views`` (all the new views, or one tile's) on their tour
+    ``toured`` from ``cfg``'s home, with the predicted quality of the whole next visit."""
+    order, report, waypoints = toured
+    qreport = dict(base["quality"])
     qreport.update(
         {
             "flown_path_length_m": tour.path_length(
@@ -414,18 +580,13 @@ def _plan(
             ),
             "transit_waypoints": sum(1 for w in waypoints[1:-1] if w.view_id is None),
             "grid_views": 0,
-            "repair_views": len(new_views),
-            "share_open": float(index.face_areas[open_mask].sum() / index.face_areas.sum()),
-            "share_open_seen": predicted["share_seen"],
-            "existing_photos": len(taken.names),
-            "visits": result.visits,
-            "regions": result.regions,
-            "next": {"status": result.status, "reason": result.reason, **result.quality_now},
+            "repair_views": len(views),
+            **base["rest"],
         }
     )
     params = config_to_dict(cfg)
-    params["resolved"] = p
-    by_id = {v.id: v for v in new_views}
+    params["resolved"] = resolved_params(cfg)
+    by_id = {v.id: v for v in views}
     plan = Plan(
         rectangles=rects,
         views=[by_id[i] for i in order],
@@ -454,9 +615,11 @@ def _write_verdict(result: NextResult, recon: Path, folder: Path) -> None:
         "quality": result.quality_now,
         "visits": result.visits,
         "regions": result.regions,
-        "plan": "plan.json" if result.plan_result is not None else None,
+        "plan": "plan.json" if result.plan_result is not None or result.tiles else None,
         "timings_s": result.timings_s,
     }
+    if result.tiles is not None:
+        doc["tiles"] = result.tiles
     text = json.dumps(doc, indent=1, allow_nan=False, default=jsonable)
     atomic_write_text(folder / "next.json", text + "\n")
     buf = io.StringIO()
