@@ -65,8 +65,15 @@ def print_next(result: NextResult, console: Console) -> None:
                     continue
                 console.print(
                     f"  tile {row['tile']}: {row['views']} views for {row['regions']} regions "
-                    f"({row['area_m2']:.1f} m²), take-off {row['takeoff']['source']} "
-                    f"{[round(v, 1) for v in row['home_enu_m']]}"
+                    f"({row['area_m2']:.1f} m²), from "
+                    + (
+                        "its take-off spot"
+                        if row["takeoff"]["source"] == "plan"
+                        else "the site home"
+                    )
+                    + " E, N, U = "
+                    + ", ".join(f"{v:.1f}" for v in row["home_enu_m"])
+                    + " m"
                 )
                 files = [out / row["folder"] / m for m in row["missions"]]
                 for line in mission_summaries(files):

@@ -42,7 +42,9 @@ class NextTile:
     home_enu_m: tuple[float, float, float]
     takeoff: dict[str, Any] = field(default_factory=dict)
     """``source`` ("plan": the tiled plan's spot for this tile; "site": the site home) and,
-    from the plan, the tile whose core holds the spot (``from_tile``)."""
+    from the plan, the tile whose core holds the spot (``from_tile``) and the plan's own
+    ``takeoff.source`` (``plan_source``: "site" where the plan flew the tile from the site
+    home)."""
 
 
 @dataclass
@@ -93,6 +95,7 @@ def read_tiling(report: dict[str, Any], site_home: Any) -> Tiling | None:
                         {
                             "source": "plan" if spot is not None else "site",
                             "from_tile": takeoff.get("from_tile"),
+                            "plan_source": takeoff.get("source"),
                         },
                     )
                 )
@@ -159,9 +162,9 @@ def site_plan(
             key,
             {
                 "spot_enu_m": row["home_enu_m"],
-                "found_in": row["takeoff"].get("from_tile")
-                if row["takeoff"]["source"] == "plan"
-                else "site",
+                "found_in": "site"
+                if "site" in (row["takeoff"]["source"], row["takeoff"].get("plan_source"))
+                else row["takeoff"].get("from_tile"),
                 "tiles": [],
             },
         )
