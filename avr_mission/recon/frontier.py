@@ -18,9 +18,10 @@ states, as in OctoMap):
 The faces between free and unknown voxels are the frontier (Yamauchi's frontier-based
 exploration): surface that may be there and that no photo has seen, each facing the free side,
 from where a camera can look into the unknown. Only unknown voxels within
-``recon.frontier_max_gap_m`` of an occupied one count (a gap in the site, not the sky or the
-space beyond the photos), and unknown pockets smaller than ``recon.frontier_min_voxels`` are
-taken as free (holes of the depth maps, not of the site).
+``recon.frontier_max_gap_m`` of an occupied one and under an occupied one count (a gap in the
+site under a canopy, an overhang or a roof, not the sky or the space beyond the photos), and
+unknown pockets smaller than ``recon.frontier_min_voxels`` are taken as free (holes of the
+depth maps, not of the site).
 
 The proxy carries these faces with no point support and ``unobserved = 1``
 (:mod:`avr_mission.recon.proxy`), so ``next`` plans views of them; once photos have seen into
@@ -147,7 +148,8 @@ def frontier_faces(
 ) -> trimesh.Trimesh:
     """The faces between FREE and UNKNOWN voxels (two triangles per voxel face, facing the
     free voxel), where the unknown voxel lies within ``rc.frontier_max_gap_m`` of an occupied
-    one, no higher than the highest occupied voxel, in a column some photo saw into."""
+    one and under one, no higher than the highest occupied voxel, in a column some photo saw
+    into."""
     gap = ndimage.distance_transform_edt(states != OCCUPIED) * voxel
     occupied_z = np.flatnonzero(np.any(states == OCCUPIED, axis=(0, 1)))
     top = int(occupied_z.max()) if len(occupied_z) else -1
@@ -156,6 +158,13 @@ def frontier_faces(
     free = states == FREE
     # a column no photo saw into at any height lies beyond the photos, not in a gap of the site
     near &= free.any(axis=2)[:, :, None]
+    # and the unknown that counts lies under something reconstructed (a canopy, an overhang,
+    # a roof over walls no photo faced): beside the edge of the photos' reach there is nothing
+    # above it, and a hole in the ground is thin support, not unseen space
+    occupied = states == OCCUPIED
+    above = np.zeros_like(occupied)
+    above[:, :, :-1] = np.flip(np.cumsum(np.flip(occupied[:, :, 1:], axis=2), axis=2), axis=2) > 0
+    near &= above
     quads = []
     for axis in range(3):
         a = [slice(None)] * 3
