@@ -33,6 +33,7 @@ def _site() -> trimesh.Trimesh:
 def _dense_metrics(c50: float) -> dict:
     region = {
         "area_share": 0.5,
+        "enclosed": 0.25,
         "missing": 0.4,
         "missing_not_seen": 0.1,
         "missing_seen_once": 0.2,
@@ -66,7 +67,7 @@ def test_the_dense_section_gives_every_dense_visit_and_the_last_ones_regions() -
     assert "| 3 | 123,456 | 60.0 % / 70.0 % / 80.0 % |" in text
     assert "| 26 / 14 | 74.7 % | 2 |" in text
     assert "What visit 3's dense model misses at 200 mm" in text
-    assert "| under overhang | 50.0 % | 40.0 % | 10.0 % | 20.0 % | 10.0 % |" in text
+    assert "| under overhang | 50.0 % | 25.0 % | 40.0 % | 10.0 % | 20.0 % | 10.0 % |" in text
 
 
 def test_the_mesh_picture_is_coloured_by_the_distance_to_the_truth(tmp_path: Path) -> None:

@@ -136,7 +136,13 @@ def test_ctrl_c_leaves_nothing_half_written(tmp_path: Path) -> None:
     site.export(mesh_path)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "avr_mission.cli", "plan", str(mesh_path), "--out", str(out)]
-    proc = subprocess.Popen([*cmd, "--tile-m", "45", "--no-plot"], stderr=subprocess.PIPE)
+    # SIGINT as a terminal's Ctrl-C sends it; a shell's background job (a CI run started with
+    # `&`) passes SIGINT on ignored, and Python then installs no KeyboardInterrupt handler
+    proc = subprocess.Popen(
+        [*cmd, "--tile-m", "45", "--no-plot"],
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120.0
     # interrupt once the first tile's task folder is staged (planning has begun)
     while not list(out.glob(".stage-*/tiles/*/task.json")) and time.monotonic() < deadline:
