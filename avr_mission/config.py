@@ -330,7 +330,7 @@ def _positive(value: float | None, where: str, allow_zero: bool = False) -> None
     if value is None:
         return
     if value < 0 or (value == 0 and not allow_zero):
-        raise ConfigError(f"{where} = {value}: must be > 0")
+        raise ConfigError(f"{where} = {value}: must be {'>= 0' if allow_zero else '> 0'}")
 
 
 def validate(cfg: Config) -> Config:
