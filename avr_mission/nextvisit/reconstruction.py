@@ -31,7 +31,7 @@ from avr_mission.fileio import read_json
 from avr_mission.geo import Origin
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import REPORT_FORMAT
-from avr_mission.recon.proxy import DENSE_PROPS, EVIDENCE_PROPS
+from avr_mission.recon.proxy import DENSE_PROPS, EVIDENCE_PROPS, face_properties
 
 log = logging.getLogger(__name__)
 
@@ -270,9 +270,7 @@ def read_face_evidence(path: Path) -> tuple[trimesh.Trimesh, dict[str, FloatArra
         raise NextVisitError(f"{path}: cannot read the PLY file ({type(exc).__name__})") from None
     if not isinstance(raw, trimesh.Trimesh) or len(raw.faces) == 0:
         raise NextVisitError(f"{path}: holds no triangle mesh; re-run `avr-mission reconstruct`")
-    data = raw.metadata.get("_ply_raw", {}).get("face", {}).get("data", {})
-    # ASCII PLY comes back as a dict of columns, binary PLY as one structured array
-    names = set(data.dtype.names or ()) if isinstance(data, np.ndarray) else set(data)
+    data, names = face_properties(raw)
     missing = [k for k in EVIDENCE_PROPS if k not in names]
     if missing:
         raise NextVisitError(

@@ -98,8 +98,10 @@ def carve(
     origin, shape, voxel = _grid(xyz, rc.frontier_voxel_m, rc.frontier_max_gap_m)
     states = np.zeros(shape, np.uint8)
     axes = [np.arange(s) for s in shape]
-    centres = (origin + (np.stack(np.meshgrid(*axes, indexing="ij"), -1) + 0.5) * voxel).reshape(
-        -1, 3
+    centres = (
+        (origin + (np.stack(np.meshgrid(*axes, indexing="ij"), -1) + 0.5) * voxel)
+        .reshape(-1, 3)
+        .astype(np.float32)
     )
     need = rc.frontier_min_free_views
     seen_past = np.zeros(len(centres), np.uint8)
@@ -109,7 +111,7 @@ def carve(
         todo = np.flatnonzero(seen_past < need)
         for s in range(0, len(todo), 1 << 20):
             idx = todo[s : s + (1 << 20)]
-            uvz = centres[idx].astype(np.float32) @ P[:, :3].T + P[:, 3]
+            uvz = centres[idx] @ P[:, :3].T + P[:, 3]
             z = uvz[:, 2]
             ahead = z > voxel
             with np.errstate(all="ignore"):

@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -155,6 +156,15 @@ def build_proxy(points: Points, kind: str, cfg: ReconConfig) -> trimesh.Trimesh:
     return mesh
 
 
+def _appended(mesh: trimesh.Trimesh, part: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` with the faces of ``part`` after its own (face order kept, nothing merged)."""
+    return trimesh.Trimesh(
+        np.vstack([mesh.vertices, part.vertices]),
+        np.vstack([mesh.faces, np.asarray(part.faces) + len(mesh.vertices)]),
+        process=False,
+    )
+
+
 def with_earlier_faces(
     mesh: trimesh.Trimesh, earlier: trimesh.Trimesh, distance_m: float
 ) -> tuple[trimesh.Trimesh, int]:
@@ -169,13 +179,7 @@ def with_earlier_faces(
     carry = (dist > distance_m) & ~unobserved_faces(earlier)
     if not carry.any():
         return mesh, 0
-    part = faces_subset(earlier, carry)
-    n_v = len(mesh.vertices)
-    merged = trimesh.Trimesh(
-        np.vstack([mesh.vertices, part.vertices]),
-        np.vstack([mesh.faces, part.faces + n_v]),
-        process=False,
-    )
+    merged = _appended(mesh, faces_subset(earlier, carry))
     log.info(
         "proxy: %d faces of the earlier proxy carried (no new surface within %.2f m)",
         int(carry.sum()),
@@ -254,11 +258,17 @@ agreed), and the fused points per m^2 (also in ``point_density_per_m2``); 0 wher
 photo has looked yet), 0 on the reconstructed surface."""
 
 
+def face_properties(mesh: trimesh.Trimesh) -> tuple[Any, set[str]]:
+    """The PLY face properties of a mesh trimesh read (``metadata['_ply_raw']``) and their
+    names: ASCII PLY comes back as a dict of columns, binary PLY as one structured array."""
+    data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data", {})
+    return data, set(data.dtype.names or ()) if isinstance(data, np.ndarray) else set(data)
+
+
 def unobserved_faces(mesh: trimesh.Trimesh) -> NDArray[np.bool_]:
     """(F,) bool: the faces a proxy read with trimesh marks ``unobserved`` (all False for a
     proxy without the property)."""
-    data = mesh.metadata.get("_ply_raw", {}).get("face", {}).get("data", {})
-    names = set(data.dtype.names or ()) if isinstance(data, np.ndarray) else set(data)
+    data, names = face_properties(mesh)
     if "unobserved" not in names:
         return np.zeros(len(mesh.faces), bool)
     return np.asarray(data["unobserved"], dtype=np.float64).reshape(len(mesh.faces)) > 0.5
@@ -273,12 +283,7 @@ def with_frontier(
         return surface, np.zeros(len(surface.faces), bool)
     if len(frontier.faces) > max_faces:
         frontier = frontier.simplify_quadric_decimation(face_count=max_faces)
-    n_v = len(surface.vertices)
-    merged = trimesh.Trimesh(
-        np.vstack([surface.vertices, frontier.vertices]),
-        np.vstack([surface.faces, np.asarray(frontier.faces) + n_v]),
-        process=False,
-    )
+    merged = _appended(surface, frontier)
     flag = np.zeros(len(merged.faces), bool)
     flag[len(surface.faces) :] = True
     return merged, flag
