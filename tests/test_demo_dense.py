@@ -46,8 +46,10 @@ def _dense_metrics(c50: float) -> dict:
             {"tau_m": t, "completeness": c, "f_score": c, "precision": 0.9}
             for t, c in ((0.05, c50), (0.1, c50 + 0.1), (0.2, c50 + 0.2))
         ],
-        "depth_error_mm": {"mean": 25.6, "std": 13.6},
+        "depth_error_mm": {"mean": 25.6, "median": 13.6, "std": 40.0},
         "pixel_completeness": 0.747,
+        "pixel_coverage": 0.9,
+        "depth_map_pixel_completeness": 0.5,
         "images_without_partner": 2,
         "regions": {"tau_m": 0.2, "roof": region, "under_overhang": region},
     }
@@ -65,7 +67,7 @@ def test_the_dense_section_gives_every_dense_visit_and_the_last_ones_regions() -
     assert "completeness at 50 / 100 / 200 mm" in text
     assert "| 2 | 123,456 | 30.0 % / 40.0 % / 50.0 % |" in text
     assert "| 3 | 123,456 | 60.0 % / 70.0 % / 80.0 % |" in text
-    assert "| 26 / 14 | 74.7 % | 2 |" in text
+    assert "| 26 / 14 | 74.7 % (90.0 %) | 50.0 % | 2 |" in text
     assert "What visit 3's dense model misses at 200 mm" in text
     assert "| under overhang | 50.0 % | 25.0 % | 40.0 % | 10.0 % | 20.0 % | 10.0 % |" in text
 

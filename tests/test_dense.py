@@ -128,10 +128,18 @@ def test_dense_completeness_is_far_above_the_sparse_one(dense: Dense) -> None:
     assert at[0.05]["completeness_observed"] > 0.5
     assert at[0.05]["completeness"] <= at[0.1]["completeness"] <= at[0.2]["completeness"]
     assert d["accuracy_mm"]["median"] < 30.0 and at[0.05]["precision"] > 0.9
-    # the paper's depth figures, from the depth maps: most pixels, not 0.5 % of them
+    # the paper's depth figures, the dense cloud rendered into every photo: most pixels, not
+    # 0.5 % of them, and a pixel within 50 mm of the truth only where one has a depth at all
     assert d["pixel_completeness"] > 0.5 > 0.05 > m["pixel_completeness"]
-    assert d["depth_photos_compared"] == d["depth_maps"]
+    assert d["pixel_coverage"] >= d["pixel_completeness"]
+    near = [t["pixel_completeness"] for t in d["pixel_completeness_at_tau"]]
+    assert near == sorted(near) and near[0] == d["pixel_completeness"]
+    assert d["rendered_photos"] == m["images_total"]
     assert d["depth_error_mm"]["median"] < 30.0
+    # and the depth maps' own, what each photo's matching kept
+    assert d["depth_map_pixel_completeness"] > 0.3
+    assert d["depth_photos_compared"] == d["depth_maps"]
+    assert d["depth_map_error_mm"]["median"] < 30.0
 
 
 def test_regions_say_what_is_missing_and_why(dense: Dense) -> None:

@@ -191,13 +191,18 @@ def dense_section(visits: list[dict[str, Any]]) -> list[str]:
         "fused by COLMAP's stereo fusion and meshed by its Poisson meshing (`reconstruct`; "
         "`--sparse` turns it off). Completeness is of the whole true site, as above, and of "
         "the part of it a camera somewhere could see (the ground under a closed building is "
-        "not); depth error and pixel completeness are the paper's, every photo's fused depth "
-        "map against the rendered true depth.",
+        "not). Depth error and pixel completeness are the paper's: the dense point cloud rendered "
+        "into every photo of the visit through its true pose, against the rendered true depth; "
+        "a pixel counts as complete where the cloud's depth is within the first tau of the "
+        "truth (in brackets: with any depth, the paper's count, which includes the cloud seen "
+        "through a hole and stray points in front of the surface). The last columns are the "
+        "depth maps themselves, what each photo's own matching kept.",
         "",
         f"| visit | dense points | completeness at {at} mm | of the surface a camera can see "
-        f"| F-score at {at} mm | accuracy median / p90 mm | depth error mean / std mm | "
-        "pixel completeness | photos without a depth map |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| F-score at {at} mm | accuracy median / p90 mm | depth error mean / median mm | "
+        "pixel completeness (any depth) | depth maps: pixel completeness | photos without a "
+        "depth map |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for k, d in dense:
         comp = " / ".join(_pct(t["completeness"]) for t in d["at_tau"])
@@ -207,8 +212,9 @@ def dense_section(visits: list[dict[str, Any]]) -> list[str]:
         none = d.get("images_without_partner")
         lines.append(
             f"| {k} | {d['points']:,} | {comp} | {vis} | {f} | {_mm(acc['median'])} / "
-            f"{_mm(acc['p90'])} | {_mm(dep['mean'])} / {_mm(dep['std'])} | "
-            f"{_pct(d['pixel_completeness'])} | {'-' if none is None else none} |"
+            f"{_mm(acc['p90'])} | {_mm(dep['mean'])} / {_mm(dep['median'])} | "
+            f"{_pct(d['pixel_completeness'])} ({_pct(d.get('pixel_coverage'))}) | "
+            f"{_pct(d.get('depth_map_pixel_completeness'))} | {'-' if none is None else none} |"
         )
     k, d = dense[-1]
     reg = d["regions"]

@@ -308,10 +308,19 @@ def register(app: typer.Typer) -> None:
                     f"({_pct(t.get('completeness_visible'))}) / {_pct(t['f_score'])}",
                 )
             table.add_row(
-                "dense depth error mean / std mm",
-                f"{_fmt(ddep['mean'], '.1f')} / {_fmt(ddep['std'], '.1f')}",
+                "dense depth error mean / median / std mm (the cloud in every photo)",
+                " / ".join(_fmt(ddep[k], ".1f") for k in ("mean", "median", "std")),
             )
-            table.add_row("dense pixel completeness", _pct(d["pixel_completeness"]))
+            first_mm = d["pixel_completeness_at_tau"][0]["tau_m"] * 1000
+            table.add_row(
+                f"dense pixel completeness: within {first_mm:.0f} mm (with any depth)",
+                f"{_pct(d['pixel_completeness'])} ({_pct(d['pixel_coverage'])})",
+            )
+            dmap = d["depth_map_error_mm"]
+            table.add_row(
+                "the depth maps alone: pixel completeness / error mean mm",
+                f"{_pct(d['depth_map_pixel_completeness'])} / {_fmt(dmap['mean'], '.1f')}",
+            )
             regions = d["regions"]
             for name in ("roof", "wall", "under_overhang", "ground", "underside"):
                 r = regions[name]

@@ -3,10 +3,19 @@
 - **accuracy, precision, completeness, F-score** of ``dense/points.ply`` at every
   ``evaluate.dense_taus_m`` (50, 100, 200 mm), as :mod:`avr_mission.recon.evaluate` computes
   them for the SfM points (the same crop box and the same seeded samples of the true surface).
-- **depth error** (mean, std, mm) and **pixel completeness** (%), the paper's: every photo's
-  geometric depth map (the maps fusion read, in the photo's reconstructed camera) against the
-  rendered truth depth at the same pixel, the truth taken at the depth map's size; the pixels
-  of photos without a depth map count as missing.
+- **depth error** (mean, std, mm) and **pixel completeness** (%), the paper's ("the ratio
+  between the number of pixels that contain the depth from dense point clouds and that of the
+  ground truth"): ``dense/points.ply`` rendered into every photo through its true pose, each
+  point a splat the size of the gap to its neighbours (:func:`render_points`), against the
+  rendered truth depth, at the truth's pixels (the simulated world's backdrop ground is
+  rendered but is not the site). ``pixel_coverage`` counts every pixel with a depth, as the
+  paper does; ``pixel_completeness`` only those whose point lies within the first
+  ``evaluate.dense_taus_m`` (50 mm) of the true surface and not behind the pixel's truth, so
+  that the cloud seen through a hole in the model, or a stray point in front of the surface,
+  is not counted as reconstructed (:func:`rendered_samples`). Beside them, the same figures of the geometric
+  depth maps themselves (``depth_map_*``: what each photo's own matching kept, in the photo's
+  reconstructed camera, the truth taken at the depth map's size; the pixels of photos without a
+  depth map count as missing).
 - **regions**: the true surface's samples classed by their face's normal and by whether
   something is above them (:func:`classify_regions`: roof, wall, under an overhang, ground,
   underside);
@@ -17,6 +26,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -129,21 +140,252 @@ def views_per_sample(
     return count
 
 
-def depth_map_samples(
-    recon: Path, photos: list[tuple[str, Path, dict[str, Any]]], max_depth_m: float
+SPLAT_MAX_PX = 4
+"""Largest splat radius (pixels) of a dense point rendered into a photo: a point stands for the
+patch its neighbours leave (:func:`point_spacing`), drawn at that size up to this radius, so a
+stray point far from the others does not cover a region of the photo."""
+
+
+SPACING_CAP = 2.0
+"""A point's splat is at most this many times the cloud's median spacing: a stray point far
+from the others stands for no more surface than a point of the surface does."""
+
+
+def point_spacing(tree: cKDTree) -> NDArray[np.float32]:
+    """(n,) metres: each point's mean distance to its 3 nearest neighbours in the cloud, at
+    most :data:`SPACING_CAP` times the median of that."""
+    k = min(4, tree.n)
+    if k < 2:
+        return np.zeros(tree.n, np.float32)
+    d, _ = tree.query(tree.data, k=k, workers=-1)
+    spacing = d[:, 1:].mean(axis=1)
+    return np.minimum(spacing, SPACING_CAP * np.median(spacing)).astype(np.float32)
+
+
+CHUNK_M = 4.0
+"""Side (metres) of the cubes the cloud is cut into so that a photo renders only the cubes in
+front of it (:class:`PointChunks`)."""
+
+
+class PointChunks:
+    """A point cloud sorted into cubes of :data:`CHUNK_M`, with each cube's bounds, so that a
+    photo's frustum selects its points without projecting the whole cloud."""
+
+    def __init__(
+        self, pts: NDArray[np.float32], spacing: NDArray[np.float32], level: NDArray[np.uint32]
+    ) -> None:
+        cell = np.floor((pts - pts.min(axis=0)) / CHUNK_M).astype(np.int64)
+        _, chunk = np.unique(cell, axis=0, return_inverse=True)
+        chunk = chunk.reshape(-1)
+        order = np.argsort(chunk, kind="stable")
+        self.pts = pts[order]
+        self.spacing = spacing[order]
+        self.level = level[order]
+        self.chunk = chunk[order]
+        n = int(self.chunk.max()) + 1 if len(self.chunk) else 0
+        self.lo = np.full((n, 3), np.inf, np.float32)
+        self.hi = np.full((n, 3), -np.inf, np.float32)
+        np.minimum.at(self.lo, self.chunk, self.pts)
+        np.maximum.at(self.hi, self.chunk, self.pts)
+
+    def in_view(
+        self, R: FloatArray, c: FloatArray, K: FloatArray, shape: tuple[int, int], margin_px: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.uint32]]:
+        """The points (their spacings, their levels) of the cubes some part of which may be in
+        the view: a cube is left out when its eight corners are all behind the camera or all
+        beyond one side of the image (grown by ``margin_px``)."""
+        h, w = shape
+        corners = np.stack(
+            [np.where(np.array(bits, bool), self.hi, self.lo) for bits in np.ndindex(2, 2, 2)],
+            axis=1,
+        )  # (n, 8, 3)
+        cam = (corners - c) @ R
+        x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        out = (
+            np.all(z <= 1e-2, axis=1)
+            | np.all(fx * x + (cx + margin_px) * z < 0, axis=1)  # left of the image
+            | np.all(fx * x - (w - cx + margin_px) * z > 0, axis=1)  # right of it
+            | np.all(fy * y + (cy + margin_px) * z < 0, axis=1)  # above it
+            | np.all(fy * y - (h - cy + margin_px) * z > 0, axis=1)  # below it
+        )
+        keep = ~out[self.chunk]
+        return self.pts[keep], self.spacing[keep], self.level[keep]
+
+
+def truth_depth(
+    folder: Path, e: dict[str, Any], max_depth_m: float, n_truth_faces: int
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """A photo's rendered truth depth, and its pixels that count: nearer than ``max_depth_m``
+    and on the truth (face ids below ``n_truth_faces``, where the render wrote them: the
+    backdrop ground of the simulated world is rendered but is not the site)."""
+    gt = np.load(folder / e["depth"])
+    valid = np.isfinite(gt) & (gt < max_depth_m)
+    faces = folder / e["faces"] if e.get("faces") else None
+    if faces is not None and faces.is_file():
+        ids = np.load(faces)
+        if ids.shape == gt.shape:
+            valid &= (ids >= 0) & (ids < n_truth_faces)
+    return gt, valid
+
+
+LEVEL_BITS = 2
+"""Low bits of a rendered depth's float32 pattern that carry the winning point's error level
+(:func:`render_points`); changing them moves the depth by less than 1e-6 of itself."""
+
+
+def render_points(
+    pts: NDArray[np.float32],
+    spacing: NDArray[np.float32],
+    level: NDArray[np.uint32],
+    R: FloatArray,
+    c: FloatArray,
+    K: FloatArray,
+    shape: tuple[int, int],
+) -> tuple[NDArray[np.float32], NDArray[np.uint32]]:
+    """The points rendered into a camera: (h, w) depth along the optical axis of the point
+    nearest the camera at each pixel (inf where none), and that point's ``level`` (below
+    ``2 ** LEVEL_BITS``; the largest where none). Each point is a square splat of side its
+    spacing at its depth, up to :data:`SPLAT_MAX_PX` in radius. ``R``: columns the camera axes
+    in the world, ``c`` its centre, ``K`` its intrinsics at ``shape``. (The level rides in the
+    depth's lowest bits: a positive float32's bit pattern orders as the float does, so one
+    minimum over the patterns finds the nearest point and keeps its level.)"""
+    h, w = shape
+    m = SPLAT_MAX_PX
+    cam = (pts - c.astype(np.float32)) @ R.astype(np.float32)
+    z = cam[:, 2]
+    front = z > 1e-2
+    cam, z, spacing, level = cam[front], z[front], spacing[front], level[front]
+    inv = 1.0 / z
+    u = np.float32(K[0, 0]) * cam[:, 0] * inv + np.float32(K[0, 2])
+    v = np.float32(K[1, 1]) * cam[:, 1] * inv + np.float32(K[1, 2])
+    inside = (u >= -m) & (u < w + m) & (v >= -m) & (v < h + m)
+    col = np.floor(u[inside]).astype(np.int32)
+    row = np.floor(v[inside]).astype(np.int32)
+    low = np.uint32((1 << LEVEL_BITS) - 1)
+    key = (np.ascontiguousarray(z[inside]).view(np.uint32) & ~low) | level[inside]
+    radius = np.ceil(np.float32(0.5 * K[0, 0]) * spacing[inside] * inv[inside] - 0.5)
+    buf = np.full(h * w, np.iinfo(np.uint32).max, np.uint32)
+    for r in range(m + 1):
+        big = radius >= r
+        if r and not big.any():
+            break
+        cb, rb, kb = (col, row, key) if r == 0 else (col[big], row[big], key[big])
+        for dx in range(-r, r + 1):
+            for dy in range(-r, r + 1):
+                if max(abs(dx), abs(dy)) != r:
+                    continue  # the ring at this radius; the smaller ones were drawn already
+                x, y = cb + dx, rb + dy
+                ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+                np.minimum.at(buf, y[ok] * w + x[ok], kb[ok])
+    empty = buf == np.iinfo(np.uint32).max
+    depth = (buf & ~low).view(np.float32)
+    depth[empty] = np.inf
+    return depth.reshape(h, w), (buf & low).reshape(h, w)
+
+
+def rendered_samples(
+    pts: NDArray[np.float32],
+    tree: cKDTree,
+    dist_m: NDArray[np.float64],
+    photos: list[tuple[str, Path, dict[str, Any]]],
+    camera: dict[str, Any],
+    max_depth_m: float,
+    taus_m: tuple[float, ...],
+    n_truth_faces: int,
 ) -> dict[str, Any]:
-    """The paper's depth error and pixel completeness from the geometric depth maps."""
+    """The paper's depth error and pixel completeness of the dense point cloud: the cloud
+    rendered into every photo through its true pose (:func:`render_points`) against the
+    rendered truth depth, at the truth's pixels (:func:`truth_depth`).
+    ``dist_m``: each point's distance to the true surface (inf for points far outside it).
+
+    ``pixel_coverage``: the share of those pixels the cloud gives a depth (the paper's count,
+    which takes the cloud seen through a hole, or a stray point in front of the surface, for a
+    depth). ``pixel_completeness``: the share whose point is within the first of ``taus_m`` of
+    the true surface and not behind the pixel's true depth by more than that (the cloud seen
+    through a hole in the model), and ``pixel_completeness_at_tau`` at each of ``taus_m``
+    (at most three). The point is judged by its distance to the surface, not by its depth's
+    difference from the pixel's: on ground seen at a grazing angle, one pixel spans tens of
+    centimetres of depth, and a splat a pixel wide would be wrong by that however exact its
+    point."""
+    if len(taus_m) >= 1 << LEVEL_BITS:
+        raise ValueError(f"at most {(1 << LEVEL_BITS) - 1} taus, not {len(taus_m)}")
+    level = np.searchsorted(np.asarray(taus_m), dist_m, side="left").astype(np.uint32)
+    chunks = PointChunks(pts, point_spacing(tree), level)
+
+    def one(folder: Path, e: dict[str, Any]) -> tuple[int, int, list[int], NDArray[np.float32]]:
+        gt, valid = truth_depth(folder, e, max_depth_m, n_truth_faces)
+        H, W = gt.shape
+        sx, sy = W / camera["width_px"], H / camera["height_px"]
+        K = np.array(
+            [
+                [camera["fx_px"] * sx, 0.0, camera["cx_px"] * sx],
+                [0.0, camera["fy_px"] * sy, camera["cy_px"] * sy],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        R = np.asarray(e["render_R_enu_from_cam"], dtype=np.float64)
+        c = np.asarray(e["render_position_enu_m"], dtype=np.float64)
+        seen, spacing, lev = chunks.in_view(R, c, K, (H, W), SPLAT_MAX_PX)
+        depth, got = render_points(seen, spacing, lev, R, c, K, (H, W))
+        has = valid & np.isfinite(depth)
+        diff = depth[has] - gt[has]
+        near = [int(((got[has] <= k) & (diff <= t)).sum()) for k, t in enumerate(taus_m)]
+        return int(valid.sum()), int(has.sum()), near, np.abs(diff)
+
+    jobs = [
+        (folder, e)
+        for _, folder, e in photos
+        if e.get("depth") and "render_R_enu_from_cam" in e and (folder / e["depth"]).is_file()
+    ]
+    errors: list[NDArray[np.float32]] = []
+    valid_total = covered = 0
+    within = np.zeros(len(taus_m), np.int64)
+    # numpy lets go of the GIL in the projections, so threads share the cores
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        for n_valid, n_has, n_within, err in pool.map(lambda j: one(*j), jobs):
+            valid_total += n_valid
+            covered += n_has
+            within += np.array(n_within, np.int64)
+            errors.append(err)
+    err_all = np.concatenate(errors).astype(np.float64) if errors else np.zeros(0)
+
+    def share(n: int) -> float | None:
+        return n / valid_total if valid_total else None
+
+    return {
+        "depth_error_mm": stats_mm(err_all),
+        "depth_pixels_compared": len(err_all),
+        "pixel_coverage": share(covered),
+        "pixel_completeness": share(int(within[0])) if len(taus_m) else share(covered),
+        "pixel_completeness_at_tau": [
+            {"tau_m": t, "pixel_completeness": share(int(n))}
+            for t, n in zip(taus_m, within, strict=True)
+        ],
+        "rendered_photos": len(jobs),
+        "splat_max_px": SPLAT_MAX_PX,
+    }
+
+
+def depth_map_samples(
+    recon: Path,
+    photos: list[tuple[str, Path, dict[str, Any]]],
+    max_depth_m: float,
+    n_truth_faces: int,
+) -> dict[str, Any]:
+    """Depth error and pixel completeness of the geometric depth maps themselves (what each
+    photo's own matching kept), against the truth at the same pixels."""
     ws = recon / dense_step.DENSE_DIR
     errors: list[FloatArray] = []
     with_depth = valid_total = compared = total = 0
     for name, folder, e in photos:
         if not e.get("depth") or not (folder / e["depth"]).is_file():
             continue
-        gt_full = np.load(folder / e["depth"])
+        gt_full, valid_full = truth_depth(folder, e, max_depth_m, n_truth_faces)
         path = dense_step.map_path(ws, "depth", name)
         total += 1
         if not path.is_file():
-            valid_total += int((np.isfinite(gt_full) & (gt_full < max_depth_m)).sum())
+            valid_total += int(valid_full.sum())
             continue
         depth = read_colmap_array(path)
         h, w = depth.shape
@@ -153,7 +395,7 @@ def depth_map_samples(
         rows = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
         cols = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
         gt = gt_full[np.ix_(rows, cols)]
-        valid = np.isfinite(gt) & (gt < max_depth_m)
+        valid = valid_full[np.ix_(rows, cols)]
         # pixel counts at the photo's size: each map pixel stands for (H / h) x (W / w)
         per = (H * W) / (h * w)
         valid_total += round(float(valid.sum()) * per)
@@ -163,9 +405,9 @@ def depth_map_samples(
         compared += 1
     err = np.concatenate(errors) if errors else np.zeros(0)
     return {
-        "depth_error_mm": stats_mm(err),
-        "depth_pixels_compared": len(err),
-        "pixel_completeness": with_depth / valid_total if valid_total else None,
+        "depth_map_error_mm": stats_mm(err),
+        "depth_map_pixels_compared": len(err),
+        "depth_map_pixel_completeness": with_depth / valid_total if valid_total else None,
         "depth_photos_compared": compared,
         "depth_photos_total": total,
     }
@@ -188,7 +430,10 @@ def dense_metrics(
     grow = max(ev.dense_taus_m) + ev.crop_margin_m
     in_crop = np.all((pts >= lo - grow) & (pts <= hi + grow), axis=1)
     dist_m, _ = index.closest_faces(pts[in_crop]) if in_crop.any() else (np.zeros(0), None)
-    gap_m, _ = cKDTree(pts).query(samples, workers=-1)
+    point_dist = np.full(len(pts), np.inf)
+    point_dist[in_crop] = dist_m
+    tree = cKDTree(pts)
+    gap_m, _ = tree.query(samples, workers=-1)
     normals = np.asarray(true_mesh.face_normals)[sample_face]
     enclosed = enclosed_samples(index, samples, normals)
     visible = ~enclosed
@@ -234,7 +479,17 @@ def dense_metrics(
         "points_outside_crop": int((~in_crop).sum()),
         "accuracy_mm": stats_mm(dist_m),
         "at_tau": at_tau,
-        **depth_map_samples(recon, photos, ev.max_depth_m),
+        **rendered_samples(
+            pts.astype(np.float32),
+            tree,
+            point_dist,
+            photos,
+            report["camera"],
+            ev.max_depth_m,
+            tuple(ev.dense_taus_m),
+            len(true_mesh.faces),
+        ),
+        **depth_map_samples(recon, photos, ev.max_depth_m, len(true_mesh.faces)),
         "regions": regions,
         "depth_maps": report.get("dense", {}).get("depth_maps"),
         "images_without_partner": report.get("dense", {}).get("images_without_partner"),

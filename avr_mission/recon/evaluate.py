@@ -11,7 +11,8 @@ Figures (``metrics.json``, ``docs/CONTRACTS.md`` section 4):
   (faces in the visits' ``truth/*.faces.npy``); **F-score** = 2 P R / (P + R) with the latter.
 - **depth error** (the paper's): for every registered photo, the points it observes are
   projected through its *reconstructed* (ENU-aligned) pose; their depth is compared with the
-  ground-truth depth map at the same pixel (pixels nearer than ``evaluate.max_depth_m``), mm:
+  ground-truth depth map at the same pixel (pixels nearer than ``evaluate.max_depth_m`` whose
+  rendered face is the truth's, not the simulated world's backdrop ground), mm:
   mean, std, median, p90. **Pixel completeness**: share of the ground-truth pixels of all photos
   taken that got a reconstructed depth. For a sparse model both are sparse by nature, and
   ``metrics.json`` says ``"model": "sparse"``.
@@ -19,7 +20,8 @@ Figures (``metrics.json``, ``docs/CONTRACTS.md`` section 4):
 These top-level figures are always the SfM points'. For a dense model ``metrics.json`` adds a
 ``dense`` object beside them (:mod:`avr_mission.recon.evaldense`): the same figures of
 ``dense/points.ply`` at every ``evaluate.dense_taus_m``, the depth error and pixel
-completeness of the depth maps, and the share missing per region of the truth and why.
+completeness of the dense cloud rendered into every photo (and of the depth maps alone), and
+the share missing per region of the truth and why.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from avr_mission.errors import ReconstructionError, VisitError
 from avr_mission.fileio import StagedDir, atomic_write_text, read_json
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import dense as dense_step
-from avr_mission.recon.evaldense import dense_metrics
+from avr_mission.recon.evaldense import dense_metrics, truth_depth
 from avr_mission.recon.points import read_points_ply, stats_mm
 from avr_mission.recon.reconstruct import read_report
 
@@ -97,15 +99,16 @@ def depth_samples(
     rec: pycolmap.Reconstruction,
     photos: list[tuple[str, Path, dict[str, Any]]],
     max_depth_m: float,
+    n_truth_faces: int,
 ) -> DepthSamples:
-    """The paper's depth comparison at the pixels where the model has a depth."""
+    """The paper's depth comparison at the pixels where the model has a depth (of the truth's
+    pixels, :func:`evaldense.truth_depth`)."""
     errors: list[FloatArray] = []
     with_depth = valid_total = compared = total = 0
     for name, folder, e in photos:
         if not e.get("depth") or not (folder / e["depth"]).is_file():
             continue
-        gt = np.load(folder / e["depth"])
-        valid = np.isfinite(gt) & (gt < max_depth_m)
+        gt, valid = truth_depth(folder, e, max_depth_m, n_truth_faces)
         total += 1
         valid_total += int(valid.sum())
         img = rec.find_image_with_name(name)
@@ -186,7 +189,7 @@ def evaluate(recon: Path, truth: Path, out: Path, cfg: Config, plot: bool = True
     # (gvs on the plant saw 9 % of the surface and scored the best F-score of all).
     recall = completeness
     f_score = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
-    depth = depth_samples(rec, photos, ev.max_depth_m)
+    depth = depth_samples(rec, photos, ev.max_depth_m, len(true_mesh.faces))
     metrics: dict[str, Any] = {
         "format": METRICS_FORMAT,
         "model": report.get("model", "sparse"),
