@@ -13,31 +13,28 @@ import csv
 import io
 import json
 import logging
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-import trimesh
 from numpy.typing import NDArray
 
-from avr_mission import __version__, mesh, quality
-from avr_mission.config import Config, config_to_dict, replace
-from avr_mission.errors import PlanError
+from avr_mission import __version__, quality
+from avr_mission.config import Config
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.geo import LocalFrame, Origin
-from avr_mission.model import Plan, Rectangle, View, jsonable
+from avr_mission.model import Rectangle, View, jsonable
 from avr_mission.nextvisit import regions as regmod
 from avr_mission.nextvisit import tiles as ntiles
+from avr_mission.nextvisit.newviews import find_new_views, plan_new_views, plan_tiles
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
-from avr_mission.plan import bridges, repair, tour, viewgraph
+from avr_mission.nextvisit.result import SHARE_KEYS, NextResult, face_quality_of, open_shares
+from avr_mission.plan import bridges, repair, viewgraph
 from avr_mission.plan.method_base import (
-    PlanResult,
     StageTimer,
     fit_gimbal,
-    tour_and_route,
     write_plan_files,
 )
 from avr_mission.plan.params import resolved_params
@@ -49,66 +46,8 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 NEXT_FORMAT = "avr-mission next 1"
-SHARE_KEYS = ("seen", "kappa_ge_t", "q_ge_qstar", "ok", "reconstructable")
-"""Columns of the visits table, shares of the visible area: seen by a photo, by t photos,
-Q >= Q*, both of these ("ok"), and the planner's reconstructable (t photos, a pair inside the
-triangulation range, Q >= Q*)."""
 
-
-@dataclass
-class NextResult:
-    """What one ``next`` run decided."""
-
-    status: str
-    """"planned", "target met", "converged" or "nothing reachable"."""
-    reason: str
-    """One sentence for the user."""
-    visits: list[dict[str, Any]]
-    """The per-visit table (one row per visit so far, plus the planned one)."""
-    regions: list[dict[str, Any]]
-    quality_now: dict[str, Any]
-    plan_result: PlanResult | None = None
-    """The plan of the new views (an untiled reconstruction's; None on a tiled one)."""
-    tiles: list[dict[str, Any]] | None = None
-    """On a tiled reconstruction, one row per tile: its views, planned regions and their
-    area, its take-off spot and missions (``OUT/tiles/NNN/``); None on an untiled one."""
-    files: list[Path] = field(default_factory=list)
-    timings_s: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def converged(self) -> bool:
-        return self.status != "planned"
-
-    @property
-    def new_views(self) -> int:
-        """How many new views the next visit takes (over every tile)."""
-        if self.tiles is not None:
-            return int(sum(r["views"] for r in self.tiles))
-        return len(self.plan_result.plan.views) if self.plan_result is not None else 0
-
-
-def open_shares(
-    fq: quality.FaceQuality,
-    areas: FloatArray,
-    open_mask: NDArray[np.bool_],
-    t: int,
-    q_star: float,
-) -> dict[str, float]:
-    """Shares of the visible area (:data:`SHARE_KEYS`) under one face quality."""
-    total = float(areas[open_mask].sum())
-    k_ok = np.asarray(fq.kappa) >= t
-    q_ok = np.asarray(fq.quality) >= q_star
-    masks = {
-        "seen": np.asarray(fq.kappa) >= 1,
-        "kappa_ge_t": k_ok,
-        "q_ge_qstar": q_ok,
-        "ok": k_ok & q_ok,
-        "reconstructable": k_ok & q_ok & np.asarray(fq.pair_in_range),
-    }
-    return {
-        f"share_{k}": float(areas[m & open_mask].sum()) / total if total > 0 else 0.0
-        for k, m in masks.items()
-    }
+__all__ = ["NEXT_FORMAT", "SHARE_KEYS", "NextResult", "next_visit", "open_shares", "visits_table"]
 
 
 def next_visit(
@@ -143,7 +82,7 @@ def next_visit(
         vis_taken = quality.visibility(
             index, taken.positions_enu_m, taken.looks_enu, taken.camera, d, eps_d
         )
-        fq_taken = _face_quality(vis_taken, index, taken.positions_enu_m, cfg)
+        fq_taken = face_quality_of(vis_taken, index, taken.positions_enu_m, cfg)
         min_density = regmod.density_threshold(
             evidence, nx.min_point_density_per_m2, nx.min_dense_density_share
         )
@@ -189,7 +128,7 @@ def next_visit(
     earlier = (taken.positions_enu_m[taken.registered], taken.looks_enu[taken.registered])
     if status == "planned":
         with timer.stage("repair"):
-            new_views, rects = _new_views(index, taken, fq_taken, why, planned, open_mask, cfg)
+            new_views, rects = find_new_views(index, taken, fq_taken, why, planned, open_mask, cfg)
         if new_views and cfg.matching.bridge:
             with timer.stage("bridges"):
                 budget = cfg.next.view_budget or cfg.planning.view_budget
@@ -221,7 +160,7 @@ def next_visit(
     with StagedDir(out, stale=MISSION_FILE) as stage:
         if new_views and tiling is not None:
             with timer.stage("tiles"):
-                result.tiles = _plan_tiles(
+                result.tiles = plan_tiles(
                     index,
                     proxy,
                     rec.proxy_path,
@@ -237,7 +176,7 @@ def next_visit(
                     plot,
                 )
         elif new_views:
-            result.plan_result = _plan(
+            result.plan_result = plan_new_views(
                 index,
                 proxy,
                 rec.proxy_path,
@@ -266,111 +205,9 @@ def next_visit(
     return result
 
 
-def _plan_tiles(
-    index: SceneIndex,
-    proxy: trimesh.Trimesh,
-    proxy_path: Path,
-    taken: CapturedViews,
-    vis: tuple[sp.csr_matrix, sp.csr_matrix],
-    found: tuple[list[View], list[Rectangle]],
-    open_mask: NDArray[np.bool_],
-    result: NextResult,
-    cfg: Config,
-    tiling: ntiles.Tiling,
-    extra: dict[str, Any],
-    folder: Path,
-    plot: bool,
-) -> list[dict[str, Any]]:
-    """Write the next visit per tile into ``folder``: ``tiles/NNN/`` (an ordinary plan of the
-    tile's new views, toured from the tile's take-off spot) for each tile with new views, and
-    the site ``plan.json`` listing them. Returns one row per tile of the layout."""
-    from avr_mission.export.qgc import read_plan
-
-    new_views, rects = found
-    fq, base = _predict(index, taken, vis[0], vis[1], new_views, open_mask, result, cfg)
-    which = ntiles.tile_of([v.position_enu_m[:2] for v in new_views], tiling)
-    planned = [r for r in result.regions if r["planned"]]
-    region_tile = ntiles.tile_of([r["centroid_enu_m"][:2] for r in planned], tiling)
-    rows: list[dict[str, Any]] = []
-    for k, tile in enumerate(tiling.tiles):
-        mine = [v for v, w in zip(new_views, which, strict=True) if w == k]
-        regs = [r for r, w in zip(planned, region_tile, strict=True) if w == k]
-        row: dict[str, Any] = {
-            "id": tile.id,
-            "tile": tile.name,
-            "ij": list(tile.ij),
-            "folder": f"tiles/{tile.name}",
-            "plan": f"tiles/{tile.name}/plan.json" if mine else None,
-            "core_enu_m": list(tile.core),
-            "views": len(mine),
-            "regions": len(regs),
-            "area_m2": float(sum(r["area_m2"] for r in regs)),
-            "home_enu_m": list(tile.home_enu_m),
-            "takeoff": tile.takeoff,
-            "missions": [],
-            "flight_time_s": [],
-        }
-        rows.append(row)
-        if not mine:
-            continue
-        tcfg = replace(cfg, "site", home_enu_m=tile.home_enu_m)
-        limits = safety_limits(tcfg, LocalFrame(Origin.from_site(tcfg.site)))
-        home = np.asarray(tile.home_enu_m, dtype=np.float64)
-        air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
-        try:
-            check_takeoff_column(index, home, air, limits, tcfg)
-        except PlanError as exc:
-            where = f"its take-off spot in {tiling.plan}" if tiling.plan else "the site home"
-            raise PlanError(f"tile {tile.name} ({where}): {exc}") from None
-        ids = {v.rect_id for v in mine}
-        trects = [r for r in rects if r.id in ids]
-        timer = StageTimer()
-        toured = tour_and_route(index, mine, trects, tcfg, limits, timer)
-        pr = _plan_of(index, proxy, proxy_path, mine, trects, toured, fq, base, tcfg, timer)
-        plan = pr.plan
-        with timer.stage("view graph"):
-            order = [v.id for v in plan.views]
-            plan.quality["view_graph"] = viewgraph.plan_report(
-                index, plan.views, tcfg, order, extra["earlier"]
-            )
-            plan.quality["bridges"] = extra["bridges"]
-            plan.quality["tile"] = {
-                k: row[k] for k in ("id", "tile", "core_enu_m", "home_enu_m", "takeoff")
-            }
-        sub = folder / "tiles" / tile.name
-        sub.mkdir(parents=True)
-        write_plan_files(pr, tcfg, sub, timer, plot=plot)
-        row["missions"] = sorted(f.name for f in sub.iterdir() if f.suffix == ".plan")
-        row["flight_time_s"] = [
-            float(read_plan(sub / m).meta.get("estimatedFlightTime_s", 0.0))
-            for m in row["missions"]
-        ]
-        row["flown_path_length_m"] = plan.quality["flown_path_length_m"]
-        row["timings_s"] = timer.stages
-    written = [r for r in rows if r["views"]]
-    doc = ntiles.site_plan(
-        tiling, written, Origin.from_site(cfg.site).to_json(), config_to_dict(cfg)
-    )
-    text = json.dumps(doc, indent=1, allow_nan=False, default=jsonable)
-    atomic_write_text(folder / "plan.json", text + "\n")
-    return rows
-
-
 def _share(index: SceneIndex, mask: NDArray[np.bool_], open_mask: NDArray[np.bool_]) -> float:
     total = float(index.face_areas[open_mask].sum())
     return float(index.face_areas[mask & open_mask].sum()) / total if total > 0 else 0.0
-
-
-def _face_quality(
-    vis: sp.csr_matrix, index: SceneIndex, positions: Any, cfg: Config
-) -> quality.FaceQuality:
-    pl = cfg.planning
-    return quality.face_quality(
-        vis,
-        index,
-        positions,
-        theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
-    )
 
 
 def visits_table(
@@ -387,7 +224,7 @@ def visits_table(
     vis = vis_taken.tocsc()
     for k, name in enumerate(taken.visit_names):
         upto = np.flatnonzero(taken.visit <= k)
-        fq = _face_quality(vis[:, upto].tocsr(), index, taken.positions_enu_m[upto], cfg)
+        fq = face_quality_of(vis[:, upto].tocsr(), index, taken.positions_enu_m[upto], cfg)
         mine = taken.visit == k
         rows.append(
             {
@@ -426,183 +263,6 @@ def _verdict(
     )
 
 
-def _new_views(
-    index: SceneIndex,
-    taken: CapturedViews,
-    fq_taken: quality.FaceQuality,
-    why: regmod.Deficiency,
-    planned: NDArray[np.bool_],
-    open_mask: NDArray[np.bool_],
-    cfg: Config,
-) -> tuple[list[View], list[Rectangle]]:
-    """New views for the planned regions, by the planner's search until closure.
-
-    First the faces the quality model finds short (|kappa| < t or Q < Q*), with the photos
-    taken as the existing views. Then, with what is left of the budget, the faces with thin
-    point support that the model finds covered: the photos that saw them gave no points, so
-    they do not count there; only the new views do (the search counts views itself, so this
-    is a second search with the new views as the existing ones). The frontier's faces
-    (``unobserved``) that the photos taken already face go with them: those photos saw no
-    depth there.
-    """
-    p = resolved_params(cfg)
-    pl = cfg.planning
-    existing = [
-        View(id=i, rect_id=-1, position_enu_m=_t3(pos), look_enu=_t3(look))
-        for i, (pos, look) in enumerate(zip(taken.positions_enu_m, taken.looks_enu, strict=True))
-    ]
-    budget = cfg.next.view_budget or pl.view_budget
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
-    short = (why.few_views | why.low_quality) & planned
-    thin_only = (why.thin_support | why.unobserved) & planned & ~short
-    new_views: list[View] = []
-    rects: list[Rectangle] = []
-    for base, deficient in ((existing, short), ([], thin_only)):
-        budget_left = budget - len(new_views)
-        if not deficient.any() or budget_left <= 0:
-            continue
-        search = repair.repair_views(
-            index,
-            base + new_views,
-            fq_taken,
-            cfg.camera,
-            p["d_m"],
-            p["eps_d_m"],
-            int(p["t"]),
-            p["q_star"],
-            limits,
-            open_mask,
-            max_new=budget_left,
-            first_id=len(existing) + len(new_views),
-            first_rect_id=len(rects),
-            seed=pl.seed,
-            pitch_range_deg=(cfg.gimbal.pitch_min_deg, cfg.gimbal.pitch_max_deg),
-            theta_range_deg=(pl.triangulation_min_deg, pl.triangulation_max_deg),
-            deficient=deficient,
-        )
-        new_views += [fit_gimbal(v, cfg) for v in search.views]
-        rects += search.rects
-    log.info("%d new views in %d rectangles", len(new_views), len(rects))
-    return new_views, rects
-
-
-def _plan(
-    index: SceneIndex,
-    proxy: trimesh.Trimesh,
-    proxy_path: Path,
-    taken: CapturedViews,
-    vis_taken: sp.csr_matrix,
-    vis_new: sp.csr_matrix,
-    new_views: list[View],
-    rects: list[Rectangle],
-    open_mask: NDArray[np.bool_],
-    result: NextResult,
-    cfg: Config,
-    timer: StageTimer,
-) -> PlanResult:
-    """The next visit's :class:`Plan`: the new views, their tour and the predicted quality."""
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
-    order, report, waypoints = tour_and_route(index, new_views, rects, cfg, limits, timer)
-    fq, base = _predict(index, taken, vis_taken, vis_new, new_views, open_mask, result, cfg)
-    return _plan_of(
-        index, proxy, proxy_path, new_views, rects, (order, report, waypoints), fq, base, cfg, timer
-    )
-
-
-def _predict(
-    index: SceneIndex,
-    taken: CapturedViews,
-    vis_taken: sp.csr_matrix,
-    vis_new: sp.csr_matrix,
-    new_views: list[View],
-    open_mask: NDArray[np.bool_],
-    result: NextResult,
-    cfg: Config,
-) -> tuple[quality.FaceQuality, dict[str, Any]]:
-    """The predicted face quality under the photos taken and all the new views, and its
-    report; appends the planned visit's row to ``result.visits``."""
-    p = resolved_params(cfg)
-    pl = cfg.planning
-    positions = np.vstack([taken.positions_enu_m, [v.position_enu_m for v in new_views]])
-    fq = _face_quality(sp.hstack([vis_taken, vis_new]).tocsr(), index, positions, cfg)
-    qreport: dict[str, Any] = dict(
-        quality.quality_report(
-            fq,
-            index.face_areas,
-            pl.min_views_per_face,
-            p["q_star"],
-            pl.triangulation_min_deg,
-            pl.triangulation_max_deg,
-        )
-    )
-    predicted = open_shares(fq, index.face_areas, open_mask, int(p["t"]), p["q_star"])
-    result.visits.append(
-        {
-            "visit": len(result.visits) + 1,
-            "name": "next (planned)",
-            "photos": len(new_views),
-            "registered": None,
-            "photos_so_far": len(taken.names) + len(new_views),
-            **predicted,
-        }
-    )
-    rest = {
-        "share_open": float(index.face_areas[open_mask].sum() / index.face_areas.sum()),
-        "share_open_seen": predicted["share_seen"],
-        "existing_photos": len(taken.names),
-        "visits": result.visits,
-        "regions": result.regions,
-        "next": {"status": result.status, "reason": result.reason, **result.quality_now},
-    }
-    return fq, {"quality": qreport, "rest": rest}
-
-
-def _plan_of(
-    index: SceneIndex,
-    proxy: trimesh.Trimesh,
-    proxy_path: Path,
-    views: list[View],
-    rects: list[Rectangle],
-    toured: tuple[list[int], Any, list[Any]],
-    fq: quality.FaceQuality,
-    base: dict[str, Any],
-    cfg: Config,
-    timer: StageTimer,
-) -> PlanResult:
-    """The :class:`Plan` of ``views`` (all the new views, or one tile's) on their tour
-    ``toured`` from ``cfg``'s home, with the predicted quality of the whole next visit."""
-    order, report, waypoints = toured
-    qreport = dict(base["quality"])
-    qreport.update(
-        {
-            "flown_path_length_m": tour.path_length(
-                np.array([w.position_enu_m for w in waypoints])
-            ),
-            "transit_waypoints": sum(1 for w in waypoints[1:-1] if w.view_id is None),
-            "grid_views": 0,
-            "repair_views": len(views),
-            **base["rest"],
-        }
-    )
-    params = config_to_dict(cfg)
-    params["resolved"] = resolved_params(cfg)
-    by_id = {v.id: v for v in views}
-    plan = Plan(
-        rectangles=rects,
-        views=[by_id[i] for i in order],
-        waypoints=waypoints,
-        tour=report,
-        origin=Origin.from_site(cfg.site).to_json(),
-        home_enu_m=_t3(cfg.site.home_enu_m),
-        params=params,
-        quality=qreport,
-        mesh=mesh.mesh_facts(proxy, proxy_path),
-        timings_s=timer.stages,
-        software=f"avr-mission {__version__}",
-    )
-    return PlanResult(plan=plan, proxy=proxy, index=index, face_quality=fq)
-
-
 def _write_verdict(result: NextResult, recon: Path, folder: Path) -> None:
     """``next.json`` and ``visits.csv``."""
     doc = {
@@ -632,7 +292,3 @@ def _write_verdict(result: NextResult, recon: Path, folder: Path) -> None:
     for row in result.visits:
         writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in row.items()})
     atomic_write_text(folder / "visits.csv", buf.getvalue())
-
-
-def _t3(v: Any) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))

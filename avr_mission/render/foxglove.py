@@ -40,10 +40,10 @@ from avr_mission.fileio import atomic_open
 from avr_mission.flight.link import matrix_to_quat
 from avr_mission.flight.schemas import POSE_IN_FRAME
 from avr_mission.geo import LocalFrame, Origin
+from avr_mission.render.captures import PHOTOS_DIR, LogCaptures, capture_entry
 
 if TYPE_CHECKING:
     from avr_mission.render.camera import Intrinsics
-    from avr_mission.render.visit import LogCaptures
 
 log = logging.getLogger(__name__)
 
@@ -139,8 +139,6 @@ def write_log_with_photos(
     log_path: Path, visit: Path, caps: LogCaptures, preview_width_px: int, intr: Intrinsics
 ) -> Path:
     """Write ``visit/flight-photos.mcap``: the log's records plus the photos (see module)."""
-    from avr_mission.render.visit import PHOTOS_DIR, capture_entry
-
     frame = LocalFrame(Origin.from_json(caps.origin))
     out = visit / PHOTOS_LOG_NAME
     with atomic_open(out, "wb", encoding=None) as stream:

@@ -29,21 +29,18 @@ from typing import Any
 import numpy as np
 
 from avr_mission import logs
-from avr_mission.config import CameraConfig, Config, RenderConfig, config_from_dict
-from avr_mission.errors import AvrMissionError, FlightLogError
+from avr_mission.config import CameraConfig, Config, RenderConfig
+from avr_mission.errors import AvrMissionError
 from avr_mission.fileio import atomic_open, atomic_write_bytes, atomic_write_text
-from avr_mission.flight.log import FlightLog, read_flight_log
-from avr_mission.flight.schemas import METADATA_NAME
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.render.camera import Intrinsics, yaw_pitch_roll_deg
+from avr_mission.render.captures import PHOTOS_DIR, LogCaptures, capture_entry, read_captures
+from avr_mission.render.foxglove import write_log_with_photos
 from avr_mission.render.photo import jpeg_bytes
 from avr_mission.render.renderer import Renderer
 from avr_mission.render.scene import SceneAppearance, load_scene
 from avr_mission.render.shots import (
-    CameraReport,
     Shot,
-    pair_reports,
-    report_from_capture_entry,
 )
 from avr_mission.sim.camera import SENSOR_WIDTH_MM
 
@@ -51,7 +48,6 @@ log = logging.getLogger(__name__)
 
 FORMAT = "avr-mission photos 1"
 LOG_NAME = "flight.mcap"
-PHOTOS_DIR = "photos"
 TRUTH_DIR = "truth"
 MANIFEST = "photos.json"
 POOL_MIN_SHOTS_PER_WORKER = 4
@@ -134,58 +130,6 @@ def render_pool(setup: RenderSetup, workers: int) -> ProcessPoolExecutor:
     )
 
 
-# ------------------------------------------------------------------ the log
-
-
-@dataclass(frozen=True)
-class LogCaptures:
-    """What the log says about the photos."""
-
-    origin: dict[str, Any]
-    shots: list[Shot]
-    entries: list[tuple[int, dict[str, Any]]]
-    """``/camera/capture`` (log time ns, payload)."""
-    config: Config | None
-    """The config the flight was flown with (from the log metadata), when readable."""
-
-
-def read_captures(log_path: Path) -> LogCaptures:
-    """The shots of a flight log.
-
-    Raises
-    ------
-    FlightLogError
-        Missing or not an MCAP file, no flight metadata, or no photo captures at all.
-    """
-    flight: FlightLog = read_flight_log(log_path)
-    meta = flight.metadata.get(METADATA_NAME)
-    if meta is None or "origin" not in meta:
-        raise FlightLogError(
-            f"{log_path}: no avr-mission flight metadata (origin); render needs a log "
-            "written by 'avr-mission fly'"
-        )
-    reports = [CameraReport.from_json(m) for _, m in flight.topic("/camera/image_captured")]
-    entries = flight.topic("/camera/capture")
-    if not any(r.is_camera for r in reports) and entries:
-        # no camera component (PX4 SITL, a log from before the raw channel): the executor's
-        # matched captures carry the camera heading (vehicle heading + gimbal yaw)
-        reports = [report_from_capture_entry(m) for _, m in entries]
-    shots = pair_reports(reports)
-    if not shots:
-        raise FlightLogError(
-            f"{log_path}: the log holds no photo captures (no CAMERA_IMAGE_CAPTURED); "
-            "nothing to render — was the mission flown to its photos?"
-        )
-    cfg = None
-    raw_cfg = meta.get("config")
-    if isinstance(raw_cfg, dict):
-        try:
-            cfg = config_from_dict(raw_cfg, source=f"{log_path} (metadata)")
-        except AvrMissionError as exc:
-            log.warning("%s: config in the log metadata not usable (%s)", log_path, exc)
-    return LogCaptures(meta["origin"], shots, entries, cfg)
-
-
 # ------------------------------------------------------------------ the stage
 
 
@@ -244,7 +188,6 @@ def render_visit(
     if not local_log.exists() or not local_log.samefile(log_path):
         with atomic_open(local_log, "wb", encoding=None) as dst, open(log_path, "rb") as src:
             shutil.copyfileobj(src, dst)
-    from avr_mission.render.foxglove import write_log_with_photos
 
     write_log_with_photos(local_log, visit, caps, cfg.render.preview_width_px, setup.intrinsics)
     manifest = visit / MANIFEST
@@ -297,18 +240,6 @@ def _render_all(
             for f in futures:
                 f.result()
                 bar.advance(task)
-
-
-def capture_entry(caps: LogCaptures, report: CameraReport | None) -> tuple[int, dict[str, Any]]:
-    if report is None:
-        return 0, {}
-    for t_ns, e in caps.entries:
-        if (
-            int(e.get("component_id", -1)) == report.component_id
-            and int(e.get("image_index", -2)) == report.image_index
-        ):
-            return t_ns, e
-    return 0, {}
 
 
 def _manifest(
