@@ -4,8 +4,8 @@ A synthetic site of 2 x 2 tiles (four blocks on textured ground), its nadir phot
 from the true mesh (no flight: the log is written in code, as ``test_recon`` does), small
 (320 x 240 px) so pycolmap is quick. The tile layout is the planner's own
 (:func:`avr_mission.plan.tiles.layout`), written as the site plan.json lists it. The partitions
-are reconstructed on an embedded Dask cluster of 2 workers and merged; the merged model is
-compared with one reconstruction of the same photos.
+are reconstructed, dense, on an embedded Dask cluster of 2 workers and merged tile by tile; the
+merged model is compared with one dense reconstruction of the same photos.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ detail_wavelength_m = 0.15
 [recon]
 max_num_features = 1024
 spatial_neighbors = 8
-dense = false
+mesh_poisson_depth = 8
 [tiles]
 jobs = 2
 [evaluate]
@@ -144,16 +144,29 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     # one model in ENU, every photo once, as a single reconstruction's folder
     rec = pycolmap.Reconstruction(tiled / "sparse" / "0")
     assert rec.num_reg_images() == report["images_registered"] >= 0.9 * report["images_total"]
-    assert rec.num_points3D() == report["points"] > 1000
+    assert rec.num_points3D() == t["sparse_model"]["points"] >= report["points"] > 1000
+    for e in report["images"]:  # each photo's pose is its owner partition's, as in sparse/0
+        img = rec.find_image_with_name(e["name"])
+        assert e["registered"] == (img is not None and img.has_pose)
+        if e["registered"]:
+            assert np.allclose(img.projection_center(), e["position_enu_m"], atol=1e-6)
     assert not (tiled / "database.db").exists()
+    _assert_dense_is_the_tiles_owned_parts(tiled, report)
 
     cfg = config_from_dict(tomllib.loads(CONFIG), source=str(cfg_path))
     single = reconstruct([site["visit"]], root / "single", cfg)
+    assert single.report["model"] == "dense"
     m_one = evaluate(single.out, site["truth"], root / "eval_single", cfg, plot=False)
     m_tiled = evaluate(tiled, site["truth"], root / "eval_tiled", cfg, plot=False)
-    assert m_tiled["completeness"] > 0.2
+    assert m_tiled["model"] == "dense" and m_tiled["completeness"] > 0.2
     assert abs(m_tiled["completeness"] - m_one["completeness"]) <= 0.05
     assert m_tiled["precision"] >= m_one["precision"] - 0.05
+    # dense completeness within 5 points of the single run's at every tau (measured: 7.3 /
+    # 9.4 % at 50 mm, 40.1 / 40.2 % at 100 mm, 45.4 / 45.5 % at 200 mm), and the dense model
+    # covers more at 200 mm than the sparse points at 500 mm
+    for one, til in zip(m_one["dense"]["at_tau"], m_tiled["dense"]["at_tau"], strict=True):
+        assert abs(til["completeness"] - one["completeness"]) <= 0.05, (one, til)
+    assert m_tiled["dense"]["at_tau"][-1]["completeness"] > m_tiled["completeness"]
     # next reads the merged folder as any reconstruction's
     cfg = replace(cfg, "planning", distance_m=10.0, view_budget=60, clearance_m=1.0)
     cfg = replace(cfg, "site", home_enu_m=(-21.0, -21.0, 0.0))
@@ -161,6 +174,34 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     assert result.status == "planned", result.reason
     assert result.visits[0]["photos"] == report["images_total"]
     _assert_missions_per_tile(root / "next", result.visits[-1]["photos"], site["plan"])
+
+
+def _assert_dense_is_the_tiles_owned_parts(tiled: Path, report: dict) -> None:
+    """The site's dense points, dense mesh and proxy are the partitions' owned parts joined:
+    each point and face centre nearest its own tile's core, none twice; no depth map or
+    database came back from a worker."""
+    from avr_mission.recon.plyparts import read_ply, xyz_of
+
+    t = report["tiles"]
+    cores = [p["core_enu_m"] for p in t["partitions"]]
+    assert report["model"] == "dense" and report["proxy"] == "dense-mesh"
+    assert not (tiled / "dense" / "stereo").exists() and not list(tiled.rglob("*.db"))
+    assert not list(tiled.rglob("depth_maps"))
+    for rel, element in (("dense/points.ply", "vertex"), ("dense/mesh.ply", "face")):
+        site = read_ply(tiled / rel)
+        total = 0
+        for k, p in enumerate(t["partitions"]):
+            part = read_ply(tiled / p["folder"] / rel)
+            xyz = xyz_of(part)
+            if element == "face":
+                xyz = xyz[part.get("face").data["vertex_indices"].astype(int)].mean(axis=1)
+            assert len(xyz) and np.all(nearest_core(xyz[:, :2], cores) == k), (rel, k)
+            total += len(xyz)
+        assert total == len(site.get(element).data) > 1000, rel
+    assert report["dense"]["points"] == len(read_ply(tiled / "dense/points.ply").get("vertex").data)
+    proxy = read_ply(tiled / "proxy.ply").get("face").data
+    assert len(proxy) == report["proxy_faces"] and proxy["dense_point_density_per_m2"].max() > 0
+    assert {"unobserved", "dense_views_mean"} <= set(proxy.dtype.names)
 
 
 def _assert_missions_per_tile(out: Path, total: int, site_plan: Path) -> None:

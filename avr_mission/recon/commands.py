@@ -61,14 +61,17 @@ def _tiled(
         def notify(line: str) -> None:
             bar.console.print(line, highlight=False)
 
-        result = reconstruct_tiled(
-            visits, out, cfg, plan, mesh_kind=mesh, area=area, progress=report, notify=notify
+        return reconstruct_tiled(
+            visits,
+            out,
+            cfg,
+            plan,
+            mesh_kind=mesh,
+            area=area,
+            progress=report,
+            notify=notify,
+            dense=False if sparse else None,
         )
-    if not sparse and cfg.recon.dense:
-        result.dense_skipped = (
-            "a tiled reconstruction is sparse (the partitions' dense models are not merged)"
-        )
-    return result
 
 
 def _tiles_table(t: dict[str, Any]) -> Table:
@@ -76,7 +79,7 @@ def _tiles_table(t: dict[str, Any]) -> Table:
     table = Table(
         title=f"partitions (overlap {t['overlap_m']:g} m, {t['cluster']['scheduler']} cluster)"
     )
-    for col in ("tile", "photos", "registered", "models", "points", "s", "GiB"):
+    for col in ("tile", "photos", "registered", "models", "points", "dense points", "s", "GiB"):
         table.add_column(col, justify="right")
     for p in t["partitions"]:
         table.add_row(
@@ -84,7 +87,8 @@ def _tiles_table(t: dict[str, Any]) -> Table:
             str(p["photos"]),
             str(p["registered"]),
             _models(p["models"]),
-            str(p["points"]),
+            f"{p.get('points_owned', '-')} of {p['points']}",
+            f"{p.get('dense_points_owned', '-')} of {p.get('dense_points') or 0}",
             _fmt(p["time_s"], ".1f"),
             _fmt(p["memory_peak_gib"], ".2f"),
         )
@@ -171,7 +175,7 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
     ) -> None:
-        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json. With --tiles, a tiled site per tile on Dask (sparse), merged into one model."""  # noqa: E501
+        """Reconstruct visits with pycolmap (SIFT, spatial matching, mapping, every model aligned to ENU by its logged positions and joined; then depth maps, fusion and a dense mesh); write the COLMAP model, points.ply, dense/points.ply, dense/mesh.ply, proxy.ply and report.json. With --tiles, a tiled site per tile on Dask (dense on each worker unless --sparse), merged tile by tile into the site's files."""  # noqa: E501
         from avr_mission import config as cfgmod
         from avr_mission.errors import ConfigError
         from avr_mission.recon.reconstruct import reconstruct as run

@@ -45,13 +45,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pycolmap
 
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import AvrMissionError, ClusterError, ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
-from avr_mission.recon.merge import PartResult, centre_pairs, merge_models
+from avr_mission.recon.merge import PartSummary, SiteMerge
 from avr_mission.recon.partition import (
+    Box,
     Partition,
     TileBox,
     nearest_core,
@@ -62,13 +62,12 @@ from avr_mission.recon.partition import (
 from avr_mission.recon.visits import Photo, Visit, read_visits
 
 __all__ = [
-    "PartResult",
+    "PartSummary",
     "Partition",
     "PartitionError",
+    "SiteMerge",
     "TileBox",
     "TiledRecon",
-    "centre_pairs",
-    "merge_models",
     "nearest_core",
     "partition_photos",
     "read_layout",
@@ -82,10 +81,10 @@ log = logging.getLogger(__name__)
 TASK_FILE = "task.json"
 VISITS_DIR = "visits"
 OUT_DIR = "out"
+KEEP_DIR = "keep"
+"""What the partition's process keeps of ``out`` for the task to return."""
 PARTITION_FILE = "partition.json"
 """What the partition's process measured (time, peak memory), beside its outputs."""
-KEPT = ("sparse/0/", "points.ply", "proxy.ply", "report.json", PARTITION_FILE)
-"""The partition outputs a task returns (its database stays on the worker)."""
 IN_FLIGHT = 2
 """Partitions submitted per worker thread at a time: the client holds only their photos."""
 
@@ -104,9 +103,20 @@ class TiledRecon:
     files: list[Path] = field(default_factory=list)
 
 
-def task_inputs(part: Partition, visits: list[Visit], cfg: Config, kind: str) -> dict[str, bytes]:
-    """A partition task's inputs: ``task.json``, and per visit with photos in the partition
-    its ``photos.json`` (the partition's entries only) and those photos' bytes."""
+def task_inputs(
+    part: Partition,
+    visits: list[Visit],
+    cfg: Config,
+    kind: str,
+    dense: bool = False,
+    cores: list[Box] | None = None,
+    index: int = 0,
+    area: Path | None = None,
+) -> dict[str, bytes]:
+    """A partition task's inputs: ``task.json`` (config, mesh kind, dense or not, every
+    tile's core and this one's index: the ownership rule), the ``--area`` file, and per
+    visit with photos in the partition its ``photos.json`` (the partition's entries only)
+    and those photos' bytes."""
     files: dict[str, bytes] = {}
     names: list[str] = []
     for v in visits:
@@ -119,11 +129,19 @@ def task_inputs(part: Partition, visits: list[Visit], cfg: Config, kind: str) ->
         files[f"{VISITS_DIR}/{v.name}/photos.json"] = json.dumps(manifest, indent=1).encode()
         for p in mine:
             files[f"{VISITS_DIR}/{v.name}/photos/{p.file.name}"] = p.file.read_bytes()
+    area_rel = None
+    if area is not None:
+        area_rel = f"area/{Path(area).name}"
+        files[area_rel] = Path(area).read_bytes()
     task = {
         "format": "avr-mission partition task",
         "tile": part.tile.name,
         "visits": names,
         "mesh": kind,
+        "dense": dense,
+        "cores": [list(c) for c in (cores if cores is not None else [part.tile.core])],
+        "index": index,
+        "area": area_rel,
         "config": config_to_dict(cfg),
     }
     files[TASK_FILE] = json.dumps(task, indent=1).encode()
@@ -131,9 +149,11 @@ def task_inputs(part: Partition, visits: list[Visit], cfg: Config, kind: str) ->
 
 
 def run_partition(inputs: dict[str, bytes]) -> dict[str, Any]:
-    """The Dask task: one partition from its inputs' bytes to its outputs' bytes
-    (``{"files": {relative path: bytes}, "host": ...}``). Raises the partition's own
-    :class:`AvrMissionError` when its input is bad, RuntimeError when its process crashed."""
+    """The Dask task: one partition from its inputs' bytes to its kept outputs' bytes
+    (``{"files": {relative path: bytes}, "host": ...}``: ``sparse/0``, ``report.json``,
+    ``partition.json`` and the owned PLY parts, never the database or depth maps). Raises
+    the partition's own :class:`AvrMissionError` when its input is bad, RuntimeError when
+    its process crashed."""
     from avr_mission.cluster import run_child
 
     with tempfile.TemporaryDirectory(prefix="avr-part-") as tmp:
@@ -143,11 +163,11 @@ def run_partition(inputs: dict[str, bytes]) -> dict[str, Any]:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
         run_child("avr_mission.recon.partition_task", folder, [], "partition")
-        out = folder / OUT_DIR
+        keep = folder / KEEP_DIR
         files = {
-            p.relative_to(out).as_posix(): p.read_bytes()
-            for p in sorted(out.rglob("*"))
-            if p.is_file() and p.relative_to(out).as_posix().startswith(KEPT)
+            p.relative_to(keep).as_posix(): p.read_bytes()
+            for p in sorted(keep.rglob("*"))
+            if p.is_file()
         }
     return {"files": files, "host": socket.gethostname()}
 
@@ -197,10 +217,12 @@ def reconstruct_tiled(
     area: Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     notify: Callable[[str], None] | None = None,
+    dense: bool | None = None,
 ) -> TiledRecon:
-    """Reconstruct the visits of a tiled site per tile partition on Dask and merge them into
-    ``out`` (the layout of a single reconstruction, plus ``tiles/NNN/``; nothing is written
-    into ``out`` before the merge is done).
+    """Reconstruct the visits of a tiled site per tile partition on Dask (dense unless
+    ``dense`` is False; None takes ``recon.dense``) and merge them into ``out`` (the layout of
+    a single reconstruction, plus ``tiles/NNN/``; nothing is moved into ``out`` before the
+    merge is done).
 
     ``progress(text, done, total)`` is called as partitions finish, ``notify(line)`` once with
     the cluster and its dashboard.
@@ -208,35 +230,37 @@ def reconstruct_tiled(
     Raises
     ------
     VisitError, ReconstructionError
-        Bad visits or plan (before anything starts), or a merged model too small to mesh.
+        Bad visits or plan (before anything starts).
     PartitionError
         A partition failed for bad input (its tile named, one line).
     ClusterError
         No scheduler or worker, or a partition whose workers kept dying.
     """
     from avr_mission import cluster as dask_cluster
-    from avr_mission.recon.points import points_of, write_points_ply
-    from avr_mission.recon.proxy import build_proxy, face_evidence, write_proxy_ply
-    from avr_mission.recon.reconstruct import _Site
+    from avr_mission.recon import dense as dense_step
 
     t0 = time.perf_counter()
     report_progress = progress or (lambda text, done, total: None)
     rc, tc = cfg.recon, cfg.tiles
+    dense = rc.dense if dense is None else dense
+    if dense:
+        dense_step.check_config(rc)
     visits = read_visits([Path(v) for v in visit_dirs])
     photos = [p for v in visits for p in v.photos]
     tiles, plan_overlap, origin = read_layout(plan)
     _check_origin(Path(plan), origin, visits)
     overlap = tc.recon_overlap_m if tc.recon_overlap_m is not None else plan_overlap
-    area_en = None
-    if area is not None:
+    if area is not None:  # read before the long steps: a bad file fails at once
         from avr_mission.geo import LocalFrame
         from avr_mission.plan.survey import read_area_en
 
-        area_en = read_area_en(area, LocalFrame(visits[0].origin))
+        read_area_en(area, LocalFrame(visits[0].origin))
     kind = mesh_kind or rc.mesh
     if kind == "auto":
         kind = "heightfield" if len(visits) == 1 else "poisson"
     parts = partition_photos(photos, tiles, overlap)
+    cores = [t.core for t in tiles]
+    index = {t.name: k for k, t in enumerate(tiles)}
     warnings: list[str] = []
     for a, b in unshared_neighbours(parts):
         warnings.append(
@@ -247,7 +271,7 @@ def reconstruct_tiled(
     cluster_info: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
     jobs = max(1, min(tc.jobs, len(parts)))
     t_parts = time.perf_counter()
-    results: list[PartResult] = []
+    merge_s = 0.0
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(dask_cluster.client_for(cfg, jobs, 0.0))
         threads = dask_cluster.worker_threads(client)
@@ -262,36 +286,33 @@ def reconstruct_tiled(
 
         def submitter(p: Partition) -> Callable[[], Any]:
             def submit() -> Any:  # its photos are read (and held) only now
+                inputs = task_inputs(p, visits, cfg, kind, dense, cores, index[p.tile.name], area)
                 return client.submit(
-                    run_partition,
-                    task_inputs(p, visits, cfg, kind),
-                    key=f"avr-partition-{p.tile.name}-{run}",
-                    pure=False,
+                    run_partition, inputs, key=f"avr-partition-{p.tile.name}-{run}", pure=False
                 )
 
             return submit
 
         tasks = [(p.tile.name, submitter(p)) for p in parts]
         report_progress(f"{len(parts)} partitions", 0, len(parts))
-        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="avr-merge-")))
+        stage = stack.enter_context(StagedDir(out, stale=re.compile(r"database\.db$")))
+        site = SiteMerge(stage.path, cores)
+        stack.callback(site.close)
         # two per worker thread: each has the next one's photos at hand when it finishes
         done = dask_cluster.as_finished_bounded(client, tasks, IN_FLIGHT * threads, _failure)
         for k, (name, result) in enumerate(done, start=1):
-            folder = work / name
-            for rel, data in result["files"].items():
+            t_m = time.perf_counter()
+            folder = stage.path / "tiles" / name
+            for rel, data in result.pop("files").items():
                 (folder / rel).parent.mkdir(parents=True, exist_ok=True)
                 (folder / rel).write_bytes(data)
-            measured = json.loads((folder / PARTITION_FILE).read_text(encoding="utf-8"))
-            measured["host"] = result["host"]
-            rep = json.loads((folder / "report.json").read_text(encoding="utf-8"))
-            rec = pycolmap.Reconstruction(folder / "sparse" / "0")
-            results.append(PartResult(by_name[name], rec, rep, measured))
+            del data
+            site.add(by_name[name], index[name], folder, result["host"])
+            merge_s += time.perf_counter() - t_m
             report_progress(f"partition {name} done", k, len(parts))
         parts_s = time.perf_counter() - t_parts
-        results.sort(key=lambda r: [p.tile.name for p in parts].index(r.part.tile.name))
-        t_merge = time.perf_counter()
-        merged = merge_models(results, [p.name for p in photos])
-        pairs = centre_pairs(results, tc.recon_centre_tolerance_m)
+        t_m = time.perf_counter()
+        pairs = site.pairs(tc.recon_centre_tolerance_m)
         for pair in pairs:
             if pair["agree"] is False:
                 warnings.append(
@@ -303,27 +324,23 @@ def reconstruct_tiled(
                     "seam between them is doubtful; fly the seam again or raise the overlap"
                 )
                 log.warning(warnings[-1])
-        points = points_of(merged)
-        merge_s = time.perf_counter() - t_merge
-        t_mesh = time.perf_counter()
-        site = _Site(None, area, area_en, merged.num_reg_images())
-        proxy, _, outside, _ = site.fit(build_proxy(points, kind, rc), kind, rc)
-        evidence = face_evidence(proxy, points, rc.support_radius_m)
-        mesh_s = time.perf_counter() - t_mesh
-        report = _report(visits, photos, merged, points, results, kind)
+        counts = site.finish()
+        model_images, model_points = site.write_model(
+            stage.path / "sparse" / "0", [p.name for p in photos]
+        )
+        merge_s += time.perf_counter() - t_m
+        report = _report(visits, photos, site, kind, counts, dense)
         report["warnings"] = [
-            f"tile {r.part.tile.name}: {w}" for r in results for w in r.report.get("warnings", [])
+            f"tile {s.part.tile.name}: {w}"
+            for s in _in_order(site)
+            for w in s.report.get("warnings", [])
         ] + warnings
-        report["proxy_faces"] = len(proxy.faces)
-        report["proxy_faces_carried"] = 0
         report["proxy_area"] = str(Path(area).resolve()) if area is not None else None
-        report["proxy_faces_outside_area"] = outside
         steps: dict[str, float] = {}
-        for r in results:
-            for key, v in r.report.get("times_s", {}).items():
-                if key != "mesh":
-                    steps[key] = steps.get(key, 0.0) + float(v)
-        steps |= {"partitions": parts_s, "merge": merge_s, "mesh": mesh_s}
+        for s in site.parts:
+            for key, v in s.report.get("times_s", {}).items():
+                steps[key] = steps.get(key, 0.0) + float(v)
+        steps |= {"partitions": parts_s, "merge": merge_s}
         steps["total"] = time.perf_counter() - t0
         report["times_s"] = {k: round(v, 3) for k, v in steps.items()}
         report["tiles"] = {
@@ -332,70 +349,178 @@ def reconstruct_tiled(
             "centre_tolerance_m": tc.recon_centre_tolerance_m,
             "centres_agree": all(p["agree"] is not False for p in pairs),
             "cluster": cluster_info,
-            "partitions": [_partition_row(r) for r in results],
+            "sparse_model": {"images": model_images, "points": model_points},
+            "partitions": [_partition_row(s) for s in _in_order(site)],
             "pairs": pairs,
         }
-        with StagedDir(out, stale=re.compile(r"database\.db$")) as stage:
-            sparse = stage.path / "sparse" / "0"
-            sparse.mkdir(parents=True)
-            merged.write(sparse)
-            write_points_ply(points, stage.path / "points.ply")
-            write_proxy_ply(proxy, evidence, stage.path / "proxy.ply")
-            for r in results:
-                keep = stage.path / "tiles" / r.part.tile.name
-                shutil.copytree(work / r.part.tile.name, keep)
-                rep = dict(r.report, visits=report["visits"])  # its own folder reads as a recon
-                atomic_write_text(keep / "report.json", json.dumps(rep, indent=1) + "\n")
-            atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
-    from avr_mission.recon import dense as dense_step
-
-    if (Path(out) / dense_step.DENSE_DIR).exists():  # an earlier run's, of another model
+        for s in site.parts:  # its own folder reads as a (clipped) reconstruction
+            rep = json.loads((s.folder / "report.json").read_text(encoding="utf-8"))
+            rep["visits"] = report["visits"]
+            atomic_write_text(s.folder / "report.json", json.dumps(rep, indent=1) + "\n")
+        atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
+    if not dense and (Path(out) / dense_step.DENSE_DIR).exists():  # an earlier run's
         shutil.rmtree(Path(out) / dense_step.DENSE_DIR)
     files = [Path(out) / n for n in ("sparse/0", "points.ply", "proxy.ply", "report.json", "tiles")]
-    return TiledRecon(out=Path(out), report=report, files=files)
+    files += [Path(out) / rel for rel in counts if rel.startswith("dense/")]
+    skipped = None if report["model"] == "dense" or not dense else report.get("dense_skipped")
+    return TiledRecon(out=Path(out), report=report, dense_skipped=skipped, files=files)
 
 
-def _partition_row(r: PartResult) -> dict[str, Any]:
-    rep = r.report
+def _in_order(site: SiteMerge) -> list[PartSummary]:
+    return sorted(site.parts, key=lambda s: s.index)
+
+
+def _partition_row(s: PartSummary) -> dict[str, Any]:
+    rep = s.report
+    owned = s.measured.get("owned", {})
     return {
-        "tile": r.part.tile.name,
-        "folder": f"tiles/{r.part.tile.name}",
-        "core_enu_m": list(r.part.tile.core),
-        "square_enu_m": list(r.part.square),
-        "photos": len(r.part.photos),
+        "tile": s.part.tile.name,
+        "folder": f"tiles/{s.part.tile.name}",
+        "core_enu_m": list(s.part.tile.core),
+        "square_enu_m": list(s.part.square),
+        "photos": len(s.part.photos),
         "registered": rep["images_registered"],
         "points": rep["points"],
+        "points_owned": owned.get("points.ply", [0, 0])[0],
+        "model": rep.get("model", "sparse"),
+        "dense_points": (rep.get("dense") or {}).get("points"),
+        "dense_points_owned": owned.get("dense/points.ply", [0, 0])[0],
+        "dense_mesh_faces_owned": owned.get("dense/mesh.ply", [0, 0])[1],
+        "proxy_faces_owned": owned.get("proxy.ply", [0, 0])[1],
         "models": rep.get("models", []),
         "align_rms_m": rep.get("align_rms_m"),
-        "time_s": r.measured.get("time_s"),
-        "memory_peak_gib": r.measured.get("memory_peak_gib"),
-        "host": r.measured.get("host"),
+        "time_s": s.measured.get("time_s"),
+        "memory_peak_gib": s.measured.get("memory_peak_gib"),
+        "host": s.measured.get("host"),
     }
+
+
+def _dense_summary(site: SiteMerge, counts: dict[str, int]) -> dict[str, Any] | None:
+    """The partitions' ``dense`` objects summed (photos two partitions share counted in
+    each); ``points`` and ``mesh_faces`` those of the site's files (the owned parts)."""
+    dense = [s.report["dense"] for s in _in_order(site) if s.report.get("dense")]
+    if not dense:
+        return None
+    out: dict[str, Any] = {"method": dense[0]["method"], "per_tile": True}
+    for key in ("images", "depth_maps", "images_without_partner", "images_without_depth"):
+        out[key] = sum(int(d.get(key, 0)) for d in dense)
+    out["images_without_partner_names"] = sorted(
+        {n for d in dense for n in d.get("images_without_partner_names", [])}
+    )
+    out["depth_maps_reused"] = 0
+    out["depth_map_size_px"] = dense[0].get("depth_map_size_px")
+    out["points"] = counts.get("dense/points.ply", 0)
+    out["points_file"] = dense[0].get("points_file")
+    out["mesh_file"] = dense[0].get("mesh_file")
+    out["mesh_faces"] = sum(
+        int(s.measured.get("owned", {}).get("dense/mesh.ply", [0, 0])[1]) for s in site.parts
+    )
+    out["mesh_faces_trimmed"] = sum(int(d.get("mesh_faces_trimmed", 0)) for d in dense)
+    times: dict[str, float] = {}
+    for d in dense:
+        for k, v in d.get("times_s", {}).items():
+            times[k] = round(times.get(k, 0.0) + float(v), 3)
+    out["times_s"] = times
+    return out
 
 
 def _report(
     visits: list[Visit],
     photos: list[Photo],
-    merged: pycolmap.Reconstruction,
-    points: Any,
-    results: list[PartResult],
+    site: SiteMerge,
     kind: str,
+    counts: dict[str, int],
+    dense: bool,
 ) -> dict[str, Any]:
-    """The merged report, as a single reconstruction's (``reconstruct._report``): its
-    ``models`` every partition's, ``align_rms_m`` the merged model's."""
-    from avr_mission.recon import sfm
-    from avr_mission.recon.reconstruct import _report as single_report
+    """The merged report, as a single reconstruction's (``reconstruct._report``) from the
+    per-photo records: each photo's pose the owning partition's; ``models`` every
+    partition's, ``align_rms_m`` that of the kept poses."""
+    from avr_mission.recon import REPORT_FORMAT
 
-    priors = {p.name: p.prior_position_enu_m for p in photos}
-    names = [img.name for img in merged.images.values() if img.has_pose and img.name in priors]
-    centres = np.array([merged.find_image_with_name(n).projection_center() for n in names])
-    locations = np.array([priors[n] for n in names], dtype=np.float64)
-    rms = float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1)))) if names else 0.0
-    model = sfm.MappedModel(merged, rms, {}, [], [])
-    extracted = sum(int(r.report["images_extracted"]) for r in results)
-    pairs = sum(int(r.report["image_pairs_matched"]) for r in results)
-    report = single_report(visits, merged, points, model, {}, extracted, pairs, kind)
-    report["models"] = [
-        {"tile": r.part.tile.name, **m} for r in results for m in r.report.get("models", [])
-    ]
+    images = []
+    gaps = []
+    for p in photos:
+        k = site.owner(p.name)
+        pose = site.poses[p.name][k] if k is not None else None
+        images.append(
+            {
+                "name": p.name,
+                "visit": p.visit,
+                "registered": pose is not None,
+                "prior_position_enu_m": list(p.prior_position_enu_m),
+                "position_enu_m": [float(c) for c in pose.centre] if pose else None,
+                "R_enu_from_cam": np.round(pose.R_enu_from_cam, 9).tolist() if pose else None,
+            }
+        )
+        if pose is not None:
+            gaps.append(float(np.sum((pose.centre - np.asarray(p.prior_position_enu_m)) ** 2)))
+    ordered = _in_order(site)
+    n_points = counts.get("points.ply", 0)
+    frontier = [s.report["frontier"] for s in ordered if s.report.get("frontier")]
+    dense_obj = _dense_summary(site, counts)
+    is_dense = "dense/points.ply" in counts and "dense/mesh.ply" in counts
+    report: dict[str, Any] = {
+        "format": REPORT_FORMAT,
+        "model": "dense" if is_dense else "sparse",
+        "origin": visits[0].manifest["origin"],
+        "camera": visits[0].camera.to_json(),
+        "visits": [str(v.folder.resolve()) for v in visits],
+        "images_total": len(images),
+        "images_registered": sum(e["registered"] for e in images),
+        "images_extracted": sum(int(s.report["images_extracted"]) for s in ordered),
+        "image_pairs_matched": sum(int(s.report["image_pairs_matched"]) for s in ordered),
+        "points": n_points,
+        "track_length_mean": site.sparse_track_sum / n_points if n_points else 0.0,
+        "reprojection_error_px_mean": site.sparse_error_sum / n_points if n_points else 0.0,
+        "align_rms_m": float(np.sqrt(np.mean(gaps))) if gaps else 0.0,
+        "mapper": ordered[0].report.get("mapper", {}),
+        "models": [
+            {"tile": s.part.tile.name, **m} for s in ordered for m in s.report.get("models", [])
+        ],
+        "warnings": [],
+        "proxy": "dense-mesh" if is_dense else kind,
+        "dense_points": dense_step_points() if is_dense else None,
+        "dense_mesh": dense_step_mesh() if is_dense else None,
+        "images": images,
+        "proxy_faces": sum(
+            int(s.measured.get("owned", {}).get("proxy.ply", [0, 0])[1]) for s in ordered
+        ),
+        "proxy_faces_carried": 0,
+        "proxy_faces_outside_area": sum(
+            int(s.report.get("proxy_faces_outside_area", 0)) for s in ordered
+        ),
+    }
+    if dense_obj is not None:
+        report["dense"] = dense_obj
+    if frontier:
+        report["frontier"] = {
+            "voxel_m": frontier[0]["voxel_m"],
+            "faces": sum(
+                int(s.measured.get("owned", {}).get("dense/frontier.ply", [0, 0])[1])
+                for s in ordered
+            ),
+            "proxy_faces_unobserved": sum(int(f["proxy_faces_unobserved"]) for f in frontier),
+            "per_tile": True,
+        }
+    if dense and not is_dense:
+        why = [
+            f"tile {s.part.tile.name}: {s.report['dense_skipped']}"
+            for s in ordered
+            if s.report.get("dense_skipped")
+        ]
+        report["dense_skipped"] = (
+            "no partition made a dense model (" + "; ".join(why) + "); the model is SPARSE"
+        )
     return report
+
+
+def dense_step_points() -> str:
+    from avr_mission.recon import dense as dense_step
+
+    return dense_step.POINTS
+
+
+def dense_step_mesh() -> str:
+    from avr_mission.recon import dense as dense_step
+
+    return dense_step.MESH
