@@ -167,6 +167,7 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     for one, til in zip(m_one["dense"]["at_tau"], m_tiled["dense"]["at_tau"], strict=True):
         assert abs(til["completeness"] - one["completeness"]) <= 0.05, (one, til)
     assert m_tiled["dense"]["at_tau"][-1]["completeness"] > m_tiled["completeness"]
+    assert m_tiled["dense"]["pixel_completeness"] is None  # the depth maps stayed on the workers
     # next reads the merged folder as any reconstruction's
     cfg = replace(cfg, "planning", distance_m=10.0, view_budget=60, clearance_m=1.0)
     cfg = replace(cfg, "site", home_enu_m=(-21.0, -21.0, 0.0))

@@ -6,7 +6,8 @@
 - **depth error** (mean, std, mm) and **pixel completeness** (%), the paper's: every photo's
   geometric depth map (the maps fusion read, in the photo's reconstructed camera) against the
   rendered truth depth at the same pixel, the truth taken at the depth map's size; the pixels
-  of photos without a depth map count as missing.
+  of photos without a depth map count as missing. A tiled reconstruction keeps no depth
+  map (they stay on the workers): both are None.
 - **regions**: the true surface's samples classed by their face's normal and by whether
   something is above them (:func:`classify_regions`: roof, wall, under an overhang, ground,
   underside);
@@ -136,6 +137,14 @@ def depth_map_samples(
     ws = recon / dense_step.DENSE_DIR
     errors: list[FloatArray] = []
     with_depth = valid_total = compared = total = 0
+    if not (ws / "stereo").is_dir():  # a tiled reconstruction: its depth maps stayed on the workers
+        return {
+            "depth_error_mm": stats_mm(np.zeros(0)),
+            "depth_pixels_compared": 0,
+            "pixel_completeness": None,
+            "depth_photos_compared": 0,
+            "depth_photos_total": 0,
+        }
     for name, folder, e in photos:
         if not e.get("depth") or not (folder / e["depth"]).is_file():
             continue

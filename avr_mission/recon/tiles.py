@@ -271,7 +271,7 @@ def reconstruct_tiled(
     cluster_info: dict[str, Any] = {"scheduler": cfg.cluster.scheduler or "embedded"}
     jobs = max(1, min(tc.jobs, len(parts)))
     t_parts = time.perf_counter()
-    merge_s = 0.0
+    stream_s = 0.0
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(dask_cluster.client_for(cfg, jobs, 0.0))
         threads = dask_cluster.worker_threads(client)
@@ -308,7 +308,7 @@ def reconstruct_tiled(
                 (folder / rel).write_bytes(data)
             del data
             site.add(by_name[name], index[name], folder, result["host"])
-            merge_s += time.perf_counter() - t_m
+            stream_s += time.perf_counter() - t_m
             report_progress(f"partition {name} done", k, len(parts))
         parts_s = time.perf_counter() - t_parts
         t_m = time.perf_counter()
@@ -328,7 +328,7 @@ def reconstruct_tiled(
         model_images, model_points = site.write_model(
             stage.path / "sparse" / "0", [p.name for p in photos]
         )
-        merge_s += time.perf_counter() - t_m
+        final_s = time.perf_counter() - t_m
         report = _report(visits, photos, site, kind, counts, dense)
         report["warnings"] = [
             f"tile {s.part.tile.name}: {w}"
@@ -340,7 +340,12 @@ def reconstruct_tiled(
         for s in site.parts:
             for key, v in s.report.get("times_s", {}).items():
                 steps[key] = steps.get(key, 0.0) + float(v)
-        steps |= {"partitions": parts_s, "merge": merge_s}
+        steps |= {
+            "partitions": parts_s,
+            "merge": stream_s + final_s,
+            "merge_stream": stream_s,
+            "merge_final": final_s,
+        }
         steps["total"] = time.perf_counter() - t0
         report["times_s"] = {k: round(v, 3) for k, v in steps.items()}
         report["tiles"] = {
