@@ -298,3 +298,31 @@ def test_a_tile_plan_is_refused_for_the_site_plan(tmp_path: Path) -> None:
     plan.write_text(json.dumps({"format": "avr-mission plan 1", "views": []}))
     with pytest.raises(ReconstructionError, match="not 'avr-mission-tiled-plan'; give --tiles"):
         read_layout(plan)
+
+
+def test_owned_parts_of_a_mesh_join_into_the_whole_once(tmp_path: Path) -> None:
+    from avr_mission.recon.plyparts import PlyJoin, clip, owned_by, read_ply
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    mesh.export(tmp_path / "m.ply", encoding="binary")
+    tiles = layout(np.array([[-10.0, -10.0], [10.0, 10.0]]), 10.0, 2.0, 10.0)
+    cores = [t.core for t in tiles]
+    join = PlyJoin(tmp_path / "site" / "m.ply")
+    faces = 0
+    for k in range(len(cores)):
+        _, f = clip(tmp_path / "m.ply", tmp_path / f"{k}.ply", owned_by(cores, k))
+        faces += f
+        join.add(tmp_path / f"{k}.ply")
+    assert join.finish() is not None and faces == len(mesh.faces)
+    site = trimesh.load(tmp_path / "site" / "m.ply", process=False)
+    assert len(site.faces) == len(mesh.faces) and site.area == pytest.approx(mesh.area)
+    assert sorted(p.name for p in (tmp_path / "site").iterdir()) == ["m.ply"]  # no body left
+    points = read_ply(tmp_path / "0.ply")
+    assert points.get("face") is not None
+    # a part with other properties is refused, naming the file
+    other = PlyJoin(tmp_path / "other.ply")
+    other.add(tmp_path / "0.ply")
+    trimesh.PointCloud(mesh.vertices).export(tmp_path / "cloud.ply", encoding="binary")
+    with pytest.raises(ReconstructionError, match=r"cloud\.ply: its elements and properties"):
+        other.add(tmp_path / "cloud.ply")
+    other.close()

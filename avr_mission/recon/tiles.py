@@ -8,24 +8,45 @@
    ``overlap_m``), holds its logged camera position (east, north); a photo in no square goes
    to the partition of the nearest core, so none is lost. Neighbouring partitions share the
    photos over their seam.
-2. **Reconstruct.** Each partition is one Dask task (:mod:`avr_mission.cluster`: an embedded
-   LocalCluster of ``tiles.jobs`` workers, or the running cluster at ``cluster.scheduler``).
-   The task carries its photos (bytes) and its visits' ``photos.json`` (the partition's
-   entries); on the worker a fresh process (:mod:`avr_mission.recon.partition_task`) runs the
-   ordinary pipeline (:func:`reconstruct.reconstruct`: pycolmap, every model aligned to ENU by
-   its pose priors), sparse; the task returns the output files (no database).
-3. **Merge.** One COLMAP model in ENU, ``sparse/0``: every photo once, its pose from the
-   partition whose core is nearest its camera (of those that registered it), its keypoints
-   from every partition that registered it; each 3D point from the partition whose core is
-   nearest it (so the overlaps are not counted twice), with its track. ``points.ply`` is that
-   model's points, ``proxy.ply`` is meshed again from them (:func:`proxy.build_proxy`), and
-   ``report.json`` is the ordinary report plus ``tiles``: per partition its photos,
-   registered photos and models, and per pair of partitions the distance between the camera
-   centres of the photos they share (max, median), against ``tiles.recon_centre_tolerance_m``.
-   Each partition's own outputs are kept under ``RECON/tiles/NNN/``.
+2. **Reconstruct, on the worker.** Each partition is one Dask task (:mod:`avr_mission.cluster`:
+   an embedded LocalCluster of ``tiles.jobs`` workers, or the running cluster at
+   ``cluster.scheduler``). The task carries its photos (bytes), its visits' ``photos.json``
+   (the partition's entries), the ``--area`` file and every tile's core; on the worker a
+   fresh process (:mod:`avr_mission.recon.partition_task`) runs the ordinary pipeline
+   (:func:`reconstruct.reconstruct`: pycolmap, every model aligned to ENU by its pose
+   priors), **dense** unless ``--sparse`` (depth maps, fusion, mesh, frontier, the dense
+   proxy), and cuts its outputs to what its tile owns: the points (sparse and fused) whose
+   (east, north) is nearest its core, the faces (dense mesh, frontier, proxy) whose centre
+   is. The task returns its ``sparse/0``, ``report.json`` and those owned parts; its
+   database and depth maps stay on the worker.
+3. **Merge, tile by tile.** The client takes the partitions as they finish (at most two per
+   worker thread in flight), writes each one's files into ``RECON/tiles/NNN/``, appends its
+   owned parts to the site's ``points.ply``, ``proxy.ply``, ``dense/points.ply``,
+   ``dense/mesh.ply`` and ``dense/frontier.ply`` (:class:`merge.SiteMerge`,
+   :class:`plyparts.PlyJoin`: no mesh of the whole site is made anywhere, the site's files are
+   the tiles' owned parts joined), keeps per photo only the camera centre and attitude each
+   partition gave it, and lets the partition go. So the client holds the partitions in
+   flight and those per-photo records, never the site's points or models.
+4. **Finish.** The shared photos' camera centres are compared per pair of partitions
+   (against ``tiles.recon_centre_tolerance_m``); each photo's pose is that of the partition
+   whose core is nearest its camera, of those that registered it (its *owner*).
+   ``sparse/0`` is then written one partition at a time (:func:`merge.write_model`): every
+   registered photo once, with its owner's pose and keypoints, and each partition's 3D
+   points that the photos it owns observe, with the track in those photos. That is what
+   ``evaluate`` reads of it (per photo its pose and the 3D points it observes: the sparse
+   depth error and pixel completeness); ``next`` does not read it. A point two partitions
+   observe from photos each owns is in ``sparse/0`` once per partition (``points.ply``, the
+   owned points, has it once; ``report.json`` ``points`` counts those, ``tiles.sparse_model``
+   what ``sparse/0`` holds). ``report.json`` is the ordinary report built from the per-photo
+   records and the partitions' reports, plus ``tiles``: per partition its photos,
+   registered photos, points (and those it owns), time and peak memory, per pair the
+   distance between the shared camera centres.
 
-``evaluate`` and ``next`` read the merged folder as any reconstruction (``docs/CONTRACTS.md``
-section 2); it has no ``database.db``, so ``--from`` it is refused.
+There is no ``database.db`` (``--from`` it is refused) and no depth map in the merged folder:
+``evaluate`` gives no dense pixel completeness or depth error for it (None), everything else
+as for one reconstruction; ``next`` plans per tile (:mod:`avr_mission.nextvisit.tiles`).
+The site's proxy has each tile's faces (the dense mesh simplified to ``recon.proxy_max_faces``
+per partition, plus its frontier), not welded across the seams.
 """
 
 from __future__ import annotations
