@@ -15,7 +15,7 @@ import json
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import pycolmap
@@ -164,26 +164,46 @@ class SiteMerge:
         )
 
 
-def _pose_bytes(pose: Any) -> bytes:
-    x, y, z, w = (float(v) for v in pose.rotation.quat)
-    return struct.pack("<7d", w, x, y, z, *(float(v) for v in pose.translation))
+POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("id", "<u8")])
+"""A keypoint's record in COLMAP's ``images.bin``."""
+_IMAGE_HEAD = struct.Struct("<I7dI")
+_POINT_HEAD = struct.Struct("<Q3d3BdQ")
+
+
+def _images_bin(path: Path) -> list[tuple[int, bytes, str, NDArray[np.void]]]:
+    """``images.bin`` of a pycolmap 4 model: per image (id, pose bytes (qw qx qy qz tx ty
+    tz), name, keypoints)."""
+    buf = path.read_bytes()
+    (n,) = struct.unpack_from("<Q", buf, 0)
+    pos, out = 8, []
+    for _ in range(n):
+        iid = struct.unpack_from("<I", buf, pos)[0]
+        pose = buf[pos + 4 : pos + 60]
+        pos += _IMAGE_HEAD.size
+        end = buf.index(b"\0", pos)
+        name = buf[pos:end].decode()
+        (count,) = struct.unpack_from("<Q", buf, end + 1)
+        pos = end + 9
+        out.append((iid, pose, name, np.frombuffer(buf, POINT2D, count, pos).copy()))
+        pos += count * POINT2D.itemsize
+    return out
 
 
 def write_model(
     dest: Path, parts: list[tuple[Path, set[str]]], names: list[str]
 ) -> tuple[int, int]:
     """One COLMAP binary model (pycolmap 4: ``cameras``, ``rigs``, ``frames``, ``images``,
-    ``points3D``) from the partitions' models, read one at a time: each photo once, with the
-    pose and keypoints of the partition that owns it (``parts``: a model's folder and the
-    photos it owns); the 3D points of a partition that its owned photos observe, each with
-    the track in those photos. Image ids follow ``names``; point ids are a partition's own
-    plus the largest id of the partitions before it. A point two partitions observe from
-    photos each owns is in the model twice, once per partition (``points.ply`` has it once).
-    Returns (images, points) written."""
+    ``points3D``) from the partitions' models, read one at a time from their binary files:
+    each photo once, with the pose and keypoints of the partition that owns it (``parts``: a
+    model's folder and the registered photos it owns); the 3D points of a partition that
+    its owned photos observe, each with the track in those photos. Image ids follow
+    ``names``; point ids are a partition's own plus the largest id of the partitions before
+    it. A point two partitions observe from photos each owns is in the model twice, once per
+    partition (``points.ply`` has it once). Returns (images, points) written."""
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     ids = {n: k + 1 for k, n in enumerate(names)}
-    camera_bytes: bytes | None = None
+    camera: tuple[bytes, int] | None = None
     n_images = n_points = 0
     offset = 0
     with (
@@ -194,61 +214,51 @@ def write_model(
         for fh in (images, points, frames):
             fh.write(struct.pack("<Q", 0))  # the count, written at the end
         for folder, owned in parts:
-            rec = pycolmap.Reconstruction(folder)
-            if len(rec.cameras) != 1:
-                raise ReconstructionError(f"{folder}: {len(rec.cameras)} cameras, not one")
-            if camera_bytes is None:
-                camera_bytes = (folder / "cameras.bin").read_bytes()
-                camera_id = next(iter(rec.cameras))
-            local = {
-                iid: ids[img.name]
-                for iid, img in rec.images.items()
-                if img.has_pose and img.name in owned
-            }
-            kept: dict[int, list[tuple[int, int]]] = {}
-            for pid, p in rec.points3D.items():
-                track = [
-                    (local[e.image_id], e.point2D_idx)
-                    for e in p.track.elements
-                    if e.image_id in local
-                ]
-                if track:
-                    kept[pid] = track
-            for iid, gid in sorted(local.items(), key=lambda kv: kv[1]):
-                img = rec.images[iid]
-                pose = _pose_bytes(img.cam_from_world())
-                pts = img.points2D
-                rows = np.zeros(len(pts), dtype=[("x", "<f8"), ("y", "<f8"), ("id", "<u8")])
-                for j, p2 in enumerate(pts):
-                    rows["x"][j], rows["y"][j] = p2.xy
-                    pid = int(p2.point3D_id) if p2.has_point3D() else -1
-                    rows["id"][j] = pid + offset if pid in kept else INVALID_POINT
-                name = img.name.encode() + b"\0"
+            cams = (folder / "cameras.bin").read_bytes()
+            if struct.unpack_from("<Q", cams, 0)[0] != 1:
+                raise ReconstructionError(f"{folder / 'cameras.bin'}: not one camera")
+            if camera is None:
+                camera = (cams, struct.unpack_from("<I", cams, 8)[0])
+            camera_id = camera[1]
+            mine = [r for r in _images_bin(folder / "images.bin") if r[2] in owned]
+            top = max([r[0] for r in mine], default=0) + 1
+            to_global = np.zeros(top, np.uint32)  # local image id -> site id, 0: not owned
+            for iid, _, name, _ in mine:
+                to_global[iid] = ids[name]
+            for _iid, pose, name, kps in sorted(mine, key=lambda r: ids[r[2]]):
+                gid = ids[name]
+                valid = kps["id"] != INVALID_POINT
+                kps["id"][valid] += np.uint64(offset)
                 images.write(struct.pack("<I", gid) + pose + struct.pack("<I", camera_id))
-                images.write(name + struct.pack("<Q", len(rows)) + rows.tobytes())
+                images.write(name.encode() + b"\0" + struct.pack("<Q", len(kps)) + kps.tobytes())
                 frames.write(struct.pack("<II", gid, 1) + pose)
                 frames.write(struct.pack("<IIIQ", 1, 0, camera_id, gid))
                 n_images += 1
-            for pid, track in kept.items():
-                p = rec.points3D[pid]
-                _write_point(points, pid + offset, p, track)
+            buf = (folder / "points3D.bin").read_bytes()
+            (count,) = struct.unpack_from("<Q", buf, 0)
+            pos, top_point = 8, 0
+            for _ in range(count):
+                head = _POINT_HEAD.unpack_from(buf, pos)
+                pos += _POINT_HEAD.size
+                track = np.frombuffer(buf, "<u4", 2 * head[-1], pos).reshape(-1, 2)
+                pos += track.nbytes
+                top_point = max(top_point, head[0])
+                img = track[:, 0]
+                seen = to_global[np.minimum(img, top - 1)] * (img < top)
+                if not seen.any():
+                    continue
+                kept = np.column_stack([seen[seen > 0], track[seen > 0, 1]]).astype("<u4")
+                points.write(_POINT_HEAD.pack(head[0] + offset, *head[1:-1], len(kept)))
+                points.write(kept.tobytes())
                 n_points += 1
-            offset += max(rec.points3D, default=0)
-            del rec
+            offset += top_point
         for fh, n in ((images, n_images), (points, n_points), (frames, n_images)):
             fh.seek(0)
             fh.write(struct.pack("<Q", n))
-    if camera_bytes is None:
+    if camera is None:
         raise ReconstructionError(f"{dest}: no partition model to write")
     with atomic_open(dest / "cameras.bin", "wb", encoding=None) as fh:
-        fh.write(camera_bytes)
+        fh.write(camera[0])
     with atomic_open(dest / "rigs.bin", "wb", encoding=None) as fh:
-        fh.write(struct.pack("<QIIiI", 1, 1, 1, 0, camera_id))
+        fh.write(struct.pack("<QIIiI", 1, 1, 1, 0, camera[1]))
     return n_images, n_points
-
-
-def _write_point(fh: IO[bytes], pid: int, p: Any, track: list[tuple[int, int]]) -> None:
-    xyz = (float(v) for v in p.xyz)
-    rgb = (int(v) for v in p.color)
-    fh.write(struct.pack("<Q3d3BdQ", pid, *xyz, *rgb, float(p.error), len(track)))
-    fh.write(np.array(track, dtype="<u4").tobytes())
