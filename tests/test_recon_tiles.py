@@ -145,11 +145,24 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     rec = pycolmap.Reconstruction(tiled / "sparse" / "0")
     assert rec.num_reg_images() == report["images_registered"] >= 0.9 * report["images_total"]
     assert rec.num_points3D() == t["sparse_model"]["points"] >= report["points"] > 1000
+    models = [
+        pycolmap.Reconstruction(tiled / p["folder"] / "sparse" / "0") for p in t["partitions"]
+    ]
     for e in report["images"]:  # each photo's pose is its owner partition's, as in sparse/0
         img = rec.find_image_with_name(e["name"])
         assert e["registered"] == (img is not None and img.has_pose)
         if e["registered"]:
             assert np.allclose(img.projection_center(), e["position_enu_m"], atol=1e-6)
+            # and it observes in sparse/0 exactly what it observed in its owner's model
+            owner = next(
+                m.find_image_with_name(e["name"])
+                for m in models
+                if m.find_image_with_name(e["name"]) is not None
+                and np.allclose(
+                    m.find_image_with_name(e["name"]).projection_center(), img.projection_center()
+                )
+            )
+            assert img.num_points3D == owner.num_points3D > 0
     assert not (tiled / "database.db").exists()
     _assert_dense_is_the_tiles_owned_parts(tiled, report)
 

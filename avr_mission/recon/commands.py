@@ -88,7 +88,9 @@ def _tiles_table(t: dict[str, Any]) -> Table:
             str(p["registered"]),
             _models(p["models"]),
             f"{p.get('points_owned', '-')} of {p['points']}",
-            f"{p.get('dense_points_owned', '-')} of {p.get('dense_points') or 0}",
+            "-"
+            if p.get("dense_points") is None
+            else f"{p.get('dense_points_owned')} of {p['dense_points']}",
             _fmt(p["time_s"], ".1f"),
             _fmt(p["memory_peak_gib"], ".2f"),
         )
