@@ -12,10 +12,12 @@
   paper does; ``pixel_completeness`` only those whose point lies within the first
   ``evaluate.dense_taus_m`` (50 mm) of the true surface and not behind the pixel's truth, so
   that the cloud seen through a hole in the model, or a stray point in front of the surface,
-  is not counted as reconstructed (:func:`rendered_samples`). Beside them, the same figures of the geometric
-  depth maps themselves (``depth_map_*``: what each photo's own matching kept, in the photo's
-  reconstructed camera, the truth taken at the depth map's size; the pixels of photos without a
-  depth map count as missing).
+  is not counted as reconstructed (:func:`rendered_samples`). Beside them, the same figures of
+  the geometric depth maps themselves (``depth_map_*``: what each photo's own matching kept,
+  in the photo's reconstructed camera, the truth taken at the depth map's size; the pixels of
+  photos without a depth map count as missing). A tiled reconstruction keeps no depth map
+  (they stay on the workers): its ``depth_map_*`` figures are None; the rendered ones need
+  only the cloud.
 - **regions**: the true surface's samples classed by their face's normal and by whether
   something is above them (:func:`classify_regions`: roof, wall, under an overhang, ground,
   underside);
@@ -378,6 +380,14 @@ def depth_map_samples(
     ws = recon / dense_step.DENSE_DIR
     errors: list[FloatArray] = []
     with_depth = valid_total = compared = total = 0
+    if not (ws / "stereo").is_dir():  # a tiled reconstruction: its depth maps stayed on the workers
+        return {
+            "depth_map_error_mm": stats_mm(np.zeros(0)),
+            "depth_map_pixels_compared": 0,
+            "depth_map_pixel_completeness": None,
+            "depth_photos_compared": 0,
+            "depth_photos_total": 0,
+        }
     for name, folder, e in photos:
         if not e.get("depth") or not (folder / e["depth"]).is_file():
             continue
