@@ -20,7 +20,7 @@ import pytest
 import trimesh
 
 from avr_mission.cli import main
-from avr_mission.config import config_from_dict, replace
+from avr_mission.config import config_from_dict, load_config, replace
 from avr_mission.errors import ReconstructionError
 from avr_mission.export.qgc import read_plan
 from avr_mission.nextvisit.stage import next_visit
@@ -136,6 +136,8 @@ def test_tiles_reconstructed_on_two_workers_merge_like_one_reconstruction(
     for p in t["partitions"]:
         assert 15 <= p["photos"] <= 25 and p["registered"] >= 0.8 * p["photos"]
         assert (tiled / p["folder"] / "sparse" / "0" / "images.bin").is_file()
+        # meshed at the site's resolution: a partition spans less than the site
+        assert p["mesh_poisson_depth"] < load_config(cfg_path).recon.mesh_poisson_depth
     # neighbours share the photos over their seam, and place them alike
     side = [q for q in t["pairs"] if q["photos_shared"] >= 5]
     assert len(side) >= 4 and t["centres_agree"]
@@ -341,3 +343,13 @@ def test_owned_parts_of_a_mesh_join_into_the_whole_once(tmp_path: Path) -> None:
     with pytest.raises(ReconstructionError, match=r"cloud\.ply: its elements and properties"):
         other.add(tmp_path / "cloud.ply")
     other.close()
+
+
+def test_a_partition_is_meshed_at_the_site_resolution_not_finer() -> None:
+    from avr_mission.recon.partition import partition_mesh_depth
+
+    squares = [(x, y, x + 60.0, y + 60.0) for x in (-10.0, 30.0, 70.0) for y in (-10.0, 30.0, 70.0)]
+    # the site spans 140 m, a partition 60 m: one level sooner (log2 2.3 = 1.2)
+    assert partition_mesh_depth(10, squares, squares[0]) == 9
+    assert partition_mesh_depth(10, squares[:1], squares[0]) == 10  # one tile: the site's
+    assert partition_mesh_depth(6, [(0.0, 0.0, 5000.0, 5000.0)], (0.0, 0.0, 60.0, 60.0)) == 5

@@ -43,6 +43,21 @@ class Partition:
     photos: list[Photo] = field(default_factory=list)
 
 
+def partition_mesh_depth(site_depth: int, squares: list[Box], square: Box) -> int:
+    """The screened Poisson depth for one partition's mesh at the resolution ``site_depth``
+    gives the whole site: the octree halves its cell with each level over the points' extent,
+    so a partition a quarter of the site's width reaches the site's cell two levels sooner.
+    (At the site's own depth every partition would be meshed finer than the site in one piece,
+    at the cost of a site's mesh each: 912 s of meshing over 9 partitions against 64 s in one
+    piece, ``tools/bench_recon_tiles.py``.) At least 5, the smallest depth ``recon`` takes."""
+    box = np.array(squares, dtype=np.float64)
+    site = float(max(box[:, 2].max() - box[:, 0].min(), box[:, 3].max() - box[:, 1].min()))
+    own = float(max(square[2] - square[0], square[3] - square[1]))
+    if own <= 0.0 or site <= own:
+        return site_depth
+    return max(5, site_depth - round(float(np.log2(site / own))))
+
+
 def read_layout(plan: Path) -> tuple[list[TileBox], float, dict[str, Any]]:
     """The tiles (name, core), the overlap and the origin of a tiled plan's ``plan.json``.
 

@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             "clip_s": round(time.perf_counter() - t_own, 3),
             "memory_peak_gib": round(memory.peak_rss_bytes() / memory.GIB, 3),
             "owned": owned,
+            "mesh_poisson_depth": cfg.recon.mesh_poisson_depth if dense else None,
         }
         atomic_write_text(keep / PARTITION_FILE, json.dumps(measured, indent=1) + "\n")
 

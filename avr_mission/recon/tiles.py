@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from avr_mission.config import Config, config_to_dict
+from avr_mission.config import Config, config_to_dict, replace
 from avr_mission.errors import AvrMissionError, ClusterError, ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_text
 from avr_mission.recon.merge import PartSummary, SiteMerge
@@ -76,6 +76,7 @@ from avr_mission.recon.partition import (
     Partition,
     TileBox,
     nearest_core,
+    partition_mesh_depth,
     partition_photos,
     read_layout,
     unshared_neighbours,
@@ -281,6 +282,7 @@ def reconstruct_tiled(
         kind = "heightfield" if len(visits) == 1 else "poisson"
     parts = partition_photos(photos, tiles, overlap)
     cores = [t.core for t in tiles]
+    squares = [p.square for p in parts]
     index = {t.name: k for k, t in enumerate(tiles)}
     warnings: list[str] = []
     for a, b in unshared_neighbours(parts):
@@ -307,7 +309,9 @@ def reconstruct_tiled(
 
         def submitter(p: Partition) -> Callable[[], Any]:
             def submit() -> Any:  # its photos are read (and held) only now
-                inputs = task_inputs(p, visits, cfg, kind, dense, cores, index[p.tile.name], area)
+                depth = partition_mesh_depth(rc.mesh_poisson_depth, squares, p.square)
+                pcfg = replace(cfg, "recon", mesh_poisson_depth=depth)
+                inputs = task_inputs(p, visits, pcfg, kind, dense, cores, index[p.tile.name], area)
                 return client.submit(
                     run_partition, inputs, key=f"avr-partition-{p.tile.name}-{run}", pure=False
                 )
@@ -412,6 +416,7 @@ def _partition_row(s: PartSummary) -> dict[str, Any]:
         "dense_points": (rep.get("dense") or {}).get("points"),
         "dense_points_owned": owned.get("dense/points.ply", [0, 0])[0],
         "dense_mesh_faces_owned": owned.get("dense/mesh.ply", [0, 0])[1],
+        "mesh_poisson_depth": s.measured.get("mesh_poisson_depth"),
         "proxy_faces_owned": owned.get("proxy.ply", [0, 0])[1],
         "models": rep.get("models", []),
         "align_rms_m": rep.get("align_rms_m"),
