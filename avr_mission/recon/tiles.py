@@ -15,7 +15,8 @@
    fresh process (:mod:`avr_mission.recon.partition_task`) runs the ordinary pipeline
    (:func:`reconstruct.reconstruct`: pycolmap, every model aligned to ENU by its pose
    priors), **dense** unless ``--sparse`` (depth maps, fusion, mesh, frontier, the dense
-   proxy), and cuts its outputs to what its tile owns: the points (sparse and fused) whose
+   proxy; the Poisson mesh at the site's resolution, :func:`partition.partition_mesh_depth`),
+   and cuts its outputs to what its tile owns: the points (sparse and fused) whose
    (east, north) is nearest its core, the faces (dense mesh, frontier, proxy) whose centre
    is. The task returns its ``sparse/0``, ``report.json`` and those owned parts; its
    database and depth maps stay on the worker.
