@@ -202,6 +202,36 @@ def as_finished_bounded(
             client.cancel(list(names), force=True)
 
 
+def worker_label() -> str:
+    """The Dask worker running the current task (its address less ``tcp://``), or this
+    host's name outside a worker."""
+    import socket
+
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address).removeprefix("tcp://")
+    except (ImportError, ValueError):
+        return socket.gethostname()
+
+
+class WorkerTally:
+    """How many tasks each worker finished, for the progress bar: ``"tile 004 done"`` becomes
+    ``"tile 004 done (by worker: 127.0.0.1:40123 3, 127.0.0.1:40125 2)"`` once more than one
+    worker has finished one."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+
+    def add(self, worker: str | None, text: str) -> str:
+        if worker:
+            self.counts[worker] = self.counts.get(worker, 0) + 1
+        if len(self.counts) < 2:
+            return text
+        each = ", ".join(f"{w} {n}" for w, n in sorted(self.counts.items()))
+        return f"{text} (by worker: {each})"
+
+
 def killed_worker(exc: BaseException | None) -> bool:
     """Whether ``exc`` says every worker that took the task died."""
     from distributed.scheduler import KilledWorker

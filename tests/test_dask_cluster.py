@@ -23,6 +23,7 @@ import pytest
 
 from avr_mission.city import city
 from avr_mission.cli import main
+from avr_mission.cluster import WorkerTally, worker_label
 from avr_mission.model import Plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,6 +180,10 @@ def test_a_running_cluster_plans_like_the_embedded_one_even_when_a_worker_dies(
     assert json.loads((embedded / "plan.json").read_text())["cluster"]["scheduler"] == "embedded"
 
     client = cluster.client()
+    # a task knows its worker, so the progress bar can count the tiles done per worker
+    label = client.submit(worker_label, pure=False).result()
+    workers = client.scheduler_info(n_workers=-1)["workers"]
+    assert label in {a.removeprefix("tcp://") for a in workers}
     # through --scheduler: the same plan
     remote = tmp_path / "remote"
     cmd = [*_plan_cmd(mesh, cfg, remote), "--scheduler", cluster.address]
@@ -229,3 +234,14 @@ def test_workers_too_small_for_the_largest_tile_refuse_before_anything_starts(
     assert len(err) == 1, res.stderr[-3000:]
     assert "tile 0" in err[0] and "holds 0.00 GiB" in err[0] and "--resources MEMORY=" in err[0]
     assert not out.exists()
+
+
+def test_the_progress_counts_the_tasks_done_per_worker_once_there_are_several() -> None:
+    tally = WorkerTally()
+    assert tally.add("127.0.0.1:4001", "tile 000 done") == "tile 000 done"
+    assert tally.add("127.0.0.1:4001", "tile 001 done") == "tile 001 done"
+    assert (
+        tally.add("127.0.0.1:4002", "tile 002 done")
+        == "tile 002 done (by worker: 127.0.0.1:4001 2, 127.0.0.1:4002 1)"
+    )
+    assert WorkerTally().add(None, "tile 000 done") == "tile 000 done"

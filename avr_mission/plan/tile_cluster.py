@@ -24,7 +24,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from avr_mission.cluster import MEMORY, as_finished, client_for, dashboard, killed_worker, run_child
+from avr_mission.cluster import (
+    MEMORY,
+    WorkerTally,
+    as_finished,
+    client_for,
+    dashboard,
+    killed_worker,
+    run_child,
+    worker_label,
+)
 from avr_mission.config import Config
 from avr_mission.errors import AvrMissionError, ClusterError, TileError
 
@@ -56,7 +65,7 @@ def run_tile(inputs: dict[str, bytes], plot: bool) -> dict[str, Any]:
             for p in sorted(folder.iterdir())
             if p.is_file() and p.name not in inputs
         }
-    return {"files": files, "host": socket.gethostname()}
+    return {"files": files, "host": socket.gethostname(), "worker": worker_label()}
 
 
 async def _declare_memory(dask_worker: Any, share: float) -> float:
@@ -145,12 +154,13 @@ def run_tiles(
         )
         futures[fut] = f.name
     out: dict[str, dict[str, Any]] = {}
+    tally = WorkerTally()
     for done, (name, result) in enumerate(as_finished(client, futures, _failure), start=1):
         folder = by_name[name]
         for fname, data in result["files"].items():
             (folder / fname).write_bytes(data)  # inside OUT's staged folder
         out[name] = {"host": result["host"]}
-        report(f"tile {name} done", done, len(folders))
+        report(tally.add(result.get("worker"), f"tile {name} done"), done, len(folders))
     return out
 
 

@@ -177,7 +177,7 @@ def run_partition(inputs: dict[str, bytes]) -> dict[str, Any]:
     ``partition.json`` and the owned PLY parts, never the database or depth maps). Raises
     the partition's own :class:`AvrMissionError` when its input is bad, RuntimeError when
     its process crashed."""
-    from avr_mission.cluster import run_child
+    from avr_mission.cluster import run_child, worker_label
 
     with tempfile.TemporaryDirectory(prefix="avr-part-") as tmp:
         folder = Path(tmp)
@@ -192,7 +192,7 @@ def run_partition(inputs: dict[str, bytes]) -> dict[str, Any]:
             for p in sorted(keep.rglob("*"))
             if p.is_file()
         }
-    return {"files": files, "host": socket.gethostname()}
+    return {"files": files, "host": socket.gethostname(), "worker": worker_label()}
 
 
 def _failure(name: str, exc: BaseException | None) -> BaseException:
@@ -326,6 +326,7 @@ def reconstruct_tiled(
         stack.callback(site.close)
         # two per worker thread: each has the next one's photos at hand when it finishes
         done = dask_cluster.as_finished_bounded(client, tasks, IN_FLIGHT * threads, _failure)
+        tally = dask_cluster.WorkerTally()
         for k, (name, result) in enumerate(done, start=1):
             t_m = time.perf_counter()
             folder = stage.path / "tiles" / name
@@ -335,7 +336,8 @@ def reconstruct_tiled(
             del data
             site.add(by_name[name], index[name], folder, result["host"])
             stream_s += time.perf_counter() - t_m
-            report_progress(f"partition {name} done", k, len(parts))
+            text = tally.add(result.get("worker"), f"partition {name} done")
+            report_progress(text, k, len(parts))
         parts_s = time.perf_counter() - t_parts
         t_m = time.perf_counter()
         pairs = site.pairs(tc.recon_centre_tolerance_m)
