@@ -447,21 +447,21 @@ def paper_table(res: dict[str, Any]) -> list[str]:
         return "-" if a is None or not b else f"{a / b:.2f}"
 
     lines = [
-        "| method | depth error avg mm | depth error std mm | completeness % (pixels with a "
-        "depth) | within 50 mm % | error / zig-zag's | completeness / zig-zag's | paper: "
-        "error / zig-zag's | paper: completeness / zig-zag's |",
+        "| method | depth error avg mm | depth error std mm | completeness % | pixels with a "
+        "depth % | error / zig-zag's | completeness / zig-zag's | paper: error / zig-zag's | "
+        "paper: completeness / zig-zag's |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         mean, std = r["dense_depth_error_mean_mm"], r["dense_depth_error_std_mm"]
-        comp = r.get("dense_pixel_coverage_pct")
-        near = r.get("dense_pixel_completeness_pct")
+        comp = r.get("dense_pixel_completeness_pct")
+        cover = r.get("dense_pixel_coverage_pct")
         paper = PAPER_TABLE.get(r["method"])
         name = "avr (ours)" if r["method"] == "avr" else r["method"]
         lines.append(
-            f"| {name} | {mean:.1f} | {std:.1f} | {_fmt('x', comp)} | {_fmt('x', near)} | "
+            f"| {name} | {mean:.1f} | {std:.1f} | {_fmt('x', comp)} | {_fmt('x', cover)} | "
             f"{ratio(mean, zig and zig['dense_depth_error_mean_mm'])} | "
-            f"{ratio(comp, zig and zig.get('dense_pixel_coverage_pct'))} | "
+            f"{ratio(comp, zig and zig.get('dense_pixel_completeness_pct'))} | "
             f"{ratio(paper[0], p_mean) if paper else '-'} | "
             f"{ratio(paper[2], p_comp) if paper else '-'} |"
         )
@@ -969,9 +969,11 @@ def write_doc(
             lines += [
                 f"{res['scene']} as the paper's Table I (the dense point cloud rendered into "
                 "each row's own photos through their true poses, against the rendered truth "
-                "depth: depth error over the pixels with a depth; completeness: the share of "
-                "true pixels with a depth, as the paper counts, and with one within 50 mm of "
-                "the truth):",
+                "depth, at the site's pixels: depth error over the pixels with a depth; "
+                "completeness: the share of true pixels showing a point within 50 mm of the "
+                "true surface; pixels with a depth: every pixel the cloud covers, as the paper "
+                "counts, which the splats' cover saturates, so the ratios are of the "
+                "completeness):",
                 "",
                 *paper,
                 "",
