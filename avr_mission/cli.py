@@ -84,7 +84,11 @@ def _root(
 @app.command()
 def plan(
     mesh: Annotated[
-        Path, typer.Argument(help="Proxy mesh (PLY, OBJ, STL, GLB) in local ENU metres, z up.")
+        Path,
+        typer.Argument(
+            help="Proxy mesh: PLY, OBJ, STL, GLB in local ENU metres, z up; or a COLLADA DAE "
+            "in its own <unit> and <up_axis>."
+        ),
     ],
     config: Annotated[
         Path | None, typer.Option("--config", "-c", help="Mission config TOML (missions/*.toml).")

@@ -9,9 +9,12 @@ and the fix.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import math
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +29,10 @@ from avr_mission.errors import MeshError
 log = logging.getLogger(__name__)
 
 SUPPORTED_SUFFIXES = (".ply", ".obj", ".stl", ".glb")
-"""Mesh file formats :func:`load_mesh` reads (GLB and OBJ scenes are flattened)."""
+"""Mesh file formats :func:`load_mesh` and the renderer read (GLB and OBJ scenes are
+flattened)."""
+PROXY_SUFFIXES = (*SUPPORTED_SUFFIXES, ".dae")
+"""What :func:`load_mesh` reads: those and COLLADA (its ``<unit>`` and ``<up_axis>`` applied)."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +64,9 @@ def load_mesh(
     ----------
     path
         A PLY, OBJ, STL or GLB file in local ENU metres (z up). A scene (GLB, multi-object
-        OBJ) is flattened with its node transforms into one mesh.
+        OBJ) is flattened with its node transforms into one mesh. A COLLADA file (DAE, as
+        Gazebo models ship) in its own ``<unit>`` and ``<up_axis>``: turned z up and scaled
+        to metres by them (``scale``, when given, replaces the file's unit).
     tol
         Thresholds for units, degenerate faces and vertex merging.
     scale
@@ -85,15 +93,16 @@ def load_mesh(
     if not p.exists():
         raise MeshError(f"{p}: mesh file not found; check the path")
     if not p.is_file():
-        raise MeshError(f"{p}: is not a file; give the path of a PLY, OBJ, STL or GLB mesh")
+        raise MeshError(f"{p}: is not a file; give the path of a PLY, OBJ, STL, GLB or DAE mesh")
     suffix = p.suffix.lower()
-    if suffix not in SUPPORTED_SUFFIXES:
+    if suffix not in PROXY_SUFFIXES:
         raise MeshError(
-            f"{p}: unknown mesh format '{p.suffix}'; export the proxy as PLY, OBJ, STL or GLB"
+            f"{p}: unknown mesh format '{p.suffix}'; export the proxy as PLY, OBJ, STL, GLB or DAE"
         )
     try:
-        loaded = trimesh.load(str(p), file_type=suffix[1:], process=False)
-    except Exception as exc:  # trimesh raises many types for corrupt files
+        with quiet_trimesh():
+            loaded = trimesh.load(str(p), file_type=suffix[1:], process=False)
+    except Exception as exc:  # trimesh (and pycollada) raise many types for corrupt files
         raise MeshError(
             f"{p}: cannot read the {suffix[1:].upper()} file ({type(exc).__name__}: "
             f"{_first_line(exc)}); re-export it as a triangle mesh"
@@ -110,6 +119,12 @@ def load_mesh(
             f"{p}: {int(bad.sum())} vertices have NaN or infinite coordinates; "
             "repair or re-export the mesh"
         )
+    if suffix == ".dae":
+        unit_m, up = collada_frame(p)
+        vertices = collada_z_up(vertices, up, p)
+        if scale is None:
+            scale = unit_m
+            log.info("%s: COLLADA <unit> %g m per unit, <up_axis> %s", p, unit_m, up)
     if scale is not None:
         if not (scale > 0 and math.isfinite(scale)):
             raise MeshError(f"{p}: scale {scale!r} must be a positive number (metres per unit)")
@@ -118,6 +133,61 @@ def load_mesh(
     if scale is None:
         check_units(mesh, str(p), tol, georeferenced or _has_crs(p))
     return mesh
+
+
+@contextlib.contextmanager
+def quiet_trimesh() -> Iterator[None]:
+    """Hide trimesh's tracebacks for images a model names but does not ship (a COLLADA
+    file's specular or bump maps): the geometry is what is read here."""
+    logger = logging.getLogger("trimesh")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def collada_frame(path: Path) -> tuple[float, str]:
+    """A COLLADA file's own unit (``<asset><unit meter=...>``, metres per unit; 1 when absent,
+    as the COLLADA spec says) and up axis (``<up_axis>``, ``Y_UP`` when absent).
+
+    Raises
+    ------
+    MeshError
+        The file is not XML or its unit is not a positive number.
+    """
+    unit, up = 1.0, "Y_UP"
+    try:
+        for _, elem in ET.iterparse(str(path), events=("end",)):
+            tag = elem.tag.rsplit("}", 1)[-1]
+            if tag == "unit" and elem.get("meter") is not None:
+                unit = float(elem.get("meter", "1"))
+            elif tag == "up_axis" and elem.text:
+                up = elem.text.strip().upper()
+            elif tag == "asset":
+                break
+    except (ET.ParseError, ValueError) as exc:
+        raise MeshError(f"{path}: cannot read the COLLADA <asset> ({exc}); re-export it") from None
+    if not (unit > 0 and math.isfinite(unit)):
+        raise MeshError(
+            f"{path}: COLLADA <unit meter={unit!r}> is not a positive number; give plan --scale"
+        )
+    return unit, up
+
+
+def collada_z_up(vertices: NDArray[np.float64], up: str, path: Path) -> NDArray[np.float64]:
+    """Vertices of a COLLADA model turned so that its up axis is z, by the COLLADA spec's axis
+    table (right, up, in: ``Y_UP`` x, y, z; ``X_UP`` -y, x, z; ``Z_UP`` x, z, -y): ``Z_UP`` as
+    they are, ``Y_UP`` (x, y, z) -> (x, -z, y), ``X_UP`` (x, y, z) -> (-y, -z, x)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if up == "Z_UP":
+        return v
+    if up == "Y_UP":
+        return np.column_stack([v[:, 0], -v[:, 2], v[:, 1]])
+    if up == "X_UP":
+        return np.column_stack([-v[:, 1], -v[:, 2], v[:, 0]])
+    raise MeshError(f"{path}: COLLADA <up_axis> {up!r}; give X_UP, Y_UP or Z_UP")
 
 
 def clean_mesh(

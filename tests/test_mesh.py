@@ -183,3 +183,42 @@ def test_mesh_facts(tmp_path: Path) -> None:
     assert facts["bounds_m"] == [[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0]]
     assert facts["watertight"] is True
     assert facts["path"] == str(path)
+
+
+def _collada_box(tmp_path: Path, unit_m: float | None, up: str) -> Path:
+    """A 10 x 20 x 30 unit box as COLLADA with the given <unit> and <up_axis>."""
+    box = trimesh.creation.box((10.0, 20.0, 30.0))
+    box.apply_translation((0.0, 0.0, 15.0))
+    text = trimesh.exchange.dae.export_collada(box).decode()
+    unit = "" if unit_m is None else f'<unit name="u" meter="{unit_m}"/>'
+    text = text.replace("<up_axis>Y_UP</up_axis>", f"{unit}<up_axis>{up}</up_axis>")
+    path = tmp_path / f"box_{up}.dae"
+    path.write_text(text)
+    return path
+
+
+def test_collada_is_read_in_its_own_unit_and_up_axis(tmp_path: Path) -> None:
+    """A Gazebo model's DAE is a proxy too: plan reads it scaled by its <unit> and turned
+    z up by its <up_axis>; --scale (mesh.scale) replaces the file's unit."""
+    z_up = mesh.load_mesh(_collada_box(tmp_path, 0.0254, "Z_UP"))
+    assert np.allclose(z_up.extents, np.array([10.0, 20.0, 30.0]) * 0.0254)
+    assert np.isclose(z_up.bounds[0][2], 0.0)
+    y_up = mesh.load_mesh(_collada_box(tmp_path, 0.0254, "Y_UP"))  # file y is up: z here
+    assert np.allclose(y_up.extents, np.array([10.0, 30.0, 20.0]) * 0.0254)
+    assert np.allclose(mesh.load_mesh(_collada_box(tmp_path, None, "Z_UP")).extents, (10, 20, 30))
+    scaled = mesh.load_mesh(_collada_box(tmp_path, 0.0254, "Z_UP"), scale=0.1)
+    assert np.allclose(scaled.extents, (1.0, 2.0, 3.0))
+    with pytest.raises(MeshError, match="up_axis"):
+        mesh.load_mesh(_collada_box(tmp_path, 1.0, "W_UP"))
+
+
+@pytest.mark.skipif(not (SCENES / "gz_truss_bridge").is_dir(), reason="shared scenes absent")
+def test_gazebo_collada_matches_its_scene_ply() -> None:
+    """The shared truss bridge's original DAE (inches, Z_UP) reads as its scene.ply, which is
+    the same geometry scaled by 0.0254 and lifted so that its lowest point is at z = 0."""
+    folder = SCENES / "gz_truss_bridge"
+    dae = mesh.load_mesh(folder / "original" / "truss_bridge" / "meshes" / "truss_bridge.dae")
+    ply = mesh.load_mesh(folder / "scene.ply")
+    assert len(dae.faces) == len(ply.faces)
+    lift = np.array([0.0, 0.0, -dae.bounds[0][2]])
+    assert np.allclose(dae.bounds + lift, ply.bounds, atol=1e-5)

@@ -44,6 +44,8 @@ from avr_mission.mesh import (
     SUPPORTED_SUFFIXES,
     check_units,
     clean_mesh_kept,
+    collada_frame,
+    collada_z_up,
     faces_subset,
     flatten_parts,
 )
@@ -122,7 +124,8 @@ def load_scene(
     Parameters
     ----------
     path
-        A PLY, OBJ, GLB, STL or DAE file in metres (ENU, z up), or a ``scene.json`` whose
+        A PLY, OBJ, GLB or STL file in metres (ENU, z up), a DAE in its own ``<unit>`` and
+        ``<up_axis>`` (as ``plan`` reads it), or a ``scene.json`` whose
         ``main_file`` (relative to it) is the model and ``transform_original_to_scene`` (4x4)
         takes it to metres.
     base_rgb
@@ -187,6 +190,9 @@ def load_scene(
     vertices = np.concatenate(verts)
     if transform is not None:
         vertices = trimesh.transform_points(vertices, transform)
+    elif suffix == ".dae":  # a DAE given alone: in its own unit and up axis, as plan reads it
+        unit_m, up = collada_frame(model)
+        vertices = collada_z_up(vertices, up, model) * unit_m
     if not np.isfinite(vertices).all():
         raise MeshError(f"{model}: vertices with NaN or infinite coordinates; repair the mesh")
     mesh, kept = clean_mesh_kept(vertices, np.concatenate(faces), str(model), MESH_TOLERANCES)
