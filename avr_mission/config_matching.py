@@ -24,11 +24,17 @@ from avr_mission.errors import ConfigError
 class MatchingConfig:
     """``[matching]``: the view graph (which photos SIFT can match) and its rule."""
 
-    max_angle_deg: float = 30.0
+    max_angle_deg: float = 45.0
     """Two photos link only where the surface they share is tilted differently in the two
-    images by no more than this, degrees (its mean normal in the two camera frames; gas-station
-    pairs: 3 in 4 keep 30 inliers up to 40 deg; the village plan's pairs: 0.78 of those at
-    10-20 deg register a two-view geometry, 0.53 at 20-30, 0.20 at 30-45)."""
+    images by no more than this, degrees (its mean normal in the two camera frames). Judged
+    with the frame test below, on the pairs ``reconstruct`` tried on the two shared scenes
+    (docs/matching.md, 2026-12-24): of the pairs sharing at least 0.06 of the frame, 0.74
+    (truss bridge) and 0.77 (gas station) registered a two-view geometry at 30-45 deg, 0.54
+    and 0.90 at 45-60 (a second truss plan: 0.72, 0.71); and at 30 the view graph split the gas
+    station's plan in two (45 of its 128 photos in the main component where the mapper made
+    one model of 116). Without the frame
+    test it was 30: the village plan's pairs 0.53 at 20-30, 0.20 at 30-45 (gas-station pairs
+    of tools/match_limits.py: 3 in 4 keep 30 inliers up to 40 deg)."""
     max_distance_ratio: float = 2.0
     """... and where the farther photo is no more than this many times as far from it (depth
     along the optical axis; gas station: 11 in 12 pairs at 2, 7 in 12 at 2.5; village plan:
@@ -38,6 +44,25 @@ class MatchingConfig:
     other (solid-angle weighted). The village plan's pairs within the angle and ratio limits:
     0.11 register below 0.02, 0.91 at 0.02-0.05, 0.89 at 0.05-0.1 (the gas-station sideways pairs,
     walls against sky, needed 0.55 for 3 in 4 at 30 inliers: a bound, not the limit)."""
+    min_frame_share: float = 0.06
+    """... and where the surface both see, each face within ``max_incidence_deg`` of its
+    normal in both photos, fills at least this share of each photo's frame (solid angle; the
+    smaller of the two). A low view of a small structure holds it in a corner of the frame,
+    the rest sky and grazing ground: its share of what the other photo sees is high, its
+    matchable content is not. The pairs ``reconstruct`` tried among the photos of ``plan`` on
+    the two shared scenes (missions/demo.toml, B = 150, flown with ``fly --sitl``, 800 x 600,
+    2026-12-24; truss bridge 616 pairs, gas station 903, tilt <= 30 deg): 0.24 and 0.55
+    registered a two-view geometry (15 inliers) at 0.02-0.05 of the frame, 0.61 and 0.84 at
+    0.05-0.1, 0.82 and 0.94 at 0.1-0.15; the co-observed share alone did not tell them apart
+    (0.64 and 0.80 of the pairs above 0.6 registered). 0.06 is where the view graph's main
+    component came closest to the mapper's largest model on three of these reconstructions
+    (at most 15 % of the photos in one and not the other; 47 % without the frame test; 0.05:
+    27 %, 0.07: 19 %). 0 = no frame test."""
+    max_incidence_deg: float = 50.0
+    """The frame share counts a face only where each photo sees it within this angle of its
+    normal (grazing surface matches poorly). Of 50, 60, 70 and 90 deg on the same pairs, 50
+    parts them best: at 0.1-0.15 of the frame 0.82 (truss) and 0.94 (gas station) registered
+    at 50, 0.72 and 0.84 at 60, 0.57 and 0.64 at 70, 0.31 and 0.57 at 90."""
     min_links: int = 2
     """k: every photo should link to at least this many others (a weakly linked photo has
     fewer, and is the first to fail to register)."""
@@ -77,6 +102,10 @@ def check_matching(mc: MatchingConfig, src: str) -> None:
         raise bad("max_distance_ratio", "give a ratio >= 1")
     if not 0.0 <= mc.min_shared_share <= 1.0:
         raise bad("min_shared_share", "give a share in [0, 1]")
+    if not 0.0 <= mc.min_frame_share <= 1.0:
+        raise bad("min_frame_share", "give a share of the frame in [0, 1] (0 = no frame test)")
+    if not 0.0 < mc.max_incidence_deg <= 90.0:
+        raise bad("max_incidence_deg", "give an angle in (0, 90] degrees")
     if mc.min_links < 1:
         raise bad("min_links", "give at least 1")
     if mc.range_factor < 1.0:

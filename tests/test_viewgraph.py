@@ -211,3 +211,23 @@ def test_every_method_reports_its_view_graph_and_the_summary_shows_it() -> None:
         summary.print_summary(res, console)
         text = console.export_text()
         assert "view graph" in text and "predicted registration" in text
+
+
+def test_a_small_object_in_a_corner_of_the_frame_does_not_link() -> None:
+    """Two photos that both see all of a 1 m cube from 10 m share all of what they image
+    (co-observed share 1) but it fills under 1 % of their frames: no link at the measured
+    ``matching.min_frame_share``; the wall filling the frame from 6 m links."""
+    cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    cube.apply_translation((0.0, 0.0, 0.5))
+    index = SceneIndex(meshmod.prepare_proxy(cube, 0.25))
+    target = np.array([0.0, 0.0, 0.5])
+    views = []
+    for k, a in enumerate((0.0, 5.0)):
+        r = math.radians(a)
+        pos = target + 10.0 * np.array([math.sin(r), -math.cos(r), 0.0])
+        look = (target - pos) / np.linalg.norm(target - pos)
+        views.append(View(k, 0, tuple(float(v) for v in pos), tuple(float(v) for v in look)))
+    assert _graph(index, views, _cfg(min_frame_share=0.0)).links.nnz == 2
+    assert _graph(index, views, _cfg()).links.nnz == 0
+    close = [_facing_wall(0.0, vid=0), _facing_wall(0.5, vid=1)]
+    assert _graph(_wall_site(), close, _cfg()).links.nnz == 2

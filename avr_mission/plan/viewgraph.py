@@ -10,6 +10,11 @@ Two photos are *linked* here when
 - the shared surface tilts between the two images by no more than ``matching.max_angle_deg``
   (its mean normal in the two camera frames: two nadir photos of flat ground differ by a shift
   only) and its depths differ by no more than ``matching.max_distance_ratio``;
+- the surface both see within ``matching.max_incidence_deg`` of its normal (not grazing in
+  either photo) fills at least ``matching.min_frame_share`` of each photo's frame (its solid
+  angle over the frame's): SIFT needs matchable content in both images, not only a large share
+  of the little surface a photo holds (a low view of a small structure sees it in a corner of
+  the frame, the rest sky and grazing ground);
 - ``reconstruct`` tries the pair at all: one is among the other's ``recon.spatial_neighbors``
   nearest photos by position (spatial pairing).
 
@@ -157,6 +162,8 @@ def pair_limits(cfg: Config) -> dict[str, float]:
         "max_angle_deg": mc.max_angle_deg,
         "max_distance_ratio": mc.max_distance_ratio,
         "min_shared_share": mc.min_shared_share,
+        "min_frame_share": mc.min_frame_share,
+        "max_incidence_deg": mc.max_incidence_deg,
         "pairing_neighbors": float(pairing_neighbors(cfg)),
     }
 
@@ -172,15 +179,48 @@ def image_weights(
     centers: FloatArray,
     normals: FloatArray,
     positions: FloatArray,
+    max_incidence_deg: float = 90.0,
 ) -> sp.csc_matrix:
     """(k, n) float: the solid angle (sr) each seen face takes in each photo,
-    a cos(angle to its normal) / distance^2: the share of a photo's image a face fills."""
+    a cos(angle to its normal) / distance^2: the share of a photo's image a face fills.
+    ``max_incidence_deg`` < 90: only the faces seen within that angle of their normal (the
+    others weigh 0)."""
     coo = vis.tocoo()
     ray = centers[coo.row] - positions[coo.col]
     dist2 = np.maximum(np.einsum("ij,ij->i", ray, ray), 1e-9)
     cos = np.abs(np.einsum("ij,ij->i", ray, normals[coo.row])) / np.sqrt(dist2)
     w = areas[coo.row] * cos / dist2
+    if max_incidence_deg < 90.0:
+        w = np.where(cos >= math.cos(math.radians(max_incidence_deg)) - 1e-12, w, 0.0)
     return sp.csc_matrix((w, (coo.row, coo.col)), shape=vis.shape)
+
+
+def frame_solid_angle_sr(camera: CameraConfig) -> float:
+    """The solid angle of the camera's rectangular frame, sr (4 asin(sin(h/2) sin(v/2)))."""
+    h = math.radians(camera.hfov_deg) / 2.0
+    v = math.radians(camera.vfov_deg) / 2.0
+    return 4.0 * math.asin(math.sin(h) * math.sin(v))
+
+
+def frame_shares(
+    vis: sp.csr_matrix,
+    areas: FloatArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    positions: FloatArray,
+    r: IntArray,
+    c: IntArray,
+    cfg: Config,
+    area_scale: float = 1.0,
+) -> FloatArray:
+    """(p,) float: of the pairs (r, c), the smaller of the two shares of a photo's frame that
+    the surface both photos see within ``matching.max_incidence_deg`` of its normal fills
+    (solid angle over the frame's; ``area_scale``: the proxy's area over the sampled faces')."""
+    wi = image_weights(vis, areas, centers, normals, positions, cfg.matching.max_incidence_deg)
+    vi = sp.csc_matrix((wi > 0).astype(np.float64))
+    both = (wi.T @ vi).tocsr()  # [a, b]: solid angle in a of what both see well
+    frame = frame_solid_angle_sr(cfg.camera) / area_scale
+    return np.minimum(np.asarray(both[r, c]).ravel(), np.asarray(both[c, r]).ravel()) / frame
 
 
 def pair_geometry(
@@ -237,12 +277,16 @@ def links_of(
     positions: FloatArray,
     looks: FloatArray,
     cfg: Config,
+    area_scale: float = 1.0,
 ) -> tuple[sp.csr_matrix, FloatArray]:
     """The links between the photos whose visibility is ``vis`` (k faces x n photos).
 
     The shared share of a pair is the larger of the two shares "of what photo A images, the
     part photo B sees too" (each weighted by A's solid angle, so a close-up inside a far photo
     shares all of itself), as ``tools/match_limits.py`` measures it on rendered photos.
+
+    ``area_scale``: the proxy's whole area over that of the sampled faces in ``vis`` (the
+    frame share counts every face, sampled or not).
 
     Returns
     -------
@@ -264,6 +308,10 @@ def links_of(
     )
     ok = share >= mc.min_shared_share
     r, c, area = r[ok], c[ok], area[ok]
+    if mc.min_frame_share > 0.0 and len(r):
+        ok = frame_shares(vis, areas, centers, normals, positions, r, c, cfg, area_scale)
+        ok = ok >= mc.min_frame_share
+        r, c, area = r[ok], c[ok], area[ok]
     if len(r):
         angle, ratio = pair_geometry(v, areas, centers, normals, positions, looks, r, c, area)
         ok = (angle <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio)
@@ -368,7 +416,8 @@ def build(
     vis = _seen_cached(index, all_pos, all_look, cfg, faces, cache)
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
-    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg)
+    scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
+    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg, scale)
     _, labels = connected_components(links, directed=False)
     return ViewGraph(
         positions=all_pos,
