@@ -279,7 +279,9 @@ def table(
 def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matching: Any) -> Any:
     """The pairs ``reconstruct`` tried among a plan's photos (spatial pairing, as its config
     set it) with the view graph's measures (shared share, tilt, depth ratio) and the verified
-    inliers pycolmap stored (0: none): an (n, 6) array ``i, j, inliers, share, tilt, ratio``.
+    inliers pycolmap stored (0: none): an (n, 7) array ``i, j, inliers, share, tilt, ratio,
+    frame`` (frame: :func:`viewgraph.frame_shares`, the smaller share of the two frames that
+    what both see within ``matching.max_incidence_deg`` fills).
 
     The plan's own config is used but for ``matching`` (the limits being judged). Photos are
     matched to planned views by position (within 1 m of the prior position), so a
@@ -349,34 +351,45 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
         v, areas, centers, normals, pos, look, r[has], c[has], area[has]
     )
     y = np.array([inliers.get((int(a), int(b)), 0) for a, b in pairs])
-    return np.column_stack([r, c, y, share, tilt, ratio]), cfg
+    scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
+    frame = viewgraph.frame_shares(vis, areas, centers, normals, pos, r, c, cfg, scale)
+    return np.column_stack([r, c, y, share, tilt, ratio, frame]), cfg
 
 
 def plan_run_table(rows: Any, cfg: Any, need: int = 15) -> list[str]:
     """Markdown: the share of tried pairs with ``need`` inliers by each measure, the other two
     within the config's limits."""
     mc = cfg.matching
-    _, _, y, share, tilt, ratio = rows.T
+    _, _, y, share, tilt, ratio, frame = rows.T
     ok = y >= need
+    framed = frame >= mc.min_frame_share
     lines = [f"{len(rows)} pairs tried, {int(ok.sum())} with >= {need} verified inliers.", ""]
     for name, x, bins, other in (
         (
             "co-observed share",
             share,
             (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 1.01),
-            (tilt <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio),
+            (tilt <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio) & framed,
+        ),
+        (
+            f"frame share (faces within {mc.max_incidence_deg:g} deg)",
+            frame,
+            (0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.15, 0.2, 0.3, 0.45, 1.01),
+            (share >= mc.min_shared_share)
+            & (tilt <= mc.max_angle_deg)
+            & (ratio <= mc.max_distance_ratio),
         ),
         (
             "tilt deg",
             tilt,
             (0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 181.0),
-            (share >= mc.min_shared_share) & (ratio <= mc.max_distance_ratio),
+            (share >= mc.min_shared_share) & (ratio <= mc.max_distance_ratio) & framed,
         ),
         (
             "depth ratio",
             ratio,
             (1.0, 1.25, 1.5, 2.0, 3.0, 100.0),
-            (share >= mc.min_shared_share) & (tilt <= mc.max_angle_deg),
+            (share >= mc.min_shared_share) & (tilt <= mc.max_angle_deg) & framed,
         ),
     ):
         lines += [f"| {name} | pairs | registered a two-view geometry |", "|---|---:|---:|"]
@@ -386,7 +399,7 @@ def plan_run_table(rows: Any, cfg: Any, need: int = 15) -> list[str]:
             lines.append(f"| {lo:g} - {hi:g} | {int(m.sum())} | {frac} |")
         lines.append("")
     link = (share >= mc.min_shared_share) & (tilt <= mc.max_angle_deg)
-    link &= ratio <= mc.max_distance_ratio
+    link &= (ratio <= mc.max_distance_ratio) & framed
     lines.append(
         f"Predicted links: {int(link.sum())}, of which {ok[link].mean():.2f} registered; "
         f"predicted not linked: {int((~link).sum())}, of which {ok[~link].mean():.2f} did."
