@@ -2,6 +2,10 @@
 planning distance above the roof) and the next visit's close-ups of the walls share no link
 across the scale gap; the bridging views step the distance down until they do.
 
+The block stands on a ground patch in the reconstruction's proxy, as ``reconstruct``'s
+heightfield proxy has one: the view graph counts only the proxy's surface in a photo's frame
+(``matching.min_frame_share``), and the block's roof alone fills 4 % of a survey photo's.
+
 The reconstruction folder is written in the contract's layout, as ``tests/test_nextvisit.py``
 writes it (its helpers), from a block built in code.
 """
@@ -12,7 +16,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
+from avr_mission import scenes
 from avr_mission.cli import main
 from avr_mission.config import load_config
 from avr_mission.model import Plan, View
@@ -27,9 +33,19 @@ def _survey(height_m: float) -> list[View]:
     return views
 
 
+def _building_on_ground() -> trimesh.Trimesh:
+    """The 12 x 8 x 6 m block on a 40 x 40 m ground patch (its top face at z = 0)."""
+    ground = scenes.grid_box(
+        (40.0, 40.0, 0.2), 2.0, trimesh.transformations.translation_matrix((0, 0, -0.1))
+    )
+    ground.update_faces(ground.face_normals[:, 2] > 0.5)
+    ground.remove_unreferenced_vertices()
+    return trimesh.util.concatenate([ground, _building()])
+
+
 def _next(tmp: Path, bridge: bool) -> tuple[Plan, list[View]]:
     tmp.mkdir(parents=True)
-    mesh = _building()
+    mesh = _building_on_ground()
     cfg_path = _config(
         tmp, f"[next]\nview_budget = 60\n[matching]\nbridge = {str(bridge).lower()}\n"
     )
