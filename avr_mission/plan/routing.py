@@ -335,6 +335,11 @@ def _cached_site_lattice(
     return lattice
 
 
+LOCAL_LEGS_BEFORE_FINE_SITE = 3
+"""Legs the site lattice cannot route that get a fine lattice of their own (around their two
+stops) before the fine lattice of the whole site is built and shared by every later one."""
+
+
 class _Router:
     """Re-routes unsafe legs; the site-wide lattice is built once, on first need."""
 
@@ -343,6 +348,8 @@ class _Router:
     ) -> None:
         self.index, self.stops, self.limits, self.tol = index, stops, limits, tol
         self._site: _Lattice | None = None
+        self._local_legs = 0
+        """Legs routed on a lattice of their own so far (see :meth:`_local_route`)."""
 
     def _site_lattice(self) -> _Lattice:
         if self._site is None:
@@ -381,6 +388,16 @@ class _Router:
             self.limits.clearance_m / 2.0, (s_volume / self.tol.lattice_max_nodes) ** (1 / 3)
         )
         if g_fine <= 0.75 * site.g:
+            # the first few such legs on a lattice around their own stops, as a lone leg among
+            # bridging views needs no whole-site lattice (12.3 s on the 200k-face gas station
+            # for one 1.5 m leg by the pumps); the shared one once more legs need it, or when
+            # the small one finds no way
+            if self._local_legs < LOCAL_LEGS_BEFORE_FINE_SITE:
+                self._local_legs += 1
+                own = _Lattice(self.index, lo, hi, g, self.limits)
+                via = own.route(self.index, a, b, self.limits, self.tol)
+                if via is not None:
+                    return via
             fine = _cached_site_lattice(self.index, s_lo, s_hi, self.limits, self.tol, g_fine)
             return fine.route(self.index, a, b, self.limits, self.tol)
         return _Lattice(self.index, lo, hi, g, self.limits).route(
