@@ -146,17 +146,20 @@ class ReconConfig:
     not a surface)."""
     frontier_min_voxels: int = 8
     """Unknown pockets of fewer voxels than this are holes of the depth maps, taken as free."""
-    mapper: Literal["auto", "incremental", "global"] = "incremental"
+    mapper: Literal["auto", "incremental", "global"] = "auto"
     """Structure from motion's mapper: ``incremental`` (COLMAP's, photo by photo; with
     ``--from`` it starts from the earlier model), ``global`` (GLOMAP, ``pycolmap.global_mapping``:
     rotation averaging and global positioning of every photo at once, then bundle
     adjustment; maps every photo each time) or ``auto``: global first, and the incremental
-    mapper instead when the global one registers fewer than ``global_min_registered_share`` of
-    the photos in its largest model or makes more than one model. ``report.json``'s
-    ``mapper`` says which ran, with what each registered. Incremental is the default: on
-    ``tools/bench_recon.py``'s 150 photos both registered 150 with the same accuracy and
-    neither was clearly faster (global 72 s against 54 s in one run, 90 s against 104 s in
-    another, under load), and only the incremental mapper starts from the earlier model."""
+    mapper too when the global one registers fewer than ``global_min_registered_share`` of
+    the photos in its largest model or makes more than one model; then the models of the
+    mapper whose largest model holds more photos are kept. ``report.json``'s ``mapper`` says
+    which ran, with what each registered. ``auto`` is the default: on the demo's visit 2 (191
+    photos) the global mapper put 191 in one model in 21.8 s where the incremental one, from
+    visit 1's model, put 183 (reconstruct 154 s against 199 s); on the shared truss bridge
+    and gas station (docs/matching.md) it made one model of 109 / 110 and 152 / 152 where the
+    incremental mapper made two; on ``tools/bench_recon.py``'s 150 photos both registered
+    150 with the same accuracy."""
     global_min_registered_share: float = 0.95
     """``mapper = "auto"``: the global mapper's model is kept when its largest model registers
     at least this share of the photos (and it makes one model)."""

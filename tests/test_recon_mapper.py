@@ -23,7 +23,11 @@ class _Model:
 
 
 def _run(
-    monkeypatch: pytest.MonkeyPatch, mapper: str, global_sizes: list[int], n_photos: int = 100
+    monkeypatch: pytest.MonkeyPatch,
+    mapper: str,
+    global_sizes: list[int],
+    n_photos: int = 100,
+    incremental_size: int | None = None,
 ) -> tuple[dict, list[str]]:
     ran: list[str] = []
 
@@ -33,15 +37,13 @@ def _run(
 
     def fake_incremental(*args: object) -> dict:
         ran.append("incremental")
-        return {0: _Model(n_photos)}
+        return {0: _Model(n_photos if incremental_size is None else incremental_size)}
 
     monkeypatch.setattr(sfm, "global_models", fake_global)
     monkeypatch.setattr(sfm, "incremental_models", fake_incremental)
     rc = dataclasses.replace(config_from_dict({}, source="<t>").recon, mapper=mapper)
     models, info = sfm.run_mapper(Path("db"), Path("img"), n_photos, Path("work"), rc)
-    assert info["mapper"] == ran[-1] and len(models) == (
-        len(global_sizes) if ran[-1] == "global" else 1
-    )
+    assert len(models) == (len(global_sizes) if info["mapper"] == "global" else 1)
     return info, ran
 
 
@@ -61,8 +63,24 @@ def test_auto_falls_back_to_the_incremental_mapper(
 ) -> None:
     info, ran = _run(monkeypatch, "auto", sizes)
     assert ran == ["global", "incremental"] and why in info["why"]
+    assert info["mapper"] == "incremental"
     assert info["global_registered"] == sizes[0] and info["incremental_registered"] == 100
     assert info["global_models"] == len(sizes) and info["incremental_models"] == 1
+
+
+def test_auto_keeps_the_global_model_where_the_incremental_mapper_does_worse(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the demo's visit 2 (183 / 191 photos incrementally): neither mapper reaches the share,
+    # and the one whose largest model holds more photos is kept
+    info, ran = _run(monkeypatch, "auto", [90], incremental_size=85)
+    assert ran == ["global", "incremental"] and info["mapper"] == "global"
+    assert (
+        "registered 90 of 100" in info["why"]
+        and "incremental mapper's largest holds 85" in (info["why"])
+    )
+    info, ran = _run(monkeypatch, "auto", [60, 30], incremental_size=60)
+    assert info["mapper"] == "incremental"  # a tie: one model is kept over two
 
 
 def test_an_explicit_mapper_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -352,11 +352,20 @@ def run_mapper(
     if cfg.mapper == "incremental" or info["why"]:
         if info["why"]:
             log.info("%s: the incremental mapper instead", info["why"])
+        global_kept = models
         t0 = time.perf_counter()
         models = incremental_models(db_path, image_root, work / "incremental", cfg, earlier_model)
         info["times_s"]["incremental"] = round(time.perf_counter() - t0, 3)
         info.update(mapper="incremental", incremental_registered=_largest(models))
         info["incremental_models"] = len(models)
+        if info["why"] and _largest(global_kept) > _largest(models):
+            info["why"] += (
+                f"; the global model kept, as the incremental mapper's largest holds "
+                f"{_largest(models)}"
+            )
+            log.info("the global mapper's models kept: %s", info["why"])
+            models = global_kept
+            info["mapper"] = "global"
     return models, info
 
 
