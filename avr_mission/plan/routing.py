@@ -306,6 +306,31 @@ def _lattice_box(
     return lo, hi
 
 
+LEG_BOX_MARGIN_M = 3.0
+"""A leg's own lattice (:meth:`_Router._local_route`) extends this far, plus two clearances
+and the leg's length, beyond its two stops: the way round a pump or a pillar, not over the
+site (the site lattice's box reaches the proxy's top and 20 m beyond the stops; around one
+1.5 m leg by the gas station's pumps that was 150,000 lattice points, 12 s of distance
+queries). Where no way is found in it, the fine lattice of the whole site is searched."""
+
+
+def _leg_box(
+    a: FloatArray, b: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+) -> tuple[FloatArray, FloatArray]:
+    """The box of a leg's own lattice: its stops grown by :data:`LEG_BOX_MARGIN_M`, two
+    clearances and its length, within the altitude band and the fence's bounds."""
+    margin = LEG_BOX_MARGIN_M + 2.0 * limits.clearance_m + float(np.linalg.norm(b - a))
+    lo = np.minimum(a, b) - margin
+    hi = np.maximum(a, b) + margin
+    lo[2] = max(limits.min_alt_m + tol.band_margin_m, lo[2])
+    hi[2] = min(limits.max_alt_m - tol.band_margin_m, hi[2])
+    if limits.fence is not None:
+        fx0, fy0, fx1, fy1 = limits.fence.bounds
+        lo[:2] = np.maximum(lo[:2], [fx0, fy0])
+        hi[:2] = np.minimum(hi[:2], [fx1, fy1])
+    return lo, hi
+
+
 def _cached_site_lattice(
     index: SceneIndex,
     lo: FloatArray,
@@ -394,7 +419,13 @@ class _Router:
             # the small one finds no way
             if self._local_legs < LOCAL_LEGS_BEFORE_FINE_SITE:
                 self._local_legs += 1
-                own = _Lattice(self.index, lo, hi, g, self.limits)
+                o_lo, o_hi = _leg_box(a, b, self.limits, self.tol)
+                o_volume = float(np.prod(np.maximum(o_hi - o_lo, 1e-6)))
+                o_g = max(
+                    self.limits.clearance_m / 2.0,
+                    (o_volume / self.tol.lattice_max_nodes) ** (1 / 3),
+                )
+                own = _Lattice(self.index, o_lo, o_hi, o_g, self.limits)
                 via = own.route(self.index, a, b, self.limits, self.tol)
                 if via is not None:
                     return via
