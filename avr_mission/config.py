@@ -491,6 +491,8 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"{src}: recon.sift_first_octave must be -1, 0 or 1")
     if not 0.0 < rc.min_registered_fraction <= 1.0:
         raise ConfigError(f"{src}: recon.min_registered_fraction must be in (0, 1]")
+    if not 0.0 <= rc.dense_min_frame_share <= 1.0:
+        raise ConfigError(f"{src}: recon.dense_min_frame_share must be in [0, 1] (0: off)")
     if not 0.0 < rc.global_min_registered_share <= 1.0:
         raise ConfigError(f"{src}: recon.global_min_registered_share must be in (0, 1]")
     if not 5 <= rc.poisson_depth <= 14 or rc.normal_neighbors < 3:

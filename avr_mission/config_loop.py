@@ -98,7 +98,13 @@ class ReconConfig:
     dense_partners: int = 3
     """Partner photos per photo for stereo (each pair is rectified and matched), 1-6."""
     dense_min_shared_points: int = 20
-    """A partner must share at least this many sparse points with the photo."""
+    """A partner must share at least this many sparse points with the photo, or see enough
+    of them (``dense_min_frame_share``)."""
+    dense_min_frame_share: float = 0.5
+    """... or at least this share of the photo's sparse points must lie in front of the
+    partner and project into its frame (0 turns this off): a photo of little texture has few
+    matched points but overlaps its neighbours all the same (13 of the 30 photos of ours on
+    the benchmark's gas station that had no partner by shared points found one so)."""
     dense_baseline_ratio: tuple[float, float] = (0.04, 0.8)
     """A partner's baseline over the photo's median sparse depth must lie in this range: a
     shorter one measures depth poorly, a longer one sees the surface too differently."""

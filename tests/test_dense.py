@@ -238,7 +238,8 @@ def test_a_photo_without_a_partner_has_no_depth_map_and_the_report_counts_it(
 ) -> None:
     copy = Path(shutil.copytree(dense.recon, tmp_path / "recon"))
     shutil.rmtree(copy / "dense" / "stereo")
-    cfg = _config(dense_min_shared_points=10**6)  # no pair shares that many points
+    # no pair shares that many points, and the frame test is off
+    cfg = _config(dense_min_shared_points=10**6, dense_min_frame_share=0.0)
     result = reconstruct(dense.visits, copy, cfg, resume=True)
     d = result.report["dense"]
     assert d["depth_maps"] == 0 and d["images_without_partner"] == d["images"] > 0
@@ -258,6 +259,7 @@ def test_partners_share_points_and_respect_the_baseline_ratio(dense: Dense) -> N
         for j in ps:
             ratio = np.linalg.norm(views[j].centre - views[i].centre) / z
             assert rc.dense_baseline_ratio[0] <= ratio <= rc.dense_baseline_ratio[1]
+            assert dm.rectify(views[i], views[j]) is not None
 
 
 def test_ctrl_c_in_the_dense_step_leaves_the_sparse_model_and_resume_finishes(

@@ -3,8 +3,10 @@
 For every registered photo of the undistorted model (PINHOLE cameras, poses in ENU metres):
 
 1. :func:`choose_partners` — up to ``recon.dense_partners`` photos that share sparse points
-   with it, at a baseline-to-depth ratio in ``recon.dense_baseline_ratio`` and an optical axis
-   within ``recon.dense_max_view_angle_deg``; most shared points first.
+   with it (or see ``recon.dense_min_frame_share`` of its points in their frame), at a
+   baseline-to-depth ratio in ``recon.dense_baseline_ratio`` and an optical axis within
+   ``recon.dense_max_view_angle_deg``, that :func:`rectify` can rectify with it; most shared
+   points first.
 2. :func:`pair_depth` — both photos rectified by one common rotation whose x axis is the
    baseline (so a mostly vertical baseline, where ``cv2.stereoRectify`` gives vertical stereo,
    is horizontal stereo here: the images are turned by the homographies, by 90 deg where the
@@ -117,7 +119,12 @@ def choose_partners(
             z_m = float(np.median(depth))
             for j, u in views.items():
                 n = shared.get((min(i, j), max(i, j)), 0)
-                if j == i or n < cfg.dense_min_shared_points:
+                if j == i:
+                    continue
+                if n < cfg.dense_min_shared_points and not (
+                    cfg.dense_min_frame_share > 0
+                    and frame_share(pts, u) >= cfg.dense_min_frame_share
+                ):
                     continue
                 base = u.centre - v.centre
                 ratio = float(np.linalg.norm(base)) / z_m
@@ -126,10 +133,28 @@ def choose_partners(
                 # a baseline along the optical axis gives no parallax at the image centre
                 if abs(float(v.R[2] @ base)) > 0.7 * float(np.linalg.norm(base)):
                     continue
+                # and a pair that cannot be rectified gives no depth at all: without this
+                # test, 33 of the 151 photos of ours on the benchmark's gas station kept only
+                # such partners (70 pairs, each turned too far to rectify) and had no map
+                if rectify(v, u) is None:
+                    continue
                 ranked.append((n, j))
         ranked.sort(reverse=True)
         partners[i] = [j for _, j in ranked[: cfg.dense_partners]]
     return partners
+
+
+def frame_share(points: FloatArray, view: View) -> float:
+    """The share of ``points`` (n, 3 ENU) in front of ``view`` that project into its frame."""
+    if len(points) == 0:
+        return 0.0
+    cam = points @ view.R.T + view.t
+    front = cam[:, 2] > 0
+    uv = cam[front] @ view.K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    w, h = view.size_px
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return float(inside.sum()) / len(points)
 
 
 @dataclass(frozen=True)
