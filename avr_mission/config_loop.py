@@ -152,7 +152,7 @@ class ReconConfig:
     not a surface)."""
     frontier_min_voxels: int = 8
     """Unknown pockets of fewer voxels than this are holes of the depth maps, taken as free."""
-    mapper: Literal["auto", "incremental", "global"] = "auto"
+    mapper: Literal["auto", "incremental", "global"] = "incremental"
     """Structure from motion's mapper: ``incremental`` (COLMAP's, photo by photo; with
     ``--from`` it starts from the earlier model), ``global`` (GLOMAP, ``pycolmap.global_mapping``:
     rotation averaging and global positioning of every photo at once, then bundle
@@ -160,12 +160,14 @@ class ReconConfig:
     mapper too when the global one registers fewer than ``global_min_registered_share`` of
     the photos in its largest model or makes more than one model; then the models of the
     mapper whose largest model holds more photos are kept. ``report.json``'s ``mapper`` says
-    which ran, with what each registered. ``auto`` is the default: on the demo's visit 2 (191
-    photos) the global mapper put 191 in one model in 21.8 s where the incremental one, from
-    visit 1's model, put 183 (reconstruct 154 s against 199 s); on the shared truss bridge
-    and gas station (docs/matching.md) it made one model of 109 / 110 and 152 / 152 where the
-    incremental mapper made two; on ``tools/bench_recon.py``'s 150 photos both registered
-    150 with the same accuracy."""
+    which ran, with what each registered. Incremental is the default: the global mapper
+    registers more photos in one model (the demo's visit 2: 191 / 191 against 183 / 191; the
+    shared truss and gas station: one model where the incremental mapper made two), but it
+    does not always place them right: in three demo runs with ``auto`` its visit-3 model sat
+    0.77, 2.0 and 13.2 m RMS off the logged positions (one visit-2 model 1.85 m, with 47 %
+    precision), and the benchmark's uniform grid on the gas station 6.3 m, where the
+    incremental mapper's models sit 0.14-0.23 m off. ``auto`` counts photos, not agreement
+    with the pose priors, so it is not the default until it does."""
     global_min_registered_share: float = 0.95
     """``mapper = "auto"``: the global mapper's model is kept when its largest model registers
     at least this share of the photos (and it makes one model)."""
