@@ -292,18 +292,35 @@ def _lattice_box(
     if whole_site:
         points = np.concatenate([points, index.bounds_m])
     lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
+    hi[2] = max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2])
+    if whole_site and limits.fence is not None:
+        # the whole fenced area: a detour may have to go around its shape
+        fx0, fy0, fx1, fy1 = limits.fence.bounds
+        lo[:2], hi[:2] = (fx0, fy0), (fx1, fy1)
+    return _in_band_and_fence(lo, hi, limits, tol)
+
+
+def _in_band_and_fence(
+    lo: FloatArray, hi: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+) -> tuple[FloatArray, FloatArray]:
+    """The box ``lo``-``hi`` cut to the altitude band (``band_margin_m`` inside it) and to
+    the fence's bounds."""
     lo[2] = max(limits.min_alt_m + tol.band_margin_m, lo[2])
-    hi[2] = min(
-        limits.max_alt_m - tol.band_margin_m, max(float(index.bounds_m[1, 2]) + 3.0 * c, hi[2])
-    )
+    hi[2] = min(limits.max_alt_m - tol.band_margin_m, hi[2])
     if limits.fence is not None:
         fx0, fy0, fx1, fy1 = limits.fence.bounds
-        if whole_site:  # the whole fenced area: a detour may have to go around its shape
-            lo[:2], hi[:2] = (fx0, fy0), (fx1, fy1)
-        else:
-            lo[:2] = np.maximum(lo[:2], [fx0, fy0])
-            hi[:2] = np.minimum(hi[:2], [fx1, fy1])
+        lo[:2] = np.maximum(lo[:2], [fx0, fy0])
+        hi[:2] = np.minimum(hi[:2], [fx1, fy1])
     return lo, hi
+
+
+def _fine_spacing(
+    lo: FloatArray, hi: FloatArray, limits: SafetyLimits, tol: RoutingTolerances
+) -> float:
+    """The finest lattice spacing over the box that keeps ``lattice_max_nodes``: half a
+    clearance at the least."""
+    volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
+    return max(limits.clearance_m / 2.0, (volume / tol.lattice_max_nodes) ** (1 / 3))
 
 
 LEG_BOX_MARGIN_M = 3.0
@@ -320,15 +337,7 @@ def _leg_box(
     """The box of a leg's own lattice: its stops grown by :data:`LEG_BOX_MARGIN_M`, two
     clearances and its length, within the altitude band and the fence's bounds."""
     margin = LEG_BOX_MARGIN_M + 2.0 * limits.clearance_m + float(np.linalg.norm(b - a))
-    lo = np.minimum(a, b) - margin
-    hi = np.maximum(a, b) + margin
-    lo[2] = max(limits.min_alt_m + tol.band_margin_m, lo[2])
-    hi[2] = min(limits.max_alt_m - tol.band_margin_m, hi[2])
-    if limits.fence is not None:
-        fx0, fy0, fx1, fy1 = limits.fence.bounds
-        lo[:2] = np.maximum(lo[:2], [fx0, fy0])
-        hi[:2] = np.minimum(hi[:2], [fx1, fy1])
-    return lo, hi
+    return _in_band_and_fence(np.minimum(a, b) - margin, np.maximum(a, b) + margin, limits, tol)
 
 
 def _cached_site_lattice(
@@ -399,8 +408,7 @@ class _Router:
     def _local_route(self, a: FloatArray, b: FloatArray) -> list[FloatArray] | None:
         """A finer lattice around the two stops (narrow passages the site lattice misses)."""
         lo, hi = _lattice_box(self.index, np.array([a, b]), False, self.limits, self.tol)
-        volume = float(np.prod(np.maximum(hi - lo, 1e-6)))
-        g = max(self.limits.clearance_m / 2.0, (volume / self.tol.lattice_max_nodes) ** (1 / 3))
+        g = _fine_spacing(lo, hi, self.limits, self.tol)
         site = self._site_lattice()
         if g >= site.g:
             return None
@@ -408,10 +416,7 @@ class _Router:
         # by every leg (views under decks and canopies need many such detours); the stops
         # join it by safe segments like any other lattice
         s_lo, s_hi = site.points.min(axis=0), site.points.max(axis=0)
-        s_volume = float(np.prod(np.maximum(s_hi - s_lo, 1e-6)))
-        g_fine = max(
-            self.limits.clearance_m / 2.0, (s_volume / self.tol.lattice_max_nodes) ** (1 / 3)
-        )
+        g_fine = _fine_spacing(s_lo, s_hi, self.limits, self.tol)
         if g_fine <= 0.75 * site.g:
             # the first few such legs on a lattice around their own stops, as a lone leg among
             # bridging views needs no whole-site lattice (12.3 s on the 200k-face gas station
@@ -420,11 +425,7 @@ class _Router:
             if self._local_legs < LOCAL_LEGS_BEFORE_FINE_SITE:
                 self._local_legs += 1
                 o_lo, o_hi = _leg_box(a, b, self.limits, self.tol)
-                o_volume = float(np.prod(np.maximum(o_hi - o_lo, 1e-6)))
-                o_g = max(
-                    self.limits.clearance_m / 2.0,
-                    (o_volume / self.tol.lattice_max_nodes) ** (1 / 3),
-                )
+                o_g = _fine_spacing(o_lo, o_hi, self.limits, self.tol)
                 own = _Lattice(self.index, o_lo, o_hi, o_g, self.limits)
                 via = own.route(self.index, a, b, self.limits, self.tol)
                 if via is not None:
