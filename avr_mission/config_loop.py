@@ -117,6 +117,10 @@ class ReconConfig:
     """SGBM matching block size (odd, pixels)."""
     sgbm_uniqueness_pct: int = 10
     """SGBM uniqueness margin (percent): the best cost must beat the second best by this."""
+    sgbm_plane_prior: bool = True
+    """Before SGBM, warp the partner along its rows onto the dominant plane of the photo's
+    sparse points, so SGBM matches what lies off that plane over a narrow range: a surface
+    seen obliquely or from a wide baseline keeps its shape between the two photos."""
     dense_max_depth_error: float = 0.01
     """Geometric consistency: a depth agrees with another photo's depth map when they differ
     by less than this share of the depth (relative, 0.01 = 1 %)."""

@@ -327,3 +327,79 @@ def test_dense_settings_are_checked() -> None:
 
     with pytest.raises(ConfigError, match=r"recon\.dense_max_disparities"):
         dense_step.check_config(ReconConfig(dense_max_disparities=100))
+
+
+def _photo_of_ground(view: dm.View, texture: np.ndarray, half_m: float) -> np.ndarray:
+    """The photo ``view`` takes of the textured ground z = 0 (``texture`` over +-half_m)."""
+    import cv2
+
+    s = texture.shape[0]
+    to_world = np.array([[2 * half_m / s, 0, -half_m], [0, 2 * half_m / s, -half_m], [0, 0, 1]])
+    H = view.K @ np.column_stack([view.R[:, 0], view.R[:, 1], view.t]) @ to_world
+    return cv2.warpPerspective(texture, H, view.size_px, flags=cv2.INTER_LINEAR)
+
+
+def _ground_depth(view: dm.View) -> np.ndarray:
+    """The true depth (camera z) of every pixel of ``view`` on the ground z = 0."""
+    w, h = view.size_px
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.linalg.inv(view.K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    world = view.R.T @ rays  # ray directions in ENU for depth 1
+    with np.errstate(divide="ignore"):
+        s = -view.centre[2] / world[2]
+    return np.where(np.isfinite(s) & (s > 0), s, 0.0).reshape(h, w)
+
+
+def test_the_plane_prior_matches_ground_seen_obliquely_from_a_wide_baseline() -> None:
+    """A close oblique photo of the ground and a partner 3.5 m aside, both turned towards
+    the same spot (the AVR plan's neighbours: B / Z about 0.35, 20 deg apart): the ground's
+    disparity runs over hundreds of pixels and its texture is sheared between the photos.
+    With the photo's plane (from its sparse points) SGBM matches what is left off the plane,
+    and gives the true depth over more of the photo than the search of the whole range."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    noise = rng.random((1024, 1024)).astype(np.float32)
+    texture = sum(cv2.resize(cv2.resize(noise, (n, n)), (1024, 1024)) for n in (32, 128, 512))
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    target = np.array([0.0, 8.0, 0.0])
+    ref = _view(
+        np.array([0.0, 0.0, 4.0]), target - np.array([0.0, 0.0, 4.0]), np.array([0, 0, 1.0])
+    )
+    src_c = np.array([3.5, 0.5, 4.0])
+    src = _view(src_c, np.array([0.5, 8.0, 0.0]) - src_c, np.array([0, 0, 1.0]))
+    gray_ref = _photo_of_ground(ref, texture, 25.0)
+    gray_src = _photo_of_ground(src, texture, 25.0)
+    # the photo's sparse points: on the ground, where both photos see it
+    truth = _ground_depth(ref)
+    ys, xs = np.nonzero(truth > 0)
+    pick = rng.choice(len(xs), 400, replace=False)
+    rays = np.linalg.inv(ref.K) @ np.stack([xs[pick], ys[pick], np.ones(400)])
+    points = (ref.R.T @ (rays * truth[ys[pick], xs[pick]])).T + ref.centre
+    points = points[np.abs(points[:, 0]) < 20]
+    seen = (points @ src.R.T + src.t)[:, 2] > 0
+    points = points[seen]
+    normal = dm.photo_plane(ref, points)
+    assert normal is not None
+    # n . X = 1 in the photo's frame: the ground through the camera 4 m above it
+    cam = points @ ref.R.T + ref.t
+    assert np.allclose(cam @ normal, 1.0, atol=1e-6)
+    rect = dm.rectify(ref, src)
+    assert rect is not None
+    plane = dm.disparity_plane(rect, ref, normal, points)
+    assert plane is not None and np.abs(plane.residuals).max() < 1e-6
+
+    cfg = config_from_dict({}, source="<test>").recon
+    both = dm.pair_depth(ref, src, gray_ref, gray_src, points, cfg, normal)
+    whole = dm.pair_depth(ref, src, gray_ref, gray_src, points, cfg)
+    assert both is not None and whole is not None
+    on_ground = truth > 0
+
+    def good(depth: np.ndarray) -> float:
+        ok = (depth > 0) & on_ground
+        err = np.abs(depth[ok] - truth[ok]) / truth[ok]
+        return float(np.sum(err < 0.01)) / float(on_ground.sum())
+
+    print(f"within 1 %: plane prior {good(both):.3f}, whole range {good(whole):.3f}")
+    assert good(both) > 0.5
+    assert good(both) > good(whole) + 0.05

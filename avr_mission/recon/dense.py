@@ -198,8 +198,9 @@ def cpu_depth_maps(
         if path.is_file():
             return i, dm.read_colmap_array(path), True
         depths = []
+        normal = dm.photo_plane(views[i], seen[i]) if rc.sgbm_plane_prior else None
         for j in partners[i]:
-            d = dm.pair_depth(views[i], views[j], image(i), image(j), seen[i], rc)
+            d = dm.pair_depth(views[i], views[j], image(i), image(j), seen[i], rc, normal)
             if d is not None:
                 depths.append(d)
         if not depths:

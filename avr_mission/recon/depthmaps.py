@@ -12,7 +12,10 @@ For every registered photo of the undistorted model (PINHOLE cameras, poses in E
    is horizontal stereo here: the images are turned by the homographies, by 90 deg where the
    baseline runs along the image's y axis), OpenCV's SGBM over the disparity range of the
    photo's sparse depths (f B / Z), with its left-right check (``disp12MaxDiff``) and speckle
-   filter; the disparities back to depth along each pixel's ray of the photo.
+   filter; the disparities back to depth along each pixel's ray of the photo. With
+   ``recon.sgbm_plane_prior`` the partner is first warped along its rows onto the photo's
+   dominant plane (:func:`photo_plane`, RANSAC over its sparse points), and SGBM searches only
+   the disparities left off that plane (:func:`disparity_plane`, :func:`residual_range`).
 3. The depths of the partners are joined per pixel (median) into the photo's *photometric*
    map; :func:`consistent_depth` then keeps a depth only where at least
    ``recon.dense_min_agreeing_views`` other photos' maps agree with it (depth within
@@ -200,13 +203,9 @@ def rectify(ref: View, src: View, max_grow: float = 2.5) -> Rectified | None:
     return Rectified(R_rect, K_rect, size, H_ref, H_src, base)
 
 
-def disparity_range(
-    rect: Rectified, ref: View, points: FloatArray, max_disparities: int
-) -> tuple[int, int] | None:
-    """(minDisparity, numDisparities) covering f B / Z of the photo's sparse points (5 % and
-    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16, the range inside the
-    rectified photo's width (SGBM matches pixel x against x - d; a range past the width has
-    no overlap to match, and OpenCV's buffers go negative); None without points or room."""
+def disparity_bounds(rect: Rectified, ref: View, points: FloatArray) -> tuple[float, float] | None:
+    """(lowest, highest) disparity of the photo's sparse points, f B / Z at their 95 % and
+    5 % depth quantiles, with a 25 % margin; None without points in front."""
     if len(points) == 0:
         return None
     z = ((points - ref.centre) @ rect.R_rect.T)[:, 2]
@@ -214,14 +213,123 @@ def disparity_range(
     if len(z) == 0:
         return None
     fb = rect.K_rect[0, 0] * rect.baseline_m
-    d_lo = fb / np.percentile(z, 95) * 0.75
-    d_hi = fb / np.percentile(z, 5) * 1.25
+    return float(fb / np.percentile(z, 95) * 0.75), float(fb / np.percentile(z, 5) * 1.25)
+
+
+def disparity_range(
+    rect: Rectified, ref: View, points: FloatArray, max_disparities: int
+) -> tuple[int, int] | None:
+    """(minDisparity, numDisparities) covering f B / Z of the photo's sparse points (5 % and
+    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16, the range inside the
+    rectified photo's width (SGBM matches pixel x against x - d; a range past the width has
+    no overlap to match, and OpenCV's buffers go negative); None without points or room."""
+    bounds = disparity_bounds(rect, ref, points)
+    if bounds is None:
+        return None
+    d_lo, d_hi = bounds
     num = int(np.ceil((d_hi - d_lo) / 16.0)) * 16
     lo = int(np.floor(d_lo))
     if num > max_disparities:
         lo = max(0, int((d_lo + d_hi) / 2) - max_disparities // 2)
         num = max_disparities
     num = min(max(16, num), (rect.size_px[0] - 1 - lo) // 16 * 16)
+    return (lo, num) if num >= 16 else None
+
+
+@dataclass(frozen=True)
+class DisparityPlane:
+    """The disparity ``d = a x + b y + c`` of a plane over the rectified photo (pixels): in
+    a rectified pair every plane's disparity is affine in the pixel."""
+
+    a: float
+    b: float
+    c: float
+    residuals: FloatArray
+    """The sparse points' disparities off the plane, in the warped partner's pixels."""
+    median_disparity: float
+    """The sparse points' median disparity (pixels)."""
+
+
+def photo_plane(ref: View, points: FloatArray) -> FloatArray | None:
+    """The dominant plane of the photo's sparse points, as ``n`` with ``n . X = 1`` for the
+    points X of the plane in the photo's camera frame (so ``1 / z = n . (x / z, y / z, 1)``,
+    affine in the pixel): RANSAC over the points' inverse depths, a point on the plane within
+    2 % of its depth or half their median deviation; None with fewer than 20 points in front
+    or under half of them on the plane."""
+    from sklearn.linear_model import LinearRegression, RANSACRegressor
+
+    cam = points @ ref.R.T + ref.t
+    cam = cam[cam[:, 2] > 0]
+    if len(cam) < 20:
+        return None
+    inv_z = 1.0 / cam[:, 2]
+    rays = cam / cam[:, 2:]
+    spread = float(np.median(np.abs(inv_z - np.median(inv_z))))
+    fit = RANSACRegressor(
+        LinearRegression(fit_intercept=False),
+        residual_threshold=max(0.02 * float(np.median(inv_z)), 0.5 * spread),
+        random_state=0,
+    ).fit(rays, inv_z)
+    if float(np.mean(fit.inlier_mask_)) < 0.5:
+        return None
+    return np.asarray(fit.estimator_.coef_, dtype=np.float64)
+
+
+def disparity_plane(
+    rect: Rectified, ref: View, plane: FloatArray, points: FloatArray, max_slope: float = 0.5
+) -> DisparityPlane | None:
+    """The photo's plane (:func:`photo_plane`) as a disparity plane of the rectified pair,
+    with the residuals of its sparse points; None where its slope along the baseline is
+    past ``max_slope`` (the partner would be stretched past 2x to follow it). Past the
+    plane's horizon (an oblique photo of the ground) its disparity is negative: the warp
+    holds there all the same, and SGBM's disparities are added to it as anywhere."""
+    # n . X = 1 in the photo's frame is (R_rect R^T n) . X_rect = 1, and 1 / z_rect of the
+    # pixel (x, y) is that normal . K_rect^-1 (x, y, 1): d = f B / z_rect is affine in (x, y)
+    n_rect = rect.R_rect @ ref.R.T @ plane
+    a, b, c = rect.K_rect[0, 0] * rect.baseline_m * (n_rect @ np.linalg.inv(rect.K_rect))
+    if abs(a) > max_slope:
+        return None
+    cam = (points - ref.centre) @ rect.R_rect.T
+    cam = cam[cam[:, 2] > 0]
+    uv = cam @ rect.K_rect.T
+    x, y = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
+    d = rect.K_rect[0, 0] * rect.baseline_m / cam[:, 2]
+    residuals = (d - (a * x + b * y + c)) / (1.0 - a)
+    return DisparityPlane(float(a), float(b), float(c), residuals, float(np.median(d)))
+
+
+PLANE_MIN_SLANT_PX = 16.0
+"""The plane prior is used where the plane's disparity changes by at least this much across
+the rectified photo. A flatter one (a nadir photo of flat ground) is a shift, and SGBM
+matched less with it than without: on the zig-zag's photos of the gas station (their planes
+change by 1-10 px from side to side, ours' by 49-1,146), dense completeness at 50 mm was
+48.0 % without the plane and 47.0 % with it on every pair, median accuracy 12.7 against
+14.8 mm."""
+
+
+def residual_bounds(plane: DisparityPlane) -> tuple[float, float]:
+    """(lowest, highest) disparity left after the plane: the sparse points' 2 % to 98 %,
+    zero inside, with a margin of 16 pixels, a quarter of that span or a quarter of the
+    plane's median disparity at the points (a roof over the ground plane the few sparse
+    points on it leave out of the 98 %: the whole range's 25 % margin in depth covers it)."""
+    r = plane.residuals
+    lo_r, hi_r = float(np.percentile(r, 2)), float(np.percentile(r, 98))
+    margin = max(16.0, 0.25 * (hi_r - lo_r), 0.25 * plane.median_disparity)
+    return min(lo_r, 0.0) - margin, max(hi_r, 0.0) + margin
+
+
+def residual_range(
+    plane: DisparityPlane, width_px: int, max_disparities: int
+) -> tuple[int, int] | None:
+    """(minDisparity, numDisparities) over :func:`residual_bounds`, at most
+    ``max_disparities`` about the residuals' median, inside the rectified photo's width."""
+    lo_r, hi_r = residual_bounds(plane)
+    lo = int(np.floor(lo_r))
+    num = int(np.ceil((hi_r - lo) / 16.0)) * 16
+    if num > max_disparities:
+        lo = int(np.median(plane.residuals)) - max_disparities // 2
+        num = max_disparities
+    num = min(num, (width_px - 1 - abs(lo)) // 16 * 16)
     return (lo, num) if num >= 16 else None
 
 
@@ -232,19 +340,47 @@ def pair_depth(
     src_gray: NDArray[np.uint8],
     points: FloatArray,
     cfg: ReconConfig,
+    normal: FloatArray | None = None,
 ) -> Depth | None:
     """(h, w) float32 depth of ``ref`` from the pair with ``src`` (0 where none); None when
-    the pair cannot be rectified or has no disparity range."""
+    the pair cannot be rectified or has no disparity range.
+
+    Given the photo's plane ``normal`` (:func:`photo_plane`; ``recon.sgbm_plane_prior``), the
+    partner is first warped along its rows onto it (:func:`disparity_plane`), so SGBM matches
+    what is left off that plane: a surface seen obliquely keeps its shape between the two
+    photos and its disparities lie in a narrow range. Without a plane, SGBM searches the
+    whole range of f B / Z (:func:`disparity_range`), as where the plane is nearly flat in
+    the pair (:data:`PLANE_MIN_SLANT_PX`) or what is left off it spans more disparities than
+    that range (the photo is not one plane)."""
     rect = rectify(ref, src)
     if rect is None:
         return None
-    rng = disparity_range(rect, ref, points, cfg.dense_max_disparities)
-    if rng is None:
-        return None
-    lo, num = rng
     size = rect.size_px
+    plane = None if normal is None else disparity_plane(rect, ref, normal, points)
+    whole = disparity_bounds(rect, ref, points)
+    if plane is not None and whole is not None:
+        lo_r, hi_r = residual_bounds(plane)
+        slant_px = abs(plane.a) * size[0] + abs(plane.b) * size[1]
+        if slant_px < PLANE_MIN_SLANT_PX or hi_r - lo_r > whole[1] - whole[0]:
+            plane = None
+    if plane is not None:
+        rng = residual_range(plane, size[0], cfg.dense_max_disparities)
+        if rng is None:
+            plane = None
+    if plane is None:
+        rng = disparity_range(rect, ref, points, cfg.dense_max_disparities)
+        if rng is None:
+            return None
+        H_src = rect.H_src
+    else:
+        a, b, c = plane.a, plane.b, plane.c
+        # partner pixel x_r -> (x_r + b y + c) / (1 - a): a point of the plane lands on its x
+        onto_plane = np.array([[1.0, b, c], [0.0, 1.0 - a, 0.0], [0.0, 0.0, 1.0 - a]])
+        H_src = onto_plane @ rect.H_src
+    assert rng is not None
+    lo, num = rng
     left = cv2.warpPerspective(ref_gray, rect.H_ref, size, flags=cv2.INTER_LINEAR)
-    right = cv2.warpPerspective(src_gray, rect.H_src, size, flags=cv2.INTER_LINEAR)
+    right = cv2.warpPerspective(src_gray, H_src, size, flags=cv2.INTER_LINEAR)
     inside = cv2.warpPerspective(
         np.full(ref_gray.shape, 255, np.uint8), rect.H_ref, size, flags=cv2.INTER_NEAREST
     )
@@ -262,8 +398,21 @@ def pair_depth(
         mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
     )
     disp = sgbm.compute(left, right).astype(np.float32) / np.float32(16.0)
-    disp[(disp < lo) | (inside == 0)] = 0.0
-    disp[disp <= 0] = 0.0
+    valid = (disp >= lo) & (inside > 0)  # SGBM marks a pixel it gives up as lo - 1
+    if plane is not None:
+        u_r, v_r = pixel_grid(*size)
+        disp = (
+            np.float32(plane.a) * u_r
+            + np.float32(plane.b) * v_r
+            + np.float32(plane.c)
+            + np.float32(1.0 - plane.a) * disp
+        )
+        # within the sparse depths, as the whole range's search is: near the plane's horizon
+        # a few pixels of disparity are hundreds of metres, and fused, such points would
+        # stretch the Poisson mesh's octree over them (the gas station's mesh: 997 faces)
+        assert whole is not None  # the plane had points in front
+        valid &= (disp >= whole[0]) & (disp <= whole[1])
+    disp[~valid | (disp <= 0)] = 0.0
     # every pixel p of the photo takes the disparity at H_ref p in the rectified photo
     w, h = ref.size_px
     d = cv2.warpPerspective(
