@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 import pycolmap
 from numpy.typing import NDArray
+from sklearn.linear_model import LinearRegression, RANSACRegressor
 
 from avr_mission.config import ReconConfig
 from avr_mission.fileio import atomic_write_bytes
@@ -256,8 +257,6 @@ def photo_plane(ref: View, points: FloatArray) -> FloatArray | None:
     affine in the pixel): RANSAC over the points' inverse depths, a point on the plane within
     2 % of its depth or half their median deviation; None with fewer than 20 points in front
     or under half of them on the plane."""
-    from sklearn.linear_model import LinearRegression, RANSACRegressor
-
     cam = points @ ref.R.T + ref.t
     cam = cam[cam[:, 2] > 0]
     if len(cam) < 20:
@@ -358,10 +357,10 @@ def pair_depth(
     size = rect.size_px
     plane = None if normal is None else disparity_plane(rect, ref, normal, points)
     whole = disparity_bounds(rect, ref, points)
-    if plane is not None and whole is not None:
+    if plane is not None:
         lo_r, hi_r = residual_bounds(plane)
         slant_px = abs(plane.a) * size[0] + abs(plane.b) * size[1]
-        if slant_px < PLANE_MIN_SLANT_PX or hi_r - lo_r > whole[1] - whole[0]:
+        if whole is None or slant_px < PLANE_MIN_SLANT_PX or hi_r - lo_r > whole[1] - whole[0]:
             plane = None
     if plane is not None:
         rng = residual_range(plane, size[0], cfg.dense_max_disparities)
@@ -410,7 +409,7 @@ def pair_depth(
         # within the sparse depths, as the whole range's search is: near the plane's horizon
         # a few pixels of disparity are hundreds of metres, and fused, such points would
         # stretch the Poisson mesh's octree over them (the gas station's mesh: 997 faces)
-        assert whole is not None  # the plane had points in front
+        assert whole is not None  # (checked with the plane above)
         valid &= (disp >= whole[0]) & (disp <= whole[1])
     disp[~valid | (disp <= 0)] = 0.0
     # every pixel p of the photo takes the disparity at H_ref p in the rectified photo
