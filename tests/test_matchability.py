@@ -59,6 +59,7 @@ def _config(bridge: bool) -> Config:
                 "spatial_neighbors": 10,
                 "sift_first_octave": -1,
                 "poisson_depth": 8,
+                "dense": False,  # registration is what is judged here
             },
             "matching": {"bridge": bridge},
         },
