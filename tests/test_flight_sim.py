@@ -229,8 +229,12 @@ def test_a_late_progress_report_of_the_last_mission_does_not_end_the_retake(
 ) -> None:
     # The CI run that showed it: 0.8 s after the retake leg started, a MISSION_CURRENT of the
     # main mission came in; the executor took the retake as past its photos, paused it, and
-    # waited with the vehicle holding until the battery ran down to 20 %.
-    cfg = _cfg()
+    # waited with the vehicle holding until the battery ran down to 20 %. The late report
+    # comes 2 s of vehicle time after the retake's upload; at speed factor 20 that is 100 ms of
+    # wall clock, and in a fresh-clone run on two cores loaded by other work the pause never
+    # came (the flight completed with its retake all the same, so nothing here was tested;
+    # the test passed alone): at 5 it is 400 ms.
+    cfg = _cfg(speed_factor=5.0)
     plan = write_grid_mission(tmp_path / "grid.plan", *HOME, n_views=4)  # photos go "off"
     f = sim_factory(cfg, Faults(stale_mission_current=True))
     log = tmp_path / "flight.mcap"
