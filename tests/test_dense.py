@@ -211,7 +211,9 @@ def test_the_disparity_range_fits_the_rectified_photo(baseline_m: float) -> None
     points = np.column_stack([np.zeros(20), np.zeros(20), np.linspace(0.0, 8.0, 20)])  # 2-10 m
     cfg = config_from_dict({}, source="<test>").recon
     gray = np.random.default_rng(3).integers(0, 255, (480, 640), dtype=np.uint8)
-    rng = dm.disparity_range(rect, ref, points, cfg.dense_max_disparities)
+    bounds = dm.disparity_bounds(rect, dm.rectified_points(rect, ref, points))
+    assert bounds is not None
+    rng = dm.disparity_range(rect, bounds, cfg.dense_max_disparities)
     depth = dm.pair_depth(ref, src, gray, gray, points, cfg)
     if rng is None:  # no room for the range in the width: the pair is left out
         assert depth is None
@@ -386,7 +388,7 @@ def test_the_plane_prior_matches_ground_seen_obliquely_from_a_wide_baseline() ->
     assert np.allclose(cam @ normal, 1.0, atol=1e-6)
     rect = dm.rectify(ref, src)
     assert rect is not None
-    plane = dm.disparity_plane(rect, ref, normal, points)
+    plane = dm.disparity_plane(rect, ref, normal, dm.rectified_points(rect, ref, points))
     assert plane is not None and np.abs(plane.residuals).max() < 1e-6
 
     cfg = config_from_dict({}, source="<test>").recon

@@ -204,29 +204,30 @@ def rectify(ref: View, src: View, max_grow: float = 2.5) -> Rectified | None:
     return Rectified(R_rect, K_rect, size, H_ref, H_src, base)
 
 
-def disparity_bounds(rect: Rectified, ref: View, points: FloatArray) -> tuple[float, float] | None:
-    """(lowest, highest) disparity of the photo's sparse points, f B / Z at their 95 % and
-    5 % depth quantiles, with a 25 % margin; None without points in front."""
-    if len(points) == 0:
-        return None
-    z = ((points - ref.centre) @ rect.R_rect.T)[:, 2]
-    z = z[z > 0]
-    if len(z) == 0:
+def rectified_points(rect: Rectified, ref: View, points: FloatArray) -> FloatArray:
+    """The photo's sparse points in the pair's rectified frame, those in front of it."""
+    cam = (points - ref.centre) @ rect.R_rect.T
+    return cam[cam[:, 2] > 0]
+
+
+def disparity_bounds(rect: Rectified, cam: FloatArray) -> tuple[float, float] | None:
+    """(lowest, highest) disparity of the photo's sparse points ``cam``
+    (:func:`rectified_points`), f B / Z at their 95 % and 5 % depth quantiles, with a 25 %
+    margin; None without points."""
+    if len(cam) == 0:
         return None
     fb = rect.K_rect[0, 0] * rect.baseline_m
+    z = cam[:, 2]
     return float(fb / np.percentile(z, 95) * 0.75), float(fb / np.percentile(z, 5) * 1.25)
 
 
 def disparity_range(
-    rect: Rectified, ref: View, points: FloatArray, max_disparities: int
+    rect: Rectified, bounds: tuple[float, float], max_disparities: int
 ) -> tuple[int, int] | None:
-    """(minDisparity, numDisparities) covering f B / Z of the photo's sparse points (5 % and
-    95 % depth quantiles, 25 % margin), numDisparities a multiple of 16, the range inside the
+    """(minDisparity, numDisparities) covering the sparse points' ``bounds``
+    (:func:`disparity_bounds`), numDisparities a multiple of 16, the range inside the
     rectified photo's width (SGBM matches pixel x against x - d; a range past the width has
-    no overlap to match, and OpenCV's buffers go negative); None without points or room."""
-    bounds = disparity_bounds(rect, ref, points)
-    if bounds is None:
-        return None
+    no overlap to match, and OpenCV's buffers go negative); None without room."""
     d_lo, d_hi = bounds
     num = int(np.ceil((d_hi - d_lo) / 16.0)) * 16
     lo = int(np.floor(d_lo))
@@ -275,10 +276,11 @@ def photo_plane(ref: View, points: FloatArray) -> FloatArray | None:
 
 
 def disparity_plane(
-    rect: Rectified, ref: View, plane: FloatArray, points: FloatArray, max_slope: float = 0.5
+    rect: Rectified, ref: View, plane: FloatArray, cam: FloatArray, max_slope: float = 0.5
 ) -> DisparityPlane | None:
     """The photo's plane (:func:`photo_plane`) as a disparity plane of the rectified pair,
-    with the residuals of its sparse points; None where its slope along the baseline is
+    with the residuals of its sparse points ``cam`` (:func:`rectified_points`, not none);
+    None where its slope along the baseline is
     past ``max_slope`` (the partner would be stretched past 2x to follow it). Past the
     plane's horizon (an oblique photo of the ground) its disparity is negative: the warp
     holds there all the same, and SGBM's disparities are added to it as anywhere."""
@@ -288,8 +290,6 @@ def disparity_plane(
     a, b, c = rect.K_rect[0, 0] * rect.baseline_m * (n_rect @ np.linalg.inv(rect.K_rect))
     if abs(a) > max_slope:
         return None
-    cam = (points - ref.centre) @ rect.R_rect.T
-    cam = cam[cam[:, 2] > 0]
     uv = cam @ rect.K_rect.T
     x, y = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
     d = rect.K_rect[0, 0] * rect.baseline_m / cam[:, 2]
@@ -318,11 +318,11 @@ def residual_bounds(plane: DisparityPlane) -> tuple[float, float]:
 
 
 def residual_range(
-    plane: DisparityPlane, width_px: int, max_disparities: int
+    plane: DisparityPlane, bounds: tuple[float, float], width_px: int, max_disparities: int
 ) -> tuple[int, int] | None:
-    """(minDisparity, numDisparities) over :func:`residual_bounds`, at most
-    ``max_disparities`` about the residuals' median, inside the rectified photo's width."""
-    lo_r, hi_r = residual_bounds(plane)
+    """(minDisparity, numDisparities) over the residuals' ``bounds`` (:func:`residual_bounds`),
+    at most ``max_disparities`` about their median, inside the rectified photo's width."""
+    lo_r, hi_r = bounds
     lo = int(np.floor(lo_r))
     num = int(np.ceil((hi_r - lo) / 16.0)) * 16
     if num > max_disparities:
@@ -355,19 +355,21 @@ def pair_depth(
     if rect is None:
         return None
     size = rect.size_px
-    plane = None if normal is None else disparity_plane(rect, ref, normal, points)
-    whole = disparity_bounds(rect, ref, points)
+    cam = rectified_points(rect, ref, points)
+    whole = disparity_bounds(rect, cam)
+    if whole is None:
+        return None
+    plane = None if normal is None else disparity_plane(rect, ref, normal, cam)
+    rng = None
     if plane is not None:
         lo_r, hi_r = residual_bounds(plane)
         slant_px = abs(plane.a) * size[0] + abs(plane.b) * size[1]
-        if whole is None or slant_px < PLANE_MIN_SLANT_PX or hi_r - lo_r > whole[1] - whole[0]:
-            plane = None
-    if plane is not None:
-        rng = residual_range(plane, size[0], cfg.dense_max_disparities)
+        if slant_px >= PLANE_MIN_SLANT_PX and hi_r - lo_r <= whole[1] - whole[0]:
+            rng = residual_range(plane, (lo_r, hi_r), size[0], cfg.dense_max_disparities)
         if rng is None:
             plane = None
     if plane is None:
-        rng = disparity_range(rect, ref, points, cfg.dense_max_disparities)
+        rng = disparity_range(rect, whole, cfg.dense_max_disparities)
         if rng is None:
             return None
         H_src = rect.H_src
@@ -409,7 +411,6 @@ def pair_depth(
         # within the sparse depths, as the whole range's search is: near the plane's horizon
         # a few pixels of disparity are hundreds of metres, and fused, such points would
         # stretch the Poisson mesh's octree over them (the gas station's mesh: 997 faces)
-        assert whole is not None  # (checked with the plane above)
         valid &= (disp >= whole[0]) & (disp <= whole[1])
     disp[~valid | (disp <= 0)] = 0.0
     # every pixel p of the photo takes the disparity at H_ref p in the rectified photo
