@@ -162,16 +162,21 @@ class ReconConfig:
     rotation averaging and global positioning of every photo at once, then bundle
     adjustment; maps every photo each time) or ``auto``: global first, and the incremental
     mapper too when the global one registers fewer than ``global_min_registered_share`` of
-    the photos in its largest model or makes more than one model; then the models of the
-    mapper whose largest model holds more photos are kept. ``report.json``'s ``mapper`` says
-    which ran, with what each registered. Incremental is the default: the global mapper
-    registers more photos in one model (the demo's visit 2: 191 / 191 against 183 / 191; the
-    shared truss and gas station: one model where the incremental mapper made two), but it
-    does not always place them right: in three demo runs with ``auto`` its visit-3 model sat
-    0.77, 2.0 and 13.2 m RMS off the logged positions (one visit-2 model 1.85 m, with 47 %
-    precision), and the benchmark's uniform grid on the gas station 6.3 m, where the
-    incremental mapper's models sit 0.14-0.23 m off. ``auto`` counts photos, not agreement
-    with the pose priors, so it is not the default until it does."""
+    the photos in its largest model, makes more than one model, or its largest model does
+    not fit the logged positions (under 90 % of its cameras within ``align_max_error_m``
+    once aligned, as ``reconstruct`` warns of); then the models of the mapper whose largest
+    model holds more photos are kept, a global one only where it fits. ``report.json``'s
+    ``mapper`` says which ran, with what each registered and ``global_misfit``. Incremental
+    is the default: the global mapper registers more photos in one model (the demo's visit
+    2: 191 / 191 against 183 / 191; the shared truss and gas station: one model where the
+    incremental mapper made two), but it does not always place them right: in three demo
+    runs with ``auto`` its visit-3 model sat 0.77, 2.0 and 13.2 m RMS off the logged
+    positions (one visit-2 model 1.85 m, with 47 % precision), the benchmark's uniform grid
+    on the gas station 6.3 m and ours on the village 34.7 m (108 of 128 within 1 m: ``auto``
+    now keeps the incremental mapper's 109 / 152 in three models there, 0.15 m RMS), where
+    the incremental mapper's models sit 0.14-0.23 m off. The fit check catches a model with
+    a tenth of its cameras far off, not one that is off by under a metre throughout (0.77 m
+    RMS), so ``auto`` is not the default until a demo and the benchmark run with it."""
     global_min_registered_share: float = 0.95
     """``mapper = "auto"``: the global mapper's model is kept when its largest model registers
     at least this share of the photos (and it makes one model)."""

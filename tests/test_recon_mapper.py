@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from avr_mission.config import config_from_dict
@@ -28,6 +29,7 @@ def _run(
     global_sizes: list[int],
     n_photos: int = 100,
     incremental_size: int | None = None,
+    misfit: str = "",
 ) -> tuple[dict, list[str]]:
     ran: list[str] = []
 
@@ -41,8 +43,10 @@ def _run(
 
     monkeypatch.setattr(sfm, "global_models", fake_global)
     monkeypatch.setattr(sfm, "incremental_models", fake_incremental)
+    monkeypatch.setattr(sfm, "global_misfit", lambda *args: misfit)
     rc = dataclasses.replace(config_from_dict({}, source="<t>").recon, mapper=mapper)
-    models, info = sfm.run_mapper(Path("db"), Path("img"), n_photos, Path("work"), rc)
+    priors = {f"v/IMG_{k:05d}.jpg": np.zeros(3) for k in range(n_photos)}
+    models, info = sfm.run_mapper(Path("db"), Path("img"), priors, Path("work"), rc)
     assert len(models) == (len(global_sizes) if info["mapper"] == "global" else 1)
     return info, ran
 
@@ -81,6 +85,23 @@ def test_auto_keeps_the_global_model_where_the_incremental_mapper_does_worse(
     )
     info, ran = _run(monkeypatch, "auto", [60, 30], incremental_size=60)
     assert info["mapper"] == "incremental"  # a tie: one model is kept over two
+
+
+def test_auto_falls_back_where_the_global_model_is_off_its_logged_positions(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # ours on the benchmark's village: GLOMAP put 128 / 152 photos in one model with 20 of
+    # them tens of metres off; the incremental mapper's fewer photos are kept all the same
+    off = "off its logged positions: 108 of 128 cameras within recon.align_max_error_m"
+    info, ran = _run(monkeypatch, "auto", [98], incremental_size=80, misfit=off)
+    assert ran == ["global", "incremental"] and info["mapper"] == "incremental"
+    assert info["global_misfit"] == off and info["why"] == f"the global mapper's model is {off}"
+    info, ran = _run(monkeypatch, "auto", [98], misfit="")
+    assert ran == ["global"] and info["global_misfit"] == ""
+    # too few photos in the global model, yet more than the incremental mapper's: a global
+    # model off its positions is not kept for its size (as it was on the village)
+    info, ran = _run(monkeypatch, "auto", [84], incremental_size=54, misfit=off)
+    assert info["mapper"] == "incremental" and f"(54), is {off}" in info["why"]
 
 
 def test_an_explicit_mapper_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:

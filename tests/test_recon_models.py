@@ -101,6 +101,36 @@ def test_the_row_of_photos_on_a_line_is_dropped_and_the_report_says_why(
     assert not any(img["registered"] for img in report["images"] if _group(img["name"]) == "C")
 
 
+def test_the_global_mappers_check_finds_a_model_off_its_logged_positions(
+    three_groups: tuple[dict, Path],
+) -> None:
+    """``recon.mapper = "auto"`` keeps the global model only where it fits the logged
+    positions: the kept model (aligned in ENU) fits them; with a third of its photos logged
+    20 m from where the model has them, it does not, and the model is not moved."""
+    from avr_mission.config import config_from_dict
+    from avr_mission.recon.sfm import global_misfit
+
+    report, out = three_groups
+    rec = pycolmap.Reconstruction(out / "sparse" / "0")
+    priors = {
+        img["name"]: np.asarray(img["prior_position_enu_m"], dtype=np.float64)
+        for img in report["images"]
+        if img["registered"]
+    }
+    cfg = config_from_dict({}, source="<t>").recon
+    assert global_misfit(rec, priors, cfg) == ""
+    before = {i: img.projection_center() for i, img in rec.images.items() if img.has_pose}
+    names = sorted(priors)
+    moved = {
+        n: p + (np.array([20.0, 0.0, 0.0]) if k % 3 == 0 else 0.0)
+        for k, (n, p) in enumerate(zip(names, (priors[n] for n in names), strict=True))
+    }
+    why = global_misfit(rec, moved, cfg)
+    assert why.startswith("off its logged positions") and f"of {len(names)} cameras" in why
+    for i, c in before.items():
+        assert np.allclose(rec.images[i].projection_center(), c)
+
+
 def test_a_model_off_its_logged_positions_is_named() -> None:
     from avr_mission.recon.sfm import off_its_positions
 

@@ -10,14 +10,15 @@ The steps, each a function over the COLMAP database (``database.db``):
    pairs). COLMAP skips pairs the database already holds, so a later visit matches only the
    new pairs.
 3. :func:`map_and_align` — mapping (``recon.mapper``: GLOMAP's global mapper, COLMAP's
-   incremental one, or ``auto``: global, incremental where global registers too few photos,
-   :func:`run_mapper`); every model the mapper makes is aligned by a Sim3
-   of its camera centres to their logged positions (``align_reconstruction_to_locations``,
-   RANSAC) into the mission's ENU frame, and the models are joined into one. No bundle
-   adjustment follows the Sim3: the mapper's model is adjusted already, and a further one
-   left the reprojection error as it was (0.1422 px before and after, on the plant) while it
-   moved the model off its logged positions along the gauge (camera centres 0.25 -> 1.52 m RMS,
-   scale 4.5 % off), which put most of its points outside the site.
+   incremental one, or ``auto``: global, incremental where global registers too few photos
+   or its model does not fit the logged positions, :func:`run_mapper`); every model the
+   mapper makes is aligned by a Sim3 of its camera centres to their logged positions
+   (``align_reconstruction_to_locations``, RANSAC) into the mission's ENU frame, and the
+   models are joined into one. No bundle adjustment follows the Sim3: the mapper's model is
+   adjusted already, and a further one left the reprojection error as it was (0.1422 px
+   before and after, on the plant) while it moved the model off its logged positions along
+   the gauge (camera centres 0.25 -> 1.52 m RMS, scale 4.5 % off), which put most of its
+   points outside the site.
    Photos that do not connect to the largest model (a run of low views under a deck, say)
    form models of their own; the logged positions put them in the same frame, so they are
    kept rather than dropped. A model whose camera centres lie nearly on one line is dropped:
@@ -32,12 +33,14 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pycolmap
+from numpy.typing import ArrayLike
 
 from avr_mission.config import ReconConfig
 from avr_mission.errors import ReconstructionError
@@ -310,28 +313,54 @@ def _largest(models: dict[int, pycolmap.Reconstruction]) -> int:
     return max((int(r.num_reg_images()) for r in models.values()), default=0)
 
 
+def global_misfit(
+    rec: pycolmap.Reconstruction, priors: Mapping[str, ArrayLike], cfg: ReconConfig
+) -> str:
+    """Why the global mapper's model ``rec`` does not fit the photos' logged positions
+    ``priors`` (name: ENU), as :func:`map_and_align` would find once it aligned the model;
+    empty when it fits. ``rec`` is not moved."""
+    names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
+    locations = np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
+    ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
+    sim3 = (
+        pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
+        if len(names) >= 3
+        else None
+    )
+    if sim3 is None:
+        return (
+            f"not to be aligned to its logged positions (no Sim3 with 3 cameras within "
+            f"recon.align_max_error_m = {cfg.align_max_error_m} m)"
+        )
+    return off_its_positions(sim3 * _centres(rec, names), locations, cfg.align_max_error_m)
+
+
 def run_mapper(
     db_path: Path,
     image_root: Path,
-    n_photos: int,
+    priors: Mapping[str, ArrayLike],
     work: Path,
     cfg: ReconConfig,
     earlier_model: Path | None = None,
 ) -> tuple[dict[int, pycolmap.Reconstruction], dict[str, Any]]:
-    """The models of ``cfg.mapper`` (see :class:`~avr_mission.config.ReconConfig`), and what
-    ran: ``{"mapper": "global" | "incremental", "tried": [...], "global_registered",
-    "global_models", "incremental_registered" (None where that mapper did not run),
+    """The models of ``cfg.mapper`` (see :class:`~avr_mission.config.ReconConfig`) over the
+    photos whose logged positions are ``priors`` (name: ENU), and what ran: ``{"mapper":
+    "global" | "incremental", "tried": [...], "global_registered", "global_models",
+    "global_misfit" (why the global model does not fit the logged positions; empty where it
+    does or was not checked), "incremental_registered" (None where that mapper did not run),
     "why": why ``auto`` fell back (empty when it did not), "times_s"}``."""
     info: dict[str, Any] = {
         "setting": cfg.mapper,
         "mapper": "",
         "global_registered": None,
         "global_models": None,
+        "global_misfit": "",
         "incremental_registered": None,
         "incremental_models": None,
         "why": "",
         "times_s": {},
     }
+    n_photos = len(priors)
     models: dict[int, pycolmap.Reconstruction] = {}
     if cfg.mapper in ("auto", "global"):
         t0 = time.perf_counter()
@@ -341,6 +370,9 @@ def run_mapper(
         info["global_models"] = len(models)
         if cfg.mapper == "auto":
             need = cfg.global_min_registered_share * n_photos
+            if models:
+                largest = max(models.values(), key=lambda r: int(r.num_reg_images()))
+                info["global_misfit"] = global_misfit(largest, priors, cfg)
             if len(models) > 1:
                 info["why"] = f"the global mapper made {len(models)} models"
             elif _largest(models) < need:
@@ -349,6 +381,8 @@ def run_mapper(
                     f"fewer than recon.global_min_registered_share = "
                     f"{cfg.global_min_registered_share}"
                 )
+            elif info["global_misfit"]:
+                info["why"] = f"the global mapper's model is {info['global_misfit']}"
     if cfg.mapper == "incremental" or info["why"]:
         if info["why"]:
             log.info("%s: the incremental mapper instead", info["why"])
@@ -359,13 +393,19 @@ def run_mapper(
         info.update(mapper="incremental", incremental_registered=_largest(models))
         info["incremental_models"] = len(models)
         if info["why"] and _largest(global_kept) > _largest(models):
-            info["why"] += (
-                f"; the global model kept, as the incremental mapper's largest holds "
-                f"{_largest(models)}"
-            )
-            log.info("the global mapper's models kept: %s", info["why"])
-            models = global_kept
-            info["mapper"] = "global"
+            if info["global_misfit"] and info["global_misfit"] not in info["why"]:
+                info["why"] += (
+                    f"; its largest model, though larger than the incremental mapper's "
+                    f"({_largest(models)}), is {info['global_misfit']}"
+                )
+            elif not info["global_misfit"]:
+                info["why"] += (
+                    f"; the global model kept, as the incremental mapper's largest holds "
+                    f"{_largest(models)}"
+                )
+                log.info("the global mapper's models kept: %s", info["why"])
+                models = global_kept
+                info["mapper"] = "global"
     return models, info
 
 
@@ -392,7 +432,8 @@ def map_and_align(
     """
     times: dict[str, float] = {}
     t0 = time.perf_counter()
-    models, mapper = run_mapper(db_path, image_root, len(photos), work, cfg, earlier_model)
+    priors = {p.name: p.prior_position_enu_m for p in photos}
+    models, mapper = run_mapper(db_path, image_root, priors, work, cfg, earlier_model)
     times["map"] = time.perf_counter() - t0
     need = max(3, int(np.ceil(cfg.min_registered_fraction * len(photos))))
     where = ", ".join(dict.fromkeys(str(p.file.parent) for p in photos))
@@ -407,7 +448,6 @@ def map_and_align(
 
     if not ranked:
         raise too_few(0)
-    priors = {p.name: p.prior_position_enu_m for p in photos}
     t_align = 0.0
     parts: list[ModelPart] = []
     warnings: list[str] = []
