@@ -88,6 +88,14 @@ class PlanningConfig:
     the distance band and the smallest useful angle give."""
     view_budget: int = 300
     """B: at most this many views; a larger grid is thinned coarse-to-fine."""
+    fit_distance_to_budget: bool = True
+    """Where far more grid views pass the safety checks at d than B holds (more than
+    :data:`avr_mission.plan.avr_plan.BUDGET_FIT_SLACK` over), ours plans again from a larger
+    d, d sqrt(views / B), until they fit: thinned to B, such a grid leaves islands of views
+    that share no photo content, and they do not register into one model (the benchmark's
+    village at d = 10 m, B = 150: 356 views fit the site, 150 of them kept registered 109 in
+    three models; at the fitted d, 147 of 152 in one). The summary and plan.json's
+    ``quality.distance_fit`` say the d asked for and the d planned. False keeps d and thins."""
     clusters: int = 0
     """Number of k-means face clusters (rectangles); 0 chooses it from the scene area and d."""
     clearance_m: float = 2.0

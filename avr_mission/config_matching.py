@@ -78,8 +78,12 @@ class MatchingConfig:
     bridge: bool = True
     """Where the rule fails, add bridging views (displacing the least useful views, so the
     budget B holds)."""
-    max_bridges: int = 40
-    """At most this many bridging views per plan."""
+    max_bridges: int = 80
+    """At most this many bridging views per plan. 40 was reached in one round on the
+    benchmark's village at B = 150 (d fitted to the budget, 16.4 m: predicted registration
+    77 %, 15 components); 80 took it to 96 % (5 components; at d = 18 m the flown plan
+    registered 147 of 152 photos in one model), while the plan's reconstructable share fell
+    from 67 to 62 % (the displaced views). The other benchmark scenes used 12-33."""
     tour_link_weight: float = 0.25
     """Ours' tour keeps consecutive photos linked (sequential matching pairs them): each
     consecutive pair the view graph does not link costs this many times d metres of tour in

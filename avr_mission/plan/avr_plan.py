@@ -7,10 +7,13 @@ ours shares with the baselines is :mod:`method_base`.
 
 from __future__ import annotations
 
+import logging
+import math
 from typing import Any
 
 import trimesh
 
+from avr_mission import config as cfgmod
 from avr_mission.config import Config
 from avr_mission.errors import PlanError
 from avr_mission.plan import bridges, budget, grid, reach, repair, routing, viewgraph
@@ -28,12 +31,25 @@ from avr_mission.plan.method_base import (
 )
 from avr_mission.plan.params import resolved_params
 
+log = logging.getLogger(__name__)
+
+BUDGET_FIT_SLACK = 0.25
+"""``planning.fit_distance_to_budget``: d is raised where the safe grid views outnumber B by
+more than this share. Under it, thinning to B drops overlapping views and leaves the plan
+whole (the benchmark's gas station at d = 10 m: 161 views for B = 150, 150 of 151 photos in
+one model); far over it, what is left is islands (the village: 356 for 150, three models of
+109 photos; the bridge: 295 for 150)."""
+MAX_FIT_PASSES = 3
+"""At most this many plans from a raised d (the count does not fall exactly as 1 / d^2:
+altitude limits, clearance and what a view sees change with d)."""
+
 
 def plan_views(
     proxy: trimesh.Trimesh,
     cfg: Config,
     mesh_info: dict[str, Any] | None = None,
     timer: StageTimer | None = None,
+    fit: dict[str, Any] | None = None,
 ) -> PlanResult:
     """Plan views and a safe tour on an already loaded proxy mesh.
 
@@ -45,6 +61,9 @@ def plan_views(
         The validated mission config.
     mesh_info
         Facts about the mesh file recorded in plan.json (see :func:`mesh.mesh_facts`).
+    fit
+        What the earlier passes of ``planning.fit_distance_to_budget`` found (this pass
+        plans from their raised d); None on the first.
     """
     timer = timer or StageTimer()
     mesh_info = dict(mesh_info or {})
@@ -88,6 +107,25 @@ def plan_views(
             f"distance band d +- eps_d = {d:.2f} +- {eps_d:.2f} m; check "
             "planning.distance_m against the size of the proxy"
         )
+    n_safe = len(views)
+    fit = dict(fit or {})
+    if (
+        pl.fit_distance_to_budget
+        and len(views) > (1.0 + BUDGET_FIT_SLACK) * pl.view_budget
+        and len(fit.get("passes", [])) < MAX_FIT_PASSES
+    ):
+        d_next = d * math.sqrt(len(views) / pl.view_budget)
+        fit.setdefault("asked_d_m", d)
+        fit.setdefault("passes", []).append({"d_m": round(d, 3), "safe_views": len(views)})
+        log.info(
+            "%d safe grid views at d = %.2f m for B = %d: planning again at d = %.2f m",
+            len(views),
+            d,
+            pl.view_budget,
+            d_next,
+        )
+        raised = cfgmod.replace(cfg, "planning", distance_m=d_next, gsd_cm=None)
+        return plan_views(proxy, raised, mesh_info, timer, fit)
     budget_report: dict[str, Any] = {}
     if len(views) > pl.view_budget:
         with timer.stage("budget"):
@@ -158,6 +196,9 @@ def plan_views(
         index, views, rects, cfg, limits, timer, links=graph.links
     )
     qreport["view_graph"] = graph.report([v.id for v in views], order)
+    if fit:
+        fit["passes"].append({"d_m": round(d, 3), "safe_views": n_safe})
+        qreport["distance_fit"] = {"asked_d_m": fit["asked_d_m"], "d_m": d, "passes": fit["passes"]}
     qreport["bridges"] = bridge_report
     by_id = {v.id: v for v in views}
     qreport |= path_and_open_report(index, fq, waypoints, n_grid, n_repair, open_mask)

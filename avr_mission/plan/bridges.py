@@ -421,15 +421,26 @@ def _displace(
     cache: dict[tuple[float, ...], sp.csc_matrix],
 ) -> tuple[list[View], list[View]]:
     """Remove the ``n`` least useful views (:func:`usefulness`), never a protected one, and
-    only where each neighbour keeps more than k links and the view is in the main component."""
+    only where each neighbour keeps more than k links, the view is in the main component and
+    the main component stays one without it (a view that is the only joint between two parts
+    of it is not displaced)."""
     k = cfg.matching.min_links
     pos = np.array([v.position_enu_m for v in views], dtype=np.float64)
     look = np.array([v.look_enu for v in views], dtype=np.float64)
     g = viewgraph.build(index, pos, look, cfg, e_pos, e_look, cache=cache)
     deg = g.degree.copy()
     main = g.main_component()
+    in_main = g.labels == main
     use = usefulness(index, views, cfg)
     gone: set[int] = set()
+
+    def splits_main(i: int) -> bool:
+        keep = in_main.copy()
+        keep[list(gone | {i})] = False
+        nodes = np.flatnonzero(keep)
+        n_comp, _ = connected_components(g.links[nodes][:, nodes], directed=False)
+        return bool(n_comp > 1)
+
     for i in np.argsort(use, kind="stable"):
         if len(gone) == n:
             break
@@ -438,7 +449,7 @@ def _displace(
             continue
         nb = g.links[i].indices
         nb = nb[[j not in gone for j in nb]] if len(nb) else nb
-        if (deg[nb] <= k).any():
+        if (deg[nb] <= k).any() or splits_main(i):
             continue
         gone.add(i)
         deg[nb] -= 1

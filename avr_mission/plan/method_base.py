@@ -77,7 +77,8 @@ class StageTimer:
                 f"ran out of memory in the {name} stage; set planning.memory_limit_gib to "
                 "what this machine can give, or plan in tiles (plan --tile-m)"
             ) from None
-        self.stages[name] = round(time.perf_counter() - t0, 4)
+        # a stage run again (ours' passes from a raised d) adds its time
+        self.stages[name] = round(self.stages.get(name, 0.0) + time.perf_counter() - t0, 4)
         log.info(
             "%s done in %.2f s (peak memory so far %.2f GiB)",
             name,

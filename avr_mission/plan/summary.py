@@ -32,6 +32,8 @@ def print_summary(result: PlanResult, console: Console) -> None:
         f"eps_d = {prm['eps_d_m']:.2f} m, r = {prm['r_m']:.2f} m, t = {prm['t']}, "
         f"Q* = {prm['q_star']:.4g}, B = {prm['budget']}",
     )
+    if q.get("distance_fit"):
+        t.add_row("distance", distance_fit_line(q["distance_fit"], prm))
     t.add_row(
         "rectangles", f"{len(plan.rectangles)} (from {plan.params['clusters_used']} clusters)"
     )
@@ -81,6 +83,17 @@ def print_summary(result: PlanResult, console: Console) -> None:
     console.print(t)
     for rule, n in sorted(dropped_by_rule(plan.dropped_views).items()):
         console.print(f"[yellow]dropped[/] {n} view(s): {rule}")
+
+
+def distance_fit_line(fit: dict[str, Any], resolved: dict[str, Any]) -> str:
+    """What ``planning.fit_distance_to_budget`` did: the d asked for, and why it was raised."""
+    first = fit["passes"][0]
+    return (
+        f"raised from d = {fit['asked_d_m']:.2f} m, where {first['safe_views']} safe views "
+        f"cover the site, to {fit['d_m']:.2f} m (GSD {resolved['gsd_cm']:.2f} cm/px), where "
+        f"{fit['passes'][-1]['safe_views']} do, for B = {resolved['budget']} "
+        "(planning.fit_distance_to_budget; raise planning.view_budget to keep d)"
+    )
 
 
 def view_graph_line(graph: dict[str, Any], bridges: dict[str, Any]) -> str:
