@@ -1102,13 +1102,22 @@ def main(argv: list[str] | None = None) -> int:
         "docs' results (benchmark.json, written beside every doc)",
     )
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "benchmark", help="work folder")
-    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmark.md")
+    ap.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        help="the doc to write (its results beside it as .json); default: benchmark.md in "
+        "--out for a run (a run of some scenes must not replace docs/benchmark.md, which "
+        "--collect writes from every scene's run), docs/benchmark.md with --collect",
+    )
     ap.add_argument(
         "--note",
         default="",
         help="with --collect: a paragraph under the doc's title (which code the runs used)",
     )
     args = ap.parse_args(argv)
+    if args.doc is None:
+        args.doc = ROOT / "docs" / "benchmark.md" if args.collect else args.out / "benchmark.md"
     if args.collect:
         try:
             results, scaling, configs = collected(args.collect)
