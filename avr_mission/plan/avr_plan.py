@@ -111,15 +111,15 @@ def plan_views(
     fit = dict(fit or {})
     if (
         pl.fit_distance_to_budget
-        and len(views) > (1.0 + BUDGET_FIT_SLACK) * pl.view_budget
+        and n_safe > (1.0 + BUDGET_FIT_SLACK) * pl.view_budget
         and len(fit.get("passes", [])) < MAX_FIT_PASSES
     ):
-        d_next = d * math.sqrt(len(views) / pl.view_budget)
+        d_next = d * math.sqrt(n_safe / pl.view_budget)
         fit.setdefault("asked_d_m", d)
-        fit.setdefault("passes", []).append({"d_m": round(d, 3), "safe_views": len(views)})
+        fit.setdefault("passes", []).append({"d_m": round(d, 3), "safe_views": n_safe})
         log.info(
             "%d safe grid views at d = %.2f m for B = %d: planning again at d = %.2f m",
-            len(views),
+            n_safe,
             d,
             pl.view_budget,
             d_next,

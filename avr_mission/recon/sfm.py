@@ -313,20 +313,31 @@ def _largest(models: dict[int, pycolmap.Reconstruction]) -> int:
     return max((int(r.num_reg_images()) for r in models.values()), default=0)
 
 
+def _logged(
+    rec: pycolmap.Reconstruction, priors: Mapping[str, ArrayLike]
+) -> tuple[list[str], np.ndarray]:
+    """The names of ``rec``'s posed images with a logged position, and those (n, 3) positions."""
+    names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
+    return names, np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
+
+
+def _sim3_to_logged(
+    rec: pycolmap.Reconstruction, names: list[str], locations: np.ndarray, cfg: ReconConfig
+) -> pycolmap.Sim3d | None:
+    """The Sim3 taking ``rec``'s cameras ``names`` to their logged ``locations`` (RANSAC within
+    ``recon.align_max_error_m``, seeded); None where there is none. ``rec`` is not moved."""
+    ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
+    return pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
+
+
 def global_misfit(
     rec: pycolmap.Reconstruction, priors: Mapping[str, ArrayLike], cfg: ReconConfig
 ) -> str:
     """Why the global mapper's model ``rec`` does not fit the photos' logged positions
     ``priors`` (name: ENU), as :func:`map_and_align` would find once it aligned the model;
     empty when it fits. ``rec`` is not moved."""
-    names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
-    locations = np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
-    ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
-    sim3 = (
-        pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
-        if len(names) >= 3
-        else None
-    )
+    names, locations = _logged(rec, priors)
+    sim3 = _sim3_to_logged(rec, names, locations, cfg) if len(names) >= 3 else None
     if sim3 is None:
         return (
             f"not to be aligned to its logged positions (no Sim3 with 3 cameras within "
@@ -454,13 +465,9 @@ def map_and_align(
     kept: list[pycolmap.Reconstruction] = []
     for k, rec in enumerate(ranked):
         t0 = time.perf_counter()
-        names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
-        locations = np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
+        names, locations = _logged(rec, priors)
         why = "" if k == 0 else _unfit_to_align(locations)
-        sim3 = None
-        if not why:
-            ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
-            sim3 = pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
+        sim3 = None if why else _sim3_to_logged(rec, names, locations, cfg)
         if sim3 is None:
             if k == 0:
                 raise ReconstructionError(
