@@ -76,6 +76,32 @@ def test_mixed_normal_cluster_is_split_and_faces_its_surfaces():
         assert depth == pytest.approx(np.full(faces.sum(), 8.0), abs=1e-6)
 
 
+def test_roof_over_its_ground_gets_its_own_rectangle_in_band():
+    # one cluster: 40 x 40 m of ground and, 6 m over it, the 10 x 10 m flat roof of a house
+    # (walls left out: they split off by normal). At d = 10 m the roof is 4 m from the ground's
+    # rectangle, out of the band d +- eps_d (eps_d = 2.07 m)
+    ground = scenes.heightfield(20.0, 20.0, 1.0, lambda x, y: np.zeros_like(x))
+    roof = scenes.heightfield(5.0, 5.0, 1.0, lambda x, y: np.full_like(x, 6.0))
+    c, n, a = (np.concatenate(x) for x in zip(_faces(ground), _faces(roof), strict=True))
+    is_roof = np.arange(len(c)) >= len(ground.faces)
+    d = 10.0
+    rects, lab = avr.build_rectangles(c, n, a, np.zeros(len(c), dtype=np.int64), d=d, r=d)
+    assert len(rects) == 2
+    roof_rect = rects[int(np.bincount(lab[is_roof]).argmax())]
+    assert (lab[is_roof] == roof_rect.id).all() and (lab[~is_roof] != roof_rect.id).all()
+    assert roof_rect.center_enu_m[2] == pytest.approx(6.0 + d)
+    eps_d = (math.sqrt(2.0) - 1.0) / 2.0 * d
+    for rect in rects:
+        faces = lab == rect.id
+        depth = (np.asarray(rect.center_enu_m) - c[faces]) @ np.asarray(rect.normal)
+        assert (np.abs(depth - d) <= eps_d).all()
+    # the same roof 1 m up stays in its ground's band and in its rectangle
+    low = scenes.heightfield(5.0, 5.0, 1.0, lambda x, y: np.full_like(x, 1.0))
+    c, n, a = (np.concatenate(x) for x in zip(_faces(ground), _faces(low), strict=True))
+    rects, _ = avr.build_rectangles(c, n, a, np.zeros(len(c), dtype=np.int64), d=d, r=d)
+    assert len(rects) == 1
+
+
 def test_overhang_underside_gives_a_down_facing_rectangle():
     slab = scenes.grid_box(
         (12.0, 12.0, 0.5), 1.0, trimesh.transformations.translation_matrix([0, 0, 10.0])
@@ -98,21 +124,21 @@ def test_intersecting_rectangles_keep_their_largest_pieces():
     # inside corner: a wall's rectangle and a second wall's rectangle cross at x = 8
     ri = _rect((5, 8, 5), (1, 0, 0), (0, 0, 1), 10.0, 10.0)  # plane y = 8, normal +y
     rj = _rect((8, 5, 5), (0, 1, 0), (0, 0, -1), 10.0, 10.0)  # plane x = 8, normal +x
-    assert avr._resolve_pair(ri, rj, 4.0)
+    assert avr._resolve_pair(ri, rj, 4.0, 2.0)
     assert ri.a == pytest.approx(8.0) and ri.c[0] == pytest.approx(4.0)
     assert rj.a == pytest.approx(8.0) and rj.c[1] == pytest.approx(4.0)
-    assert not avr._resolve_pair(ri, rj, 4.0)  # now they only touch
+    assert not avr._resolve_pair(ri, rj, 4.0, 2.0)  # now they only touch
 
 
 def test_coplanar_overlap_is_split_at_the_bisector_or_merged():
     ri = _rect((0, 0, 8), (1, 0, 0), (0, 1, 0), 10.0, 6.0)
     rj = _rect((8, 0, 8), (1, 0, 0), (0, 1, 0), 10.0, 6.0)
-    assert avr._resolve_pair(ri, rj, 4.0)
+    assert avr._resolve_pair(ri, rj, 4.0, 2.0)
     assert ri.c[0] + ri.a / 2 == pytest.approx(4.0)
     assert rj.c[0] - rj.a / 2 == pytest.approx(4.0)
     big = _rect((0, 0, 8), (1, 0, 0), (0, 1, 0), 20.0, 20.0)
     small = _rect((1, 1, 8.5), (1, 0, 0), (0, 1, 0), 4.0, 4.0)
-    assert avr._resolve_pair(big, small, 4.0)
+    assert avr._resolve_pair(big, small, 4.0, 2.0)
     assert not small.alive and len(big.faces) == 2
 
 

@@ -8,6 +8,9 @@ module adds to them:
 2. Clusters with mixed normals (a building corner: wall and roof in one cluster) are split by
    normal direction until at least 90 % of each part's area faces within 40 degrees of the
    part's mean normal, so every rectangle faces the surfaces it serves. This is our addition.
+   A part is then split by the faces' height over it where its rectangle would leave at least
+   0.1 r^2 of its surface outside the distance band d +- eps_d (a roof in one cluster with the
+   ground around it), so that every face is in band from its own rectangle's grid (ours too).
 3. Each cluster C_i is lifted by d along its area-weighted mean normal mu_N(C_i); a least-
    squares plane is fitted to the lifted centres, its normal oriented with mu_N (away from the
    scene). When the lifted centres do not span a plane (a pipe: points along a line; a blob),
@@ -19,10 +22,11 @@ module adds to them:
 5. Intersecting rectangles: the line where their planes meet cuts each into two pieces and each
    keeps its largest piece (paper). Our rectangles stay rectangles: a rectangle keeps the
    largest axis-aligned sub-rectangle of that piece. Near-parallel rectangles (< 20 degrees)
-   that overlap in their common plane are separated at the plane bisecting their centres, or,
-   when more than half of the smaller one overlaps the larger, the smaller one is merged into
-   the larger (its faces are relabelled). A rectangle trimmed below r/2 across is merged into
-   the rectangle that cut it the same way.
+   that overlap in their common plane, within min(r / 2, eps_d) of each other's plane (farther
+   apart, they serve surfaces in different bands and are both kept), are separated at the
+   plane bisecting their centres, or, when more than half of the smaller one overlaps the
+   larger, the smaller one is merged into the larger (its faces are relabelled). A rectangle
+   trimmed below r/2 across is merged into the rectangle that cut it the same way.
 
 Rectangles whose normal points down (under an overhang) are kept: their views look up.
 """
@@ -38,6 +42,7 @@ import shapely
 from numpy.typing import NDArray
 from sklearn.cluster import KMeans
 
+from avr_mission.config import SQRT2_MINUS_1_HALF
 from avr_mission.errors import PlanError
 from avr_mission.model import Rectangle
 
@@ -59,6 +64,13 @@ COHERENT_SHARE = 0.9
 """A cluster is coherent when this share of its area agrees with its mean normal."""
 PARALLEL_DEG = 20.0
 """Rectangles closer than this angle are treated as near-parallel when merging."""
+BAND_SPLIT_MIN_AREA_IN_R2 = 0.1
+"""A cluster is split by height over its surface where at least this many r^2 of its area lie
+outside the distance band d +- eps_d of its rectangle (the village at d = 16.4 m: roofs 4-8 m
+up in a cluster with the ground around them, 9-13 m from its views), and each part of the
+split holds that much (a chimney stays)."""
+BAND_SPLIT_DEPTH = 3
+"""At most this many rounds of band splits per cluster."""
 
 
 def auto_cluster_count(area_m2: float, d: float) -> int:
@@ -152,6 +164,49 @@ def _split_by_normal(
     return _split_by_normal(idx[side], normals, areas, depth + 1) + _split_by_normal(
         idx[~side], normals, areas, depth + 1
     )
+
+
+def _split_by_band(
+    idx: IntArray,
+    centers: FloatArray,
+    normals: FloatArray,
+    areas: FloatArray,
+    d: float,
+    r: float,
+    eps_d: float,
+    depth: int = 0,
+) -> list[IntArray]:
+    """Split one cluster by the faces' height over it until its rectangle keeps them in band.
+
+    The rectangle sits d over the cluster's mean plane; a face far above or below that plane
+    (a roof over the ground) is out of the band d +- eps_d from every view of its grid. The
+    faces are split in two by 2-means on their distance from the fitted rectangle, and each
+    part gets its own rectangle.
+    """
+    a = areas[idx]
+    if depth >= BAND_SPLIT_DEPTH or len(idx) < 4:
+        return [idx]
+    rect = _fit_rect(idx, centers, normals, areas, d, r)
+    s = (rect.c - centers[idx]) @ rect.n
+    out = np.abs(s - d) > eps_d
+    min_area = BAND_SPLIT_MIN_AREA_IN_R2 * r * r
+    if a[out].sum() < min_area:
+        return [idx]
+    side = s > float((a * s).sum() / a.sum())
+    for _ in range(16):
+        if side.all() or not side.any():
+            return [idx]
+        mid = 0.5 * float(
+            (a[side] * s[side]).sum() / a[side].sum() + (a[~side] * s[~side]).sum() / a[~side].sum()
+        )
+        new = s > mid
+        if np.array_equal(new, side):
+            break
+        side = new
+    if side.all() or not side.any() or min(a[side].sum(), a[~side].sum()) < min_area:
+        return [idx]
+    args = (centers, normals, areas, d, r, eps_d, depth + 1)
+    return _split_by_band(idx[side], *args) + _split_by_band(idx[~side], *args)
 
 
 # --------------------------------------------------------------------------- fitting
@@ -315,11 +370,14 @@ def _merge_into(src: _Rect, dst: _Rect) -> None:
     src.alive = False
 
 
-def _resolve_pair(ri: _Rect, rj: _Rect, r: float) -> bool:
-    """Separate two rectangles if they intersect or overlap; True if anything changed."""
+def _resolve_pair(ri: _Rect, rj: _Rect, r: float, apart: float) -> bool:
+    """Separate two rectangles if they intersect or overlap; True if anything changed.
+
+    Near-parallel rectangles more than ``apart`` from each other's plane are both kept.
+    """
     cos_angle = abs(float(ri.n @ rj.n))
     if cos_angle >= math.cos(math.radians(PARALLEL_DEG)):
-        if abs(float(ri.n @ (rj.c - ri.c))) > r / 2 or abs(float(rj.n @ (ri.c - rj.c))) > r / 2:
+        if abs(float(ri.n @ (rj.c - ri.c))) > apart or abs(float(rj.n @ (ri.c - rj.c))) > apart:
             return False
         overlap, smaller = _overlap_in_plane(ri, rj)
         if overlap <= 0.02 * smaller:
@@ -351,7 +409,7 @@ def _resolve_pair(ri: _Rect, rj: _Rect, r: float) -> bool:
     return True
 
 
-def _merge_intersecting(rects: list[_Rect], r: float, max_passes: int = 6) -> None:
+def _merge_intersecting(rects: list[_Rect], r: float, apart: float, max_passes: int = 6) -> None:
     for _ in range(max_passes):
         alive = [x for x in rects if x.alive]
         if len(alive) < 2:
@@ -363,7 +421,7 @@ def _merge_intersecting(rects: list[_Rect], r: float, max_passes: int = 6) -> No
         changed = False
         for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
             if alive[i].alive and alive[j].alive:
-                changed |= _resolve_pair(alive[i], alive[j], r)
+                changed |= _resolve_pair(alive[i], alive[j], r, apart)
         if not changed:
             return
     log.debug("rectangle merging stopped after %d passes", max_passes)
@@ -379,6 +437,7 @@ def build_rectangles(
     labels: IntArray,
     d: float,
     r: float,
+    eps_d: float | None = None,
 ) -> tuple[list[Rectangle], IntArray]:
     """Adaptive viewing rectangles from face clusters (see the module docstring).
 
@@ -392,6 +451,9 @@ def build_rectangles(
         Viewing distance in metres.
     r : float
         Grid resolution in metres.
+    eps_d : float, optional
+        Distance tolerance in metres (the band d +- eps_d); default the paper's cap,
+        (sqrt(2) - 1) / 2 d.
 
     Returns
     -------
@@ -407,15 +469,17 @@ def build_rectangles(
             f"build_rectangles: {len(centers)} centres, {len(normals)} normals, "
             f"{len(areas)} areas and {len(labels)} labels; give one of each per face"
         )
-    if not (d > 0 and r > 0):
-        raise PlanError(f"build_rectangles: d = {d} and r = {r} must both be > 0")
+    eps = SQRT2_MINUS_1_HALF * d if eps_d is None else eps_d
+    if not (d > 0 and r > 0 and eps > 0):
+        raise PlanError(f"build_rectangles: d = {d}, r = {r} and eps_d = {eps} must all be > 0")
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
     groups: list[IntArray] = []
     for idx in np.split(order, bounds):
-        groups.extend(_split_by_normal(idx, normals, areas))
+        for part in _split_by_normal(idx, normals, areas):
+            groups.extend(_split_by_band(part, centers, normals, areas, d, r, eps))
     work = [_fit_rect(idx, centers, normals, areas, d, r) for idx in groups if areas[idx].sum() > 0]
-    _merge_intersecting(work, r)
+    _merge_intersecting(work, r, min(r / 2, eps))
     out_labels = np.full(len(centers), -1, dtype=np.int64)
     rects: list[Rectangle] = []
     for x in work:

@@ -142,7 +142,13 @@ def build_rectangles(
         labels = avr.cluster_faces(index.face_centers, index.face_areas, k, pl.seed)
     with timer.stage("rectangles"):
         rects, labels = avr.build_rectangles(
-            index.face_centers, index.face_normals, index.face_areas, labels, p["d_m"], p["r_m"]
+            index.face_centers,
+            index.face_normals,
+            index.face_areas,
+            labels,
+            p["d_m"],
+            p["r_m"],
+            p["eps_d_m"],
         )
     return rects, labels, int(k)
 
