@@ -136,6 +136,10 @@ def test_dense_completeness_is_far_above_the_sparse_one(dense: Dense) -> None:
     assert near == sorted(near) and near[0] == d["pixel_completeness"]
     assert d["rendered_photos"] == m["images_total"]
     assert d["depth_error_mm"]["median"] < 30.0
+    # where the logged positions placed it, and its shape with that placement removed
+    placed = d["placement"]
+    assert placed["offset_mm"] < 300.0 and placed["points_fitted"] > 1000
+    assert [t["tau_m"] for t in placed["at_tau_placed"]] == [0.05, 0.1, 0.2]
     # and the depth maps' own, what each photo's matching kept
     assert d["depth_map_pixel_completeness"] > 0.3
     assert d["depth_photos_compared"] == d["depth_maps"]

@@ -11,6 +11,7 @@ from avr_mission.raycast import SceneIndex
 from avr_mission.recon.evaldense import (
     PointChunks,
     enclosed_samples,
+    placement,
     point_spacing,
     render_points,
     rendered_samples,
@@ -120,3 +121,23 @@ def test_pixel_completeness_counts_points_on_the_truth_and_not_the_backdrop(tmp_
     at = [t["pixel_completeness"] for t in out["pixel_completeness_at_tau"]]
     assert abs(at[0] - 0.5) < 0.05 and at[1] == at[0] and at[2] == 1.0
     assert west.any()
+
+
+def test_placement_recovers_a_known_shift_and_refuses_a_flat_site() -> None:
+    ground = trimesh.creation.box(extents=(40.0, 40.0, 0.2))
+    ground.apply_translation((0.0, 0.0, -0.1))
+    house = trimesh.creation.box(extents=(8.0, 6.0, 5.0))
+    house.apply_translation((3.0, -2.0, 2.5))
+    scene = trimesh.util.concatenate([ground, house])
+    cloud, _ = trimesh.sample.sample_surface_even(scene, 60_000, seed=1)
+    shift = np.array([0.03, -0.02, 0.045])  # what a GNSS-placed model is off by
+    rng = np.random.default_rng(2)
+    noisy = cloud - shift + rng.normal(0.0, 0.005, cloud.shape)
+    fitted = placement(SceneIndex(scene), noisy)
+    assert fitted is not None
+    t, used = fitted
+    assert np.allclose(t, shift, atol=0.002) and used > 40_000
+    # the ground alone cannot say where along it the model sits
+    flat, _ = trimesh.sample.sample_surface_even(ground, 20_000, seed=1)
+    top = flat[flat[:, 2] > -0.01]
+    assert placement(SceneIndex(ground), top - shift) is None

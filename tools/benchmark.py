@@ -262,6 +262,8 @@ DENSE_COLUMNS: list[tuple[str, str, str]] = [
     ("dense_depth_error_mean_mm", "dense depth error mean mm", "min"),
     ("dense_depth_error_std_mm", "dense depth error std mm", "min"),
     ("dense_pixel_completeness_pct", "dense pixel completeness %", "max"),
+    ("dense_placement_mm", "placement mm (GNSS)", ""),
+    ("dense_completeness_50_placed_pct", "dense completeness at 50 mm, placement removed %", "max"),
 ]
 """The dense model's columns (``evaluate``'s ``dense`` object), where a row has them."""
 PAPER_TABLE = {
@@ -410,6 +412,18 @@ def _dense_values(d: dict[str, Any] | None) -> dict[str, Any]:
         "dense_depth_error_std_mm": d["depth_error_mm"]["std"],
         "dense_pixel_completeness_pct": pct(d.get("pixel_completeness")),
         "dense_pixel_coverage_pct": pct(d.get("pixel_coverage")),
+        **_placement_values(d.get("placement")),
+    }
+
+
+def _placement_values(placed: dict[str, Any] | None) -> dict[str, Any]:
+    """The placement columns (evaluate's best-fit shift of the cloud to the truth)."""
+    if not placed:
+        return {}
+    at = {round(1000 * t["tau_m"]): t["completeness"] for t in placed["at_tau_placed"]}
+    return {
+        "dense_placement_mm": placed["offset_mm"],
+        "dense_completeness_50_placed_pct": 100.0 * at[50] if 50 in at else None,
     }
 
 
@@ -938,7 +952,13 @@ def write_doc(
             "'registered %' is the share of the plan's photos in the mapper's models, to read "
             "beside the view graph's 'predicted registered %' (docs/matching.md); 'predicted "
             "weak, failed' counts the views it called weakly linked or outside its main "
-            "component that did not register.",
+            "component that did not register. Each model is placed by its logged "
+            "positions alone, as a flight without ground control points is: 'placement mm "
+            "(GNSS)' is the length of the translation that best fits the dense cloud to the "
+            "truth (evaluate's `dense.placement`), and 'dense completeness at 50 mm, "
+            "placement removed %' the completeness with that translation taken off, the "
+            "shape alone (a few centimetres of placement move the 50 mm figure by tens of "
+            "points; '-' where the row was evaluated before evaluate reported it).",
             "",
             "Every scene is rendered with a ground around it (`scene.json` key `ground`), so "
             "no photo sees the camera sky past the model's edge: the synthetic sites bring "

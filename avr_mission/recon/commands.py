@@ -313,6 +313,20 @@ def register(app: typer.Typer) -> None:
                     f"{_pct(t['precision'])} / {_pct(t['completeness'])} "
                     f"({_pct(t.get('completeness_visible'))}) / {_pct(t['f_score'])}",
                 )
+            placed = d.get("placement")
+            if placed:
+                dx, dy, dz = (1000 * x for x in placed["translation_m"])
+                table.add_row(
+                    "placement: the cloud's best-fit shift to the truth (GNSS error) mm",
+                    f"{placed['offset_mm']:.0f} (east {dx:.0f}, north {dy:.0f}, up {dz:.0f})",
+                )
+                table.add_row(
+                    "dense completeness with that shift removed (shape alone)",
+                    " / ".join(
+                        f"{_pct(t['completeness'])} at {t['tau_m'] * 1000:.0f} mm"
+                        for t in placed["at_tau_placed"]
+                    ),
+                )
             table.add_row(
                 "dense depth error mean / median / std mm (the cloud in every photo)",
                 " / ".join(_fmt(ddep[k], ".1f") for k in ("mean", "median", "std")),

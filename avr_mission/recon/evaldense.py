@@ -18,6 +18,12 @@
   photos without a depth map count as missing). A tiled reconstruction keeps no depth map
   (they stay on the workers): its ``depth_map_*`` figures are None; the rendered ones need
   only the cloud.
+- **placement**: the translation that best fits the cloud to the truth (point to plane, over
+  points within ``PLACEMENT_INLIER_M`` of it), and the completeness at every tau with it
+  removed (``at_tau_placed``). The model is placed by the logged positions alone, as a flight
+  without ground control points is, so its figures carry the GNSS estimate's error: a
+  translation of a few centimetres moves the 50 mm completeness by tens of points. This says
+  how much of what is missing is placement and how much is shape.
 - **regions**: the true surface's samples classed by their face's normal and by whether
   something is above them (:func:`classify_regions`: roof, wall, under an overhang, ground,
   underside);
@@ -54,6 +60,46 @@ GROUND_BAND_M = 0.5
 of the up-facing samples' heights) is ground; higher, roof."""
 WALL_MAX_NZ = 0.5
 """Faces whose normal's up component is below this (in size) are walls."""
+PLACEMENT_SAMPLE = 50_000
+"""The placement is fitted on at most this many of the cloud's points (seeded)."""
+PLACEMENT_INLIER_M = 0.3
+"""Points farther than this from the truth (stray, or another surface) do not pull the fit."""
+PLACEMENT_ROUNDS = 4
+"""Rounds of nearest faces and least squares (the nearest face changes as the cloud moves)."""
+
+
+def placement(index: SceneIndex, pts: FloatArray, seed: int = 0) -> tuple[FloatArray, int] | None:
+    """(translation (3,) m that best fits ``pts`` to the truth, points it was fitted on).
+
+    Point to plane: each point's signed distance to its nearest true face's plane along that
+    face's normal, least squares over the points within :data:`PLACEMENT_INLIER_M`; None where
+    fewer than 100 points are that close, or their normals do not fix all three axes (a flat
+    site alone cannot say how far the model sits along it).
+    """
+    rng = np.random.default_rng(seed)
+    p = (
+        pts[rng.choice(len(pts), PLACEMENT_SAMPLE, replace=False)]
+        if len(pts) > PLACEMENT_SAMPLE
+        else pts
+    )
+    centres, normals = index.face_centers, index.face_normals
+    t = np.zeros(3)
+    used = 0
+    for _ in range(PLACEMENT_ROUNDS):
+        dist, face = index.closest_faces(p + t)
+        near = dist <= PLACEMENT_INLIER_M
+        used = int(near.sum())
+        if used < 100:
+            return None
+        n = normals[face[near]]
+        if np.linalg.svd(n, compute_uv=False)[-1] < 0.05 * np.sqrt(used):
+            return None
+        b = ((centres[face[near]] - (p[near] + t)) * n).sum(1)
+        step, *_ = np.linalg.lstsq(n, b, rcond=None)
+        t = t + step
+        if np.linalg.norm(step) < 1e-4:
+            break
+    return t, used
 
 
 def classify_regions(
@@ -463,6 +509,22 @@ def dense_metrics(
                 "f_score": f if precision + completeness > 0 else 0.0,
             }
         )
+    fitted = (
+        placement(index, pts[in_crop][np.isfinite(dist_m)], seed=ev.seed) if len(dist_m) else None
+    )
+    placed: dict[str, Any] | None = None
+    if fitted is not None:
+        shift, used = fitted
+        gap_placed, _ = tree.query(samples - shift, workers=-1)
+        placed = {
+            "translation_m": [float(x) for x in shift],
+            "offset_mm": float(1000 * np.linalg.norm(shift)),
+            "points_fitted": used,
+            "at_tau_placed": [
+                {"tau_m": tau, "completeness": float(np.mean(gap_placed <= tau))}
+                for tau in ev.dense_taus_m
+            ],
+        }
     region = classify_regions(index, true_mesh, samples, sample_face)
     views = views_per_sample(samples, normals, photos, report["camera"])
     missing = gap_m > ev.tau_m
@@ -489,6 +551,7 @@ def dense_metrics(
         "points_outside_crop": int((~in_crop).sum()),
         "accuracy_mm": stats_mm(dist_m),
         "at_tau": at_tau,
+        "placement": placed,
         **rendered_samples(
             pts.astype(np.float32),
             tree,
