@@ -6,6 +6,7 @@ A failure at any point leaves either the old file or no file, never half of one.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
 import os
@@ -72,6 +73,15 @@ def read_json(path: Path, error: type[AvrMissionError], missing: str) -> Any:
         raise error(f"{path}: {missing}") from None
     except (OSError, ValueError) as exc:
         raise error(f"{path}: not readable JSON ({exc})") from None
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -10,7 +10,6 @@ and the fix.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import math
 import xml.etree.ElementTree as ET
@@ -25,6 +24,7 @@ from numpy.typing import NDArray
 
 from avr_mission import units
 from avr_mission.errors import MeshError
+from avr_mission.fileio import file_sha256
 
 log = logging.getLogger(__name__)
 
@@ -478,13 +478,9 @@ def mesh_facts(
         in metres after scaling.
     """
     p = Path(path)
-    digest = hashlib.sha256()
-    with p.open("rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
     return {
         "path": str(p),
-        "sha256": digest.hexdigest(),
+        "sha256": file_sha256(p),
         "unit": unit,
         "scale_to_m": float(scale_to_m),
         "faces": len(mesh.faces),

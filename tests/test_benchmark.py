@@ -5,6 +5,7 @@ and the sizes."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -89,6 +90,13 @@ def test_benchmark_quick(tmp_path: Path) -> None:
     flown = site / "loop" / "zigzag" / "zigzag"
     assert benchmark.flown_as_planned(flown, zz[0])
     assert not benchmark.flown_as_planned(flown, tmp_path / "moved.plan")
+    # a later flight into the folder, stopped before its photos were rendered, leaves its log
+    # beside the photos of the earlier one: those are not this log's
+    refly = tmp_path / "refly"
+    shutil.copytree(flown, refly)
+    with (refly / "flight.mcap").open("ab") as log:
+        log.write(b"\0")
+    assert not benchmark.flown_as_planned(refly, zz[0])
     v2 = sorted((site / "visit2").glob("mission*.plan"))
     assert benchmark.reused_loop(site / "loop" / "visit2", v2, []) is None  # not after visit 1
     first = [Path(v) for v in again["_visits"]]

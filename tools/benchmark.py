@@ -336,15 +336,26 @@ def judge_visits(
 
 def flown_as_planned(visit: Path, mission_path: Path) -> bool:
     """Whether ``visit`` holds this mission flown and rendered: its flight log holds the
-    mission's planned photos and home, and its ``photos.json`` (written last) is there. (The
-    ``.plan`` files themselves differ from run to run: they carry the planning times.)"""
+    mission's planned photos and home, and its ``photos.json`` (written last) was rendered
+    from that very log (its ``log_sha256``; before the manifest had it, written after the
+    log). A run stopped during a later flight into the same folder leaves the new log beside
+    the photos of the old one: the plant's run of 2026-12-25 took an earlier plan's
+    reconstruction for the new plan's so. (The ``.plan`` files themselves differ from run to
+    run: they carry the planning times.)"""
+    from avr_mission.fileio import file_sha256
     from avr_mission.flight.items import planned_photos, read_mission
     from avr_mission.flight.log import read_flight_log
     from avr_mission.flight.schemas import METADATA_NAME
     from avr_mission.render.visit import MANIFEST
 
-    log = visit / "flight.mcap"
-    if not (log.is_file() and (visit / MANIFEST).is_file()):
+    log, manifest = visit / "flight.mcap", visit / MANIFEST
+    if not (log.is_file() and manifest.is_file()):
+        return False
+    rendered_from = json.loads(manifest.read_text()).get("log_sha256")
+    if rendered_from is None:
+        if manifest.stat().st_mtime < log.stat().st_mtime:
+            return False
+    elif rendered_from != file_sha256(log):
         return False
     meta = read_flight_log(log).metadata.get(METADATA_NAME, {})
     mission = read_mission(mission_path)
@@ -368,6 +379,10 @@ def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[st
     if visits[: len(earlier)] != earlier or len(flown) != len(missions):
         return None
     if not all(flown_as_planned(v, m) for v, m in zip(flown, missions, strict=True)):
+        return None
+    # and reconstructed after they were rendered (a run stopped in reconstruct keeps the
+    # reconstruction of the photos before)
+    if any(report.stat().st_mtime < (v / "photos.json").stat().st_mtime for v in flown):
         return None
     return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
 

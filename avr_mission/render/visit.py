@@ -31,7 +31,7 @@ import numpy as np
 from avr_mission import logs
 from avr_mission.config import CameraConfig, Config, RenderConfig
 from avr_mission.errors import AvrMissionError
-from avr_mission.fileio import atomic_open, atomic_write_bytes, atomic_write_text
+from avr_mission.fileio import atomic_open, atomic_write_bytes, atomic_write_text, file_sha256
 from avr_mission.geo import LocalFrame, Origin
 from avr_mission.render.camera import Intrinsics, yaw_pitch_roll_deg
 from avr_mission.render.captures import PHOTOS_DIR, LogCaptures, capture_entry, read_captures
@@ -289,6 +289,7 @@ def _manifest(
             "textures": scene.texture_files,
         },
         "log": LOG_NAME,
+        "log_sha256": file_sha256(visit / LOG_NAME),
         "log_with_photos": "flight-photos.mcap",
         "simulation": {
             "renderer": "avr_mission.render (Embree ray casting, one ray per pixel centre)",
