@@ -175,8 +175,9 @@ def _split_by_band(
     r: float,
     eps_d: float,
     depth: int = 0,
-) -> list[IntArray]:
-    """Split one cluster by the faces' height over it until its rectangle keeps them in band.
+) -> list[_Rect]:
+    """Fit one cluster's rectangle, split by the faces' height over it until every part's
+    rectangle keeps its faces in band (none for a cluster of no area).
 
     The rectangle sits d over the cluster's mean plane; a face far above or below that plane
     (a roof over the ground) is out of the band d +- eps_d from every view of its grid. The
@@ -184,18 +185,20 @@ def _split_by_band(
     part gets its own rectangle.
     """
     a = areas[idx]
-    if depth >= BAND_SPLIT_DEPTH or len(idx) < 4:
-        return [idx]
+    if a.sum() <= 0:
+        return []
     rect = _fit_rect(idx, centers, normals, areas, d, r)
+    if depth >= BAND_SPLIT_DEPTH or len(idx) < 4:
+        return [rect]
     s = (rect.c - centers[idx]) @ rect.n
     out = np.abs(s - d) > eps_d
     min_area = BAND_SPLIT_MIN_AREA_IN_R2 * r * r
     if a[out].sum() < min_area:
-        return [idx]
+        return [rect]
     side = s > float((a * s).sum() / a.sum())
     for _ in range(16):
         if side.all() or not side.any():
-            return [idx]
+            return [rect]
         mid = 0.5 * float(
             (a[side] * s[side]).sum() / a[side].sum() + (a[~side] * s[~side]).sum() / a[~side].sum()
         )
@@ -204,7 +207,7 @@ def _split_by_band(
             break
         side = new
     if side.all() or not side.any() or min(a[side].sum(), a[~side].sum()) < min_area:
-        return [idx]
+        return [rect]
     args = (centers, normals, areas, d, r, eps_d, depth + 1)
     return _split_by_band(idx[side], *args) + _split_by_band(idx[~side], *args)
 
@@ -474,11 +477,10 @@ def build_rectangles(
         raise PlanError(f"build_rectangles: d = {d}, r = {r} and eps_d = {eps} must all be > 0")
     order = np.argsort(labels, kind="stable")
     bounds = np.flatnonzero(np.diff(labels[order])) + 1
-    groups: list[IntArray] = []
+    work: list[_Rect] = []
     for idx in np.split(order, bounds):
         for part in _split_by_normal(idx, normals, areas):
-            groups.extend(_split_by_band(part, centers, normals, areas, d, r, eps))
-    work = [_fit_rect(idx, centers, normals, areas, d, r) for idx in groups if areas[idx].sum() > 0]
+            work.extend(_split_by_band(part, centers, normals, areas, d, r, eps))
     _merge_intersecting(work, r, min(r / 2, eps))
     out_labels = np.full(len(centers), -1, dtype=np.int64)
     rects: list[Rectangle] = []

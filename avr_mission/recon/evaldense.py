@@ -509,9 +509,7 @@ def dense_metrics(
                 "f_score": f if precision + completeness > 0 else 0.0,
             }
         )
-    fitted = (
-        placement(index, pts[in_crop][np.isfinite(dist_m)], seed=ev.seed) if len(dist_m) else None
-    )
+    fitted = placement(index, pts[in_crop], seed=ev.seed) if len(dist_m) else None
     placed: dict[str, Any] | None = None
     if fitted is not None:
         shift, used = fitted
