@@ -231,3 +231,22 @@ def test_a_small_object_in_a_corner_of_the_frame_does_not_link() -> None:
     assert _graph(index, views, _cfg()).links.nnz == 0
     close = [_facing_wall(0.0, vid=0), _facing_wall(0.5, vid=1)]
     assert _graph(_wall_site(), close, _cfg()).links.nnz == 2
+
+
+def test_turn_about_the_surface_normal_is_not_a_tilt() -> None:
+    """Two photos of the same ground patch at the same pitch, a quarter turn apart about it:
+    the ground tilts alike in both images (tilt 0), but the second photo has gone 90 deg round
+    what both see (turn), what tools/match_limits.py's plan-run table sets beside the tilt."""
+    import scipy.sparse as sp
+
+    centres = np.zeros((1, 3))
+    normals = np.array([[0.0, 0.0, 1.0]])
+    pos = np.array([[10.0, 0.0, 5.0], [0.0, 10.0, 5.0]])
+    looks = -pos / np.linalg.norm(pos, axis=1, keepdims=True)
+    v = sp.csc_matrix(np.ones((1, 2)))
+    tilt, ratio, turn = viewgraph.pair_geometry(
+        v, np.ones(1), centres, normals, pos, looks, np.array([0]), np.array([1]), np.ones(1)
+    )
+    assert tilt[0] == pytest.approx(0.0, abs=1e-6)
+    assert ratio[0] == pytest.approx(1.0)
+    assert turn[0] == pytest.approx(math.degrees(math.acos(25.0 / 125.0)), abs=1e-6)

@@ -279,7 +279,7 @@ def table(
 def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matching: Any) -> Any:
     """The pairs ``reconstruct`` tried among a plan's photos (spatial pairing, as its config
     set it) with the view graph's measures (shared share, tilt, depth ratio) and the verified
-    inliers pycolmap stored (0: none): an (n, 7) array ``i, j, inliers, share, tilt, ratio,
+    inliers pycolmap stored (0: none): an (n, 8) array ``i, j, inliers, share, tilt, ratio,
     frame`` (frame: :func:`viewgraph.frame_shares`, the smaller share of the two frames that
     what both see within ``matching.max_incidence_deg`` fills).
 
@@ -345,22 +345,22 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
         np.asarray(of_a[c, r]).ravel() / np.maximum(seen[c], 1e-12),
     )
     area = np.asarray(shared[r, c]).ravel()
-    tilt, ratio = np.full(len(r), 180.0), np.full(len(r), 99.0)
+    tilt, ratio, turn = np.full(len(r), 180.0), np.full(len(r), 99.0), np.full(len(r), 180.0)
     has = area > 0
-    tilt[has], ratio[has] = viewgraph.pair_geometry(
+    tilt[has], ratio[has], turn[has] = viewgraph.pair_geometry(
         v, areas, centers, normals, pos, look, r[has], c[has], area[has]
     )
     y = np.array([inliers.get((int(a), int(b)), 0) for a, b in pairs])
     scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
     frame = viewgraph.frame_shares(vis, areas, centers, normals, pos, r, c, cfg, scale)
-    return np.column_stack([r, c, y, share, tilt, ratio, frame]), cfg
+    return np.column_stack([r, c, y, share, tilt, ratio, frame, turn]), cfg
 
 
 def plan_run_table(rows: Any, cfg: Any, need: int = 15) -> list[str]:
     """Markdown: the share of tried pairs with ``need`` inliers by each measure, the other two
     within the config's limits."""
     mc = cfg.matching
-    _, _, y, share, tilt, ratio, frame = rows.T
+    _, _, y, share, tilt, ratio, frame, turn = rows.T
     ok = y >= need
     framed = frame >= mc.min_frame_share
     lines = [f"{len(rows)} pairs tried, {int(ok.sum())} with >= {need} verified inliers.", ""]
@@ -384,6 +384,15 @@ def plan_run_table(rows: Any, cfg: Any, need: int = 15) -> list[str]:
             tilt,
             (0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 181.0),
             (share >= mc.min_shared_share) & (ratio <= mc.max_distance_ratio) & framed,
+        ),
+        (
+            "turn deg",
+            turn,
+            (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 181.0),
+            (share >= mc.min_shared_share)
+            & (tilt <= mc.max_angle_deg)
+            & (ratio <= mc.max_distance_ratio)
+            & framed,
         ),
         (
             "depth ratio",

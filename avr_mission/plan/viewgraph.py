@@ -233,14 +233,17 @@ def pair_geometry(
     r: IntArray,
     c: IntArray,
     shared_m2: FloatArray,
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Viewpoint change of the photo pairs (r, c) on the surface they share, as SIFT sees it.
 
     angle: between the shared surface's mean normal expressed in the two camera frames (the
     change of the surface's tilt in the image; two nadir photos of flat ground differ by a
     shift only, whatever their baseline); ratio: of the two depths (along each optical axis)
-    of the shared surface's area-weighted centre, the change of image scale. (p,) float each,
-    degrees and >= 1.
+    of the shared surface's area-weighted centre, the change of image scale; turn: between
+    the two rays to that centre (how far the second photo has gone round what both see,
+    ``tools/match_limits.py``'s angle step; the tilt alone misses a turn about the shared
+    surface's normal: a truss's end seen from along the bridge and from its side, over the
+    same ground). (p,) float each, degrees, >= 1 and degrees.
     """
     cen = np.zeros((len(r), 3))
     nrm = np.zeros((len(r), 3))
@@ -266,7 +269,12 @@ def pair_geometry(
     za = np.einsum("ij,ij->i", cen - positions[r], look[r])
     zb = np.einsum("ij,ij->i", cen - positions[c], look[c])
     za, zb = np.maximum(za, 1e-3), np.maximum(zb, 1e-3)
-    return angle, np.maximum(za, zb) / np.minimum(za, zb)
+    ra, rb = cen - positions[r], cen - positions[c]
+    cos_turn = np.einsum("ij,ij->i", ra, rb) / np.maximum(
+        np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1), 1e-12
+    )
+    turn = np.degrees(np.arccos(np.clip(cos_turn, -1.0, 1.0)))
+    return angle, np.maximum(za, zb) / np.minimum(za, zb), turn
 
 
 def links_of(
@@ -313,7 +321,7 @@ def links_of(
         ok = ok >= mc.min_frame_share
         r, c, area = r[ok], c[ok], area[ok]
     if len(r):
-        angle, ratio = pair_geometry(v, areas, centers, normals, positions, looks, r, c, area)
+        angle, ratio, _ = pair_geometry(v, areas, centers, normals, positions, looks, r, c, area)
         ok = (angle <= mc.max_angle_deg) & (ratio <= mc.max_distance_ratio)
         k = pairing_neighbors(cfg)
         if k and n > k + 1:
