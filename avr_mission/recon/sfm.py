@@ -14,11 +14,11 @@ The steps, each a function over the COLMAP database (``database.db``):
    or its model does not fit the logged positions, :func:`run_mapper`); every model the
    mapper makes is aligned by a Sim3 of its camera centres to their logged positions
    (``align_reconstruction_to_locations``, RANSAC) into the mission's ENU frame, and the
-   models are joined into one. No bundle adjustment follows the Sim3: the mapper's model is
-   adjusted already, and a further one left the reprojection error as it was (0.1422 px
-   before and after, on the plant) while it moved the model off its logged positions along
-   the gauge (camera centres 0.25 -> 1.52 m RMS, scale 4.5 % off), which put most of its
-   points outside the site.
+   models are joined into one (:mod:`avr_mission.recon.align`). No bundle adjustment follows
+   the Sim3: the mapper's model is adjusted already, and a further one left the reprojection
+   error as it was (0.1422 px before and after, on the plant) while it moved the model off its
+   logged positions along the gauge (camera centres 0.25 -> 1.52 m RMS, scale 4.5 % off),
+   which put most of its points outside the site.
    Photos that do not connect to the largest model (a run of low views under a deck, say)
    form models of their own; the logged positions put them in the same frame, so they are
    kept rather than dropped. A model whose camera centres lie nearly on one line is dropped:
@@ -44,6 +44,16 @@ from numpy.typing import ArrayLike
 
 from avr_mission.config import ReconConfig
 from avr_mission.errors import ReconstructionError
+from avr_mission.recon.align import (
+    camera_centres,
+    global_misfit,
+    join_model,
+    logged_cameras,
+    off_its_positions,
+    rms_m,
+    sim3_to_logged,
+    unfit_to_align,
+)
 from avr_mission.recon.visits import Photo, Visit
 from avr_mission.render.camera import Intrinsics
 
@@ -208,14 +218,6 @@ def match(db_path: Path, cfg: ReconConfig) -> int:
         db.close()
 
 
-MIN_MODEL_SPREAD_M = 0.5
-"""A model besides the largest is kept only when its logged camera positions spread at least
-this far (RMS, metres) across their main line: a Sim3 fitted to a nearly straight row of
-cameras cannot fix the model's roll about that row. (Measured on the truss bridge: a model of
-11 low views with a spread of 0.77 m placed its shared photo 0.20 m and 2.9 deg from the
-largest model's estimate of it.)"""
-
-
 @dataclass
 class ModelPart:
     """One COLMAP model of a mapping run, as it was judged."""
@@ -311,39 +313,6 @@ def global_models(
 
 def _largest(models: dict[int, pycolmap.Reconstruction]) -> int:
     return max((int(r.num_reg_images()) for r in models.values()), default=0)
-
-
-def _logged(
-    rec: pycolmap.Reconstruction, priors: Mapping[str, ArrayLike]
-) -> tuple[list[str], np.ndarray]:
-    """The names of ``rec``'s posed images with a logged position, and those (n, 3) positions."""
-    names = [img.name for img in rec.images.values() if img.has_pose and img.name in priors]
-    return names, np.array([priors[n] for n in names], dtype=np.float64).reshape(-1, 3)
-
-
-def _sim3_to_logged(
-    rec: pycolmap.Reconstruction, names: list[str], locations: np.ndarray, cfg: ReconConfig
-) -> pycolmap.Sim3d | None:
-    """The Sim3 taking ``rec``'s cameras ``names`` to their logged ``locations`` (RANSAC within
-    ``recon.align_max_error_m``, seeded); None where there is none. ``rec`` is not moved."""
-    ransac = pycolmap.RANSACOptions(max_error=cfg.align_max_error_m, random_seed=0)
-    return pycolmap.align_reconstruction_to_locations(rec, names, locations, 3, ransac)
-
-
-def global_misfit(
-    rec: pycolmap.Reconstruction, priors: Mapping[str, ArrayLike], cfg: ReconConfig
-) -> str:
-    """Why the global mapper's model ``rec`` does not fit the photos' logged positions
-    ``priors`` (name: ENU), as :func:`map_and_align` would find once it aligned the model;
-    empty when it fits. ``rec`` is not moved."""
-    names, locations = _logged(rec, priors)
-    sim3 = _sim3_to_logged(rec, names, locations, cfg) if len(names) >= 3 else None
-    if sim3 is None:
-        return (
-            f"not to be aligned to its logged positions (no Sim3 with 3 cameras within "
-            f"recon.align_max_error_m = {cfg.align_max_error_m} m)"
-        )
-    return off_its_positions(sim3 * _centres(rec, names), locations, cfg.align_max_error_m)
 
 
 def run_mapper(
@@ -465,9 +434,9 @@ def map_and_align(
     kept: list[pycolmap.Reconstruction] = []
     for k, rec in enumerate(ranked):
         t0 = time.perf_counter()
-        names, locations = _logged(rec, priors)
-        why = "" if k == 0 else _unfit_to_align(locations)
-        sim3 = None if why else _sim3_to_logged(rec, names, locations, cfg)
+        names, locations = logged_cameras(rec, priors)
+        why = "" if k == 0 else unfit_to_align(locations)
+        sim3 = None if why else sim3_to_logged(rec, names, locations, cfg)
         if sim3 is None:
             if k == 0:
                 raise ReconstructionError(
@@ -484,8 +453,8 @@ def map_and_align(
             continue
         rec.transform(sim3)
         t_align += time.perf_counter() - t0
-        centres = _centres(rec, names)
-        rms = _rms(centres, locations)
+        centres = camera_centres(rec, names)
+        rms = rms_m(centres, locations)
         misfit = off_its_positions(centres, locations, cfg.align_max_error_m)
         if misfit and k > 0:
             parts.append(ModelPart(len(names), False, rms, misfit))
@@ -510,7 +479,7 @@ def map_and_align(
         raise too_few(n_reg)
     names = [img.name for img in joined.images.values() if img.has_pose and img.name in priors]
     locations = np.array([priors[n] for n in names], dtype=np.float64)
-    residual = _rms(_centres(joined, names), locations)
+    residual = rms_m(camera_centres(joined, names), locations)
     log.info(
         "aligned %d cameras in %d model(s) to their logged positions: RMS %.3f m",
         len(names),
@@ -518,85 +487,3 @@ def map_and_align(
         residual,
     )
     return MappedModel(joined, residual, times, parts, warnings, mapper)
-
-
-FIT_SHARE = 0.9
-"""An aligned model whose cameras lie within ``recon.align_max_error_m`` of their logged
-positions for less than this share of its photos does not fit them. Measured: in all 24
-models of the benchmark (three scenes, eight rows each) every camera lay within 1 m (at most
-0.77 m). The truss bridge's structure scan, matched exhaustively, registered all 96 photos in
-one model 22.4 m RMS from its positions (54 within 1 m; the inward-looking orbits matched the
-truss's far side to its near side), and the plant's model moved along the gauge by a bundle
-adjustment had 56 of 121 within 1 m."""
-
-
-def off_its_positions(centres: np.ndarray, locations: np.ndarray, max_error_m: float) -> str:
-    """Why a model's aligned camera ``centres`` do not fit their logged ``locations``; empty
-    when at least :data:`FIT_SHARE` of them lie within ``max_error_m``."""
-    d = np.linalg.norm(np.asarray(centres) - np.asarray(locations), axis=1)
-    within = int((d <= max_error_m).sum())
-    if within >= FIT_SHARE * len(d):
-        return ""
-    rms = float(np.sqrt(np.mean(d**2)))
-    return (
-        f"off its logged positions: {within} of {len(d)} cameras within "
-        f"recon.align_max_error_m = {max_error_m} m, RMS {rms:.1f} m"
-    )
-
-
-def _unfit_to_align(locations: np.ndarray) -> str:
-    """Why a Sim3 from these logged camera positions would not fix a model; empty when it would."""
-    if len(locations) < 3:
-        return f"{len(locations)} photo(s) with a logged position, a Sim3 needs 3"
-    spread = np.linalg.svd(locations - locations.mean(axis=0), compute_uv=False)
-    across = float(spread[1] / np.sqrt(len(locations)))
-    if across < MIN_MODEL_SPREAD_M:
-        return (
-            f"its cameras lie on a line ({across:.2f} m across it, MIN_MODEL_SPREAD_M = "
-            f"{MIN_MODEL_SPREAD_M} m): the roll about it is free"
-        )
-    return ""
-
-
-def _centres(rec: pycolmap.Reconstruction, names: list[str]) -> np.ndarray:
-    """(n, 3) camera centres of the named images."""
-    return np.array([rec.find_image_with_name(n).projection_center() for n in names])
-
-
-def _rms(centres: np.ndarray, locations: np.ndarray) -> float:
-    """RMS distance (m) of camera ``centres`` to ``locations``."""
-    return float(np.sqrt(np.mean(np.sum((centres - locations) ** 2, axis=1))))
-
-
-def join_model(into: pycolmap.Reconstruction, other: pycolmap.Reconstruction) -> int:
-    """Add ``other``'s registered images and its points to ``into`` (both in one frame).
-
-    COLMAP's models may share a few images (``max_model_overlap``): ``into`` keeps its own
-    pose of those, and ``other``'s points keep only their observations in the images they
-    bring (a point left with fewer than two is not added). Returns the images added."""
-    added = []
-    for image_id, img in other.images.items():
-        if not img.has_pose or into.exists_image(image_id):
-            continue
-        src = other.frames[img.frame_id]
-        frame = pycolmap.Frame(
-            frame_id=src.frame_id, rig_id=src.rig_id, rig_from_world=src.rig_from_world
-        )
-        for data_id in src.data_ids:
-            frame.add_data_id(data_id)
-        into.add_frame(frame)
-        points2d = pycolmap.Point2DList([pycolmap.Point2D(p.xy) for p in img.points2D])
-        copy = pycolmap.Image(
-            name=img.name, points2D=points2d, camera_id=img.camera_id, image_id=image_id
-        )
-        copy.frame_id = img.frame_id
-        into.add_image(copy)
-        into.register_frame(src.frame_id)
-        added.append(image_id)
-    new = set(added)
-    for point in other.points3D.values():
-        track = [e for e in point.track.elements if e.image_id in new]
-        if len(track) >= 2:
-            into.add_point3D(point.xyz, pycolmap.Track(track), point.color)
-    into.update_point_3d_errors()
-    return len(added)
