@@ -63,6 +63,18 @@ class MatchingConfig:
     normal (grazing surface matches poorly). Of 50, 60, 70 and 90 deg on the same pairs, 50
     parts them best: at 0.1-0.15 of the frame 0.82 (truss) and 0.94 (gas station) registered
     at 50, 0.72 and 0.84 at 60, 0.57 and 0.64 at 70, 0.31 and 0.57 at 90."""
+    patch_px: float = 16.0
+    """The frame share counts each face by how much of a disc this many pixels across at d (in
+    the pixels SIFT sees) the surface around it fills
+    (:func:`avr_mission.plan.viewgraph.surface_solidity`): a truss member a few pixels wide
+    holds no SIFT patch of its own. On ours' truss bridge flight of eed56bd (121 photos, 102
+    registered in models of 62, 24 and 16; 800 x 600 px, d = 10 m), the view graph at 0 put all
+    but 2 photos in its main component (98.3 %) and none of the 19 that failed outside it; at
+    16, 90 (7 components, 75.6 %) and 16 of the 19 outside; at 32, 56 (47.1 %). At 16 it gave
+    the village, plant and gas station flights 94.0, 94.7 and 93.3 % where the mapper
+    registered 96.7, 95.4 and 99.3 % in one model (at 0: 96.0, 96.7, 96.7). Planned with it
+    (docs/matching.md), the truss registered 97 of its 130 photos in one model (62 before);
+    the plant 145 / 152 and the gas station 151 / 153 as before. 0 = every face in full."""
     min_links: int = 2
     """k: every photo should link to at least this many others (a weakly linked photo has
     fewer, and is the first to fail to register)."""
@@ -108,6 +120,8 @@ def check_matching(mc: MatchingConfig, src: str) -> None:
         raise bad("min_shared_share", "give a share in [0, 1]")
     if not 0.0 <= mc.min_frame_share <= 1.0:
         raise bad("min_frame_share", "give a share of the frame in [0, 1] (0 = no frame test)")
+    if not mc.patch_px >= 0.0:
+        raise bad("patch_px", "give 0 (every face in full) or a patch size in pixels")
     if not 0.0 < mc.max_incidence_deg <= 90.0:
         raise bad("max_incidence_deg", "give an angle in (0, 90] degrees")
     if mc.min_links < 1:

@@ -250,3 +250,21 @@ def test_turn_about_the_surface_normal_is_not_a_tilt() -> None:
     assert tilt[0] == pytest.approx(0.0, abs=1e-6)
     assert ratio[0] == pytest.approx(1.0)
     assert turn[0] == pytest.approx(math.degrees(math.acos(25.0 / 125.0)), abs=1e-6)
+
+
+def test_surface_solidity_tells_a_wall_from_a_thin_member() -> None:
+    """A disc about a face in the middle of a wall is filled by the wall; about a face of a
+    bar 0.1 m across, by the bar's side alone (about 0.1 x 2r of pi r^2)."""
+    wall = trimesh.creation.box(extents=(8.0, 0.2, 4.0))
+    bar = trimesh.creation.box(extents=(0.1, 0.1, 4.0))
+    bar.apply_translation((20.0, 0.0, 0.0))
+    proxy = meshmod.prepare_proxy(trimesh.util.concatenate([wall, bar]), 0.1)
+    index = SceneIndex(proxy)
+    c, n = index.face_centers, index.face_normals
+    on_wall = np.flatnonzero((np.abs(c[:, 0]) < 1.0) & (np.abs(c[:, 2]) < 1.0) & (n[:, 1] < -0.9))
+    on_bar = np.flatnonzero((c[:, 0] > 19.0) & (np.abs(c[:, 2]) < 1.0) & (n[:, 1] < -0.9))
+    r = 0.35
+    solid = viewgraph.surface_solidity(index, np.concatenate([on_wall, on_bar]), r)
+    assert np.all(solid[: len(on_wall)] > 0.95)
+    assert np.all(solid[len(on_wall) :] < 0.1 * 2 * r / (math.pi * r * r) + 0.05)
+    assert np.all(viewgraph.surface_solidity(index, on_bar, 0.0) == 1.0)

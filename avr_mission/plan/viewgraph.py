@@ -14,7 +14,9 @@ Two photos are *linked* here when
   either photo) fills at least ``matching.min_frame_share`` of each photo's frame (its solid
   angle over the frame's): SIFT needs matchable content in both images, not only a large share
   of the little surface a photo holds (a low view of a small structure sees it in a corner of
-  the frame, the rest sky and grazing ground);
+  the frame, the rest sky and grazing ground); each face counts by the share of a disc
+  ``matching.patch_px`` across at d that the surface about it fills (a truss member a few
+  pixels wide holds no SIFT patch: what lies behind it fills the rest, and moves);
 - ``reconstruct`` tries the pair at all: one is among the other's ``recon.spatial_neighbors``
   nearest photos by position (spatial pairing).
 
@@ -141,6 +143,41 @@ def sample_faces(index: SceneIndex, mc: MatchingConfig) -> IntArray:
     return np.arange(0, n, step, dtype=np.int64)
 
 
+def surface_solidity(
+    index: SceneIndex, faces: IntArray, radius_m: float, max_normal_deg: float = 30.0
+) -> FloatArray:
+    """(k,) float in [0, 1]: of a disc of ``radius_m`` about each sampled face's centre, the
+    share the surface around it fills (the area of the faces within that radius whose normals
+    lie within ``max_normal_deg`` of the face's, over the disc's). A wall or a roof fills its
+    discs (1; half at an edge); a truss member 0.1 m wide fills about 0.2 of a 0.35 m disc: in a
+    photo it is a few pixels across, and a SIFT patch about it holds mostly what lies behind it,
+    which moves between two photos. 1 everywhere where ``radius_m`` is 0."""
+    if radius_m <= 0.0 or len(faces) == 0:
+        return np.ones(len(faces))
+    centres, normals, areas = index.face_centers, index.face_normals, index.face_areas
+    near = cKDTree(centres).query_ball_point(centres[faces], r=radius_m, workers=-1)
+    cos_min = math.cos(math.radians(max_normal_deg))
+    out = np.empty(len(faces))
+    for k, (f, nb) in enumerate(zip(faces, near, strict=True)):
+        nb = np.asarray(nb, dtype=np.int64)
+        same = normals[nb] @ normals[f] >= cos_min
+        out[k] = float(areas[nb[same]].sum())
+    return np.minimum(out / (math.pi * radius_m**2), 1.0)
+
+
+def patch_radius_m(cfg: Config) -> float:
+    """Half of ``matching.patch_px`` at d, metres, in the pixels SIFT sees (the photo
+    downscaled to ``recon.max_image_size_px``); 0 where the patch test is off."""
+    px = cfg.matching.patch_px
+    if px <= 0:
+        return 0.0
+    cam = cfg.camera
+    sift_scale = min(
+        1.0, cfg.recon.max_image_size_px / max(cam.image_width_px, cam.image_height_px)
+    )
+    return 0.5 * px * cfg.planning.resolved_distance_m(cam) / (cam.focal_px * sift_scale)
+
+
 def seen_matrix(
     index: SceneIndex,
     positions: ArrayLike,
@@ -164,6 +201,7 @@ def pair_limits(cfg: Config) -> dict[str, float]:
         "min_shared_share": mc.min_shared_share,
         "min_frame_share": mc.min_frame_share,
         "max_incidence_deg": mc.max_incidence_deg,
+        "patch_px": mc.patch_px,
         "pairing_neighbors": float(pairing_neighbors(cfg)),
     }
 
@@ -286,6 +324,7 @@ def links_of(
     looks: FloatArray,
     cfg: Config,
     area_scale: float = 1.0,
+    solidity: FloatArray | None = None,
 ) -> tuple[sp.csr_matrix, FloatArray]:
     """The links between the photos whose visibility is ``vis`` (k faces x n photos).
 
@@ -317,7 +356,8 @@ def links_of(
     ok = share >= mc.min_shared_share
     r, c, area = r[ok], c[ok], area[ok]
     if mc.min_frame_share > 0.0 and len(r):
-        ok = frame_shares(vis, areas, centers, normals, positions, r, c, cfg, area_scale)
+        solid = areas if solidity is None else areas * solidity
+        ok = frame_shares(vis, solid, centers, normals, positions, r, c, cfg, area_scale)
         ok = ok >= mc.min_frame_share
         r, c, area = r[ok], c[ok], area[ok]
     if len(r):
@@ -425,7 +465,8 @@ def build(
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
     scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
-    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg, scale)
+    solidity = surface_solidity(index, faces, patch_radius_m(cfg))
+    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg, scale, solidity)
     _, labels = connected_components(links, directed=False)
     return ViewGraph(
         positions=all_pos,
