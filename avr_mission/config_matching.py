@@ -73,8 +73,10 @@ class MatchingConfig:
     16, 90 (7 components, 75.6 %) and 16 of the 19 outside; at 32, 56 (47.1 %). At 16 it gave
     the village, plant and gas station flights 94.0, 94.7 and 93.3 % where the mapper
     registered 96.7, 95.4 and 99.3 % in one model (at 0: 96.0, 96.7, 96.7). Planned with it
-    (docs/matching.md), the truss registered 97 of its 130 photos in one model (62 before);
-    the plant 145 / 152 and the gas station 151 / 153 as before. 0 = every face in full."""
+    (docs/matching.md), the truss registered 97 of its 130 photos in one model in one flight
+    and 115 in models of 83, 37 and 15 in another (before: 102 in 62 + 24 + 16 of 121, and 95
+    in one model); the plant 145 / 152 and the gas station 151 / 153 in one model as before.
+    0 = every face in full."""
     min_links: int = 2
     """k: every photo should link to at least this many others (a weakly linked photo has
     fewer, and is the first to fail to register)."""
