@@ -280,8 +280,9 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
     """The pairs ``reconstruct`` tried among a plan's photos (spatial pairing, as its config
     set it) with the view graph's measures (shared share, tilt, depth ratio) and the verified
     inliers pycolmap stored (0: none): an (n, 8) array ``i, j, inliers, share, tilt, ratio,
-    frame`` (frame: :func:`viewgraph.frame_shares`, the smaller share of the two frames that
-    what both see within ``matching.max_incidence_deg`` fills).
+    frame, turn`` (frame: :func:`viewgraph.frame_shares`, the smaller share of the two frames
+    that what both see within ``matching.max_incidence_deg`` fills, each face counted as the
+    planner counts it, by ``matching.patch_px``; turn: :func:`viewgraph.pair_geometry`'s).
 
     The plan's own config is used but for ``matching`` (the limits being judged). Photos are
     matched to planned views by position (within 1 m of the prior position), so a
@@ -352,7 +353,8 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
     )
     y = np.array([inliers.get((int(a), int(b)), 0) for a, b in pairs])
     scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
-    frame = viewgraph.frame_shares(vis, areas, centers, normals, pos, r, c, cfg, scale)
+    solid = areas * viewgraph.surface_solidity(index, faces, viewgraph.patch_radius_m(cfg))
+    frame = viewgraph.frame_shares(vis, solid, centers, normals, pos, r, c, cfg, scale)
     return np.column_stack([r, c, y, share, tilt, ratio, frame, turn]), cfg
 
 
