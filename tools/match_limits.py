@@ -353,8 +353,8 @@ def plan_run_pairs(plan_json: Path, visit: Path, recon: Path, mesh: Path, matchi
     )
     y = np.array([inliers.get((int(a), int(b)), 0) for a, b in pairs])
     scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
-    solid = areas * viewgraph.surface_solidity(index, faces, viewgraph.patch_radius_m(cfg))
-    frame = viewgraph.frame_shares(vis, solid, centers, normals, pos, r, c, cfg, scale)
+    counted = viewgraph.frame_areas(index, faces, cfg)
+    frame = viewgraph.frame_shares(vis, counted, centers, normals, pos, r, c, cfg, scale)
     return np.column_stack([r, c, y, share, tilt, ratio, frame, turn]), cfg
 
 

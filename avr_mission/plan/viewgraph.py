@@ -155,7 +155,7 @@ def surface_solidity(
     if radius_m <= 0.0 or len(faces) == 0:
         return np.ones(len(faces))
     centres, normals, areas = index.face_centers, index.face_normals, index.face_areas
-    near = cKDTree(centres).query_ball_point(centres[faces], r=radius_m, workers=-1)
+    near = index.face_center_tree().query_ball_point(centres[faces], r=radius_m, workers=-1)
     cos_min = math.cos(math.radians(max_normal_deg))
     out = np.empty(len(faces))
     for k, (f, nb) in enumerate(zip(faces, near, strict=True)):
@@ -176,6 +176,12 @@ def patch_radius_m(cfg: Config) -> float:
         1.0, cfg.recon.max_image_size_px / max(cam.image_width_px, cam.image_height_px)
     )
     return 0.5 * px * cfg.planning.resolved_distance_m(cam) / (cam.focal_px * sift_scale)
+
+
+def frame_areas(index: SceneIndex, faces: IntArray, cfg: Config) -> FloatArray:
+    """(k,) m^2: the sampled faces' areas as the frame share counts them, each times its
+    :func:`surface_solidity` over :func:`patch_radius_m`."""
+    return index.face_areas[faces] * surface_solidity(index, faces, patch_radius_m(cfg))
 
 
 def seen_matrix(
@@ -324,7 +330,7 @@ def links_of(
     looks: FloatArray,
     cfg: Config,
     area_scale: float = 1.0,
-    solidity: FloatArray | None = None,
+    counted_areas: FloatArray | None = None,
 ) -> tuple[sp.csr_matrix, FloatArray]:
     """The links between the photos whose visibility is ``vis`` (k faces x n photos).
 
@@ -333,7 +339,8 @@ def links_of(
     shares all of itself), as ``tools/match_limits.py`` measures it on rendered photos.
 
     ``area_scale``: the proxy's whole area over that of the sampled faces in ``vis`` (the
-    frame share counts every face, sampled or not).
+    frame share counts every face, sampled or not). ``counted_areas``: the faces' areas as
+    the frame share counts them (:func:`frame_areas`; their plain areas where None).
 
     Returns
     -------
@@ -356,8 +363,8 @@ def links_of(
     ok = share >= mc.min_shared_share
     r, c, area = r[ok], c[ok], area[ok]
     if mc.min_frame_share > 0.0 and len(r):
-        solid = areas if solidity is None else areas * solidity
-        ok = frame_shares(vis, solid, centers, normals, positions, r, c, cfg, area_scale)
+        counted = areas if counted_areas is None else counted_areas
+        ok = frame_shares(vis, counted, centers, normals, positions, r, c, cfg, area_scale)
         ok = ok >= mc.min_frame_share
         r, c, area = r[ok], c[ok], area[ok]
     if len(r):
@@ -465,8 +472,8 @@ def build(
     areas = index.face_areas[faces]
     centers, normals = index.face_centers[faces], index.face_normals[faces]
     scale = float(index.face_areas.sum() / max(float(areas.sum()), 1e-12))
-    solidity = surface_solidity(index, faces, patch_radius_m(cfg))
-    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg, scale, solidity)
+    counted = frame_areas(index, faces, cfg)
+    links, seen = links_of(vis, areas, centers, normals, all_pos, all_look, cfg, scale, counted)
     _, labels = connected_components(links, directed=False)
     return ViewGraph(
         positions=all_pos,
