@@ -9,7 +9,8 @@ from __future__ import annotations
 import trimesh
 
 from avr_mission.config import config_from_dict
-from avr_mission.plan.avr_plan import BUDGET_FIT_SLACK, plan_views
+from avr_mission.plan.avr_plan import BUDGET_FIT_SLACK, fitted_config, plan_views
+from avr_mission.plan.params import resolved_params
 from avr_mission.plan.summary import distance_fit_line
 
 
@@ -68,3 +69,14 @@ def test_a_budget_that_holds_the_grid_keeps_d() -> None:
     result = plan_views(_site(), _config(2000, fit=True))
     assert "distance_fit" not in result.plan.quality
     assert result.plan.params["resolved"]["d_m"] == 6.0
+
+
+def test_fitted_config_is_the_d_plan_fits() -> None:
+    """``next`` without a visit that says its band takes the d ``plan`` would fit."""
+    cfg = _config(20, fit=True)
+    fitted, fit = fitted_config(_site(), cfg)
+    planned = plan_views(_site(), cfg).plan
+    assert fit is not None and fit == planned.quality["distance_fit"]
+    assert resolved_params(fitted)["d_m"] == planned.params["resolved"]["d_m"] > 6.0
+    kept, none = fitted_config(_site(), _config(2000, fit=True))
+    assert none is None and resolved_params(kept)["d_m"] == 6.0

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avr_mission.export import plan_sha256, prepare_missions, write_missions
+from avr_mission.export import mission_file_band, plan_sha256, prepare_missions, write_missions
 from avr_mission.export.items import (
     FRAME_GLOBAL,
     FRAME_GLOBAL_RELATIVE_ALT,
@@ -361,3 +361,30 @@ def test_frame_round_trip_matches_local_frame(written) -> None:
     q = read_plan(paths[0])
     home = frame.enu_to_latlon_amsl(np.array(plan.home_enu_m))[0]
     assert q.home_lat_lon_amsl == pytest.approx(tuple(home), abs=1e-9)
+
+
+def test_the_mission_carries_the_band_its_views_were_planned_in(tmp_path: Path) -> None:
+    """``avrMission.distanceBand``: the d +- eps_d of the plan (raised by the budget's fit or
+    not), which ``next`` judges the photos in; none for a plan without a quality band."""
+    cfg = make_config(site=SITES["relative"])
+    plan = ring_plan(cfg, n_views=8)
+    bare = write_missions(plan, cfg, tmp_path / "bare")[0]
+    assert bare.suffix == ".plan" and "distanceBand" not in read_plan(bare).meta
+    assert mission_file_band(bare) is None
+
+    plan.params["resolved"] = {"d_m": 14.5, "eps_d_m": 3.0}
+    path = write_missions(plan, cfg, tmp_path / "raised")[0]
+    assert read_plan(path).meta["distanceBand"] == {"d_m": 14.5, "eps_d_m": 3.0}
+    assert mission_file_band(path, plan.photo_order) == {"d_m": 14.5, "eps_d_m": 3.0}
+    assert mission_file_band(path, plan.photo_order[1:]) is None  # not the photos flown
+
+    # a mission written before missions carried the band: the plan.json it was exported from
+    doc = json.loads(path.read_text())
+    del doc["avrMission"]["distanceBand"]
+    path.write_text(json.dumps(doc))
+    assert mission_file_band(path) is None  # no plan.json beside it
+    plan.write(path.parent / "plan.json")
+    assert mission_file_band(path, plan.photo_order) == {"d_m": 14.5, "eps_d_m": 3.0}
+    plan.params["resolved"] = {"d_m": 9.0, "eps_d_m": 2.0}  # another plan.json now
+    plan.write(path.parent / "plan.json")
+    assert mission_file_band(path) is None

@@ -6,6 +6,7 @@ the torn log, and resumes from it with ``--resume``.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -75,6 +76,10 @@ def _photos_so_far(log: Path) -> list[int]:
 def test_sigkill_then_resume_finishes_without_duplicates(tmp_path: Path) -> None:
     n = 10
     plan = write_grid_mission(tmp_path / "m.plan", *HOME, n_views=n, settle_s=0.5)
+    band = {"d_m": 14.5, "eps_d_m": 3.0}  # as plan writes it: the band next judges it in
+    doc = json.loads(plan.read_text())
+    doc["avrMission"]["distanceBand"] = band
+    plan.write_text(json.dumps(doc))
     cfg = _config(tmp_path / "m.toml", speed_factor=10.0)
     first = tmp_path / "first.mcap"
     env = dict(os.environ, MAVLINK20="1")
@@ -102,6 +107,7 @@ def test_sigkill_then_resume_finishes_without_duplicates(tmp_path: Path) -> None
             proc.kill()
     log = read_flight_log(first)
     assert not log.complete  # torn, but readable
+    assert log.metadata[METADATA_NAME]["distance_band"] == band
     last_pose_ns = log.topic("/vehicle/pose")[-1][0]
     assert killed_at_ns - last_pose_ns < 1.0e9  # readable up to the last second
     taken_first = _ok_photos(first)
@@ -125,6 +131,7 @@ def test_sigkill_then_resume_finishes_without_duplicates(tmp_path: Path) -> None
     assert r.returncode == 0, r.stderr
     meta = read_flight_log(second).metadata[METADATA_NAME]
     assert sorted(meta["previously_taken"]) == sorted(taken_first)
+    assert meta["distance_band"] == band
     taken_second = _ok_photos(second)
     assert not set(taken_first) & set(taken_second)  # no photo twice
     assert sorted(taken_first + taken_second) == list(range(n))

@@ -18,7 +18,9 @@ import trimesh
 
 from avr_mission import quality, scenes
 from avr_mission.cli import main
-from avr_mission.config import CameraConfig, load_config
+from avr_mission.config import CameraConfig, load_config, replace
+from avr_mission.flight.log import FlightLogWriter
+from avr_mission.flight.schemas import METADATA_NAME
 from avr_mission.model import Plan, View
 from avr_mission.nextvisit.reconstruction import load_proxy
 from avr_mission.plan import repair
@@ -400,3 +402,46 @@ def test_the_frontier_of_the_observed_space_gets_new_views(
     rows = [r for r in doc["regions"] if r["area_unobserved_m2"] > 0]
     assert sum(r["area_unobserved_m2"] for r in rows) == pytest.approx(wall, rel=0.05)
     assert sum(r["area_seen_by_new_views_m2"] for r in rows) > 0.8 * wall
+
+
+def test_photos_are_judged_in_the_band_their_mission_was_planned_in(
+    site: dict[str, object], tmp_path: Path
+) -> None:
+    """A plan whose d the budget's fit raised (here planned from 13 m where the config asks
+    8 m) took its photos for that band: next reads it from the visit's flight log (the
+    mission's ``distanceBand``, as ``fly`` records it) and judges them there. Judged at the
+    config's d they count for little, and the loop would stop as if converged (the
+    benchmark's plant: visit 2 planned at 17.4 m, judged at 10 m, 1.4 % good)."""
+    mesh = site["mesh"]
+    assert isinstance(mesh, trimesh.Trimesh)
+    cfg_path = _config(tmp_path, "[next]\ntarget_share = 1.0\n")
+    raised = replace(load_config(cfg_path), "planning", distance_m=13.0)
+    views = plan_views(mesh, raised).plan.views
+    band = {"d_m": 13.0, "eps_d_m": resolved_params(raised)["eps_d_m"]}
+    centers = mesh.triangles_center  # a patch of the south wall without points: next plans
+    thin = (mesh.face_normals[:, 1] < -0.9) & (np.abs(centers[:, 0]) < 2.0) & (centers[:, 2] < 3)
+    density = np.where(thin, 0.0, DENSE)
+
+    def judged(root: Path, with_log: bool) -> dict[str, object]:
+        recon = _write_recon(root, mesh, density, [views], site["origin"])  # type: ignore[arg-type]
+        if with_log:  # the visit's log as fly writes it: a real MCAP file, read back
+            manifest = root / "visit1" / "photos.json"
+            doc = json.loads(manifest.read_text())
+            manifest.write_text(json.dumps({**doc, "log": "flight.mcap"}))
+            with FlightLogWriter(root / "visit1" / "flight.mcap") as log:
+                log.add_metadata(METADATA_NAME, {"distance_band": band})
+        out = root / "next"
+        assert main(["next", str(recon), "--config", str(cfg_path), "--out", str(out)]) == 0
+        return json.loads((out / "next.json").read_text())  # type: ignore[no-any-return]
+
+    logged = judged(tmp_path / "logged", with_log=True)
+    dist = logged["quality"]["distance"]  # type: ignore[index]
+    assert dist["d_m"] == 13.0 and dist["eps_d_m"] == band["eps_d_m"]
+    assert dist["asked_d_m"] == 8.0 and "visit 1" in dist["source"]
+    plan = Plan.read(tmp_path / "logged" / "next" / "plan.json")
+    assert plan.params["resolved"]["d_m"] == 13.0  # the new views are planned in it too
+    bare = judged(tmp_path / "bare", with_log=False)
+    assert bare["quality"]["distance"]["d_m"] == 8.0  # type: ignore[index]
+    ok_logged = logged["visits"][0]["share_ok"]  # type: ignore[index]
+    ok_bare = bare["visits"][0]["share_ok"]  # type: ignore[index]
+    assert ok_logged > 0.8 and ok_bare < 0.5 * ok_logged, (ok_logged, ok_bare)

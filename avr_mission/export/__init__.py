@@ -11,13 +11,15 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from avr_mission.config import Config
-from avr_mission.errors import MissionValidationError
+from avr_mission.errors import AvrMissionError, MissionValidationError
 from avr_mission.export.items import BuiltMission, tour_stops
 from avr_mission.export.kml import write_kml
 from avr_mission.export.qgc import write_plan
@@ -53,13 +55,16 @@ MISSION_FILE = re.compile(r"^mission(_\d+)?\.(plan|waypoints|kml|kmz)$")
 
 def plan_sha256(plan: Plan) -> str:
     """Content hash of a plan: SHA-256 of its plan.json document with sorted keys, compact
-    separators and without ``timings_s`` (which the planner fills in after exporting).
+    separators and without what the planner measures after exporting (``timings_s`` and
+    ``mesh.memory_peak_gib``).
 
     Recompute it from a file with ``plan_sha256(Plan.read(path))`` to tell whether a mission
     belongs to that plan.json.
     """
     doc = plan.to_json_dict()
     doc.pop("timings_s", None)
+    if isinstance(doc.get("mesh"), dict):
+        doc["mesh"] = {k: v for k, v in doc["mesh"].items() if k != "memory_peak_gib"}
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False, default=jsonable)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -123,6 +128,51 @@ def prepare_missions(
     return missions, frame
 
 
+def distance_band(plan: Plan) -> dict[str, float] | None:
+    """The d +- eps_d a plan's views were planned in (its ``params.resolved``), for the
+    mission's ``avrMission.distanceBand``; None for a plan without one (a survey)."""
+    resolved = plan.params.get("resolved")
+    if not isinstance(resolved, dict):
+        return None
+    try:
+        d, eps = float(resolved["d_m"]), float(resolved["eps_d_m"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not (math.isfinite(d) and math.isfinite(eps) and d > 0 and eps >= 0):
+        return None
+    return {"d_m": d, "eps_d_m": eps}
+
+
+def mission_file_band(
+    path: str | Path, view_ids: Sequence[int | None] | None = None
+) -> dict[str, float] | None:
+    """The band of a ``.plan`` on disk: its ``avrMission.distanceBand``, else (a mission
+    written before missions carried it) the band of the plan.json beside it where that is the
+    plan it was exported from (``avrMission.planSha256``); None where neither says, or where
+    ``view_ids`` (the photos a log says it flew) are not the file's photos."""
+    p = Path(path)
+    try:
+        raw = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    avr = raw.get("avrMission") if isinstance(raw, dict) else None
+    if not isinstance(avr, dict):
+        return None
+    if view_ids is not None and avr.get("photoViewIds") != list(view_ids):
+        return None
+    band = avr.get("distanceBand")
+    if isinstance(band, dict):
+        return dict(band)
+    plan_json = p.parent / "plan.json"
+    if not plan_json.is_file():
+        return None
+    try:
+        plan = Plan.read(plan_json)
+    except (AvrMissionError, OSError, ValueError):
+        return None
+    return distance_band(plan) if plan_sha256(plan) == avr.get("planSha256") else None
+
+
 def _fence_lat_lon(cfg: Config, frame: LocalFrame) -> list[tuple[float, float]] | None:
     site = cfg.site
     if site.geofence_latlon_deg:
@@ -172,6 +222,7 @@ def write_missions(
     out = Path(out_dir)
     missions, frame = prepare_missions(plan, cfg, path_check, route)
     sha = plan_sha256(plan)
+    band = distance_band(plan)
     fence = _fence_lat_lon(cfg, frame)
     names = mission_names(len(missions))
     dji = cfg.dji.preset != "none"
@@ -185,6 +236,7 @@ def write_missions(
                 cruise_speed_m_s=cfg.planning.cruise_speed_m_s,
                 geofence_lat_lon_deg=fence,
                 plan_sha256=sha,
+                band=band,
             )
             write_wpl(stage.path / f"{name}.waypoints", m.items, m.home_lat_lon_amsl)
             title = name if m.count == 1 else f"{name} ({m.index} of {m.count})"

@@ -5,7 +5,11 @@ Besides QGC's own keys the file holds a top-level ``"avrMission"`` block (QGC an
 
     {"version": 1, "photoViewIds": [...], "planSha256": "...", "missionIndex": i,
      "missionCount": n, "estimatedFlightTime_s": t, "altitudeReference": "relative",
-     "droppedViews": [...]}
+     "droppedViews": [...], "distanceBand": {"d_m": d, "eps_d_m": eps}}
+
+``distanceBand`` (a plan with a quality model's band, not a survey): the d +- eps_d the views
+were planned in (after ``planning.fit_distance_to_budget``), so ``next`` judges the photos in
+the band they were taken for.
 
 The k-th IMAGE_START_CAPTURE photographs view ``photoViewIds[k]``.
 """
@@ -69,8 +73,9 @@ def plan_to_dict(
     cruise_speed_m_s: float,
     geofence_lat_lon_deg: list[tuple[float, float]] | None,
     plan_sha256: str,
+    band: dict[str, float] | None = None,
 ) -> dict[str, Any]:
-    """The ``.plan`` JSON document of a mission."""
+    """The ``.plan`` JSON document of a mission (``band``: ``avrMission.distanceBand``)."""
     relative = mission.alt_reference == "relative"
     items = []
     for i, it in enumerate(mission.items):
@@ -96,7 +101,7 @@ def plan_to_dict(
                 "polygon": [[float(lat), float(lon)] for lat, lon in geofence_lat_lon_deg],
             }
         )
-    return {
+    doc: dict[str, Any] = {
         "fileType": "Plan",
         "version": 1,
         "groundStation": "avr-mission",
@@ -123,6 +128,9 @@ def plan_to_dict(
             "droppedViews": mission.dropped_views,
         },
     }
+    if band is not None:
+        doc[AVR_KEY]["distanceBand"] = dict(band)
+    return doc
 
 
 def write_plan(
@@ -132,12 +140,14 @@ def write_plan(
     cruise_speed_m_s: float,
     geofence_lat_lon_deg: list[tuple[float, float]] | None,
     plan_sha256: str,
+    band: dict[str, float] | None = None,
 ) -> Path:
     """Write a ``.plan`` file atomically."""
     doc = plan_to_dict(
         mission,
         cruise_speed_m_s=cruise_speed_m_s,
         geofence_lat_lon_deg=geofence_lat_lon_deg,
+        band=band,
         plan_sha256=plan_sha256,
     )
     return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")

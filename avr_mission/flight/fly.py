@@ -92,6 +92,14 @@ def default_log_path(mission_path: str | Path) -> Path:
     return p.with_name(f"{p.stem}-flight-{stamp}.mcap")
 
 
+def mission_band(mission: MissionFile) -> dict[str, float] | None:
+    """The mission file's ``avrMission.distanceBand`` (the d +- eps_d its views were planned
+    in; None for a survey or a file another tool wrote), as the log records it for ``next``."""
+    avr = mission.raw.get("avrMission")
+    band = avr.get("distanceBand") if isinstance(avr, dict) else None
+    return dict(band) if isinstance(band, dict) else None
+
+
 def taken_in_log(log_path: str | Path, mission: MissionFile) -> set[int]:
     """Original photo indices confirmed by a flight log (and the logs it resumed).
 
@@ -403,6 +411,7 @@ def fly(
                     mission.home_alt_amsl_m,
                 ],
                 "planned_photos": [p.to_json() for p in photos],
+                "distance_band": mission_band(mission),
                 "config": config_to_dict(cfg),
                 "config_source": cfg.source,
                 "started_utc": dt.datetime.now(dt.UTC).isoformat(),

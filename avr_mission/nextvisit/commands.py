@@ -39,6 +39,13 @@ def visits_rich_table(result: NextResult) -> Table:
 
 def print_next(result: NextResult, console: Console) -> None:
     """What the user sees after ``avr-mission next``."""
+    dist = result.quality_now.get("distance") or {}
+    if dist and abs(dist["d_m"] - dist["asked_d_m"]) > 1e-6:
+        console.print(
+            f"distance band: d = {dist['d_m']:.2f} +- {dist['eps_d_m']:.2f} m (the config asks "
+            f"{dist['asked_d_m']:.2f} m), from {dist['source']}; the photos are judged and the "
+            "new views planned in it"
+        )
     console.print(visits_rich_table(result))
     planned = [r for r in result.regions if r["planned"]]
     small = len(result.regions) - len(planned)

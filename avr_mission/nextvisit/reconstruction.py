@@ -6,6 +6,9 @@
   not) with its logged position prior.
 - ``VISIT/photos.json`` of each visit the report lists: the logged camera attitude of every
   photo (``prior_yaw_deg``, ``prior_pitch_deg``).
+- ``VISIT/<its log>`` (photos.json's ``log``): the flight's metadata, for the distance band
+  its mission was planned in (``distance_band``, from the mission's
+  ``avrMission.distanceBand``); a visit without it (a survey, a log not kept) has none.
 
 The views that count are the photos actually taken, at their logged poses (what a real flight
 knows for every photo), not the plan they were flown from.
@@ -16,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +68,17 @@ class CapturedViews:
     visit_names: list[str]
     camera: CameraConfig
     """The photos' pinhole camera (from report.json), which bounds what each photo saw."""
+    visit_bands: list[tuple[float, float] | None] = field(default_factory=list)
+    """Per visit, the (d, eps_d) in metres its mission was planned in; None where the visit's
+    flight log does not say (a survey, another tool's mission, no log kept)."""
+
+    def last_band(self) -> tuple[int, float, float] | None:
+        """(visit index, d, eps_d) of the latest visit that has a planned band."""
+        for k in range(len(self.visit_bands) - 1, -1, -1):
+            band = self.visit_bands[k]
+            if band is not None:
+                return k, band[0], band[1]
+        return None
 
 
 @dataclass
@@ -174,6 +188,39 @@ def _photo_priors(visit: Path) -> dict[str, dict[str, Any]]:
     return {str(p.get("name")): p for p in photos if isinstance(p, dict)}
 
 
+def _visit_band(visit: Path) -> tuple[float, float] | None:
+    """The (d, eps_d) a visit's mission was planned in, from its flight log's metadata
+    (photos.json's ``log``); None where the visit has no log or the log no band."""
+    from avr_mission.errors import FlightLogError
+    from avr_mission.flight.log import read_flight_log
+    from avr_mission.flight.schemas import METADATA_NAME
+
+    try:
+        raw = json.loads((visit / "photos.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    name = raw.get("log") if isinstance(raw, dict) else None
+    if not isinstance(name, str) or not (visit / name).is_file():
+        return None
+    try:
+        meta = read_flight_log(visit / name).metadata.get(METADATA_NAME, {})
+    except FlightLogError as exc:
+        log.warning("%s: %s; its distance band is not known", visit / name, exc)
+        return None
+    band = meta.get("distance_band")
+    if not isinstance(band, dict) and isinstance(meta.get("mission_path"), str):
+        from avr_mission.export import mission_file_band
+
+        flown = meta.get("planned_photos")
+        ids = [x.get("view_id") for x in flown] if isinstance(flown, list) else None
+        band = mission_file_band(meta["mission_path"], ids)  # a log from before logs said it
+    try:
+        d, eps = float(band["d_m"]), float(band["eps_d_m"])  # type: ignore[index]
+    except (KeyError, TypeError, ValueError):
+        return None
+    return (d, eps) if math.isfinite(d) and math.isfinite(eps) and d > 0 and eps >= 0 else None
+
+
 def _logged_attitude(prior: dict[str, Any] | None) -> tuple[float, float] | None:
     """(yaw, pitch) in degrees of a photos.json entry; None where either is missing, null
     (``render`` writes null where the log had no heading or gimbal pitch) or not finite."""
@@ -247,6 +294,7 @@ def _captured_views(report: dict[str, Any], where: Path) -> CapturedViews:
         registered=np.asarray(registered, dtype=bool),
         visit_names=[f.name for f in folders],
         camera=camera,
+        visit_bands=[_visit_band(f) for f in folders],
     )
 
 

@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+import trimesh
 from numpy.typing import NDArray
 
 from avr_mission import __version__, quality
+from avr_mission import config as cfgmod
 from avr_mission.config import Config
 from avr_mission.export import MISSION_FILE
 from avr_mission.fileio import StagedDir, atomic_write_text
@@ -32,6 +34,7 @@ from avr_mission.nextvisit.newviews import find_new_views, plan_new_views, plan_
 from avr_mission.nextvisit.reconstruction import CapturedViews, load_proxy, read_reconstruction
 from avr_mission.nextvisit.result import SHARE_KEYS, NextResult, face_quality_of, open_shares
 from avr_mission.plan import bridges, repair, viewgraph
+from avr_mission.plan.avr_plan import fitted_config
 from avr_mission.plan.method_base import (
     StageTimer,
     fit_gimbal,
@@ -61,14 +64,16 @@ def next_visit(
     appears together at the end; nothing is written on an error.
     """
     timer = StageTimer()
-    p = resolved_params(cfg)
-    d, eps_d, t, q_star = p["d_m"], p["eps_d_m"], int(p["t"]), p["q_star"]
     nx = cfg.next
     with timer.stage("load"):
         rec = read_reconstruction(recon_dir, cfg)
         tiling = ntiles.read_tiling(rec.report, cfg.site.home_enu_m)
-        edge = cfg.planning.remesh_edge_m or d / 4.0
+        edge = cfg.planning.remesh_edge_m or resolved_params(cfg)["d_m"] / 4.0
         proxy, evidence = load_proxy(rec.proxy_path, edge)
+    with timer.stage("distance"):
+        cfg, distance = judged_band(rec.views, proxy, cfg, tiled=tiling is not None)
+    p = resolved_params(cfg)
+    d, eps_d, t, q_star = p["d_m"], p["eps_d_m"], int(p["t"]), p["q_star"]
     with timer.stage("index"):
         index = SceneIndex(proxy)
     limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
@@ -112,6 +117,11 @@ def next_visit(
         "min_point_density_per_m2": min_density,
         "photos": len(taken.names),
         "photos_registered": int(taken.registered.sum()),
+        "d_m": d,
+        "eps_d_m": eps_d,
+        "gsd_cm": p["gsd_cm"],
+        "budget": p["budget"],
+        "distance": distance,
     }
     status, reason = _verdict(visits, share_good, nx.target_share, nx.min_gain)
     planned = np.isin(
@@ -197,12 +207,58 @@ def next_visit(
                     index, plan.views, cfg, order, earlier
                 )
                 plan.quality["bridges"] = bridge_report
+                if distance.get("fit"):
+                    plan.quality["distance_fit"] = distance["fit"]
             write_plan_files(result.plan_result, cfg, stage.path, timer, plot=plot)
         result.timings_s = timer.stages
         _write_verdict(result, rec.folder, stage.path)
         names = sorted(x.name for x in stage.path.iterdir())
     result.files = [out / n for n in names]
     return result
+
+
+def judged_band(
+    taken: CapturedViews, proxy: trimesh.Trimesh, cfg: Config, tiled: bool = False
+) -> tuple[Config, dict[str, Any]]:
+    """The config whose band d +- eps_d ``next`` judges the photos in and plans its views in,
+    and where that band came from (next.json's ``quality.distance``).
+
+    The band of the latest visit whose mission says what it was planned in (its log's
+    ``distance_band``): a plan whose d ``planning.fit_distance_to_budget`` raised took its
+    photos for that band, and judged at the config's d they would count for nothing (the
+    benchmark's plant: visit 2 planned at d = 17.4 m, judged at 10 m +- 2.1, 1.4 % good,
+    "converged"). Without one (visits flown before missions carried it, surveys only), the
+    d ``plan`` would fit to this proxy (:func:`fitted_config`; not for a tiled site, whose
+    tiles each fit their own), else the config's."""
+    asked = resolved_params(cfg)["d_m"]
+    last = taken.last_band()
+    if last is not None:
+        k, d, eps = last
+        out = cfgmod.replace(cfg, "planning", distance_m=d, distance_tolerance_m=eps, gsd_cm=None)
+        return out, {
+            "source": f"visit {k + 1} ({taken.visit_names[k]}): its mission's band",
+            "asked_d_m": asked,
+            "d_m": d,
+            "eps_d_m": eps,
+        }
+    if not tiled:
+        fitted, fit = fitted_config(proxy, cfg)
+        if fit is not None:
+            p = resolved_params(fitted)
+            return fitted, {
+                "source": "planning.fit_distance_to_budget on this proxy (no visit says its band)",
+                "asked_d_m": asked,
+                "d_m": p["d_m"],
+                "eps_d_m": p["eps_d_m"],
+                "fit": fit,
+            }
+    p = resolved_params(cfg)
+    return cfg, {
+        "source": "the config",
+        "asked_d_m": asked,
+        "d_m": p["d_m"],
+        "eps_d_m": p["eps_d_m"],
+    }
 
 
 def _share(index: SceneIndex, mask: NDArray[np.bool_], open_mask: NDArray[np.bool_]) -> float:

@@ -9,16 +9,21 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import trimesh
+from numpy.typing import NDArray
 
 from avr_mission import config as cfgmod
 from avr_mission.config import Config
 from avr_mission.errors import PlanError
+from avr_mission.model import Rectangle, View
 from avr_mission.plan import bridges, budget, grid, reach, repair, routing, viewgraph
 from avr_mission.plan.method_base import (
     PlanResult,
+    Site,
     StageTimer,
     build_rectangles,
     drop_blind_views,
@@ -42,6 +47,120 @@ one model); far over it, what is left is islands (the village: 356 for 150, thre
 MAX_FIT_PASSES = 3
 """At most this many plans from a raised d (the count does not fall exactly as 1 / d^2:
 altitude limits, clearance and what a view sees change with d)."""
+
+
+@dataclass
+class SafeGrid:
+    """The viewing grids of a proxy at the config's d, the unsafe and blind views dropped."""
+
+    site: Site
+    rects: list[Rectangle]
+    labels: NDArray[np.int64]
+    clusters: int
+    views: list[View]
+    dropped: list[dict[str, Any]]
+    n_grid: int
+
+
+def safe_grid(
+    proxy: trimesh.Trimesh,
+    cfg: Config,
+    mesh_info: dict[str, Any] | None = None,
+    timer: StageTimer | None = None,
+) -> SafeGrid:
+    """Clusters, rectangles and viewing grids at d, then the views that are safe and see a
+    face from the band (the views the budget is weighed against)."""
+    timer = timer or StageTimer()
+    p = resolved_params(cfg)
+    d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
+    site = prepare_site(proxy, cfg, timer, name=str((mesh_info or {}).get("path", "proxy")))
+    index = site.index
+    rects, labels, k = build_rectangles(index, cfg, timer)
+    with timer.stage("grids"):
+        views = grid.build_views(
+            rects,
+            labels,
+            index.face_centers,
+            index.face_normals,
+            index.face_areas,
+            cfg.camera,
+            d,
+            eps_d,
+            r,
+            along_m=p["photo_spacing_m"],
+        )
+    n_grid = len(views)
+    with timer.stage("safety"):
+        views, dropped = routing.check_views(index, views, site.limits)
+    if not views:
+        reasons = sorted({x["reason"].split(" ")[0] for x in dropped})
+        raise PlanError(
+            f"no view can be placed safely ({n_grid} grid views, all dropped: "
+            f"{', '.join(reasons) or 'none generated'}); check planning.clearance_m, "
+            "the altitude limits and the geofence"
+        )
+    with timer.stage("useful"):
+        views = [fit_gimbal(v, cfg) for v in views]
+        views, blind = drop_blind_views(index, views, cfg)
+        dropped += blind
+    if not views:
+        raise PlanError(
+            f"none of the {n_grid} grid views sees a face of the proxy from the "
+            f"distance band d +- eps_d = {d:.2f} +- {eps_d:.2f} m; check "
+            "planning.distance_m against the size of the proxy"
+        )
+    return SafeGrid(site, rects, labels, k, views, dropped, n_grid)
+
+
+def raised_distance(n_safe: int, cfg: Config, fit: dict[str, Any]) -> Config | None:
+    """``planning.fit_distance_to_budget``: the config to plan again from where ``n_safe``
+    safe grid views outnumber B by more than :data:`BUDGET_FIT_SLACK` (d times
+    sqrt(n_safe / B), recorded in ``fit``'s passes); None where d stays."""
+    pl = cfg.planning
+    d = resolved_params(cfg)["d_m"]
+    if not (
+        pl.fit_distance_to_budget
+        and n_safe > (1.0 + BUDGET_FIT_SLACK) * pl.view_budget
+        and len(fit.get("passes", [])) < MAX_FIT_PASSES
+    ):
+        return None
+    d_next = d * math.sqrt(n_safe / pl.view_budget)
+    fit.setdefault("asked_d_m", d)
+    fit.setdefault("passes", []).append({"d_m": round(d, 3), "safe_views": n_safe})
+    log.info(
+        "%d safe grid views at d = %.2f m for B = %d: planning again at d = %.2f m",
+        n_safe,
+        d,
+        pl.view_budget,
+        d_next,
+    )
+    return cfgmod.replace(cfg, "planning", distance_m=d_next, gsd_cm=None)
+
+
+def fitted_config(
+    proxy: trimesh.Trimesh, cfg: Config, timer: StageTimer | None = None
+) -> tuple[Config, dict[str, Any] | None]:
+    """The config ``plan`` would plan this proxy from: d raised as :func:`plan_views` raises
+    it (``planning.fit_distance_to_budget``), and what the fit did (plan.json's
+    ``quality.distance_fit``; None where d stays). ``next`` judges and plans a site's photos
+    in the band the site was planned in."""
+    fit: dict[str, Any] = {}
+    while True:
+        try:
+            g = safe_grid(proxy, cfg, None, timer)
+        except PlanError:  # no safe grid view: nothing outnumbers B, d stays
+            n_safe = 0
+            break
+        n_safe = len(g.views)
+        raised = raised_distance(n_safe, cfg, fit)
+        if raised is None:
+            break
+        cfg, proxy = raised, g.site.proxy  # as plan_views passes its remeshed proxy on
+    if not fit:
+        return cfg, None
+    d = resolved_params(cfg)["d_m"]
+    fit["passes"].append({"d_m": round(d, 3), "safe_views": n_safe})
+    return cfg, {"asked_d_m": fit["asked_d_m"], "d_m": d, "passes": fit["passes"]}
 
 
 def plan_views(
@@ -70,61 +189,15 @@ def plan_views(
     p = resolved_params(cfg)
     d, eps_d, r = p["d_m"], p["eps_d_m"], p["r_m"]
     pl = cfg.planning
-    site = prepare_site(proxy, cfg, timer, name=str(mesh_info.get("path", "proxy")))
+    g = safe_grid(proxy, cfg, mesh_info, timer)
+    site, rects, k, views, dropped = g.site, g.rects, g.clusters, g.views, g.dropped
+    n_grid = g.n_grid
     proxy, index, limits = site.proxy, site.index, site.limits
     home = site.home_enu_m
-    rects, labels, k = build_rectangles(index, cfg, timer)
-    with timer.stage("grids"):
-        views = grid.build_views(
-            rects,
-            labels,
-            index.face_centers,
-            index.face_normals,
-            index.face_areas,
-            cfg.camera,
-            d,
-            eps_d,
-            r,
-            along_m=p["photo_spacing_m"],
-        )
-    n_grid = len(views)
-    with timer.stage("safety"):
-        views, dropped = routing.check_views(index, views, limits)
-    if not views:
-        reasons = sorted({x["reason"].split(" ")[0] for x in dropped})
-        raise PlanError(
-            f"no view can be placed safely ({n_grid} grid views, all dropped: "
-            f"{', '.join(reasons) or 'none generated'}); check planning.clearance_m, "
-            "the altitude limits and the geofence"
-        )
-    with timer.stage("useful"):
-        views = [fit_gimbal(v, cfg) for v in views]
-        views, blind = drop_blind_views(index, views, cfg)
-        dropped += blind
-    if not views:
-        raise PlanError(
-            f"none of the {n_grid} grid views sees a face of the proxy from the "
-            f"distance band d +- eps_d = {d:.2f} +- {eps_d:.2f} m; check "
-            "planning.distance_m against the size of the proxy"
-        )
     n_safe = len(views)
     fit = dict(fit or {})
-    if (
-        pl.fit_distance_to_budget
-        and n_safe > (1.0 + BUDGET_FIT_SLACK) * pl.view_budget
-        and len(fit.get("passes", [])) < MAX_FIT_PASSES
-    ):
-        d_next = d * math.sqrt(n_safe / pl.view_budget)
-        fit.setdefault("asked_d_m", d)
-        fit.setdefault("passes", []).append({"d_m": round(d, 3), "safe_views": n_safe})
-        log.info(
-            "%d safe grid views at d = %.2f m for B = %d: planning again at d = %.2f m",
-            n_safe,
-            d,
-            pl.view_budget,
-            d_next,
-        )
-        raised = cfgmod.replace(cfg, "planning", distance_m=d_next, gsd_cm=None)
+    raised = raised_distance(n_safe, cfg, fit)
+    if raised is not None:
         return plan_views(proxy, raised, mesh_info, timer, fit)
     budget_report: dict[str, Any] = {}
     if len(views) > pl.view_budget:
