@@ -188,3 +188,19 @@ def test_home_under_a_roof_is_refused(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "site.home_enu_m" in err and "move home to open ground" in err, err
     assert len(err.splitlines()) == 1
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_the_summary_names_each_rule_a_view_was_dropped_for() -> None:
+    from avr_mission.plan.summary import dropped_by_rule
+
+    reasons = [
+        {"reason": "view budget B = 150: displaced by a bridging view (view graph)"},
+        {"reason": "view budget B = 150"},
+        {"reason": "below min altitude (z = 1.20 < 2.00 m); clearance 0.8 m < 2.0 m"},
+    ]
+    assert dropped_by_rule(reasons) == {
+        "view budget: displaced by a bridging view": 1,
+        "view budget": 1,
+        "below min altitude": 1,
+        "clearance": 1,
+    }

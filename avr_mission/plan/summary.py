@@ -158,5 +158,6 @@ def dropped_by_rule(dropped: list[dict[str, Any]]) -> dict[str, int]:
         for part in str(dv["reason"]).split(";"):
             rule = re.sub(r"\(.*?\)|[-+]?\d[\d.]*|[<>=]", " ", part)
             rule = " ".join(w for w in rule.split() if w not in {"m", "z", "B"})
+            rule = rule.replace(" :", ":")  # "view budget B = 150: ..." -> "view budget: ..."
             counts[rule] = counts.get(rule, 0) + 1
     return counts
