@@ -5,6 +5,7 @@ All times are simulated seconds since the vehicle started (``time_boot_ms / 1000
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass
 
@@ -32,7 +33,10 @@ class Faults:
     stale_mission_current: bool = False
     """2 s after a mission replaces another, a MISSION_CURRENT at the new mission's item before
     its return to launch arrives: the late report of the mission before, paused at its end, as
-    a datagram held up on a loaded link would come (the executor took a retake as done)."""
+    a datagram held up on a loaded link would come (the executor took a retake as done). The
+    vehicle's own MISSION_CURRENT reports are held for :data:`LATE_HOLD_S` after it, as those
+    behind it on that link: the executor sees the late report whatever the load on its host
+    (with the next report 0.2 s of wall clock behind it, a loaded CI run once never did)."""
     seed: int = 0
     """Seed of the packet-loss draws."""
 
@@ -83,12 +87,17 @@ class LinkGate:
         return True
 
 
+LATE_HOLD_S = 5.0
+"""Sim seconds the vehicle's MISSION_CURRENT reports are held after the late one."""
+
+
 class LateReports:
     """The ``stale_mission_current`` fault: the MISSION_CURRENT to send late, and when."""
 
     def __init__(self, faults: Faults) -> None:
         self.enabled = faults.stale_mission_current
         self._pending: tuple[float, mavlink.MAVLink_message] | None = None
+        self._hold_until_s = -math.inf
 
     def new_mission(self, commands: list[int], replaces_one: bool, t_s: float) -> None:
         """A mission of these item commands replaced another (``replaces_one``) at ``t_s``."""
@@ -102,7 +111,12 @@ class LateReports:
         if self._pending is None or t_s < self._pending[0]:
             return None
         msg, self._pending = self._pending[1], None
+        self._hold_until_s = t_s + LATE_HOLD_S
         return msg
+
+    def holds(self, msg: mavlink.MAVLink_message, t_s: float) -> bool:
+        """Whether the vehicle's own ``msg`` waits behind the late report (not sent)."""
+        return t_s < self._hold_until_s and msg.get_type() == "MISSION_CURRENT"
 
 
 FAULT_HELP = (

@@ -303,7 +303,8 @@ class SimVehicle:
                     self._advance(now)
                     self.mission.poll()
                     for msg, compid in self.streams.due(self.t_s):
-                        self.link.send(msg, self.t_s, compid)
+                        if not self._late.holds(msg, self.t_s):
+                            self.link.send(msg, self.t_s, compid)
                     wait = (self.streams.next_due_s() - self.t_s) / self.cfg.speed_factor
                 wait = min(max(wait, 0.0005), MAX_WAIT_WALL_S)
                 try:
