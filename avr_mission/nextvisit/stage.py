@@ -231,34 +231,23 @@ def judged_band(
     d ``plan`` would fit to this proxy (:func:`fitted_config`; not for a tiled site, whose
     tiles each fit their own), else the config's."""
     asked = resolved_params(cfg)["d_m"]
+    out = cfg
+    extra: dict[str, Any] = {"source": "the config"}
     last = taken.last_band()
     if last is not None:
         k, d, eps = last
         out = cfgmod.replace(cfg, "planning", distance_m=d, distance_tolerance_m=eps, gsd_cm=None)
-        return out, {
-            "source": f"visit {k + 1} ({taken.visit_names[k]}): its mission's band",
-            "asked_d_m": asked,
-            "d_m": d,
-            "eps_d_m": eps,
-        }
-    if not tiled:
+        extra = {"source": f"visit {k + 1} ({taken.visit_names[k]}): its mission's band"}
+    elif not tiled:
         fitted, fit = fitted_config(proxy, cfg)
         if fit is not None:
-            p = resolved_params(fitted)
-            return fitted, {
+            out = fitted
+            extra = {
                 "source": "planning.fit_distance_to_budget on this proxy (no visit says its band)",
-                "asked_d_m": asked,
-                "d_m": p["d_m"],
-                "eps_d_m": p["eps_d_m"],
                 "fit": fit,
             }
-    p = resolved_params(cfg)
-    return cfg, {
-        "source": "the config",
-        "asked_d_m": asked,
-        "d_m": p["d_m"],
-        "eps_d_m": p["eps_d_m"],
-    }
+    p = resolved_params(out)
+    return out, {"asked_d_m": asked, "d_m": p["d_m"], "eps_d_m": p["eps_d_m"], **extra}
 
 
 def _share(index: SceneIndex, mask: NDArray[np.bool_], open_mask: NDArray[np.bool_]) -> float:
