@@ -115,7 +115,7 @@ def cluster(tmp_path: Path) -> Iterator[Cluster]:
 
 def _site(tmp: Path) -> tuple[Path, Path]:
     mesh = tmp / "city.ply"
-    city((135.0, 45.0), seed=5, cell_m=5.0, block_cells=6).export(mesh)
+    city((90.0, 45.0), seed=5, cell_m=5.0, block_cells=6).export(mesh)
     cfg = tmp / "c.toml"
     cfg.write_text(CONFIG)
     return mesh, cfg

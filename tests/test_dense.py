@@ -277,7 +277,8 @@ def test_ctrl_c_in_the_dense_step_leaves_the_sparse_model_and_resume_finishes(
     cfg_file.write_text(
         "[camera]\nimage_width_px = 640\nimage_height_px = 480\nhfov_deg = 84.0\n"
         "[recon]\nmax_num_features = 2048\nspatial_neighbors = 10\nsift_first_octave = -1\n"
-        "dense_max_image_size_px = 640\nmesh_poisson_depth = 8\n"
+        # depth maps at half the photos' size: the test is of the interruption, not the surface
+        "dense_max_image_size_px = 320\nmesh_poisson_depth = 7\n"
     )
     args = [
         sys.executable,

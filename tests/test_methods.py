@@ -160,9 +160,14 @@ def test_gvs_walk_stays_local() -> None:
     assert int((steps > 1.0 + 1e-9).sum()) == expansions
 
 
+FLOWN = [m for m in BASELINES if m != "zigzag"]
+"""The baselines flown here: the zig-zag's nadir lawnmower is the survey's, flown photo by photo
+in test_loop_end_to_end (and the zig-zag itself, through the whole loop, in test_benchmark)."""
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("method", BASELINES)
+@pytest.mark.parametrize("method", FLOWN)
 def test_baseline_flies(planned: dict[str, Path], method: str, tmp_path: Path) -> None:
     for k, mission in enumerate(_missions(planned[method])):
         log = tmp_path / f"flight_{k}.mcap"

@@ -74,7 +74,7 @@ LKH_MAX_VIEWS = 2000
 QUICK_OVERRIDES: dict[str, dict[str, Any]] = {
     "planning": {"view_budget": 30},
     "render": {"width_px": 480, "height_px": 360},
-    "recon": {"max_num_features": 1024, "dense_max_image_size_px": 240},
+    "recon": {"max_num_features": 1024, "dense_max_image_size_px": 240, "mesh_poisson_depth": 8},
     "sim": {"speed_factor": 30.0},
 }
 """What ``--quick`` changes in the config, for every scene and method alike: few, small photos
