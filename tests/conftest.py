@@ -1,5 +1,7 @@
 """The suite's order: the longest test files first, so that the workers of ``-n N --dist
-loadfile`` (tools/test.sh) do not end on one long file while the others sit idle."""
+loadfile --no-loadscope-reorder`` (tools/test.sh) do not end on one long file while the others
+sit idle (without that flag xdist starts the files with the most tests first, and the one-test
+quick benchmark came last)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,9 @@
 # The whole test suite: lint (ruff), format check, type check (mypy), import contracts
 # (lint-imports), then pytest (all tests, the slow end-to-end flights included), one test file
 # per worker process: AVR_TEST_WORKERS of them (default 2, one per core here; 0 runs in this
-# process). Pass extra pytest arguments, e.g. -m "not slow".
+# process), the longest files first (tests/conftest.py; xdist would otherwise start the files with
+# the most tests first and end on the one-test quick benchmark). Pass extra pytest arguments,
+# e.g. -m "not slow".
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/bootstrap.sh
@@ -15,4 +17,5 @@ echo "== mypy"
 echo "== import contracts (pyproject.toml [tool.importlinter])"
 .venv/bin/lint-imports
 echo "== pytest"
-.venv/bin/python -m pytest --durations=30 -n "${AVR_TEST_WORKERS:-2}" --dist loadfile "$@"
+.venv/bin/python -m pytest --durations=30 -n "${AVR_TEST_WORKERS:-2}" --dist loadfile \
+    --no-loadscope-reorder "$@"
