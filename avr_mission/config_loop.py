@@ -129,6 +129,19 @@ class ReconConfig:
     distance (pixels, at the depth maps' size) of the pixel it came from."""
     dense_min_agreeing_views: int = 1
     """A depth is kept only where at least this many other photos' depth maps agree with it."""
+    dense_consistency_views: int = 16
+    """Geometric consistency checks each photo's depth map against its partners', those of
+    the photos that took it as a partner and those of up to this many more photos, the ones
+    sharing the most sparse points with it (0: partners only). A photo of ours, oblique
+    and seen by neighbours from other sides, shares its partners' view of only part of its
+    frame: on the benchmark's village (ours' flight of 9eb4a23, its photometric maps
+    reused) the depth maps kept 47.6 % of the photos' site pixels with partners only, 51.0 %
+    with 8 more and 51.6 % with 16; dense completeness at 50 / 200 mm 50.0 / 81.2 ->
+    51.5 / 82.8 -> 51.9 / 83.3 %, pixel completeness 83.3 -> 84.7 -> 85.1 %, the check
+    16.5 -> 20.3 -> 20.0 s; the zig-zag's nadir grid, whose partners cover its frames,
+    60.5 % at 50 mm both ways. On the gas station (ours' flight of cb440f2) with 16: 53.1 /
+    67.7 -> 55.5 / 69.5 % at 50 / 200 mm, but pixel completeness 80.5 -> 77.9 % and median
+    accuracy 6.8 -> 7.6 mm (a depth one of many photos agrees with by chance is kept)."""
     fusion_min_pixels: int = 3
     """Fusion: a fused point needs at least this many consistent depth pixels (all photos)."""
     fusion_max_normal_error_deg: float = 30.0

@@ -98,3 +98,15 @@ def test_normals_of_a_plane_are_its_normal_facing_the_camera() -> None:
     assert np.allclose(n[inner], up, atol=1e-4) and up[2] < 0
     assert not n[50:52, 70:72].any()
     assert np.allclose(np.linalg.norm(n[depth > 0], axis=1), 1.0, atol=1e-5)
+
+
+def test_each_map_is_checked_against_its_partners_and_the_photos_sharing_most_points() -> None:
+    partners = {1: [2], 2: [1], 3: [], 4: [1], 5: [4]}
+    shared = {(1, 3): 50, (1, 5): 30, (1, 4): 10, (2, 3): 25, (3, 5): 19, (2, 5): 40}
+    rc = config_from_dict({}, source="<test>").recon
+    # partners, and the photos that took the photo as one
+    off = dm.consistency_views(shared, partners, dataclasses.replace(rc, dense_consistency_views=0))
+    assert off == {1: {2, 4}, 2: {1}, 3: set(), 4: {1, 5}, 5: {4}}
+    # and the two sharing the most points (of those sharing recon.dense_min_shared_points = 20)
+    two = dm.consistency_views(shared, partners, dataclasses.replace(rc, dense_consistency_views=2))
+    assert two == {1: {2, 3, 4, 5}, 2: {1, 3, 5}, 3: {1, 2}, 4: {1, 5}, 5: {1, 2, 4}}

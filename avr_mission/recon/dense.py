@@ -113,6 +113,8 @@ def check_config(rc: ReconConfig, src: str = "recon") -> None:
         raise ConfigError(f"{src}.dense_max_depth_error must be in (0, 1), dense_max_reproj_px > 0")
     if rc.dense_min_agreeing_views < 0 or rc.fusion_min_pixels < 1:
         raise ConfigError(f"{src}.dense_min_agreeing_views must be >= 0, fusion_min_pixels >= 1")
+    if not 0 <= rc.dense_consistency_views <= 32:
+        raise ConfigError(f"{src}.dense_consistency_views must be 0..32")
     if not 5 <= rc.mesh_poisson_depth <= 14:
         raise ConfigError(f"{src}.mesh_poisson_depth must be 5..14")
     if rc.proxy_max_faces < 100:
@@ -170,7 +172,8 @@ def cpu_depth_maps(
     finished ones of an earlier run reused."""
     rec = pycolmap.Reconstruction(ws / "sparse")
     views = dm.views_of(rec, rc.dense_max_image_size_px)
-    partners = dm.choose_partners(rec, views, rc)
+    shared = dm.shared_points(rec, views)
+    partners = dm.choose_partners(rec, views, rc, shared)
     seen = dm.sparse_points_seen(rec)
     result = DenseResult("cpu-sgbm", len(views), 0)
     result.without_partner = sorted(views[i].name for i, p in partners.items() if not p)
@@ -212,10 +215,7 @@ def cpu_depth_maps(
     t0 = time.perf_counter()
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # one SGBM per thread, as many as recon.num_threads
-    neighbours = {i: set(p) for i, p in partners.items()}
-    for i, p in partners.items():
-        for j in p:
-            neighbours[j].add(i)
+    neighbours = dm.consistency_views(shared, partners, rc)
 
     def geometric(i: int) -> bool:
         depth_file = map_path(ws, "depth", views[i].name)

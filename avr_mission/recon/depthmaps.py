@@ -19,7 +19,9 @@ For every registered photo of the undistorted model (PINHOLE cameras, poses in E
 3. The depths of the partners are joined per pixel (median) into the photo's *photometric*
    map; :func:`consistent_depth` then keeps a depth only where at least
    ``recon.dense_min_agreeing_views`` other photos' maps agree with it (depth within
-   ``dense_max_depth_error``, reprojection back within ``dense_max_reproj_px``): the
+   ``dense_max_depth_error``, reprojection back within ``dense_max_reproj_px``), the others
+   being its partners, the photos that took it as one and the ``recon.dense_consistency_views``
+   photos sharing the most sparse points with it (:func:`consistency_views`): the
    *geometric* map, with normals from its gradients (:func:`depth_normals`).
 
 Maps are written in COLMAP's dense workspace format (:func:`write_colmap_array`), so that
@@ -99,10 +101,10 @@ def sparse_points_seen(rec: pycolmap.Reconstruction) -> dict[int, FloatArray]:
     }
 
 
-def choose_partners(
-    rec: pycolmap.Reconstruction, views: dict[int, View], cfg: ReconConfig
-) -> dict[int, list[int]]:
-    """Partner image ids of every view (possibly none), best first."""
+def shared_points(
+    rec: pycolmap.Reconstruction, views: dict[int, View]
+) -> dict[tuple[int, int], int]:
+    """The number of sparse points each pair of ``views`` shares, keyed (lower id, higher id)."""
     shared: dict[tuple[int, int], int] = {}
     for p in rec.points3D.values():
         ids = sorted({e.image_id for e in p.track.elements if e.image_id in views})
@@ -110,6 +112,43 @@ def choose_partners(
             for b in range(a + 1, len(ids)):
                 key = (ids[a], ids[b])
                 shared[key] = shared.get(key, 0) + 1
+    return shared
+
+
+def consistency_views(
+    shared: dict[tuple[int, int], int], partners: dict[int, list[int]], cfg: ReconConfig
+) -> dict[int, set[int]]:
+    """The photos each photo's depth map is checked against (:func:`consistent_depth`): its
+    partners, the photos that took it as one, and up to ``recon.dense_consistency_views``
+    more, those sharing the most sparse points with it (at least
+    ``recon.dense_min_shared_points``)."""
+    checked = {i: set(p) for i, p in partners.items()}
+    for i, p in partners.items():
+        for j in p:
+            checked[j].add(i)
+    if cfg.dense_consistency_views == 0:
+        return checked
+    ranked: dict[int, list[tuple[int, int]]] = {i: [] for i in partners}
+    for (a, b), n in shared.items():
+        if n >= cfg.dense_min_shared_points and a in ranked and b in ranked:
+            ranked[a].append((n, b))
+            ranked[b].append((n, a))
+    for i, r in ranked.items():
+        r.sort(reverse=True)
+        checked[i].update(j for _, j in r[: cfg.dense_consistency_views])
+    return checked
+
+
+def choose_partners(
+    rec: pycolmap.Reconstruction,
+    views: dict[int, View],
+    cfg: ReconConfig,
+    shared: dict[tuple[int, int], int] | None = None,
+) -> dict[int, list[int]]:
+    """Partner image ids of every view (possibly none), best first (``shared``: the views'
+    :func:`shared_points`, counted here when not given)."""
+    if shared is None:
+        shared = shared_points(rec, views)
     seen = sparse_points_seen(rec)
     lo, hi = cfg.dense_baseline_ratio
     cos_max = np.cos(np.radians(cfg.dense_max_view_angle_deg))
