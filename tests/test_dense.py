@@ -24,6 +24,7 @@ import pytest
 import trimesh
 from plyfile import PlyData
 
+from avr_mission import observed
 from avr_mission.config import Config, ReconConfig, config_from_dict
 from avr_mission.raycast import SceneIndex
 from avr_mission.recon import dense as dense_step
@@ -109,6 +110,20 @@ def test_every_photo_gets_a_depth_map_and_the_fused_points_lie_on_the_truth(
     assert np.median(dist) < 0.02 and np.mean(dist < 0.05) > 0.9
     counts = dense_step.read_visibility(ws / "points.ply.vis")
     assert len(counts) == len(xyz) and counts.min() >= 1
+
+
+def test_the_space_the_photos_saw_free_is_written_beside_the_proxy(dense: Dense) -> None:
+    space = observed.beside(dense.recon / "proxy.ply")
+    assert space is not None
+    # the box reaches up to the highest photo, and the photos' air is free, the ground not
+    report = json.loads((dense.recon / "report.json").read_text())
+    cams = np.array([im["position_enu_m"] for im in report["images"] if im["registered"]])
+    assert space.top_z >= cams[:, 2].max()
+    counts = np.bincount(space.states.ravel(), minlength=3)
+    assert counts[observed.FREE] > 0 and counts[observed.OCCUPIED] > 0
+    truth = trimesh.load(dense.truth)
+    on_ground = truth.triangles_center[truth.face_normals[:, 2] > 0.9][:200] - [0.0, 0.0, 1.0]
+    assert not (space.state_at(on_ground) == observed.FREE).any()
 
 
 def test_the_mesh_follows_the_true_surface(dense: Dense) -> None:

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 import trimesh
 from numpy.typing import NDArray
 
-from avr_mission import __version__, mesh, quality
+from avr_mission import __version__, mesh, observed, quality
 from avr_mission.config import Config, config_to_dict, replace
 from avr_mission.errors import PlanError
 from avr_mission.fileio import atomic_write_text
@@ -24,6 +24,7 @@ from avr_mission.nextvisit import regions as regmod
 from avr_mission.nextvisit import tiles as ntiles
 from avr_mission.nextvisit.reconstruction import CapturedViews
 from avr_mission.nextvisit.result import NextResult, face_quality_of, open_shares, t3
+from avr_mission.observed import ObservedSpace
 from avr_mission.plan import repair, tour, viewgraph
 from avr_mission.plan.method_base import (
     PlanResult,
@@ -87,7 +88,9 @@ def plan_tiles(
         if not mine:
             continue
         tcfg = replace(cfg, "site", home_enu_m=tile.home_enu_m)
-        limits = safety_limits(tcfg, LocalFrame(Origin.from_site(tcfg.site)))
+        limits = safety_limits(
+            tcfg, LocalFrame(Origin.from_site(tcfg.site)), observed.beside(proxy_path)
+        )
         home = np.asarray(tile.home_enu_m, dtype=np.float64)
         air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
         try:
@@ -137,6 +140,7 @@ def find_new_views(
     planned: NDArray[np.bool_],
     open_mask: NDArray[np.bool_],
     cfg: Config,
+    space: ObservedSpace | None = None,
 ) -> tuple[list[View], list[Rectangle]]:
     """New views for the planned regions, by the planner's search until closure.
 
@@ -155,7 +159,7 @@ def find_new_views(
         for i, (pos, look) in enumerate(zip(taken.positions_enu_m, taken.looks_enu, strict=True))
     ]
     budget = cfg.next.view_budget or pl.view_budget
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), space)
     short = (why.few_views | why.low_quality) & planned
     thin_only = (why.thin_support | why.unobserved) & planned & ~short
     new_views: list[View] = []
@@ -204,7 +208,7 @@ def plan_new_views(
     timer: StageTimer,
 ) -> PlanResult:
     """The next visit's :class:`Plan`: the new views, their tour and the predicted quality."""
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), observed.beside(proxy_path))
     order, report, waypoints = tour_and_route(index, new_views, rects, cfg, limits, timer)
     fq, base = predict_quality(index, taken, vis_taken, vis_new, new_views, open_mask, result, cfg)
     return plan_of_views(

@@ -21,7 +21,7 @@ import scipy.sparse as sp
 import trimesh
 from numpy.typing import NDArray
 
-from avr_mission import __version__, quality
+from avr_mission import __version__, observed, quality
 from avr_mission import config as cfgmod
 from avr_mission.config import Config
 from avr_mission.export import MISSION_FILE
@@ -76,7 +76,8 @@ def next_visit(
     d, eps_d, t, q_star = p["d_m"], p["eps_d_m"], int(p["t"]), p["q_star"]
     with timer.stage("index"):
         index = SceneIndex(proxy)
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)))
+    space = observed.beside(rec.proxy_path)
+    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), space)
     home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
     check_takeoff_column(
         index, home, home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m]), limits, cfg
@@ -138,7 +139,9 @@ def next_visit(
     earlier = (taken.positions_enu_m[taken.registered], taken.looks_enu[taken.registered])
     if status == "planned":
         with timer.stage("repair"):
-            new_views, rects = find_new_views(index, taken, fq_taken, why, planned, open_mask, cfg)
+            new_views, rects = find_new_views(
+                index, taken, fq_taken, why, planned, open_mask, cfg, space
+            )
         if new_views and cfg.matching.bridge:
             with timer.stage("bridges"):
                 budget = cfg.next.view_budget or cfg.planning.view_budget

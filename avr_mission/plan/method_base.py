@@ -31,7 +31,7 @@ import scipy.sparse as sp
 import trimesh
 from numpy.typing import NDArray
 
-from avr_mission import __version__, mesh, quality
+from avr_mission import __version__, mesh, observed, quality
 from avr_mission.config import Config, config_to_dict
 from avr_mission.errors import PlanError
 from avr_mission.geo import LocalFrame, Origin
@@ -109,13 +109,19 @@ def prepare_site(
 ) -> Site:
     """Remesh the proxy to d / 4 (or planning.remesh_edge_m), index it, check the take-off.
 
+    ``name`` is the proxy's file: a reconstruction's ``proxy.ply`` brings the space its photos
+    have seen free (:mod:`avr_mission.observed`), and no view or leg may leave it.
+
     The plan's peak memory is estimated first (:func:`memory.check_plan_memory`), so a proxy
     that would not fit is refused before anything large is allocated.
     """
     timer = timer or StageTimer()
     d = resolved_params(cfg)["d_m"]
     origin = Origin.from_site(cfg.site)
-    limits = safety_limits(cfg, LocalFrame(origin))
+    # a reconstruction's proxy.ply: its photos' free space bounds where the views may be
+    path = Path(name)
+    space = observed.beside(path) if path.suffix == ".ply" and path.is_file() else None
+    limits = safety_limits(cfg, LocalFrame(origin), space)
     home = np.asarray(cfg.site.home_enu_m, dtype=np.float64)
     home_air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
     edge = cfg.planning.remesh_edge_m if cfg.planning.remesh_edge_m is not None else d / 4.0

@@ -158,8 +158,11 @@ def _climb_route(
     top = float(index.bounds_m[1, 2]) + 2.0 * c + 1.0
     z_obs = _highest_surface_along(index, a, b, c, top)
     z0 = max(a[2], b[2], z_obs + 1.5 * c)
-    for k in range(tol.climb_tries):
-        z = z0 + k * c
+    heights = [z0 + k * c for k in range(tol.climb_tries)]
+    if limits.observed is not None:
+        # over ground a reconstruction has no surface for, the crossing is above its photos
+        heights.append(max(z0, limits.observed.top_z + c))
+    for z in heights:
         if z > limits.max_alt_m - tol.band_margin_m:
             break
         pts = [a, np.array([a[0], a[1], z]), np.array([b[0], b[1], z]), b]

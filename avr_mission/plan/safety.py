@@ -23,6 +23,7 @@ from avr_mission.config import Config
 from avr_mission.errors import ConfigError, PlanError
 from avr_mission.geo import LocalFrame, geofence_enu
 from avr_mission.model import Waypoint
+from avr_mission.observed import ObservedSpace
 from avr_mission.raycast import SceneIndex
 
 log = logging.getLogger(__name__)
@@ -80,6 +81,9 @@ class SafetyLimits:
     min_alt_m: float
     max_alt_m: float
     geofence_en: FloatArray | None = field(default=None, compare=False)
+    observed: ObservedSpace | None = field(default=None, compare=False)
+    """On a reconstruction's proxy, the space its photos have seen free
+    (:mod:`avr_mission.observed`): a point in its box that they have not is unsafe."""
     _fence: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -132,6 +136,9 @@ def point_violations(
         inside = shapely.contains_xy(limits.fence, p[:, 0], p[:, 1])
         for i in np.flatnonzero(~inside):
             reasons[i].append("outside geofence")
+    if limits.observed is not None:
+        for i in np.flatnonzero(limits.observed.unseen(p)):
+            reasons[i].append(UNSEEN)
     dist = index.distance_to_surface(p, exact_below_m=c)
     for i in np.flatnonzero(dist < c):
         reasons[i].append(f"clearance {dist[i]:.2f} m < {c:.2f} m")
@@ -169,15 +176,50 @@ def back_hits(index: SceneIndex, points: FloatArray, n_rays: int = 14) -> NDArra
     return back.reshape(len(points), len(dirs)).sum(axis=1)
 
 
-def safety_limits(cfg: Config, frame: LocalFrame) -> SafetyLimits:
-    """Clearance, altitude band and geofence from the config, in the local frame."""
+def safety_limits(
+    cfg: Config, frame: LocalFrame, observed: ObservedSpace | None = None
+) -> SafetyLimits:
+    """Clearance, altitude band and geofence from the config, in the local frame; with
+    ``observed``, the space a reconstruction's photos have seen free."""
     home_z = cfg.site.home_enu_m[2]
     return SafetyLimits(
         clearance_m=cfg.planning.clearance_m,
         min_alt_m=home_z + cfg.planning.min_altitude_m,
         max_alt_m=home_z + cfg.planning.max_altitude_m,
         geofence_en=geofence_enu(cfg.site, frame),
+        observed=observed,
     )
+
+
+UNSEEN = (
+    "under the photos, over ground the reconstruction has no surface for and in space no "
+    "photo has seen free"
+)
+
+
+def segments_seen(observed: ObservedSpace, a: FloatArray, b: FloatArray) -> BoolArray:
+    """Whether each segment a -> b ((n, 3) ENU metres) keeps to the space the photos have
+    seen free (or leaves the grid's box), sampled every half voxel."""
+    step = observed.voxel_m / 2.0
+    n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64), 1) + 1
+    ok = np.ones(len(a), dtype=bool)
+    if len(a) == 0:
+        return ok
+    # about a million samples at a time
+    ends = np.cumsum(n)
+    cuts = np.unique(
+        np.searchsorted(ends, np.arange(1 << 20, int(ends[-1]), 1 << 20) if len(n) else [])
+    )
+    for start, stop in zip(np.r_[0, cuts], np.r_[cuts, len(a)], strict=True):
+        if stop <= start:
+            continue
+        counts = n[start:stop]
+        seg = np.repeat(np.arange(start, stop), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        f = ((np.arange(len(seg)) - first) / np.repeat(counts - 1, counts))[:, None]
+        pts = a[seg] + f * (b[seg] - a[seg])
+        ok[np.unique(seg[observed.unseen(pts)])] = False
+    return ok
 
 
 def check_takeoff_column(
@@ -234,6 +276,9 @@ def segments_ok(index: SceneIndex, a: ArrayLike, b: ArrayLike, limits: SafetyLim
     )
     if limits.fence is not None and len(a):
         ok &= _segments_in_fence(limits.fence, a, b)
+    if limits.observed is not None and ok.any():
+        idx = np.flatnonzero(ok)
+        ok[idx] = segments_seen(limits.observed, a[idx], b[idx])
     idx = np.flatnonzero(ok)
     if len(idx):
         ok[idx] = index.segments_clearance_ok(a[idx], b[idx], limits.clearance_m)
@@ -275,7 +320,14 @@ def check_path(
             else np.ones(len(a), dtype=bool)
         )
         clear = index.segments_clearance_ok(a, b, limits.clearance_m)
+        seen = (
+            segments_seen(limits.observed, a, b)
+            if limits.observed is not None
+            else np.ones(len(a), dtype=bool)
+        )
         for i in range(len(a)):
+            if not seen[i]:
+                out.append((i, f"segment {i}->{i + 1}: passes {UNSEEN}"))
             if not band[i]:
                 out.append((i, f"segment {i}->{i + 1}: leaves the altitude band"))
             if not fence[i]:

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from avr_mission.config import ReconConfig
+from avr_mission.observed import FREE, OCCUPIED, UNKNOWN, ObservedSpace
 from avr_mission.recon import depthmaps as dm
 from avr_mission.recon.dense import map_path
 
@@ -50,7 +51,6 @@ log = logging.getLogger(__name__)
 
 FRONTIER = "dense/frontier.ply"
 
-UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 
 MAX_VOXELS = 8_000_000
 """The grid grows its voxel (by powers of 2) until it has at most this many voxels."""
@@ -88,14 +88,27 @@ def depth_views(ws: Path) -> Iterator[tuple[dm.View, dm.Depth]]:
 
 
 def carve(
-    views: Iterable[tuple[dm.View, dm.Depth]], xyz: FloatArray, rc: ReconConfig
+    views: Iterable[tuple[dm.View, dm.Depth]],
+    xyz: FloatArray,
+    rc: ReconConfig,
+    top_z: float | None = None,
 ) -> tuple[NDArray[np.uint8], FloatArray, float]:
     """The voxel states around the fused points ``xyz`` ((n, 3) float, ENU metres) seen by
     ``views`` (each photo with its (h, w) depth map, 0 where none): (states (nx, ny, nz)
-    uint8 of UNKNOWN / FREE / OCCUPIED, origin (3,) ENU metres, voxel edge metres)."""
+    uint8 of UNKNOWN / FREE / OCCUPIED, origin (3,) ENU metres, voxel edge metres). With
+    ``top_z`` (the highest photo), the box reaches up to it: all the space under the photos,
+    where a surface no photo matched may stand (:mod:`avr_mission.observed`)."""
     lo, hi = np.percentile(xyz, [0.1, 99.9], axis=0)  # a stray depth must not size the box
     xyz = xyz[np.all((xyz >= lo) & (xyz <= hi), axis=1)]
     origin, shape, voxel = _grid(xyz, rc.frontier_voxel_m, rc.frontier_max_gap_m)
+    # the top of the points' box: free space must reach it (below); the layers above it, up
+    # to the photos, are carved as the rest
+    top_k = shape[2]
+    points_top = origin[2] + shape[2] * voxel
+    if top_z is not None and top_z > points_top:
+        grown = np.vstack([xyz, [[xyz[0, 0], xyz[0, 1], top_z]]])
+        origin, shape, voxel = _grid(grown, voxel, rc.frontier_max_gap_m)
+        top_k = max(1, min(shape[2], int(np.ceil((points_top - origin[2]) / voxel))))
     states = np.zeros(shape, np.uint8)
     axes = [np.arange(s) for s in shape]
     centres = (
@@ -139,7 +152,7 @@ def carve(
     labels, n = ndimage.label(states == FREE)
     if n:
         open_top = np.zeros(n + 1, bool)
-        open_top[np.unique(labels[:, :, -1])] = True
+        open_top[np.unique(labels[:, :, top_k - 1 :])] = True
         open_top[0] = False
         states[(labels > 0) & ~open_top[labels]] = UNKNOWN
     return states, origin, voxel
@@ -213,12 +226,20 @@ def _quads(
     return verts, tri
 
 
-def frontier_surface(ws: Path, xyz: FloatArray, rc: ReconConfig) -> trimesh.Trimesh:
-    """The frontier of the dense workspace ``ws`` (see the module); an empty mesh when there is
-    none or ``recon.frontier_voxel_m`` is 0."""
+def frontier_surface(
+    ws: Path, xyz: FloatArray, rc: ReconConfig
+) -> tuple[trimesh.Trimesh, ObservedSpace | None]:
+    """The frontier of the dense workspace ``ws`` (see the module), and the carved grid it
+    came from (:mod:`avr_mission.observed`); an empty mesh and None when
+    ``recon.frontier_voxel_m`` is 0 or there are no points."""
     if rc.frontier_voxel_m <= 0 or len(xyz) == 0:
-        return trimesh.Trimesh()
-    states, origin, voxel = carve(depth_views(ws), xyz, rc)
+        return trimesh.Trimesh(), None
+    rec = pycolmap.Reconstruction(ws / "sparse")
+    top_z = max(
+        (float(img.projection_center()[2]) for img in rec.images.values() if img.has_pose),
+        default=None,
+    )
+    states, origin, voxel = carve(depth_views(ws), xyz, rc, top_z)
     mesh = frontier_faces(states, origin, voxel, rc)
     counts = np.bincount(states.ravel(), minlength=3)
     log.info(
@@ -230,4 +251,4 @@ def frontier_surface(ws: Path, xyz: FloatArray, rc: ReconConfig) -> trimesh.Trim
         counts[UNKNOWN],
         len(mesh.faces),
     )
-    return mesh
+    return mesh, ObservedSpace(states, np.asarray(origin, dtype=np.float64), float(voxel))

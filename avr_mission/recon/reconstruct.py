@@ -27,6 +27,7 @@ import pycolmap
 import trimesh
 from numpy.typing import NDArray
 
+from avr_mission import observed
 from avr_mission.config import Config, ReconConfig
 from avr_mission.errors import ReconstructionError
 from avr_mission.fileio import StagedDir, atomic_write_bytes, atomic_write_text
@@ -340,8 +341,12 @@ def _dense(
         report.pop("dense_skipped", None)
         t0 = time.perf_counter()
         fused = read_points_ply(out / dense_step.POINTS)
-        front = frontier.frontier_surface(out / dense_step.DENSE_DIR, fused, rc)
+        front, space = frontier.frontier_surface(out / dense_step.DENSE_DIR, fused, rc)
         report["times_s"]["dense_frontier"] = round(time.perf_counter() - t0, 3)
+        if space is not None:
+            result.files.append(space.save(out / observed.FILE))
+        elif (out / observed.FILE).is_file():
+            (out / observed.FILE).unlink()  # a grid of an earlier run no longer describes it
         t0 = time.perf_counter()
         if len(front.faces):
             data = front.export(file_type="ply", encoding="binary")
