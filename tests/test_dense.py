@@ -328,6 +328,7 @@ def test_ctrl_c_in_the_dense_step_leaves_the_sparse_model_and_resume_finishes(
     assert report["model"] == "sparse" and report["dense_state"].startswith("running")
     assert (out / "sparse" / "0" / "images.bin").is_file() and (out / "proxy.ply").is_file()
     assert not (out / "dense" / "points.ply").exists()
+    assert not (out / observed.FILE).exists()  # the space is carved by the finished maps
     assert 1 <= done < report["images_registered"]
     resumed = subprocess.run([*args, "--resume"], env=env, capture_output=True, timeout=900)
     assert resumed.returncode == 0, resumed.stderr.decode()
@@ -335,6 +336,7 @@ def test_ctrl_c_in_the_dense_step_leaves_the_sparse_model_and_resume_finishes(
     assert report["model"] == "dense" and "dense_state" not in report
     assert report["dense"]["depth_maps_reused"] == done
     assert (out / "dense" / "points.ply").is_file() and (out / "dense" / "mesh.ply").is_file()
+    assert observed.beside(out / "proxy.ply") is not None
 
 
 def test_resume_needs_the_same_visits(dense: Dense, tmp_path: Path) -> None:

@@ -243,9 +243,11 @@ def reconstruct(
                     "`reconstruct ... --out THIS --resume`"
                 )
             atomic_write_text(stage.path / "report.json", json.dumps(report, indent=1) + "\n")
-        # the new sparse model is in place: an earlier run's dense maps belong to another one
+        # the new sparse model is in place: an earlier run's dense maps (and the space they
+        # carved) belong to another one
         if (Path(out) / dense_step.DENSE_DIR).exists():
             shutil.rmtree(Path(out) / dense_step.DENSE_DIR)
+        (Path(out) / observed.FILE).unlink(missing_ok=True)
         files = [out / n for n in SPARSE_FILES]
         result = ReconResult(out=out, report=report, files=files)
         if dense:
@@ -345,8 +347,6 @@ def _dense(
         report["times_s"]["dense_frontier"] = round(time.perf_counter() - t0, 3)
         if space is not None:
             result.files.append(space.save(out / observed.FILE))
-        elif (out / observed.FILE).is_file():
-            (out / observed.FILE).unlink()  # a grid of an earlier run no longer describes it
         t0 = time.perf_counter()
         if len(front.faces):
             data = front.export(file_type="ply", encoding="binary")
