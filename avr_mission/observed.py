@@ -1,4 +1,4 @@
-"""The space the photos have seen free: where a plan made on a reconstruction may fly.
+"""Where a plan made on a reconstruction may fly: over the surfaces it reconstructed.
 
 ``reconstruct`` carves the site's voxels by the depth maps (:func:`avr_mission.recon.frontier
 .carve`: free where photos saw past a voxel, occupied where fused points lie, unknown else) and
@@ -8,13 +8,16 @@ never registered is not in it, and a plan on that proxy put 68 of its 152 photos
 the true deck, the closest 0.04 m from it (the benchmark's bridge, visit 2, on 5a8e0f4). So
 ``plan`` on such a proxy and ``next`` take as unsafe a point under the photos (inside the
 grid's box, which reaches up to the highest of them) over ground where the reconstruction has
-no surface (no occupied voxel in the point's column) and that no photo has seen free
-(:mod:`avr_mission.plan.safety`), as they take a point too close to the proxy. Where the
-column holds a reconstructed surface, the photos that matched it saw it from above and the
-proxy's clearance rules hold as on any proxy; above the box and beside it the grid says
-nothing. Measured on that visit 2: of its 68 views within 3 m of the true surface, 67 lay in
-voxels no photo had seen free (so did 60 of the 84 farther ones, the carving being as sparse
-as the depth maps), and 62 in columns with no reconstructed surface (against 27 of the 84).
+no surface (no occupied voxel in the point's column; :mod:`avr_mission.plan.safety`), as they
+take a point too close to the proxy; a crossing over such ground goes above the photos. Where
+the column holds a reconstructed surface the proxy's clearance rules alone hold, as on any
+proxy, which assumes that the photos that matched it saw it from above: not so under the
+bridge's deck, whose ground was matched from beside it (7 views stayed within 2 m of the deck).
+Above the box and beside it the grid says nothing. Measured on that visit 2: of its 68 views within 3 m of the true surface, 62 lay in
+columns with no reconstructed surface (27 of the 84 farther ones). Requiring the voxel itself
+to have been seen free as well caught 67 of the 68, but the carving is as sparse as the depth
+maps (60 of the 84 safe views were not in seen-free voxels either) and no tour could be routed
+through what was left.
 """
 
 from __future__ import annotations
@@ -67,11 +70,14 @@ class ObservedSpace:
         return out
 
     def unseen(self, points: ArrayLike) -> NDArray[np.bool_]:
-        """(n,) whether each point ((n, 3) ENU metres) lies in the box, in a column with no
-        reconstructed surface, in a voxel the photos have not seen free."""
+        """(n,) whether each point ((n, 3) ENU metres) lies in the box (under the photos) over
+        ground where the reconstruction has no surface (no occupied voxel in its column).
+
+        Seen-free voxels there do not make it safe: a view in such a pocket could be reached
+        only through the unknown space around it (the climb at a stop goes straight up), and
+        the bridge's visit 3 could not route between two of them."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        s = self.state_at(p)
-        out = (s >= 0) & (s != FREE)
+        out = self.state_at(p) >= 0
         if out.any():
             assert self._surface is not None
             idx = np.flatnonzero(out)

@@ -52,6 +52,9 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         )
         assert 0.0 < r["completeness_pct"] <= 100.0 and r["accuracy_median_mm"] > 0.0
         assert r["depth_error_mean_mm"] > 0.0 and r["model"] in {"sparse", "dense"}
+        # planned on the truth: no photo came within the clearance of it (2 m; the vehicle's
+        # position error on top)
+        assert r["closest_photo_m"] > 1.0, r
         # flown take-off to landing, against the mission's estimate (retakes on top)
         assert 0.8 * r["flight_min"] <= r["flown_min"] <= 1.6 * r["flight_min"], r
     # visit 2: ours planned on the zig-zag's reconstruction, reconstructed with it
@@ -80,12 +83,18 @@ def test_benchmark_quick(tmp_path: Path) -> None:
 
     site = tmp_path / "work" / "tiny"
     zz = sorted((site / "zigzag").glob("mission*.plan"))
-    again = benchmark.reused_loop(site / "loop" / "zigzag", zz, [])
+    again = benchmark.reused_loop(site / "loop" / "zigzag", zz, [], site / "truth.ply")
     assert again is not None and again["completeness_pct"] == rows["zigzag"]["completeness_pct"]
+    assert again["closest_photo_m"] == rows["zigzag"]["closest_photo_m"]
     moved = json.loads(zz[0].read_text())
     moved["mission"]["plannedHomePosition"][2] += 1.0
     (tmp_path / "moved.plan").write_text(json.dumps(moved))
-    assert benchmark.reused_loop(site / "loop" / "zigzag", [tmp_path / "moved.plan"], []) is None
+    assert (
+        benchmark.reused_loop(
+            site / "loop" / "zigzag", [tmp_path / "moved.plan"], [], site / "truth.ply"
+        )
+        is None
+    )
     # --rejudge reconstructs again from a flight only where it flew today's mission
     flown = site / "loop" / "zigzag" / "zigzag"
     assert benchmark.flown_as_planned(flown, zz[0])
@@ -98,9 +107,13 @@ def test_benchmark_quick(tmp_path: Path) -> None:
         log.write(b"\0")
     assert not benchmark.flown_as_planned(refly, zz[0])
     v2 = sorted((site / "visit2").glob("mission*.plan"))
-    assert benchmark.reused_loop(site / "loop" / "visit2", v2, []) is None  # not after visit 1
+    assert (
+        benchmark.reused_loop(site / "loop" / "visit2", v2, [], site / "truth.ply") is None
+    )  # not after visit 1
     first = [Path(v) for v in again["_visits"]]
-    assert benchmark.reused_loop(site / "loop" / "visit2", v2, first) is not None
+    assert (
+        benchmark.reused_loop(site / "loop" / "visit2", v2, first, site / "truth.ply") is not None
+    )
 
     # the doc's results are kept beside it: --collect writes the same tables from them alone
     again = tmp_path / "again.md"

@@ -243,6 +243,7 @@ EXTRA_ROWS = (VISIT2_ROW, VISIT3_ROW)
 LOOP_COLUMNS: list[tuple[str, str, str]] = [
     ("flown_min", "flight min (flown)", "min"),
     ("photos_taken", "photos taken", ""),
+    ("closest_photo_m", "closest photo to the true surface m", ""),
     ("images_registered", "registered", "max"),
     ("registered_pct", "registered %", "max"),
     ("models", "models", "min"),
@@ -331,7 +332,7 @@ def judge_visits(
     cfg = cfgmod.replace(cfg, "recon", min_registered_fraction=1e-6)
     rec = reconstruct(all_visits, out / "recon", cfg, from_recon=from_recon, area=area)
     m = evaluate(out / "recon", truth, out / "eval", cfg, plot=False)
-    return _loop_values(rec.report, m, out, all_visits)
+    return _loop_values(rec.report, m, out, all_visits, truth)
 
 
 def flown_as_planned(visit: Path, mission_path: Path) -> bool:
@@ -364,7 +365,9 @@ def flown_as_planned(visit: Path, mission_path: Path) -> bool:
     return bool(meta.get("planned_photos") == photos and meta.get("planned_home") == home)
 
 
-def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[str, Any] | None:
+def reused_loop(
+    out: Path, missions: list[Path], earlier: list[Path], truth: Path
+) -> dict[str, Any] | None:
     """The loop columns a finished earlier run left in ``out`` (``--resume``), else None.
 
     Only a run that flew the photos of these very ``missions`` (:func:`flown_as_planned`)
@@ -384,11 +387,27 @@ def reused_loop(out: Path, missions: list[Path], earlier: list[Path]) -> dict[st
     # reconstruction of the photos before)
     if any(report.stat().st_mtime < (v / "photos.json").stat().st_mtime for v in flown):
         return None
-    return _loop_values(rep, json.loads(metrics.read_text()), out, visits)
+    return _loop_values(rep, json.loads(metrics.read_text()), out, visits, truth)
+
+
+def closest_photo_m(visits: list[Path], truth: Path) -> float | None:
+    """How close the photos of ``visits`` came to the true surface (metres, from where each was
+    rendered): what a plan on an incomplete proxy risks, which the simulated vehicle, flying
+    through the true mesh, does not show."""
+    pos = [
+        p["render_position_enu_m"]
+        for v in visits
+        if (v / "photos.json").is_file()
+        for p in json.loads((v / "photos.json").read_text())["photos"]
+    ]
+    if not pos:
+        return None
+    mesh = trimesh.load(truth, force="mesh")
+    return float(np.abs(trimesh.proximity.signed_distance(mesh, np.asarray(pos))).min())
 
 
 def _loop_values(
-    report: dict[str, Any], m: dict[str, Any], out: Path, all_visits: list[Path]
+    report: dict[str, Any], m: dict[str, Any], out: Path, all_visits: list[Path], truth: Path
 ) -> dict[str, Any]:
     def pct(x: Any) -> float | None:
         return None if x is None else 100.0 * float(x)
@@ -396,6 +415,7 @@ def _loop_values(
     return {
         "flown_min": flown_minutes([v for v in all_visits if v.parent == out]),
         "photos_taken": report.get("images_total"),
+        "closest_photo_m": closest_photo_m([v for v in all_visits if v.parent == out], truth),
         "images_registered": report.get("images_registered"),
         "accuracy_mean_mm": m["accuracy_mm"]["mean"],
         "accuracy_median_mm": m["accuracy_mm"]["median"],
@@ -540,7 +560,7 @@ def run_loop(
     def loop(missions: list[Path], out: Path, base: Row | None = None) -> dict[str, Any]:
         earlier = base.values if base is not None else {}
         before = [Path(v) for v in earlier.get("_visits", [])]
-        if resume and not rejudge and (done := reused_loop(out, missions, before)):
+        if resume and not rejudge and (done := reused_loop(out, missions, before, truth)):
             return done
         return loop_metrics(
             missions,
@@ -960,7 +980,12 @@ def write_doc(
             "'registered' says how many took part). 'photos "
             "taken' counts every capture the flight made: a view the vehicle missed or took out "
             "of tolerance is taken again in flight (both photos kept, as in any visit), and a "
-            "view it never reached is missing. 'flight min (estimated)' is the mission files' "
+            "view it never reached is missing. 'closest photo to the true surface m': how "
+            "near the row's own photos came to the true mesh (where each was rendered from; "
+            "the simulated vehicle flies through it, a real one would not): ours and the "
+            "baselines plan on the truth and keep planning.clearance_m, visits 2 and 3 plan "
+            "on a reconstruction, which may lack a surface. "
+            "'flight min (estimated)' is the mission files' "
             "own estimate (`estimatedFlightTime_s`, what splitting for the battery uses), "
             "'flight min (flown)' the simulated vehicle's take-off to landing, retakes "
             "included, summed over the row's own flights (for visits 2 and 3, that visit's). "

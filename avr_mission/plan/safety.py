@@ -191,10 +191,7 @@ def safety_limits(
     )
 
 
-UNSEEN = (
-    "under the photos, over ground the reconstruction has no surface for and in space no "
-    "photo has seen free"
-)
+UNSEEN = "under the photos, over ground the reconstruction has no surface for"
 
 
 def segments_seen(observed: ObservedSpace, a: FloatArray, b: FloatArray) -> BoolArray:
