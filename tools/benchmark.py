@@ -812,7 +812,10 @@ def scene_table(res: dict[str, Any]) -> list[str]:
     rows = res["rows"]
     cols = list(COLUMNS)
     if res.get("loop"):
-        cols += LOOP_COLUMNS
+        # a column that came after the scene's run (its results have no such key) is left out
+        cols += [
+            c for c in LOOP_COLUMNS if c[0] != "closest_photo_m" or any(c[0] in r for r in rows)
+        ]
     if any(r.get("dense_depth_error_mean_mm") is not None for r in rows):
         cols += DENSE_COLUMNS
     best: dict[str, float] = {}
