@@ -13,8 +13,9 @@ take a point too close to the proxy; a crossing over such ground goes above the 
 the column holds a reconstructed surface the proxy's clearance rules alone hold, as on any
 proxy, which assumes that the photos that matched it saw it from above: not so under the
 bridge's deck, whose ground was matched from beside it (7 views stayed within 2 m of the deck).
-Above the box and beside it the grid says nothing. Measured on that visit 2: of its 68 views within 3 m of the true surface, 62 lay in
-columns with no reconstructed surface (27 of the 84 farther ones). Requiring the voxel itself
+Above the box and beside it the grid says nothing. Measured on that visit 2: of its 68 views
+within 3 m of the true surface, 62 lay in columns with no reconstructed surface (27 of the 84
+farther ones). Requiring the voxel itself
 to have been seen free as well caught 67 of the 68, but the carving is as sparse as the depth
 maps (60 of the 84 safe views were not in seen-free voxels either) and no tour could be routed
 through what was left.
