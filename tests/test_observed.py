@@ -1,4 +1,4 @@
-"""The space a reconstruction's photos have seen free (observed.py) and what plan makes of it:
+"""The grid of what a reconstruction reconstructed (observed.py) and what plan makes of it:
 views and legs under the photos, over ground with no reconstructed surface, are unsafe."""
 
 from __future__ import annotations

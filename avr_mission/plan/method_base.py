@@ -109,8 +109,9 @@ def prepare_site(
 ) -> Site:
     """Remesh the proxy to d / 4 (or planning.remesh_edge_m), index it, check the take-off.
 
-    ``name`` is the proxy's file: a reconstruction's ``proxy.ply`` brings the space its photos
-    have seen free (:mod:`avr_mission.observed`), and no view or leg may leave it.
+    ``name`` is the proxy's file: a reconstruction's ``proxy.ply`` brings the grid of what it
+    reconstructed (:mod:`avr_mission.observed`), and no view or leg may be under its photos
+    over ground with no reconstructed surface.
 
     The plan's peak memory is estimated first (:func:`memory.check_plan_memory`), so a proxy
     that would not fit is refused before anything large is allocated.
@@ -118,7 +119,7 @@ def prepare_site(
     timer = timer or StageTimer()
     d = resolved_params(cfg)["d_m"]
     origin = Origin.from_site(cfg.site)
-    # a reconstruction's proxy.ply: its photos' free space bounds where the views may be
+    # a reconstruction's proxy.ply: its grid bounds where the views and legs may be
     path = Path(name)
     space = observed.beside(path) if path.suffix == ".ply" and path.is_file() else None
     limits = safety_limits(cfg, LocalFrame(origin), space)

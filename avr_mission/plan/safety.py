@@ -82,8 +82,9 @@ class SafetyLimits:
     max_alt_m: float
     geofence_en: FloatArray | None = field(default=None, compare=False)
     observed: ObservedSpace | None = field(default=None, compare=False)
-    """On a reconstruction's proxy, the space its photos have seen free
-    (:mod:`avr_mission.observed`): a point in its box that they have not is unsafe."""
+    """On a reconstruction's proxy, the grid of what it reconstructed
+    (:mod:`avr_mission.observed`): a point under its photos over ground with no reconstructed
+    surface is unsafe."""
     _fence: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -180,7 +181,7 @@ def safety_limits(
     cfg: Config, frame: LocalFrame, observed: ObservedSpace | None = None
 ) -> SafetyLimits:
     """Clearance, altitude band and geofence from the config, in the local frame; with
-    ``observed``, the space a reconstruction's photos have seen free."""
+    ``observed``, the grid of what a reconstruction reconstructed."""
     home_z = cfg.site.home_enu_m[2]
     return SafetyLimits(
         clearance_m=cfg.planning.clearance_m,
@@ -195,8 +196,8 @@ UNSEEN = "under the photos, over ground the reconstruction has no surface for"
 
 
 def segments_seen(observed: ObservedSpace, a: FloatArray, b: FloatArray) -> BoolArray:
-    """Whether each segment a -> b ((n, 3) ENU metres) keeps to the space the photos have
-    seen free (or leaves the grid's box), sampled every half voxel."""
+    """Whether each segment a -> b ((n, 3) ENU metres) keeps out of the grid's unsafe space
+    (:meth:`ObservedSpace.unseen`), sampled every half voxel."""
     step = observed.voxel_m / 2.0
     n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64), 1) + 1
     ok = np.ones(len(a), dtype=bool)
