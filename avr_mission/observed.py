@@ -58,6 +58,21 @@ class ObservedSpace:
         """The box's top (ENU z, metres): above every photo of the reconstruction."""
         return float(self.origin_enu_m[2] + self.states.shape[2] * self.voxel_m)
 
+    def with_ground_at(self, east_m: float, north_m: float, radius_m: float) -> ObservedSpace:
+        """A copy that takes the ground within ``radius_m`` of (east, north) as reconstructed:
+        home, where the pilot stands and the vehicle takes off straight up, is often beside
+        the site, where no photo looked (the quick benchmark's visit 2 was refused its
+        take-off without this)."""
+        states = self.states.copy()
+        n = states.shape
+        c = (np.arange(n[0]) + 0.5) * self.voxel_m + self.origin_enu_m[0]
+        r = (np.arange(n[1]) + 0.5) * self.voxel_m + self.origin_enu_m[1]
+        near = np.hypot(c[:, None] - east_m, r[None, :] - north_m) <= radius_m + self.voxel_m
+        column = states[near]
+        column[:, 0] = OCCUPIED
+        states[near] = column
+        return ObservedSpace(states, self.origin_enu_m, self.voxel_m)
+
     def state_at(self, points: ArrayLike) -> NDArray[np.int16]:
         """(n,) the state of the voxel holding each point ((n, 3) ENU metres), -1 outside the
         box."""

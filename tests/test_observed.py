@@ -10,7 +10,9 @@ import pytest
 import trimesh
 
 from avr_mission import observed
+from avr_mission.config import config_from_dict
 from avr_mission.errors import ReconstructionError
+from avr_mission.geo import LocalFrame, Origin
 from avr_mission.mesh import prepare_proxy
 from avr_mission.model import View, Waypoint
 from avr_mission.plan import routing, safety
@@ -95,3 +97,19 @@ def test_plan_on_a_reconstruction_keeps_views_and_legs_where_the_photos_saw() ->
     stops = [Waypoint(position_enu_m=(0.0, 0.0, 8.0)), Waypoint(position_enu_m=(16.0, 0.0, 8.0))]
     route = routing.route_tour(index, stops, lim)
     assert len(route) > 2 and safety.check_path(index, route, lim) == []
+
+
+def test_home_takes_off_over_ground_no_photo_looked_at() -> None:
+    cfg = config_from_dict({"site": {"home_enu_m": [10.0, 0.0, 0.0]}}, source="<test>")
+    ground = trimesh.creation.box((40.0, 40.0, 1.0))
+    ground.apply_translation((0.0, 0.0, -0.5))
+    index = SceneIndex(prepare_proxy(ground, 2.0))
+    lim = safety.safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), _space())
+    home = np.array([10.0, 0.0, 0.0])
+    safety.check_takeoff_column(index, home, home + np.array([0.0, 0.0, 10.0]), lim, cfg)
+    # the rest of the unreconstructed ground is still out of bounds
+    assert lim.observed is not None
+    assert lim.observed.unseen(np.array([[10.0, 0.0, 8.0], [10.0, 6.0, 8.0]])).tolist() == [
+        False,
+        True,
+    ]

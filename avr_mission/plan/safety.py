@@ -183,6 +183,9 @@ def safety_limits(
     """Clearance, altitude band and geofence from the config, in the local frame; with
     ``observed``, the grid of what a reconstruction reconstructed."""
     home_z = cfg.site.home_enu_m[2]
+    if observed is not None:
+        home = cfg.site.home_enu_m
+        observed = observed.with_ground_at(home[0], home[1], cfg.planning.clearance_m)
     return SafetyLimits(
         clearance_m=cfg.planning.clearance_m,
         min_alt_m=home_z + cfg.planning.min_altitude_m,
