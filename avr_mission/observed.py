@@ -73,13 +73,16 @@ class ObservedSpace:
         states[near] = column
         return ObservedSpace(states, self.origin_enu_m, self.voxel_m)
 
+    def _cells(self, p: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """(n, 3) voxel index of each point and whether it lies in the box."""
+        ijk = np.floor((p - self.origin_enu_m) / self.voxel_m).astype(np.int64)
+        return ijk, np.all((ijk >= 0) & (ijk < np.array(self.states.shape)), axis=1)
+
     def state_at(self, points: ArrayLike) -> NDArray[np.int16]:
         """(n,) the state of the voxel holding each point ((n, 3) ENU metres), -1 outside the
         box."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        ijk = np.floor((p - self.origin_enu_m) / self.voxel_m).astype(np.int64)
-        inside = np.all((ijk >= 0) & (ijk < np.array(self.states.shape)), axis=1)
-        out = np.full(len(p), -1, np.int16)
+        ijk, inside = self._cells(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        out = np.full(len(ijk), -1, np.int16)
         if inside.any():
             i, j, k = ijk[inside].T
             out[inside] = self.states[i, j, k]
@@ -92,13 +95,10 @@ class ObservedSpace:
         Seen-free voxels there do not make it safe: a view in such a pocket could be reached
         only through the unknown space around it (the climb at a stop goes straight up), and
         the bridge's visit 3 could not route between two of them."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = self.state_at(p) >= 0
-        if out.any():
-            assert self._surface is not None
-            idx = np.flatnonzero(out)
-            ij = np.floor((p[idx, :2] - self.origin_enu_m[:2]) / self.voxel_m).astype(np.int64)
-            out[idx] = ~self._surface[ij[:, 0], ij[:, 1]]
+        ijk, inside = self._cells(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        assert self._surface is not None
+        out = np.zeros(len(ijk), dtype=bool)
+        out[inside] = ~self._surface[ijk[inside, 0], ijk[inside, 1]]
         return out
 
     def save(self, path: Path) -> Path:

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 import trimesh
 from numpy.typing import NDArray
 
-from avr_mission import __version__, mesh, observed, quality
+from avr_mission import __version__, mesh, quality
 from avr_mission.config import Config, config_to_dict, replace
 from avr_mission.errors import PlanError
 from avr_mission.fileio import atomic_write_text
@@ -54,6 +54,7 @@ def plan_tiles(
     extra: dict[str, Any],
     folder: Path,
     plot: bool,
+    space: ObservedSpace | None = None,
 ) -> list[dict[str, Any]]:
     """Write the next visit per tile into ``folder``: ``tiles/NNN/`` (an ordinary plan of the
     tile's new views, toured from the tile's take-off spot) for each tile with new views, and
@@ -88,9 +89,7 @@ def plan_tiles(
         if not mine:
             continue
         tcfg = replace(cfg, "site", home_enu_m=tile.home_enu_m)
-        limits = safety_limits(
-            tcfg, LocalFrame(Origin.from_site(tcfg.site)), observed.beside(proxy_path)
-        )
+        limits = safety_limits(tcfg, LocalFrame(Origin.from_site(tcfg.site)), space)
         home = np.asarray(tile.home_enu_m, dtype=np.float64)
         air = home + np.array([0.0, 0.0, cfg.mission.takeoff_altitude_m])
         try:
@@ -206,9 +205,11 @@ def plan_new_views(
     result: NextResult,
     cfg: Config,
     timer: StageTimer,
+    space: ObservedSpace | None = None,
 ) -> PlanResult:
-    """The next visit's :class:`Plan`: the new views, their tour and the predicted quality."""
-    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), observed.beside(proxy_path))
+    """The next visit's :class:`Plan`: the new views, their tour and the predicted quality
+    (``space``: the reconstruction's grid, :mod:`avr_mission.observed`)."""
+    limits = safety_limits(cfg, LocalFrame(Origin.from_site(cfg.site)), space)
     order, report, waypoints = tour_and_route(index, new_views, rects, cfg, limits, timer)
     fq, base = predict_quality(index, taken, vis_taken, vis_new, new_views, open_mask, result, cfg)
     return plan_of_views(

@@ -187,6 +187,7 @@ def next_visit(
                     {"earlier": earlier, "bridges": bridge_report},
                     stage.path,
                     plot,
+                    space,
                 )
         elif new_views:
             result.plan_result = plan_new_views(
@@ -202,6 +203,7 @@ def next_visit(
                 result,
                 cfg,
                 timer,
+                space,
             )
             plan = result.plan_result.plan
             with timer.stage("view graph"):

@@ -204,8 +204,14 @@ def segments_seen(observed: ObservedSpace, a: FloatArray, b: FloatArray) -> Bool
     step = observed.voxel_m / 2.0
     n = np.maximum(np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64), 1) + 1
     ok = np.ones(len(a), dtype=bool)
-    if len(a) == 0:
-        return ok
+    for start in range(0, len(a), 4096):  # a few million samples at most at a time
+        counts = n[start : start + 4096]
+        seg = np.repeat(np.arange(start, start + len(counts)), counts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        f = ((np.arange(len(seg)) - first) / np.repeat(counts - 1, counts))[:, None]
+        pts = a[seg] + f * (b[seg] - a[seg])
+        ok[np.unique(seg[observed.unseen(pts)])] = False
+    return ok
     # about a million samples at a time
     ends = np.cumsum(n)
     cuts = np.unique(

@@ -71,10 +71,10 @@ def _grid(
         voxel_m *= 2.0
 
 
-def depth_views(ws: Path) -> Iterator[tuple[dm.View, dm.Depth]]:
-    """Every registered photo of the dense workspace ``ws`` that has a geometric depth map,
-    as a :class:`~avr_mission.recon.depthmaps.View` at the map's size, with the map."""
-    rec = pycolmap.Reconstruction(ws / "sparse")
+def depth_views(ws: Path, rec: pycolmap.Reconstruction) -> Iterator[tuple[dm.View, dm.Depth]]:
+    """Every registered photo of the dense workspace ``ws`` (its model ``rec``) that has a
+    geometric depth map, as a :class:`~avr_mission.recon.depthmaps.View` at the map's size,
+    with the map."""
     for view in dm.views_of(rec, 1 << 30).values():
         path = map_path(ws, "depth", view.name)
         if not path.is_file():
@@ -239,7 +239,7 @@ def frontier_surface(
         (float(img.projection_center()[2]) for img in rec.images.values() if img.has_pose),
         default=None,
     )
-    states, origin, voxel = carve(depth_views(ws), xyz, rc, top_z)
+    states, origin, voxel = carve(depth_views(ws, rec), xyz, rc, top_z)
     mesh = frontier_faces(states, origin, voxel, rc)
     counts = np.bincount(states.ravel(), minlength=3)
     log.info(
